@@ -1,0 +1,268 @@
+"""Typed results of the core: clouds, votes, contours, layers, slice results.
+
+Frames and units
+----------------
+Everything is float64 millimetres. The *build frame* has its z axis along the
+build direction and its origin near the cloud's centre (far-from-origin
+coordinates are recentred). ``Cloud.to_input_frame`` maps build-frame points
+back to where the input file had them.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.interpolate import BSpline
+
+SCHEMA_VERSION = 1
+
+
+@dataclass
+class Cloud:
+    """A point cloud in the build frame.
+
+    Attributes
+    ----------
+    points : (n, 3) float64, mm
+        Points in the build frame (z = build direction), recentred.
+    rotation : (3, 3) float64
+        ``p_build = rotation @ (p_input_mm - offset)``.
+    offset : (3,) float64, mm
+        Input-frame point that became the build-frame origin.
+    normals : (n, 3) float64 or None
+        Normals from the file, in the build frame, if it had them.
+    source : str
+        File the cloud came from (or ``"<array>"``).
+    units : str
+        Units the input was declared in (``mm``, ``cm``, ``m``, ``in``).
+    notes : list of str
+        What was cleaned on reading (dropped NaN rows, duplicates, ...).
+    """
+
+    points: np.ndarray
+    rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+    offset: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    normals: np.ndarray | None = None
+    source: str = "<array>"
+    units: str = "mm"
+    notes: list[str] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+    def to_input_frame(self, pts: np.ndarray) -> np.ndarray:
+        """Map build-frame points (n, 3) back to the input frame (mm)."""
+        pts = np.asarray(pts, dtype=float)
+        return pts @ self.rotation + self.offset
+
+    def frame_dict(self) -> dict[str, Any]:
+        return {
+            "source": self.source,
+            "units": self.units,
+            "rotation": self.rotation.tolist(),
+            "offset_mm": self.offset.tolist(),
+        }
+
+
+@dataclass
+class Votes:
+    """Votes cast onto one slicing plane (paper, section 4).
+
+    Attributes
+    ----------
+    positions : (v, 2) float64, mm
+        Vote positions (x, y) on the plane.
+    tangents : (v, 2) float64
+        Unit contour tangents at the votes (sign arbitrary).
+    weights : (v,) float64
+        Vote weights alpha in (0, 1].
+    source : (v,) int64
+        Index of the cloud point that cast each vote.
+    """
+
+    positions: np.ndarray
+    tangents: np.ndarray
+    weights: np.ndarray
+    source: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.positions)
+
+    def subset(self, mask) -> "Votes":
+        return Votes(self.positions[mask], self.tangents[mask], self.weights[mask], self.source[mask])
+
+    @classmethod
+    def empty(cls) -> "Votes":
+        return cls(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0), np.zeros(0, dtype=np.int64))
+
+
+@dataclass
+class Contour:
+    """One contour of one layer, an exact B-spline in the plane.
+
+    ``scipy.interpolate.BSpline(knots, control_points, degree)`` evaluated over
+    ``[knots[degree], knots[-degree-1]]`` traces the whole contour. A closed
+    contour is a periodic B-spline written out with its first ``degree``
+    control points repeated at the end (so it is C^(degree-1) at the seam);
+    an open one is clamped.
+
+    Guarantees: outer contours run counter-clockwise seen from +z, holes
+    clockwise. ``closed`` is False only when the scan left a gap wider than
+    the separation tolerance and closing was not asked for.
+
+    Attributes
+    ----------
+    degree : int
+    knots : (m,) float64
+    control_points : (m - degree - 1, 2) float64, mm
+    closed : bool
+    hole : bool
+        True for an inner boundary (material outside it).
+    parent : int or None
+        Index, in the same layer, of the contour directly enclosing this one.
+    residuals : (v,) float64, mm
+        Distances from the contour's votes to the fitted curve.
+    weights : (v,) float64
+        The votes' weights (same order as ``residuals``).
+    """
+
+    degree: int
+    knots: np.ndarray
+    control_points: np.ndarray
+    closed: bool = True
+    hole: bool = False
+    parent: int | None = None
+    residuals: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    weights: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    # -- evaluation -------------------------------------------------------
+    @property
+    def domain(self) -> tuple[float, float]:
+        k = self.degree
+        return float(self.knots[k]), float(self.knots[-k - 1])
+
+    def bspline(self) -> BSpline:
+        return BSpline(np.asarray(self.knots, float), np.asarray(self.control_points, float), self.degree, extrapolate=False)
+
+    def evaluate(self, u: np.ndarray) -> np.ndarray:
+        """Points (len(u), 2) at parameters ``u`` (clipped to the domain)."""
+        a, b = self.domain
+        u = np.clip(np.asarray(u, float), a, b)
+        return self.bspline()(u)
+
+    def sample(self, n: int = 400, endpoint: bool | None = None) -> np.ndarray:
+        """``n`` points evenly spaced in parameter; closed contours omit the repeated end."""
+        a, b = self.domain
+        if endpoint is None:
+            endpoint = not self.closed
+        return self.evaluate(np.linspace(a, b, n, endpoint=endpoint))
+
+    @property
+    def poles(self) -> np.ndarray:
+        """Distinct control points: for a closed contour, without the wrapped copies."""
+        cp = np.asarray(self.control_points, float)
+        return cp[: -self.degree] if self.closed else cp
+
+    def signed_area(self, n: int = 2000) -> float:
+        """Shoelace area of a dense sampling, mm^2 (positive when counter-clockwise)."""
+        p = self.sample(n, endpoint=False)
+        x, y = p[:, 0], p[:, 1]
+        return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+
+    @property
+    def area(self) -> float:
+        """Enclosed area, mm^2 (always positive)."""
+        return abs(self.signed_area())
+
+    def length(self, n: int = 2000) -> float:
+        p = self.sample(n, endpoint=True)
+        return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum())
+
+    def reversed(self) -> "Contour":
+        """The same curve run the other way (parameter u -> a + b - u)."""
+        a, b = self.domain
+        t = (a + b) - np.asarray(self.knots, float)[::-1]
+        cp = np.asarray(self.control_points, float)[::-1].copy()
+        return Contour(self.degree, t, cp, self.closed, self.hole, self.parent,
+                       self.residuals, self.weights)
+
+    # -- JSON ------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        res = np.asarray(self.residuals, float)
+        return {
+            "degree": int(self.degree),
+            "knots": [float(v) for v in self.knots],
+            "control_points": [[float(x), float(y)] for x, y in self.control_points],
+            "closed": bool(self.closed),
+            "hole": bool(self.hole),
+            "parent": self.parent,
+            "area_mm2": self.area if self.closed else 0.0,
+            "residual_median_mm": float(np.median(res)) if res.size else None,
+            "residual_max_mm": float(res.max()) if res.size else None,
+            "votes": int(res.size),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "Contour":
+        return cls(int(d["degree"]), np.asarray(d["knots"], float),
+                   np.asarray(d["control_points"], float).reshape(-1, 2),
+                   bool(d.get("closed", True)), bool(d.get("hole", False)), d.get("parent"))
+
+
+@dataclass
+class Layer:
+    """All contours of one slicing plane ``z`` (mm, build frame)."""
+
+    index: int
+    z: float
+    contours: list[Contour] = field(default_factory=list)
+    votes: Votes | None = None
+
+    @property
+    def outers(self) -> list[Contour]:
+        return [c for c in self.contours if not c.hole]
+
+    @property
+    def holes(self) -> list[Contour]:
+        return [c for c in self.contours if c.hole]
+
+    @property
+    def area(self) -> float:
+        """Material area of the section: outer areas minus hole areas, mm^2."""
+        return float(sum(c.area * (-1 if c.hole else 1) for c in self.contours if c.closed))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"index": self.index, "z": float(self.z),
+                "contours": [c.to_dict() for c in self.contours]}
+
+
+@dataclass
+class SliceResult:
+    """Layers of a sliced cloud, the parameters used and where the frame is."""
+
+    layers: list[Layer]
+    params: dict[str, Any] = field(default_factory=dict)
+    frame: dict[str, Any] = field(default_factory=dict)
+    timings: dict[str, float] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "schema": "thicklayer.contours",
+            "version": SCHEMA_VERSION,
+            "units": "mm",
+            "frame": self.frame,
+            "params": self.params,
+            "layers": [layer.to_dict() for layer in self.layers],
+        }
+
+    def to_json(self, indent: int | None = None) -> str:
+        return json.dumps(self.to_dict(), indent=indent)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "SliceResult":
+        layers = [Layer(int(L.get("index", i)), float(L["z"]), [Contour.from_dict(c) for c in L["contours"]])
+                  for i, L in enumerate(d["layers"])]
+        return cls(layers, dict(d.get("params", {})), dict(d.get("frame", {})))
