@@ -1,0 +1,850 @@
+"""Reading point clouds into the build frame.
+
+:func:`read_cloud` reads a scan file, :func:`cloud_from_array` wraps an array;
+both scale to millimetres, clean the points (see :mod:`thicklayer.core.checks`),
+recentre far-from-origin coordinates and rotate the build axis onto +z::
+
+    p_build = R @ (p_input_mm - offset)        # R = build_rotation(axis)
+
+Formats (by extension, case-insensitive):
+
+* ``.ply``: ASCII, binary little/big endian; any numeric property type;
+  optional normals ``nx ny nz``; any other elements (also variable-length
+  lists such as the Stanford scans' ``range_grid``), before or after the
+  vertices; CRLF line ends.
+* ``.xyz .txt .csv .asc``: whitespace, comma or semicolon separated columns
+  ``x y z [nx ny nz] ...``, optional header line, ``#`` comments.
+* ``.pcd``: PCL's ASCII, binary and binary_compressed (LZF) data; fields in
+  any order (``x y z`` and optionally ``normal_x normal_y normal_z``).
+* ``.las .laz``: through laspy (LAZ needs its ``lazrs`` backend).
+* ``.conf``: a Stanford range-scan configuration; all its ``bmesh`` scans
+  are read and merged (``p' = R(q)^-1 p + t``).
+
+The module is pure numpy; laspy and lzf are imported only when such a file
+is read. Every failure is a one-line :class:`~thicklayer.errors.InputError`
+naming the file (and the line, for text).
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import warnings
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from ..errors import InputError
+from .checks import MIN_POINTS, as_points, check_points, malformed, truncated
+from .types import Cloud
+
+#: Millimetres per declared unit.
+UNIT_SCALE = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "in": 25.4}
+_UNIT_ALIASES = {
+    "millimetre": "mm", "millimetres": "mm", "millimeter": "mm", "millimeters": "mm",
+    "centimetre": "cm", "centimetres": "cm", "centimeter": "cm", "centimeters": "cm",
+    "metre": "m", "metres": "m", "meter": "m", "meters": "m",
+    "inch": "in", "inches": "in", '"': "in",
+}
+
+#: Recentre (``recenter="auto"``) when the bounding-box centre is farther than this from the origin, mm.
+RECENTER_DISTANCE = 1e4
+
+SUPPORTED = "PLY (.ply), XYZ/CSV/TXT (.xyz .csv .txt .asc), PCD (.pcd), LAS/LAZ (.las .laz), Stanford .conf"
+
+_XYZ = ("x", "y", "z")
+_NORMAL_NAMES = (("nx", "ny", "nz"), ("normal_x", "normal_y", "normal_z"),
+                 ("normalx", "normaly", "normalz"))
+
+
+class _Raw(NamedTuple):
+    """What a format reader hands back: coordinates in file units."""
+
+    points: np.ndarray          # (n, 3) float64, file units
+    normals: np.ndarray | None  # (n, 3) float64 or None
+    notes: list[str]
+
+
+# ---------------------------------------------------------------------------
+# public API
+# ---------------------------------------------------------------------------
+
+def read_cloud(path, units: str = "mm", axis="z", recenter="auto", min_points: int = MIN_POINTS) -> Cloud:
+    """Read a scan file into a :class:`~thicklayer.core.types.Cloud`.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The file; its extension picks the format (see the module docstring).
+    units : {"mm", "cm", "m", "in"}
+        Length unit of the file's coordinates.
+    axis : str or (3,) array_like
+        Build direction in the input frame: ``"x"``, ``"-y"``, ``"z"``, ...,
+        a 3-vector or a string such as ``"0,1,0"``. It becomes +z.
+    recenter : {"auto", True, False}
+        Move the origin to the bounding-box centre: ``"auto"`` when that
+        centre is farther than ``RECENTER_DISTANCE`` (10 m) from the origin.
+    min_points : int
+        Fewest points acceptable after cleaning.
+
+    Returns
+    -------
+    Cloud
+        ``points`` (n, 3) float64 mm in the build frame, ``rotation``,
+        ``offset`` (mm, input frame), rotated unit ``normals`` if the file had
+        them, ``notes`` on what was cleaned.
+
+    Raises
+    ------
+    InputError
+        Missing or unreadable file, unknown extension, malformed or truncated
+        data (with the line number for text), too few points, flat or linear
+        cloud, bad ``units``/``axis``/``recenter``.
+    """
+    source = str(path)
+    scale = _unit_scale(units, source)
+    rotation = build_rotation(axis, source)
+    _check_recenter(recenter, source)
+    raw = _read_any(Path(path), source)
+    return _finish(raw.points, raw.normals, scale, units, rotation, recenter, source, min_points, raw.notes)
+
+
+def cloud_from_array(points, units: str = "mm", axis="z", recenter="auto", source: str = "<array>",
+                     normals=None, min_points: int = 4) -> Cloud:
+    """Wrap an array of points as a :class:`~thicklayer.core.types.Cloud`.
+
+    Same cleaning, scaling, recentring and rotation as :func:`read_cloud`.
+
+    Parameters
+    ----------
+    points : (n, 3) array_like
+        Coordinates in ``units``.
+    units, axis, recenter
+        As for :func:`read_cloud`.
+    source : str
+        Name used in messages and stored in ``Cloud.source``.
+    normals : (n, 3) array_like, optional
+        Normals in the input frame (any length; they are normalised).
+    min_points : int
+        Fewest points acceptable after cleaning (arrays are often small
+        synthetic clouds, so the default is 4, not ``MIN_POINTS``).
+
+    Returns
+    -------
+    Cloud
+    """
+    scale = _unit_scale(units, source)
+    rotation = build_rotation(axis, source)
+    _check_recenter(recenter, source)
+    pts = as_points(points, source)
+    nrm = None
+    if normals is not None:
+        nrm = as_points(normals, source, "normals")
+        if len(nrm) != len(pts):
+            raise InputError(f"{source}: {len(nrm):,} normals for {len(pts):,} points",
+                             hint="give one normal per point, or none")
+    return _finish(pts, nrm, scale, units, rotation, recenter, source, min_points, [])
+
+
+def build_rotation(axis, source: str | None = None) -> np.ndarray:
+    """Rotation that turns the build direction ``axis`` into +z.
+
+    The smallest rotation taking ``axis`` to +z (about ``axis x z``); for
+    ``-z`` the half turn about x. For the coordinate axes the result is exact:
+    ``"z"`` gives the identity, ``"y"`` gives ``[[1,0,0],[0,0,-1],[0,1,0]]``
+    (a quarter turn about x), ``"x"`` a quarter turn about y.
+
+    Parameters
+    ----------
+    axis : str or (3,) array_like
+        ``"x" "y" "z"`` with optional sign (``"-z"``, ``"+y"``), a 3-vector,
+        or a string of three numbers (``"0,1,0"`` or ``"0 1 0"``).
+    source : str, optional
+        File name for the error message.
+
+    Returns
+    -------
+    (3, 3) float64
+        Proper rotation (det +1) with ``R @ (axis / |axis|) == (0, 0, 1)``.
+
+    Raises
+    ------
+    InputError
+        ``axis`` is not one of the forms above, is zero or not finite.
+    """
+    a = _axis_vector(axis, source)
+    c = float(a[2])
+    if 1.0 + c < 1e-10:  # (nearly) -z: half turn about the direction nearest x that is normal to a
+        u = np.array([1.0, 0.0, 0.0]) - a[0] * a
+        u /= np.linalg.norm(u)
+        return 2.0 * np.outer(u, u) - np.eye(3)
+    vx, vy = a[1], -a[0]  # v = a x z = (a_y, -a_x, 0)
+    k = np.array([[0.0, 0.0, vy], [0.0, 0.0, -vx], [-vy, vx, 0.0]])
+    return np.eye(3) + k + (k @ k) / (1.0 + c)
+
+
+def describe_cloud(cloud: Cloud) -> dict[str, Any]:
+    """Summary of a cloud for reports and the command line.
+
+    Parameters
+    ----------
+    cloud : Cloud
+
+    Returns
+    -------
+    dict
+        ``source``, ``units`` (declared), ``points`` (count), ``normals``
+        (bool), ``bounds_input_mm`` and ``bounds_build_mm`` (each
+        ``{"min": [x, y, z], "max": [x, y, z]}``), ``extent_mm`` (build frame
+        [dx, dy, dz]), ``offset_mm``, ``units_guess`` (e.g. ``"probably
+        metres"``), ``notes``, and ``spacing_mm`` / ``noise_mm`` from
+        :mod:`thicklayer.core.stats` (None while it is not there).
+    """
+    pts = np.asarray(cloud.points, dtype=np.float64)
+    inp = cloud.to_input_frame(pts) if len(pts) else pts
+
+    def bounds(p):
+        if not len(p):
+            return {"min": None, "max": None}
+        return {"min": p.min(axis=0).tolist(), "max": p.max(axis=0).tolist()}
+
+    extent = np.ptp(pts, axis=0) if len(pts) else np.zeros(3)
+    out: dict[str, Any] = {
+        "source": cloud.source,
+        "units": cloud.units,
+        "points": int(len(pts)),
+        "normals": cloud.normals is not None,
+        "bounds_input_mm": bounds(inp),
+        "bounds_build_mm": bounds(pts),
+        "extent_mm": extent.tolist(),
+        "offset_mm": np.asarray(cloud.offset, float).tolist(),
+        "units_guess": _units_guess(float(extent.max()) if len(pts) else 0.0, cloud.units),
+        "notes": list(cloud.notes),
+        "spacing_mm": None,
+        "noise_mm": None,
+    }
+    try:
+        from .stats import point_spacing
+        out["spacing_mm"] = float(point_spacing(pts))
+    except ImportError:
+        pass
+    try:
+        from .stats import noise_estimate
+        out["noise_mm"] = float(noise_estimate(pts))
+    except ImportError:
+        pass
+    return out
+
+
+# ---------------------------------------------------------------------------
+# frame, units, cleaning
+# ---------------------------------------------------------------------------
+
+def _finish(pts, nrm, scale, units, rotation, recenter, source, min_points, notes) -> Cloud:
+    pts = np.asarray(pts, dtype=np.float64)
+    if scale != 1.0:
+        pts = pts * scale
+    checked = check_points(pts, source, min_points)
+    notes = list(notes) + checked.notes
+    p = checked.points
+    if nrm is not None:
+        nrm = np.asarray(nrm, dtype=np.float64)[checked.index]
+        length = np.linalg.norm(nrm, axis=1)
+        bad = int(np.count_nonzero(~(np.isfinite(length) & (length > 0))))
+        if bad:
+            notes.append(f"ignored the file's normals: {bad:,} of them are zero or not finite")
+            nrm = None
+        else:
+            nrm = nrm / length[:, None]
+    lo, hi = p.min(axis=0), p.max(axis=0)
+    centre = 0.5 * (lo + hi)
+    if recenter is True or (recenter == "auto" and float(np.linalg.norm(centre)) > RECENTER_DISTANCE):
+        offset = centre
+        p = p - offset
+        notes.append("recentred: the origin moved to the bounding-box centre "
+                     f"({', '.join(f'{v:.12g}' for v in offset)}) mm")
+    else:
+        offset = np.zeros(3)
+    if not np.array_equal(rotation, np.eye(3)):
+        p = p @ rotation.T
+        if nrm is not None:
+            nrm = nrm @ rotation.T
+    return Cloud(points=np.ascontiguousarray(p), rotation=rotation, offset=offset, normals=nrm,
+                 source=source, units=_canonical_unit(units, source), notes=notes)
+
+
+def _canonical_unit(units, source) -> str:
+    u = str(units).strip().lower()
+    u = _UNIT_ALIASES.get(u, u)
+    if u not in UNIT_SCALE:
+        raise InputError(f"{source}: unknown units {units!r}",
+                         hint=f"use one of {', '.join(UNIT_SCALE)}")
+    return u
+
+
+def _unit_scale(units, source) -> float:
+    return UNIT_SCALE[_canonical_unit(units, source)]
+
+
+def _check_recenter(recenter, source) -> None:
+    if not (recenter is True or recenter is False or recenter == "auto"):
+        raise InputError(f"{source}: recenter must be 'auto', True or False, got {recenter!r}")
+
+
+def _axis_vector(axis, source) -> np.ndarray:
+    where = f"{source}: " if source else ""
+    hint = "give 'x', 'y', 'z' (optionally with a sign, e.g. '-z'), or three numbers such as '0,1,0'"
+    if isinstance(axis, str):
+        s = axis.strip().lower()
+        sign = -1.0 if s.startswith("-") else 1.0
+        name = s.lstrip("+-").strip()
+        if name in _XYZ:
+            v = np.zeros(3)
+            v[_XYZ.index(name)] = sign
+            return v
+        try:
+            v = np.array([float(t) for t in s.replace(",", " ").replace(";", " ").split()])
+        except ValueError:
+            raise InputError(f"{where}unknown axis {axis!r}", hint=hint) from None
+    else:
+        try:
+            v = np.asarray(axis, dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError):
+            raise InputError(f"{where}unknown axis {axis!r}", hint=hint) from None
+    if v.shape != (3,) or not np.all(np.isfinite(v)) or not np.any(v):
+        raise InputError(f"{where}axis must be a non-zero finite 3-vector, got {axis!r}", hint=hint)
+    return v / np.linalg.norm(v)
+
+
+def _units_guess(extent_mm: float, declared: str) -> str:
+    if extent_mm <= 0:
+        return "unknown (no extent)"
+    if extent_mm < 2.0:
+        if declared != "m":
+            return (f"probably metres: the part is only {extent_mm:.3g} mm across as declared "
+                    f"({declared}); read it with units='m'")
+        return f"unusually small: {extent_mm:.3g} mm across; check the units"
+    if extent_mm > 2e4:
+        if declared != "mm":
+            return (f"probably millimetres: the part would be {extent_mm / 1000:.3g} m across as "
+                    f"declared ({declared}); read it with units='mm'")
+        return f"unusually large: {extent_mm / 1000:.3g} m across; check the units"
+    return f"{declared} (as declared; the part is {extent_mm:.4g} mm across)"
+
+
+# ---------------------------------------------------------------------------
+# dispatch
+# ---------------------------------------------------------------------------
+
+def _read_any(path: Path, source: str, allow_conf: bool = True) -> _Raw:
+    ext = path.suffix.lower()
+    readers = {".ply": _read_ply, ".xyz": _read_xyz, ".txt": _read_xyz, ".csv": _read_xyz,
+               ".asc": _read_xyz, ".pcd": _read_pcd, ".las": _read_las, ".laz": _read_las}
+    if allow_conf:
+        readers[".conf"] = _read_conf
+    if ext not in readers:
+        what = f"unknown extension {ext!r}" if ext else "no file extension"
+        raise InputError(f"{source}: {what}; cannot tell the format",
+                         hint=f"supported: {SUPPORTED}")
+    if not path.exists():
+        raise InputError(f"{source}: no such file", hint="check the path")
+    if path.is_dir():
+        raise InputError(f"{source}: is a folder, not a file", hint="name the scan file itself")
+    try:
+        return readers[ext](path, source)
+    except InputError:
+        raise
+    except MemoryError:
+        raise InputError(f"{source}: not enough memory to read the file",
+                         hint="subsample the scan first") from None
+    except OSError as exc:
+        raise InputError(f"{source}: cannot read the file ({exc.strerror or exc})",
+                         hint="check the path and its permissions") from None
+    except (ValueError, TypeError, IndexError, KeyError, struct.error, UnicodeError) as exc:
+        raise malformed(source, f"cannot parse the file ({type(exc).__name__}: {exc})") from None
+
+
+# ---------------------------------------------------------------------------
+# text rows (shared by PLY ASCII, PCD ASCII and XYZ)
+# ---------------------------------------------------------------------------
+
+def _text_block(body: bytes, skip: int, n: int, first_line: int, source: str, ncols: int,
+                what: str = "vertex rows") -> np.ndarray:
+    """Parse the ``n`` rows of ``ncols`` numbers that follow ``skip`` lines of ``body``.
+
+    ``first_line`` is the file's line number of ``body``'s first line.
+    """
+    parts = body.split(b"\n", skip + n)
+    rows = parts[skip:skip + n]
+    if len(parts) <= skip + n:  # the file ends inside the block: trailing blank lines are its end
+        got = len(rows)
+        while got and not rows[got - 1].strip():
+            got -= 1
+        if got < n:
+            raise truncated(source, n, got, what, line=first_line + skip + got)
+    return _parse_rows(rows, first_line + skip, source, ncols)
+
+
+def _parse_rows(rows: list[bytes], lines, source: str, ncols: int) -> np.ndarray:
+    """(len(rows), ncols) float64 from text rows; ``lines`` is the first row's line number or one per row."""
+    def line_of(i):
+        return lines + i if isinstance(lines, int) else lines[i]
+
+    counts = np.fromiter(map(len, map(bytes.split, rows)), dtype=np.int64, count=len(rows))
+    wrong = np.flatnonzero(counts != ncols)
+    if wrong.size:
+        i = int(wrong[0])
+        raise malformed(source, f"expected {ncols} numbers, found {counts[i]}", line=line_of(i))
+    flat = None
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DeprecationWarning)  # numpy < 2.3 warns on unparsed data
+        try:
+            flat = np.fromstring(b" ".join(rows), dtype=np.float64, sep=" ")
+        except (ValueError, DeprecationWarning):
+            flat = None
+    if flat is None or flat.size != len(rows) * ncols:
+        for i, row in enumerate(rows):
+            for tok in row.split():
+                try:
+                    float(tok)
+                except ValueError:
+                    raise malformed(source, f"bad number {tok.decode('latin-1')!r}", line=line_of(i)) from None
+        raise malformed(source, "numbers that cannot be read", line=line_of(0))
+    return flat.reshape(len(rows), ncols)
+
+
+# ---------------------------------------------------------------------------
+# PLY
+# ---------------------------------------------------------------------------
+
+_PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
+              "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
+              "float": "f4", "float32": "f4", "double": "f8", "float64": "f8"}
+
+
+class _PlyElement(NamedTuple):
+    name: str
+    count: int
+    props: list  # (name, type) for scalars, (name, count_type, item_type) for lists
+    line: int
+
+    @property
+    def has_lists(self) -> bool:
+        return any(len(p) == 3 for p in self.props)
+
+    def dtype(self, endian: str) -> np.dtype:
+        return np.dtype([(f"p{i}", endian + p[1]) for i, p in enumerate(self.props)])
+
+
+def _read_ply(path: Path, source: str) -> _Raw:
+    data = path.read_bytes()
+    fmt, elements, body_start, n_header_lines = _ply_header(data, source)
+    vi = next((i for i, e in enumerate(elements) if e.name in ("vertex", "vertices")), None)
+    if vi is None:
+        raise malformed(source, "the PLY header has no 'element vertex'", line=None,
+                        hint="the file holds no points; export the scan's vertices")
+    vert = elements[vi]
+    names = [p[0] for p in vert.props]
+    missing = [c for c in _XYZ if c not in names]
+    if missing:
+        raise malformed(source, f"the vertex element has no {'/'.join(missing)} property",
+                        line=vert.line, hint="the vertices need x, y and z")
+    want = [names.index(c) for c in _XYZ]
+    nrm_idx = next(([names.index(c) for c in trip] for trip in _NORMAL_NAMES
+                    if all(c in names for c in trip)), None)
+    for i in want + (nrm_idx or []):
+        if len(vert.props[i]) == 3:
+            raise malformed(source, f"vertex property {vert.props[i][0]!r} is a list", line=vert.line)
+
+    if fmt == "ascii":
+        body = data[body_start:]
+        skip = sum(e.count for e in elements[:vi])
+        if vert.has_lists:
+            table = _ply_ascii_lists(body, skip, vert, n_header_lines + 1, source)
+        else:
+            table = _text_block(body, skip, vert.count, n_header_lines + 1, source, len(vert.props))
+        cols = [table[:, i] for i in range(table.shape[1])]
+    else:
+        endian = "<" if fmt == "binary_little_endian" else ">"
+        pos = body_start
+        for e in elements[:vi]:
+            pos = _ply_binary_skip(data, pos, e, endian, source)
+        cols = _ply_binary_vertices(data, pos, vert, endian, source)
+    pts = np.column_stack([np.asarray(cols[i], dtype=np.float64) for i in want])
+    nrm = None if nrm_idx is None else np.column_stack([np.asarray(cols[i], dtype=np.float64) for i in nrm_idx])
+    return _Raw(pts, nrm, [])
+
+
+def _ply_header(data: bytes, source: str):
+    if not data.startswith(b"ply"):
+        raise malformed(source, "not a PLY file (it does not start with 'ply')",
+                        hint="check the file, or give it the extension of its real format")
+    end = data.find(b"end_header")
+    if end < 0:
+        raise malformed(source, "the PLY header has no 'end_header' line")
+    body_start = end + len(b"end_header")
+    if data[body_start:body_start + 2] == b"\r\n":
+        body_start += 2
+    elif data[body_start:body_start + 1] in (b"\n", b"\r"):
+        body_start += 1
+    lines = data[:end].decode("latin-1").splitlines()
+    fmt = None
+    elements: list[_PlyElement] = []
+    for no, line in enumerate(lines, start=1):
+        tok = line.split()
+        if not tok or tok[0] in ("ply", "comment", "obj_info"):
+            continue
+        if tok[0] == "format" and len(tok) >= 2:
+            fmt = tok[1]
+            if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
+                raise malformed(source, f"unknown PLY format {fmt!r}", line=no)
+        elif tok[0] == "element" and len(tok) == 3:
+            try:
+                count = int(tok[2])
+            except ValueError:
+                raise malformed(source, f"bad element count {tok[2]!r}", line=no) from None
+            if count < 0:
+                raise malformed(source, f"negative element count {count}", line=no)
+            elements.append(_PlyElement(tok[1], count, [], no))
+        elif tok[0] == "property" and elements:
+            if len(tok) == 3 and tok[1] in _PLY_TYPES:
+                elements[-1].props.append((tok[2], _PLY_TYPES[tok[1]]))
+            elif len(tok) == 5 and tok[1] == "list" and tok[2] in _PLY_TYPES and tok[3] in _PLY_TYPES:
+                elements[-1].props.append((tok[4], _PLY_TYPES[tok[2]], _PLY_TYPES[tok[3]]))
+            else:
+                raise malformed(source, f"cannot read PLY property line {line.strip()!r}", line=no)
+        else:
+            raise malformed(source, f"cannot read PLY header line {line.strip()!r}", line=no)
+    if fmt is None:
+        raise malformed(source, "the PLY header has no 'format' line")
+    return fmt, elements, body_start, len(lines) + 1
+
+
+def _ply_ascii_lists(body: bytes, skip: int, vert: _PlyElement, first_line: int, source: str) -> np.ndarray:
+    """Slow path: ASCII vertex rows that hold list properties; returns the scalar columns in place."""
+    parts = body.split(b"\n", skip + vert.count)
+    rows = parts[skip:skip + vert.count]
+    out = np.full((vert.count, len(vert.props)), np.nan)
+    for i, row in enumerate(rows):
+        tok = row.split()
+        if not tok:
+            raise truncated(source, vert.count, i, "vertex rows", line=first_line + skip + i)
+        k = 0
+        try:
+            for j, p in enumerate(vert.props):
+                if len(p) == 3:
+                    k += 1 + int(tok[k])
+                else:
+                    out[i, j] = float(tok[k])
+                    k += 1
+        except (ValueError, IndexError):
+            raise malformed(source, "bad vertex row", line=first_line + skip + i) from None
+    if len(rows) < vert.count:
+        raise truncated(source, vert.count, len(rows), "vertex rows", line=first_line + skip + len(rows))
+    return out
+
+
+def _ply_binary_skip(data: bytes, pos: int, e: _PlyElement, endian: str, source: str) -> int:
+    """Byte position after binary element ``e`` starting at ``pos``."""
+    if not e.has_lists:
+        end = pos + e.count * e.dtype(endian).itemsize
+    else:
+        end = _ply_walk_lists(data, pos, e, endian, source)[1]
+    if end > len(data):
+        raise malformed(source, f"the file is truncated inside element {e.name!r} "
+                                f"({e.count:,} items announced)", hint="export the scan again")
+    return end
+
+
+def _ply_walk_lists(data: bytes, pos: int, e: _PlyElement, endian: str, source: str):
+    """Walk an element with list properties; returns (scalar columns, end position)."""
+    # Fast path: every list as long as the first item's (triangles, fixed-size lists).
+    fields, p0 = [], pos
+    try:
+        for i, p in enumerate(e.props):
+            if len(p) == 2:
+                fields.append((f"p{i}", endian + p[1]))
+                p0 += np.dtype(p[1]).itemsize
+            else:
+                ct = np.dtype(endian + p[1])
+                c = int(np.frombuffer(data, ct, count=1, offset=p0)[0])
+                fields.append((f"c{i}", ct))
+                fields.append((f"p{i}", endian + p[2], (c,)))
+                p0 += ct.itemsize + c * np.dtype(p[2]).itemsize
+    except ValueError:
+        raise malformed(source, f"the file is truncated inside element {e.name!r}") from None
+    dt = np.dtype(fields)
+    if e.count == 0:
+        return [], pos
+    if pos + e.count * dt.itemsize <= len(data):
+        arr = np.frombuffer(data, dt, count=e.count, offset=pos)
+        counts = [arr[f"c{i}"] for i, p in enumerate(e.props) if len(p) == 3]
+        firsts = [int(c[0]) for c in counts]
+        if all(np.all(c == f) for c, f in zip(counts, firsts)):
+            cols = [arr[f"p{i}"] if len(p) == 2 else None for i, p in enumerate(e.props)]
+            return cols, pos + e.count * dt.itemsize
+    # General path: item by item.
+    cols = [np.empty(e.count) if len(p) == 2 else None for p in e.props]
+    fmt = {k: struct.Struct(endian + np.dtype(k).char) for k in set(_PLY_TYPES.values())}
+    try:
+        for n in range(e.count):
+            for i, p in enumerate(e.props):
+                if len(p) == 2:
+                    cols[i][n] = fmt[p[1]].unpack_from(data, pos)[0]
+                    pos += fmt[p[1]].size
+                else:
+                    c = fmt[p[1]].unpack_from(data, pos)[0]
+                    pos += fmt[p[1]].size + int(c) * fmt[p[2]].size
+    except struct.error:
+        raise malformed(source, f"the file is truncated inside element {e.name!r}: "
+                                f"{n:,} of {e.count:,} items are there", hint="export the scan again") from None
+    return cols, pos
+
+
+def _ply_binary_vertices(data: bytes, pos: int, vert: _PlyElement, endian: str, source: str) -> list:
+    if vert.has_lists:
+        cols, end = _ply_walk_lists(data, pos, vert, endian, source)
+        if end > len(data):
+            raise truncated(source, vert.count, 0, "vertices")
+        return cols
+    dt = vert.dtype(endian)
+    avail = (len(data) - pos) // dt.itemsize if dt.itemsize else 0
+    if avail < vert.count:
+        raise truncated(source, vert.count, max(avail, 0), "vertices")
+    arr = np.frombuffer(data, dt, count=vert.count, offset=pos)
+    return [arr[f"p{i}"] for i in range(len(vert.props))]
+
+
+# ---------------------------------------------------------------------------
+# XYZ / CSV / TXT
+# ---------------------------------------------------------------------------
+
+def _read_xyz(path: Path, source: str) -> _Raw:
+    data = path.read_bytes()
+    if data.startswith(b"\xef\xbb\xbf"):
+        data = data[3:]
+    has_comments = b"#" in data
+    numbered = []
+    for no, line in enumerate(data.split(b"\n"), start=1):
+        if has_comments:
+            line = line.split(b"#", 1)[0]
+        if line.strip():
+            numbered.append((no, line))
+    if not numbered:
+        raise InputError(f"{source}: no data rows", hint="the file is empty or holds only comments")
+    first = numbered[0][1]
+    delim = b"," if b"," in first else b";" if b";" in first else None
+    decimal_comma = delim == b";" and b"," in data and b"." not in data
+
+    def split(line: bytes) -> bytes:
+        if decimal_comma:
+            line = line.replace(b",", b".")
+        return line.replace(delim, b" ") if delim else line
+
+    header = None
+    head_tok = split(first).split()
+    try:
+        [float(t) for t in head_tok]
+    except ValueError:
+        header = [t.decode("latin-1").strip("\"'/ ").lower() for t in head_tok]
+        numbered = numbered[1:]
+        if not numbered:
+            raise InputError(f"{source}: a header line but no data rows", hint="the file holds no points")
+    linenos = [no for no, _ in numbered]
+    rows = [split(line) for _, line in numbered]
+    ncols = len(rows[0].split())
+    if ncols < 3:
+        raise malformed(source, f"only {ncols} column(s); need x, y, z", line=linenos[0],
+                        hint="one point a line: x y z [nx ny nz ...]")
+    table = _parse_rows(rows, linenos, source, ncols)
+    xyz, nrm_cols, notes = [0, 1, 2], None, []
+    if header is not None and len(header) == ncols and all(c in header for c in _XYZ):
+        xyz = [header.index(c) for c in _XYZ]
+        nrm_cols = next(([header.index(c) for c in trip] for trip in _NORMAL_NAMES
+                         if all(c in header for c in trip)), None)
+    elif ncols >= 6:
+        cand = table[:, 3:6]
+        length = np.linalg.norm(cand, axis=1)
+        if np.median(np.abs(length - 1.0)) < 1e-3:
+            nrm_cols = [3, 4, 5]
+        else:
+            notes.append("columns 4-6 are not unit vectors: read as extra data, not normals")
+    pts = table[:, xyz]
+    nrm = table[:, nrm_cols] if nrm_cols is not None else None
+    return _Raw(pts, nrm, notes)
+
+
+# ---------------------------------------------------------------------------
+# PCD
+# ---------------------------------------------------------------------------
+
+def _read_pcd(path: Path, source: str) -> _Raw:
+    data = path.read_bytes()
+    head: dict[str, list[str]] = {}
+    pos, no = 0, 0
+    while True:
+        nl = data.find(b"\n", pos)
+        if nl < 0:
+            raise malformed(source, "the PCD header has no DATA line")
+        line = data[pos:nl].split(b"#", 1)[0].decode("latin-1").strip()
+        pos, no = nl + 1, no + 1
+        if not line:
+            continue
+        key, *vals = line.split()
+        head[key.upper()] = vals
+        if key.upper() == "DATA":
+            break
+    try:
+        fields = head["FIELDS"]
+        sizes = [int(v) for v in head["SIZE"]]
+        types = [t.upper() for t in head["TYPE"]]
+        counts = [int(v) for v in head.get("COUNT", ["1"] * len(fields))]
+        npts = int(head["POINTS"][0]) if "POINTS" in head else int(head["WIDTH"][0]) * int(head.get("HEIGHT", ["1"])[0])
+        mode = head["DATA"][0].lower()
+    except (KeyError, IndexError, ValueError) as exc:
+        raise malformed(source, f"the PCD header is incomplete or bad ({type(exc).__name__}: {exc})") from None
+    if not (len(fields) == len(sizes) == len(types) == len(counts)):
+        raise malformed(source, "the PCD header's FIELDS, SIZE, TYPE and COUNT differ in length")
+    if any(t not in "FIU" or s not in (1, 2, 4, 8) for t, s in zip(types, sizes)):
+        raise malformed(source, f"unsupported PCD field types {head['TYPE']} / sizes {head['SIZE']}")
+    names = [f.lower() for f in fields]
+    missing = [c for c in _XYZ if c not in names]
+    if missing:
+        raise malformed(source, f"the PCD file has no {'/'.join(missing)} field", hint="the points need x, y and z")
+    dtypes = [np.dtype(f"<{t.lower()}{s}") for t, s in zip(types, sizes)]
+    column = np.concatenate([[0], np.cumsum(counts)])  # first column of each field
+    if mode == "ascii":
+        table = _text_block(data[pos:], 0, npts, no + 1, source, int(column[-1]), what="points")
+        cols = [table[:, column[i]] for i in range(len(fields))]
+    elif mode == "binary":
+        dt = np.dtype([(f"f{i}", d, (c,)) for i, (d, c) in enumerate(zip(dtypes, counts))])
+        avail = (len(data) - pos) // dt.itemsize
+        if avail < npts:
+            raise truncated(source, npts, avail, "points")
+        arr = np.frombuffer(data, dt, count=npts, offset=pos)
+        cols = [arr[f"f{i}"][:, 0] for i in range(len(fields))]
+    elif mode == "binary_compressed":
+        cols = _pcd_decompress(data, pos, npts, dtypes, counts, source)
+    else:
+        raise malformed(source, f"unknown PCD DATA mode {mode!r}", line=no,
+                        hint="PCD data must be ascii, binary or binary_compressed")
+    pts = np.column_stack([cols[names.index(c)] for c in _XYZ]).astype(np.float64)
+    nrm = None
+    for trip in _NORMAL_NAMES:
+        if all(c in names for c in trip):
+            nrm = np.column_stack([cols[names.index(c)] for c in trip]).astype(np.float64)
+            break
+    return _Raw(pts, nrm, [])
+
+
+def _pcd_decompress(data: bytes, pos: int, npts: int, dtypes, counts, source: str) -> list:
+    try:
+        import lzf
+    except ImportError:
+        raise InputError(f"{source}: binary_compressed PCD needs the python-lzf package",
+                         hint="pip install python-lzf") from None
+    if len(data) < pos + 8:
+        raise malformed(source, "the file is truncated: no compressed data after the header")
+    csize, usize = struct.unpack_from("<II", data, pos)
+    need = sum(npts * d.itemsize * c for d, c in zip(dtypes, counts))
+    if usize != need:
+        raise malformed(source, f"the compressed data should unpack to {need:,} bytes for {npts:,} points, "
+                                f"the file says {usize:,}")
+    chunk = data[pos + 8:pos + 8 + csize]
+    if len(chunk) < csize:
+        raise malformed(source, f"the file is truncated: {len(chunk):,} of {csize:,} compressed bytes are there",
+                        hint="export the scan again")
+    try:
+        raw = lzf.decompress(chunk, usize) if usize else b""
+    except ValueError:
+        raw = None
+    if raw is None or len(raw) != usize:
+        raise malformed(source, "the LZF-compressed data is corrupt", hint="export the scan again")
+    cols, off = [], 0
+    for d, c in zip(dtypes, counts):  # field by field (structure of arrays)
+        cols.append(np.frombuffer(raw, d, count=npts * c, offset=off).reshape(npts, c)[:, 0])
+        off += npts * c * d.itemsize
+    return cols
+
+
+# ---------------------------------------------------------------------------
+# LAS / LAZ
+# ---------------------------------------------------------------------------
+
+def _read_las(path: Path, source: str) -> _Raw:
+    try:
+        import laspy
+    except ImportError:
+        raise InputError(f"{source}: reading LAS/LAZ needs the laspy package",
+                         hint="pip install 'laspy[lazrs]'") from None
+    try:
+        las = laspy.read(str(path))
+    except Exception as exc:  # laspy raises its own and assorted errors: wrap them all
+        msg = " ".join(str(exc).split()) or type(exc).__name__
+        hint = ("LAZ needs a decompressor: pip install 'laspy[lazrs]'"
+                if "laz" in msg.lower() and "backend" in msg.lower() else "export the scan again")
+        raise malformed(source, f"laspy cannot read it ({msg})", hint=hint) from None
+    pts = np.column_stack([np.asarray(las.x, dtype=np.float64), np.asarray(las.y, dtype=np.float64),
+                           np.asarray(las.z, dtype=np.float64)])
+    return _Raw(pts, None, [])
+
+
+# ---------------------------------------------------------------------------
+# Stanford .conf
+# ---------------------------------------------------------------------------
+
+def _read_conf(path: Path, source: str) -> _Raw:
+    text = path.read_bytes().decode("latin-1")
+    pts, nrms, n_scans = [], [], 0
+    for no, line in enumerate(text.splitlines(), start=1):
+        tok = line.split("#", 1)[0].split()
+        if not tok or tok[0] == "camera":
+            continue
+        if tok[0] not in ("bmesh", "mesh"):
+            raise malformed(source, f"unknown .conf line {line.strip()!r}", line=no,
+                            hint="a Stanford .conf has 'camera' and 'bmesh FILE tx ty tz qx qy qz qw' lines")
+        if len(tok) != 9:
+            raise malformed(source, f"expected 'bmesh FILE tx ty tz qx qy qz qw', got {len(tok)} fields", line=no)
+        try:
+            t = np.array([float(v) for v in tok[2:5]])
+            q = np.array([float(v) for v in tok[5:9]])
+        except ValueError:
+            raise malformed(source, f"bad number in {line.strip()!r}", line=no) from None
+        qn = float(np.linalg.norm(q))
+        if not (math.isfinite(qn) and qn > 0 and np.all(np.isfinite(t))):
+            raise malformed(source, "the quaternion is zero or not finite", line=no)
+        scan_path = path.parent / tok[1]
+        if not scan_path.exists():
+            raise malformed(source, f"scan {tok[1]!r} not found next to the .conf", line=no,
+                            hint=f"put {tok[1]} in {path.parent}")
+        raw = _read_any(scan_path, str(scan_path), allow_conf=False)
+        rot = quaternion_matrix(q / qn)
+        pts.append(raw.points @ rot + t)  # p' = R(q)^-1 p + t, with row vectors
+        nrms.append(None if raw.normals is None else raw.normals @ rot)
+        n_scans += 1
+    if not n_scans:
+        raise InputError(f"{source}: the .conf names no scans", hint="it needs 'bmesh FILE ...' lines")
+    merged = np.concatenate(pts)
+    nrm = None if any(n is None for n in nrms) else np.concatenate(nrms)
+    return _Raw(merged, nrm, [f"merged {n_scans} scans ({len(merged):,} points) from {path.name}"])
+
+
+def quaternion_matrix(q) -> np.ndarray:
+    """Rotation matrix of the unit quaternion ``q = (qx, qy, qz, qw)``.
+
+    Parameters
+    ----------
+    q : (4,) array_like
+        Unit quaternion, scalar last (as in Stanford ``.conf`` files).
+
+    Returns
+    -------
+    (3, 3) float64
+    """
+    x, y, z, w = (float(v) for v in q)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
