@@ -1,0 +1,237 @@
+"""Direct slicing of a point cloud: surfels -> votes -> contours (the whole method).
+
+>>> from thicklayer.core.io import cloud_from_array
+>>> result = slice_cloud(cloud_from_array(points), layer_height=5.0)   # doctest: +SKIP
+>>> [len(layer.contours) for layer in result.layers]                   # doctest: +SKIP
+
+Every parameter left ``None`` in :class:`SliceParams` is derived from the
+cloud (point spacing ``s`` and noise ``nu``, see :mod:`thicklayer.core.stats`);
+``Slicer.resolved`` holds the values actually used.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, replace
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ..errors import InputError
+from ..progress import ProgressFn, report
+from .contours import fit_layer
+from .stats import noise_estimate, point_spacing
+from .surfels import Surfels, fit_surfels
+from .types import Cloud, Layer, SliceResult, Votes
+from .voting import cast_votes
+
+
+@dataclass(frozen=True)
+class SliceParams:
+    """Parameters of the direct slicer; ``None`` means derived from the cloud.
+
+    Attributes
+    ----------
+    neighbours : int
+        Points per surfel fit (paper: m = 20). Default 20 on clean clouds,
+        more as the noise-to-spacing ratio grows (up to 80).
+    attenuation : float
+        Width of the Gaussian neighbour weights, as a fraction of the
+        neighbourhood radius (default 0.7).
+    ridge : float
+        Damping of the quadric's normal-direction terms (default grows with noise).
+    band : float, mm
+        Points within this distance of a plane vote on it. Default: the
+        median surfel radius (the surfels are models of that neighbourhood).
+    reach : float
+        Votes farther than ``reach`` surfel radii from their point are dropped (2).
+    max_normal_z : float
+        Near-horizontal surfels, ``|n_z|`` above this, do not vote (0.97, i.e. 14 deg).
+    separation : float, mm
+        Votes farther apart than this belong to different contours (MST cut).
+        Default: 4 x the 90th-percentile point spacing.
+    min_feature : float, mm
+        Groups smaller than this are dropped. Default: the separation.
+    min_weight : float
+        Groups whose total vote weight is below this are dropped (default 3).
+    pole_spacing : float, mm
+        Arc length per B-spline control point. Default: 2.5 x point spacing,
+        at least 0.5 mm.
+    smooth : float
+        Fairness weight of the B-spline fit (dimensionless, 1e-4).
+    close_gaps : bool
+        Close open contours (gaps left by an open scan) with the periodic
+        fit across the gap. Off by default: open contours are reported as open.
+    """
+
+    neighbours: int | None = None
+    attenuation: float = 0.7
+    ridge: float | None = None
+    band: float | None = None
+    reach: float = 2.0
+    max_normal_z: float = 0.97
+    separation: float | None = None
+    min_feature: float | None = None
+    min_weight: float = 3.0
+    pole_spacing: float | None = None
+    smooth: float = 1e-4
+    close_gaps: bool = False
+
+
+def plane_heights(zmin: float, zmax: float, layer_height: float | None = None,
+                  layers: int | None = None) -> np.ndarray:
+    """Mid-layer slicing planes: ``zmin + (i + 1/2) h`` inside [zmin, zmax]."""
+    extent = zmax - zmin
+    if layers is not None:
+        if int(layers) != layers or layers < 1:
+            raise InputError(f"--layers must be a whole number >= 1, got {layers}")
+        h = extent / int(layers)
+        count = int(layers)
+    elif layer_height is not None:
+        if not (layer_height > 0) or not math.isfinite(layer_height):
+            raise InputError(f"--layer-height must be a positive number of mm, got {layer_height}")
+        if layer_height > extent:
+            raise InputError(
+                f"layer height {layer_height:g} mm is larger than the part ({extent:.3g} mm along the build axis)",
+                hint=f"use at most {extent:.3g} mm, or --layers N")
+        h = float(layer_height)
+        count = int(math.floor(extent / h + 1e-9))
+        count = max(count, 1)
+    else:
+        raise InputError("give a layer height (--layer-height MM) or a layer count (--layers N)")
+    return zmin + (np.arange(count) + 0.5) * h
+
+
+class Slicer:
+    """Holds a cloud's surfels so that any number of planes can be sliced.
+
+    Parameters
+    ----------
+    cloud : Cloud
+        In the build frame (slicing planes are z = const).
+    params : SliceParams, optional
+    progress : callable(stage, done, total), optional
+    """
+
+    def __init__(self, cloud: Cloud, params: SliceParams | None = None, progress: ProgressFn = None):
+        self.cloud = cloud
+        self.progress = progress
+        self._given = params or SliceParams()
+        self.timings: dict[str, float] = {}
+        t = time.perf_counter()
+        pts = np.asarray(cloud.points, float)
+        if len(pts) < 30:
+            raise InputError(f"{cloud.source}: only {len(pts)} points; at least 30 are needed to slice")
+        self.tree = cKDTree(pts)
+        self.spacing = point_spacing(pts, self.tree)
+        self.spacing90 = point_spacing(pts, self.tree, quantile=0.9)
+        self.noise = noise_estimate(pts, self.tree)
+        self.timings["stats"] = time.perf_counter() - t
+        self.params = self._resolve(self._given)
+        self._surfels: Surfels | None = None
+        order = np.argsort(pts[:, 2], kind="stable")
+        self._order = order
+        self._zsorted = pts[order, 2]
+
+    # -- parameters ---------------------------------------------------------
+    def _resolve(self, p: SliceParams) -> SliceParams:
+        s = max(self.spacing, 1e-9)
+        ratio = self.noise / s
+        k = p.neighbours
+        if k is None:
+            k = int(np.clip(round(20 * (1 + 8 * ratio * ratio)), 20, 80))
+        ridge = p.ridge
+        if ridge is None:
+            ridge = 1e-6 + 10.0 * ratio * ratio
+        sep = p.separation if p.separation is not None else 4.0 * max(self.spacing90, s)
+        pole = p.pole_spacing if p.pole_spacing is not None else max(2.5 * s, 0.5)
+        mf = p.min_feature if p.min_feature is not None else sep
+        return replace(p, neighbours=k, ridge=ridge, separation=sep, pole_spacing=pole, min_feature=mf)
+
+    @property
+    def resolved(self) -> dict:
+        d = asdict(self.params)
+        d["band"] = self.band
+        d.update(point_spacing_mm=self.spacing, noise_mm=self.noise)
+        return d
+
+    # -- surfels ------------------------------------------------------------
+    @property
+    def surfels(self) -> Surfels:
+        if self._surfels is None:
+            t = time.perf_counter()
+            self._surfels = fit_surfels(self.cloud.points, k=self.params.neighbours,
+                                        attenuation=self.params.attenuation, ridge=self.params.ridge,
+                                        tree=self.tree, progress=self.progress)
+            self.timings["surfels"] = time.perf_counter() - t
+        return self._surfels
+
+    @property
+    def band(self) -> float:
+        if self.params.band is not None:
+            return float(self.params.band)
+        return float(np.median(self.surfels.radius))
+
+    # -- slicing ------------------------------------------------------------
+    def votes_at(self, z: float) -> Votes:
+        surf = self.surfels
+        band = self.band
+        lo, hi = np.searchsorted(self._zsorted, [z - band, z + band])
+        idx = self._order[lo:hi]
+        return cast_votes(surf, idx, float(z), max_normal_z=self.params.max_normal_z, reach=self.params.reach)
+
+    def slice_at(self, z_values, keep_votes: bool = False) -> list[Layer]:
+        """Contours at the heights ``z_values`` (mm, build frame)."""
+        z_values = np.atleast_1d(np.asarray(z_values, float))
+        p = self.params
+        layers = []
+        tv = tf = 0.0
+        for i, z in enumerate(z_values):
+            t0 = time.perf_counter()
+            votes = self.votes_at(z)
+            t1 = time.perf_counter()
+            contours = fit_layer(votes, separation=p.separation, min_feature=p.min_feature,
+                                 min_weight=p.min_weight, pole_spacing=p.pole_spacing,
+                                 close_gaps=p.close_gaps, smooth=p.smooth)
+            tf += time.perf_counter() - t1
+            tv += t1 - t0
+            layers.append(Layer(i, float(z), contours, votes if keep_votes else None))
+            report(self.progress, "contours", i + 1, len(z_values))
+        self.timings["voting"] = self.timings.get("voting", 0.0) + tv
+        self.timings["fitting"] = self.timings.get("fitting", 0.0) + tf
+        return layers
+
+
+def slice_cloud(cloud: Cloud, *, layer_height: float | None = None, layers: int | None = None,
+                z_values=None, params: SliceParams | None = None, progress: ProgressFn = None,
+                keep_votes: bool = False) -> SliceResult:
+    """Slice a cloud into layers of smooth closed B-spline contours.
+
+    Parameters
+    ----------
+    cloud : Cloud
+        Build frame, mm.
+    layer_height : float, mm, optional
+        Planes at ``zmin + (i + 1/2) layer_height``.
+    layers : int, optional
+        Number of evenly spaced planes (instead of ``layer_height``).
+    z_values : array of float, mm, optional
+        Explicit plane heights (instead of both).
+    params : SliceParams, optional
+    keep_votes : bool
+        Keep each layer's votes (for previews and diagnostics).
+
+    Returns
+    -------
+    SliceResult
+    """
+    t = time.perf_counter()
+    slicer = Slicer(cloud, params, progress)
+    z = cloud.points[:, 2]
+    if z_values is None:
+        z_values = plane_heights(float(z.min()), float(z.max()), layer_height, layers)
+    result_layers = slicer.slice_at(z_values, keep_votes=keep_votes)
+    slicer.timings["total"] = time.perf_counter() - t
+    return SliceResult(result_layers, params=slicer.resolved, frame=cloud.frame_dict(),
+                       timings=dict(slicer.timings))

@@ -1,0 +1,135 @@
+"""Quadric surfels: one implicit quadric per point by weighted least squares (paper, section 3).
+
+The paper normalises the global quadric with ``d = -1``, which fails for
+surfaces through or near the origin (the true ``d`` is 0 there) and is badly
+conditioned far from it. Here every surfel is fitted in a local frame centred
+at its point, with axes from a weighted PCA of the neighbourhood and
+coordinates scaled by the neighbourhood radius. In that frame the quadric
+
+    F(u, v, w) = w - (a u^2 + b uv + c v^2 + g uw + h vw + i w^2 + d u + e v + f) = 0
+
+is normalised by its w coefficient (the normal direction, never 0 for a
+surface through the neighbourhood), so the fit is a well-conditioned linear
+least-squares problem. It is a full quadric: spheres and cylinders are
+reproduced exactly. The three w-terms are damped by a ridge term that grows
+with the noise estimate, since under noise they mostly fit noise.
+
+The quadric is stored in the build frame, relative to its point p:
+``F(y) = y^T A y + 2 b^T y + c`` with ``y = x - p``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ..progress import ProgressFn, report
+from .stats import local_frames
+
+
+@dataclass
+class Surfels:
+    """Per-point quadrics in the build frame.
+
+    Attributes
+    ----------
+    points : (n, 3) float64, mm
+    A : (n, 3, 3) float64
+        Symmetric quadratic part, 1/mm.
+    b : (n, 3) float64
+        Half the linear part (dimensionless); ``2 b`` is the gradient at p.
+    c : (n,) float64, mm
+        Value of F at p (the signed offset of p from its surfel, to first order).
+    radius : (n,) float64, mm
+        Distance to the farthest neighbour used (the surfel's support).
+    residual : (n,) float64, mm
+        Weighted RMS of the fit (a local noise estimate).
+    """
+
+    points: np.ndarray
+    A: np.ndarray
+    b: np.ndarray
+    c: np.ndarray
+    radius: np.ndarray
+    residual: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+    def normals(self) -> np.ndarray:
+        """Unit gradients of the surfels at their points, (n, 3)."""
+        g = self.b
+        return g / np.linalg.norm(g, axis=1, keepdims=True)
+
+    def value(self, i: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """F_i(x) for points x (m, 3) and surfel indices i (m,)."""
+        y = x - self.points[i]
+        return np.einsum("mi,mij,mj->m", y, self.A[i], y) + 2 * np.einsum("mi,mi->m", self.b[i], y) + self.c[i]
+
+    def gradient(self, i: np.ndarray, x: np.ndarray) -> np.ndarray:
+        y = x - self.points[i]
+        return 2 * (np.einsum("mij,mj->mi", self.A[i], y) + self.b[i])
+
+
+def fit_surfels(points: np.ndarray, k: int = 20, attenuation: float = 0.7, ridge: float = 1e-6,
+                tree: cKDTree | None = None, chunk: int = 50_000, progress: ProgressFn = None) -> Surfels:
+    """Fit a quadric surfel to every point.
+
+    Parameters
+    ----------
+    points : (n, 3) float64, mm
+    k : int
+        Neighbours per surfel, the point itself included.
+    attenuation : float
+        Gaussian weight width as a fraction of the neighbourhood radius:
+        ``w_i = exp(-d_i^2 / (attenuation * r)^2)`` (paper eq. 5 with
+        sigma tied to the local radius instead of the spread of d_i).
+    ridge : float
+        Damping of the three normal-direction terms (dimensionless, in the
+        scaled frame); raise it for noisy clouds.
+    """
+    pts = np.asarray(points, float)
+    n = len(pts)
+    tree = tree if tree is not None else cKDTree(pts)
+    A = np.empty((n, 3, 3))
+    B = np.empty((n, 3))
+    C = np.empty(n)
+    rad = np.empty(n)
+    resid = np.empty(n)
+    reg = np.zeros((9, 9))
+    reg[[3, 4, 5], [3, 4, 5]] = ridge
+    reg[np.arange(9), np.arange(9)] += 1e-10
+    for s in range(0, n, chunk):
+        e = min(n, s + chunk)
+        dist, nb = tree.query(pts[s:e], k=k, workers=-1)
+        r = np.maximum(dist[:, -1], 1e-12)
+        neigh = pts[nb] - pts[s:e, None, :]
+        wts = np.exp(-(dist / (attenuation * r[:, None])) ** 2)
+        frames = local_frames(neigh, wts)
+        loc = np.einsum("nkd,ndj->nkj", neigh, frames) / r[:, None, None]
+        u, v, w = loc[..., 0], loc[..., 1], loc[..., 2]
+        one = np.ones_like(u)
+        # columns: a b c | g h i | d e f
+        M = np.stack([u * u, u * v, v * v, u * w, v * w, w * w, u, v, one], axis=-1)
+        MtW = M * wts[..., None]
+        lhs = np.einsum("nki,nkj->nij", MtW, M) + reg
+        rhs = np.einsum("nki,nk->ni", MtW, w)
+        coef = np.linalg.solve(lhs, rhs[..., None])[..., 0]
+        res = w - np.einsum("nki,ni->nk", M, coef)
+        resid[s:e] = np.sqrt((wts * res ** 2).sum(1) / wts.sum(1)) * r
+        a, bb, cc, g, h, ii, d, ee, f = coef.T
+        # F in scaled local coords; multiply by r to get F in mm with y_loc in mm
+        A_loc = -np.stack([
+            np.stack([a, bb / 2, g / 2], -1),
+            np.stack([bb / 2, cc, h / 2], -1),
+            np.stack([g / 2, h / 2, ii], -1),
+        ], -2) / r[:, None, None]
+        b_loc = 0.5 * np.stack([-d, -ee, np.ones_like(d)], -1)
+        A[s:e] = np.einsum("nij,njk,nlk->nil", frames, A_loc, frames)
+        B[s:e] = np.einsum("nij,nj->ni", frames, b_loc)
+        C[s:e] = -f * r
+        rad[s:e] = r
+        report(progress, "surfels", e, n)
+    return Surfels(pts, A, B, C, rad, resid)
