@@ -1,0 +1,492 @@
+"""Reading clouds: every format variant round-trips, real files read right, units and frames."""
+
+from __future__ import annotations
+
+import os
+import re
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from thicklayer.core.io import (
+    build_rotation,
+    cloud_from_array,
+    describe_cloud,
+    quaternion_matrix,
+    read_cloud,
+)
+from thicklayer.errors import InputError
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = Path(os.environ.get("THICKLAYER_DATA", ROOT.parent / "shared" / "data"))
+SCANS = DATA / "bunny-scans"
+FORMATS = DATA / "formats"
+needs_data = pytest.mark.skipif(not (SCANS / "bun.conf").exists(), reason="shared test data not found")
+
+RTOL = 1e-6
+
+
+def random_cloud(n=500, seed=42):
+    """Points (mm, near but not at the origin) and unit normals."""
+    rng = np.random.default_rng(seed)
+    pts = rng.normal(size=(n, 3)) * [30.0, 20.0, 10.0] + [5.0, -3.0, 40.0]
+    nrm = rng.normal(size=(n, 3))
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    return pts, nrm
+
+
+def assert_close(actual, expected, rtol=RTOL):
+    actual, expected = np.asarray(actual), np.asarray(expected)
+    assert actual.shape == expected.shape
+    scale = np.abs(expected).max()
+    err = np.abs(actual - expected).max()
+    assert err <= rtol * scale, f"max error {err:g} > {rtol:g} x {scale:g}"
+
+
+# -- writers (test fixtures only) ---------------------------------------------
+
+PLY_NAMES = {"f4": "float", "f8": "double", "i2": "short", "i4": "int", "u1": "uchar"}
+
+
+def write_ply(path, pts, normals=None, fmt="ascii", dtype="f4", crlf=False, before=False, after=True,
+              type_names=None):
+    """PLY with an optional list element before the vertices and a Stanford-like range_grid after."""
+    names = dict(PLY_NAMES, **(type_names or {}))
+    endian = {"ascii": "<", "binary_little_endian": "<", "binary_big_endian": ">"}[fmt]
+    cols = [("x", pts[:, 0]), ("y", pts[:, 1]), ("z", pts[:, 2])]
+    if normals is not None:
+        cols += [("nx", normals[:, 0]), ("ny", normals[:, 1]), ("nz", normals[:, 2])]
+    cols.append(("confidence", np.linspace(0, 1, len(pts))))
+    n = len(pts)
+    rng = np.random.default_rng(1)
+    pre_counts = rng.integers(0, 5, size=7)          # variable-length lists before the vertices
+    grid = rng.integers(-1, n, size=3 * n)             # range_grid: 0 or 1 index per cell
+    head = ["ply", f"format {fmt} 1.0", "comment written by thicklayer tests", "obj_info num_cols 3"]
+    if before:
+        head += ["element camera 7", "property float focal", "property list uchar int ids"]
+    head += [f"element vertex {n}"] + [f"property {names[dtype]} {c}" for c, _ in cols[:-1]]
+    head += ["property float confidence"]
+    if after:
+        head += [f"element range_grid {len(grid)}", "property list uchar int vertex_indices"]
+    head += ["end_header"]
+    nl = "\r\n" if crlf else "\n"
+    out = (nl.join(head) + nl).encode()
+    vdt = np.dtype([(c, endian + (dtype if c != "confidence" else "f4")) for c, _ in cols])
+    vert = np.zeros(n, vdt)
+    for c, v in cols:
+        vert[c] = v
+    if fmt == "ascii":
+        body = []
+        if before:
+            body += [f"{1.5 * k} {c} " + " ".join(str(j) for j in range(c)) for k, c in enumerate(pre_counts)]
+        body += [" ".join(repr(v.item()) for v in row) + " " for row in vert]
+        if after:
+            body += ["0" if g < 0 else f"1 {g}" for g in grid]
+        out += (nl.join(body) + nl).encode()
+    else:
+        if before:
+            for k, c in enumerate(pre_counts):
+                out += np.array([1.5 * k], endian + "f4").tobytes() + np.array([c], "u1").tobytes()
+                out += np.arange(c, dtype=endian + "i4").tobytes()
+        out += vert.tobytes()
+        if after:
+            for g in grid:
+                out += b"\x00" if g < 0 else b"\x01" + np.array([g], endian + "i4").tobytes()
+    Path(path).write_bytes(out)
+    return vert
+
+
+def write_xyz(path, pts, normals=None, delim=" ", header=None, comments=False, extra=0):
+    cols = [pts] + ([normals] if normals is not None else []) + ([np.full((len(pts), extra), 7.0)] if extra else [])
+    table = np.hstack(cols)
+    lines = ["# a comment line"] if comments else []
+    if header:
+        lines.append(delim.join(header))
+    for i, row in enumerate(table):
+        line = delim.join(repr(float(v)) for v in row)
+        lines.append(line + ("  # trailing comment" if comments and i % 50 == 0 else ""))
+    Path(path).write_text("\n".join(lines) + "\n")
+
+
+def write_pcd(path, pts, normals=None, mode="ascii", dtype="f4", order=None):
+    """PCD v0.7 with fields in ``order`` (default x y z [normal_*]), a padding field and a count-3 field."""
+    import lzf
+
+    fields = {"x": pts[:, 0], "y": pts[:, 1], "z": pts[:, 2]}
+    if normals is not None:
+        fields.update(normal_x=normals[:, 0], normal_y=normals[:, 1], normal_z=normals[:, 2])
+    fields["_"] = np.zeros(len(pts))
+    fields["hist"] = np.tile(np.arange(3.0), (len(pts), 1))
+    order = order or list(fields)
+    count = {k: 3 if k == "hist" else 1 for k in order}
+    size = np.dtype(dtype).itemsize
+    head = ["# .PCD v0.7 - Point Cloud Data file format", "VERSION 0.7", "FIELDS " + " ".join(order),
+            "SIZE " + " ".join(str(size) for _ in order), "TYPE " + " ".join("F" for _ in order),
+            "COUNT " + " ".join(str(count[k]) for k in order), f"WIDTH {len(pts)}", "HEIGHT 1",
+            "VIEWPOINT 0 0 0 1 0 0 0", f"POINTS {len(pts)}", f"DATA {mode}"]
+    out = ("\n".join(head) + "\n").encode()
+    arrays = [np.asarray(fields[k], dtype).reshape(len(pts), count[k]) for k in order]
+    if mode == "ascii":
+        table = np.hstack(arrays)
+        out += ("\n".join(" ".join(repr(v.item()) for v in row) for row in table) + "\n").encode()
+    elif mode == "binary":
+        out += np.hstack([a.view(np.uint8).reshape(len(pts), -1) for a in arrays]).tobytes()
+    else:
+        raw = b"".join(np.ascontiguousarray(a.T).tobytes() for a in arrays)  # field by field
+        comp = lzf.compress(raw, len(raw) + 64)
+        out += np.array([len(comp), len(raw)], "<u4").tobytes() + comp
+    Path(path).write_bytes(out)
+
+
+# -- round trips ------------------------------------------------------------
+
+PLY_VARIANTS = [
+    dict(fmt="ascii", dtype="f4"),
+    dict(fmt="ascii", dtype="f8"),
+    dict(fmt="ascii", dtype="f8", crlf=True),
+    dict(fmt="ascii", dtype="f4", crlf=True, normals=True, before=True),
+    dict(fmt="binary_little_endian", dtype="f4"),
+    dict(fmt="binary_little_endian", dtype="f8", normals=True),
+    dict(fmt="binary_big_endian", dtype="f4"),
+    dict(fmt="binary_big_endian", dtype="f8", normals=True, before=True),
+    dict(fmt="binary_little_endian", dtype="f4", crlf=True, before=True, after=False),
+    dict(fmt="binary_little_endian", dtype="f4", type_names={"f4": "float32"}),
+]
+
+
+@pytest.mark.parametrize("variant", PLY_VARIANTS, ids=lambda v: "-".join(str(x) for x in v.values()))
+def test_ply_round_trip(tmp_path, variant):
+    variant = dict(variant)
+    with_normals = variant.pop("normals", False)
+    pts, nrm = random_cloud()
+    path = tmp_path / "cloud.ply"
+    vert = write_ply(path, pts, nrm if with_normals else None, **variant)
+    cloud = read_cloud(path, recenter=False)
+    expected = np.column_stack([vert["x"], vert["y"], vert["z"]]).astype(float)
+    assert_close(cloud.points, expected)
+    if with_normals:
+        assert cloud.normals is not None
+        assert_close(cloud.normals, nrm, rtol=1e-6)
+    else:
+        assert cloud.normals is None
+    assert cloud.notes == []
+    assert cloud.source == str(path)
+
+
+def test_ply_integer_coordinates(tmp_path):
+    pts = np.round(random_cloud()[0] * 100)
+    path = tmp_path / "ints.ply"
+    write_ply(path, pts, fmt="binary_big_endian", dtype="i4")
+    assert_close(read_cloud(path, recenter=False).points, pts, rtol=0)
+    write_ply(path, pts / 10, fmt="ascii", dtype="i2")
+    assert_close(read_cloud(path, recenter=False).points, np.trunc(pts / 10).astype(np.int16), rtol=0)
+
+
+XYZ_VARIANTS = [
+    dict(ext="xyz", delim=" "),
+    dict(ext="txt", delim="\t", comments=True),
+    dict(ext="csv", delim=",", header=["x", "y", "z"]),
+    dict(ext="csv", delim=",", header=["X", "Y", "Z", "Nx", "Ny", "Nz"], normals=True),
+    dict(ext="csv", delim=";", header=["//X", "Y", "Z"], comments=True),
+    dict(ext="xyz", delim=" ", normals=True),            # 6 columns, no header: unit vectors -> normals
+    dict(ext="asc", delim=", ", normals=True, extra=2),
+]
+
+
+@pytest.mark.parametrize("variant", XYZ_VARIANTS, ids=lambda v: "-".join(str(x) for x in v.values()))
+def test_xyz_round_trip(tmp_path, variant):
+    variant = dict(variant)
+    ext, with_normals = variant.pop("ext"), variant.pop("normals", False)
+    pts, nrm = random_cloud()
+    path = tmp_path / f"cloud.{ext}"
+    write_xyz(path, pts, nrm if with_normals else None, **variant)
+    cloud = read_cloud(path, recenter=False)
+    assert_close(cloud.points, pts, rtol=1e-12)
+    assert (cloud.normals is not None) == with_normals
+    if with_normals:
+        assert_close(cloud.normals, nrm)
+
+
+def test_xyz_header_picks_columns_by_name(tmp_path):
+    pts, nrm = random_cloud()
+    path = tmp_path / "reordered.csv"
+    table = np.column_stack([nrm[:, 0], pts[:, 2], nrm[:, 1], pts[:, 0], nrm[:, 2], pts[:, 1]])
+    write_xyz(path, table[:, :3], table[:, 3:], delim=",", header=["nx", "z", "ny", "x", "nz", "y"])
+    cloud = read_cloud(path, recenter=False)
+    assert_close(cloud.points, pts, rtol=1e-12)
+    assert_close(cloud.normals, nrm)
+
+
+def test_xyz_colour_columns_are_not_normals(tmp_path):
+    pts, _ = random_cloud()
+    rgb = np.tile([255.0, 128.0, 0.0], (len(pts), 1))
+    path = tmp_path / "xyzrgb.xyz"
+    write_xyz(path, pts, rgb)
+    cloud = read_cloud(path, recenter=False)
+    assert cloud.normals is None
+    assert any("not unit vectors" in n for n in cloud.notes)
+
+
+def test_semicolon_with_decimal_comma(tmp_path):
+    pts = np.round(random_cloud()[0], 3)
+    path = tmp_path / "euro.csv"
+    path.write_text("X;Y;Z\n" + "\n".join(";".join(f"{v:.3f}".replace(".", ",") for v in row) for row in pts))
+    assert_close(read_cloud(path, recenter=False).points, pts, rtol=1e-12)
+
+
+@pytest.mark.parametrize("mode", ["ascii", "binary", "binary_compressed"])
+@pytest.mark.parametrize("dtype", ["f4", "f8"])
+def test_pcd_round_trip(tmp_path, mode, dtype):
+    pts, nrm = random_cloud()
+    path = tmp_path / "cloud.pcd"
+    write_pcd(path, pts, nrm, mode=mode, dtype=dtype)
+    cloud = read_cloud(path, recenter=False)
+    assert_close(cloud.points, pts.astype(dtype).astype(float))
+    assert_close(cloud.normals, nrm)
+
+
+@pytest.mark.parametrize("mode", ["ascii", "binary", "binary_compressed"])
+def test_pcd_fields_in_any_order(tmp_path, mode):
+    pts, nrm = random_cloud()
+    path = tmp_path / "order.pcd"
+    write_pcd(path, pts, nrm, mode=mode, order=["hist", "normal_z", "z", "_", "x", "normal_x", "y", "normal_y"])
+    cloud = read_cloud(path, recenter=False)
+    assert_close(cloud.points, pts.astype("f4").astype(float))
+    assert_close(cloud.normals, nrm)
+
+
+# -- real files ---------------------------------------------------------------
+
+def _header_count(path):
+    return int(re.search(rb"element vertex (\d+)", path.read_bytes()[:4000]).group(1))
+
+
+@needs_data
+@pytest.mark.parametrize("name", ["bun000", "bun045", "bun090", "bun180", "bun270", "bun315",
+                                  "chin", "ear_back", "top2", "top3"])
+def test_bunny_scans_read_fast_and_whole(name):
+    path = SCANS / f"{name}.ply"
+    t = time.perf_counter()
+    cloud = read_cloud(path, units="m")
+    elapsed = time.perf_counter() - t
+    assert len(cloud) == _header_count(path)
+    assert elapsed < 1.0
+    assert np.all(np.ptp(cloud.points, axis=0) > 50)  # mm: a real part of the bunny, in mm
+
+
+@needs_data
+def test_bunny_scan_first_vertex_in_mm():
+    cloud = read_cloud(SCANS / "bun000.ply", units="m")
+    assert np.allclose(cloud.points[0], np.array([-0.06325, 0.0359793, 0.0420873], "f4") * 1000.0, rtol=1e-7)
+    assert np.array_equal(cloud.offset, np.zeros(3))
+
+
+@needs_data
+def test_pcd_real_files():
+    milk = read_cloud(FORMATS / "milk.pcd", units="m")
+    assert len(milk) == 13704 and milk.normals is None
+    bun = read_cloud(FORMATS / "bun0.pcd", units="m")
+    assert len(bun) == 397 and bun.normals is not None
+    assert np.allclose(bun.points[0], np.array([0.0054215998, 0.11349, 0.040748999], "f4") * 1000)
+    first_normal = np.array([-0.16884723, -0.45159745, -0.87609947])
+    assert np.allclose(bun.normals[0], first_normal / np.linalg.norm(first_normal), atol=1e-6)
+
+
+@needs_data
+def test_las_recentred_and_maps_back():
+    import laspy
+
+    las = laspy.read(str(FORMATS / "simple.las"))
+    ref = np.column_stack([las.x, las.y, las.z]).astype(float)
+    cloud = read_cloud(FORMATS / "simple.las", units="m")
+    assert len(cloud) == 1065
+    assert np.linalg.norm(cloud.offset) > 1e8          # 637 km east, 851 km north, in mm
+    assert np.all(np.abs(cloud.points).max(axis=0) < 3e6)  # build frame near the origin
+    assert np.abs(cloud.to_input_frame(cloud.points) / 1000.0 - ref).max() < 1e-6
+    assert any("recentred" in n for n in cloud.notes)
+
+
+def _exact_distances(points, vertices, faces, k=16):
+    """Distance from each point to the nearest of its k nearest-by-centroid triangles (exact per triangle)."""
+    from scipy.spatial import cKDTree
+    from trimesh.triangles import closest_point
+
+    _, cand = cKDTree(vertices[faces].mean(axis=1)).query(points, k=k)
+    tris = vertices[faces[cand.reshape(-1)]]
+    q = np.repeat(points, k, axis=0)
+    return np.linalg.norm(closest_point(tris, q) - q, axis=1).reshape(-1, k).min(axis=1)
+
+
+@needs_data
+def test_conf_merge_lands_on_the_reference_surface():
+    import trimesh
+
+    cloud = read_cloud(SCANS / "bun.conf", units="m")
+    assert len(cloud) == sum(_header_count(p) for p in SCANS.glob("*.ply")) == 362272
+    assert cloud.notes[0].startswith("merged 10 scans")
+    mesh = trimesh.load(DATA / "meshes" / "stanford-bunny.obj", process=False)
+    sub = cloud.points[np.random.default_rng(0).choice(len(cloud), 3000, replace=False)]
+    d = _exact_distances(sub, np.asarray(mesh.vertices) * 1000.0, np.asarray(mesh.faces))
+    assert np.median(d) < 0.12      # measured 0.064 mm: the scanner's noise
+    assert np.percentile(d, 90) < 0.4
+    # the other convention (R(q) p + t) puts the scans centimetres apart
+    wrong = []
+    for line in (SCANS / "bun.conf").read_text().splitlines():
+        tok = line.split()
+        if tok and tok[0] == "bmesh":
+            raw = read_cloud(SCANS / tok[1], units="m").points / 1000.0
+            q = np.array(tok[5:9], float)
+            wrong.append(raw @ quaternion_matrix(q / np.linalg.norm(q)).T + np.array(tok[2:5], float))
+    wrong = np.concatenate(wrong)[np.random.default_rng(0).choice(len(cloud), 3000, replace=False)] * 1000
+    assert np.median(_exact_distances(wrong, np.asarray(mesh.vertices) * 1000.0, np.asarray(mesh.faces))) > 2.0
+
+
+def test_sample_bunny():
+    path = ROOT / "samples" / "bunny.ply"
+    head = path.read_bytes()[:1000]
+    assert b"format binary_little_endian 1.0" in head and b"property float x" in head
+    assert b"property float nx" not in head
+    cloud = read_cloud(path)
+    assert 38000 <= len(cloud) <= 42000
+    assert path.stat().st_size < 600_000
+    ext = np.ptp(cloud.points, axis=0)
+    assert np.allclose(ext, [175.6, 164.7, 128.4], atol=1.0)   # mm, up = +y
+    up = read_cloud(path, axis="y")
+    assert np.isclose(np.ptp(up.points[:, 2]), ext[1])
+
+
+# -- units, axes, recentring --------------------------------------------------
+
+@pytest.mark.parametrize("units,factor", [("mm", 1.0), ("cm", 10.0), ("m", 1000.0), ("in", 25.4),
+                                          ("metres", 1000.0), ("Inch", 25.4)])
+def test_units_scale_to_mm(tmp_path, units, factor):
+    pts, _ = random_cloud()
+    path = tmp_path / "c.xyz"
+    write_xyz(path, pts)
+    cloud = read_cloud(path, units=units, recenter=False)
+    assert_close(cloud.points, pts * factor, rtol=1e-12)
+    assert cloud.units in ("mm", "cm", "m", "in")
+
+
+def test_unknown_units(tmp_path):
+    with pytest.raises(InputError, match=r"<array>: unknown units 'furlong'.*mm, cm, m, in"):
+        cloud_from_array(random_cloud()[0], units="furlong")
+
+
+AXES = ["x", "y", "z", "-x", "-y", "-z", "+y", " Z ", "0,1,0", "0 0 -1", "1, 2, 3", (1, 1, 1),
+        [0.0, -0.3, 1e-9], np.array([0.0, 1e-12, -1.0]), "-1;0;0"]
+
+
+@pytest.mark.parametrize("axis", AXES, ids=str)
+def test_build_rotation_is_proper_and_maps_axis_to_z(axis):
+    R = build_rotation(axis)
+    if isinstance(axis, str):
+        s = axis.strip().lower()
+        a = {"x": [1, 0, 0], "y": [0, 1, 0], "z": [0, 0, 1]}.get(s.lstrip("+-"))
+        a = np.array(a, float) * (-1 if s.startswith("-") else 1) if a else np.array(
+            [float(t) for t in re.split(r"[,; ]+", s)])
+    else:
+        a = np.asarray(axis, float)
+    a = a / np.linalg.norm(a)
+    assert np.isclose(np.linalg.det(R), 1.0, atol=1e-12)
+    assert np.allclose(R @ R.T, np.eye(3), atol=1e-12)
+    assert np.allclose(R @ a, [0, 0, 1], atol=1e-12)
+
+
+def test_build_rotation_clean_matrices():
+    assert np.array_equal(build_rotation("z"), np.eye(3))
+    assert np.array_equal(build_rotation("y"), [[1, 0, 0], [0, 0, -1], [0, 1, 0]])
+    assert np.array_equal(build_rotation("0,1,0"), build_rotation("y"))
+    assert np.array_equal(build_rotation("x"), [[0, 0, -1], [0, 1, 0], [1, 0, 0]])
+    assert np.array_equal(build_rotation("-z"), np.diag([1.0, -1.0, -1.0]))
+
+
+@pytest.mark.parametrize("axis", ["w", "", "1,2", "0,0,0", "nan,0,1", (1, 2, 3, 4), None])
+def test_bad_axis(axis):
+    with pytest.raises(InputError, match="axis"):
+        build_rotation(axis)
+
+
+def test_axis_rotates_points_and_normals(tmp_path):
+    pts, nrm = random_cloud()
+    path = tmp_path / "n.ply"
+    write_ply(path, pts, nrm, fmt="binary_little_endian", dtype="f8")
+    cloud = read_cloud(path, axis="y", recenter=False)
+    R = build_rotation("y")
+    assert_close(cloud.points, pts @ R.T, rtol=1e-12)
+    assert_close(cloud.normals, nrm @ R.T)
+    assert np.allclose(cloud.points[:, 2], pts[:, 1])      # old y is the new height
+    assert_close(cloud.to_input_frame(cloud.points), pts, rtol=1e-12)
+
+
+def test_recenter_modes():
+    pts, _ = random_cloud()
+    far = pts + [2.0e6, -3.0e5, 1.0e3]
+    auto = cloud_from_array(far)
+    centre = 0.5 * (far.min(axis=0) + far.max(axis=0))
+    assert np.allclose(auto.offset, centre)
+    assert np.allclose(0.5 * (auto.points.min(axis=0) + auto.points.max(axis=0)), 0, atol=1e-9)
+    assert np.abs(auto.to_input_frame(auto.points) - far).max() < 1e-9
+    assert np.array_equal(cloud_from_array(far, recenter=False).offset, np.zeros(3))
+    assert np.array_equal(cloud_from_array(pts).offset, np.zeros(3))      # near: auto leaves it
+    forced = cloud_from_array(pts, recenter=True, axis="x")
+    assert np.allclose(forced.offset, 0.5 * (pts.min(axis=0) + pts.max(axis=0)))
+    assert np.abs(forced.to_input_frame(forced.points) - pts).max() < 1e-12
+    with pytest.raises(InputError, match="recenter must be"):
+        cloud_from_array(pts, recenter="yes")
+
+
+def test_cloud_from_array_normals_and_source():
+    pts, nrm = random_cloud()
+    cloud = cloud_from_array(pts / 1000, units="m", axis="-x", normals=nrm * 3.0, source="scan-42")
+    R = build_rotation("-x")
+    assert cloud.source == "scan-42" and cloud.units == "m"
+    assert_close(cloud.points, pts @ R.T, rtol=1e-12)
+    assert_close(cloud.normals, nrm @ R.T)            # normalised
+    with pytest.raises(InputError, match="scan-42: 3 normals for 500 points"):
+        cloud_from_array(pts, normals=nrm[:3], source="scan-42")
+
+
+def test_bad_normals_are_dropped_with_a_note():
+    pts, nrm = random_cloud()
+    nrm[5] = 0.0
+    cloud = cloud_from_array(pts, normals=nrm)
+    assert cloud.normals is None
+    assert cloud.notes == ["ignored the file's normals: 1 of them are zero or not finite"]
+
+
+def test_describe_cloud(tmp_path):
+    pts, _ = random_cloud()
+    metres = cloud_from_array(pts / 1000.0, units="mm")          # metres data declared as mm
+    d = describe_cloud(metres)
+    assert d["points"] == 500 and d["units"] == "mm" and d["normals"] is False
+    assert d["units_guess"].startswith("probably metres")
+    far = cloud_from_array(pts + [1e5, 0, 0], axis="y")
+    d = describe_cloud(far)
+    assert np.allclose(d["bounds_input_mm"]["min"], (pts + [1e5, 0, 0]).min(axis=0))
+    assert np.allclose(d["bounds_build_mm"]["max"], far.points.max(axis=0))
+    assert np.allclose(d["extent_mm"], np.ptp(far.points, axis=0))
+    assert d["units_guess"].startswith("mm (as declared")
+    assert d["spacing_mm"] is None or d["spacing_mm"] > 0
+    assert describe_cloud(cloud_from_array(pts * 1000, units="m"))["units_guess"].startswith("probably millimetres")
+
+
+@pytest.mark.parametrize("fmt", ["ascii", "binary_big_endian"])
+def test_ply_vertex_with_list_property(tmp_path, fmt):
+    """Vertices that carry a variable-length list (slow path), between x and y."""
+    pts, _ = random_cloud(n=200)
+    counts = np.arange(200) % 4
+    head = (f"ply\nformat {fmt} 1.0\nelement vertex 200\nproperty double x\n"
+            "property list uchar short tags\nproperty double y\nproperty double z\nend_header\n").encode()
+    if fmt == "ascii":
+        rows = [f"{float(p[0])!r} {c} " + " ".join(["9"] * c) + f" {float(p[1])!r} {float(p[2])!r}"
+                for p, c in zip(pts, counts)]
+        body = ("\n".join(rows) + "\n").encode()
+    else:
+        body = b"".join(np.array([p[0]], ">f8").tobytes() + bytes([c]) + np.full(c, 9, ">i2").tobytes()
+                        + np.array(p[1:], ">f8").tobytes() for p, c in zip(pts, counts))
+    path = tmp_path / "lists.ply"
+    path.write_bytes(head + body)
+    assert_close(read_cloud(path, recenter=False).points, pts, rtol=1e-12)
