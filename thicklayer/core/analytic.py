@@ -584,14 +584,15 @@ def polyline_distance(pts: np.ndarray, polylines: Iterable[tuple[np.ndarray, boo
     return d[r, j], foot[r, j], free
 
 
-def _dense(contour, spacing: float = CONTOUR_SPACING_MM, n_min: int = 2000, n_max: int = 200_000):
+def densify(contour, spacing: float = CONTOUR_SPACING_MM, n_min: int = 2000, n_max: int = 200_000):
     """A contour (``Contour`` or :class:`Polyline`) as a dense polyline ``(vertices, closed)``."""
     length = contour.length(2000) if not isinstance(contour, Polyline) else contour.length()
     n = int(np.clip(np.ceil(length / spacing), n_min, n_max))
     return contour.sample(n, endpoint=not contour.closed), bool(contour.closed)
 
 
-def _stats(d: np.ndarray) -> tuple[float, float, float]:
+def distance_stats(d: np.ndarray) -> tuple[float, float, float]:
+    """(median, p95, max) of distances; NaNs when there are none."""
     if d.size == 0:
         return (float("nan"),) * 3
     return float(np.median(d)), float(np.quantile(d, 0.95)), float(d.max())
@@ -647,16 +648,15 @@ def contour_to_truth(layers, shape: Surface, samples: int = 2000, truth_samples:
         if not contours:
             missing.append(z)
             continue
-        for c in contours:
-            c2t.append(shape.section_distance(z, c.sample(samples)))
-        dense = [_dense(c) for c in contours]
+        c2t.append(shape.section_distance(z, np.vstack([c.sample(samples) for c in contours])))
+        dense = [densify(c) for c in contours]
         n_open += sum(not closed for _, closed in dense)
         for tp, _ in truth:
             t2c.append(polyline_distance(tp, dense)[0])
         if sum(closed for _, closed in dense) != len(truth):
             mismatch.append(z)
-    med, p95, mx = _stats(np.concatenate(c2t) if c2t else np.zeros(0))
-    tmed, tp95, tmx = _stats(np.concatenate(t2c) if t2c else np.zeros(0))
+    med, p95, mx = distance_stats(np.concatenate(c2t) if c2t else np.zeros(0))
+    tmed, tp95, tmx = distance_stats(np.concatenate(t2c) if t2c else np.zeros(0))
     return {
         "median": med, "p95": p95, "max": mx,
         "truth_to_contour_median": tmed, "truth_to_contour_p95": tp95, "truth_to_contour_max": tmx,

@@ -1,0 +1,222 @@
+"""Shared pieces of the benchmarks: planes, shapes, data loading, mesh sections, scoring.
+
+Run the benchmarks from the project root (``python bench/accuracy.py``); the
+real data is read from ``../shared/data`` next to the project.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from thicklayer.core.analytic import (  # noqa: E402
+    SCORE_MARGIN_MM,
+    Ellipsoid,
+    Polyline,
+    Torus,
+    chain_segments,
+    densify,
+    distance_stats,
+    polyline_distance,
+)
+from thicklayer.core.types import Cloud, Layer  # noqa: E402
+
+DATA = ROOT.parent / "shared" / "data"
+BUNNY_CONF = DATA / "bunny-scans" / "bun.conf"
+BUNNY_MESH = DATA / "meshes" / "stanford-bunny.obj"
+RESULTS = ROOT / "bench" / "results"
+
+#: The synthetic cases of the accuracy benchmark.
+SHAPES = {
+    "torus-z": lambda: Torus(55.0, 25.0, axis="z"),
+    "torus-x": lambda: Torus(55.0, 25.0, axis="x"),
+    "ellipsoid": lambda: Ellipsoid(80.0, 60.0, 45.0),
+}
+
+
+def planes(zmin: float, zmax: float, n: int) -> np.ndarray:
+    """``n`` planes evenly spaced strictly inside [zmin, zmax]: ``zmin + (i + 1/2) (zmax - zmin) / n``."""
+    return zmin + (np.arange(n) + 0.5) * (zmax - zmin) / n
+
+
+# -- thicklayer -------------------------------------------------------------
+def thicklayer_available() -> str | None:
+    """None if the slicer imports, else why not."""
+    try:
+        from thicklayer.core.io import cloud_from_array  # noqa: F401
+        from thicklayer.core.slicer import slice_cloud  # noqa: F401
+    except Exception as exc:  # the slicer is being written in parallel
+        return f"{type(exc).__name__}: {exc}"
+    return None
+
+
+def thicklayer_slice(points_or_cloud, z_values) -> tuple[list[Layer], float, dict]:
+    """Slice with thicklayer at ``z_values`` (build frame); returns (layers, seconds, result.params).
+
+    An array is wrapped with ``cloud_from_array`` (no recentring, build axis z)
+    and the time includes that wrap.
+    """
+    from thicklayer.core.io import cloud_from_array
+    from thicklayer.core.slicer import slice_cloud
+
+    t = time.perf_counter()
+    cloud = points_or_cloud
+    if not isinstance(cloud, Cloud):
+        cloud = cloud_from_array(np.asarray(points_or_cloud, float), recenter=False)
+    result = slice_cloud(cloud, z_values=np.asarray(z_values, float))
+    return result.layers, time.perf_counter() - t, dict(result.params)
+
+
+# -- the bunny ----------------------------------------------------------------
+def _read_ply_vertices(path: Path) -> np.ndarray:
+    """x, y, z of an ASCII PLY's vertex element (the bunny range scans)."""
+    with open(path, "rb") as fh:
+        n, element, props = 0, None, []
+        for line in fh:
+            tok = line.decode("latin-1").split()
+            if tok[:1] == ["element"]:
+                element = tok[1]
+                if element == "vertex":
+                    n = int(tok[2])
+            elif tok[:1] == ["property"] and element == "vertex":
+                props.append(tok[-1])
+            elif tok[:1] == ["end_header"]:
+                break
+        rows = np.loadtxt(fh, max_rows=n, ndmin=2)
+    cols = [props.index(c) for c in ("x", "y", "z")]
+    return rows[:, cols]
+
+
+def _quaternion_matrix(q) -> np.ndarray:
+    x, y, z, w = np.asarray(q, float) / np.linalg.norm(q)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def _merge_conf_fallback(conf: Path) -> Cloud:
+    """TEMPORARY FALLBACK (remove once ``thicklayer.core.io.read_cloud`` reads ``.conf``).
+
+    Each ``bmesh FILE tx ty tz qx qy qz qw`` line: ``p' = R(q)^-1 p + t``;
+    metres -> mm; build axis +y -> +z by the rotation (x, y, z) -> (x, -z, y);
+    no recentring (the bunny sits near the origin).
+    """
+    pts = []
+    for line in conf.read_text().splitlines():
+        tok = line.split()
+        if tok[:1] != ["bmesh"]:
+            continue
+        t, q = np.array(tok[2:5], float), np.array(tok[5:9], float)
+        pts.append(_read_ply_vertices(conf.parent / tok[1]) @ _quaternion_matrix(q) + t)
+    rot = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])
+    p = np.concatenate(pts) * 1000.0
+    return Cloud(points=p @ rot.T, rotation=rot, source=str(conf), units="m",
+                 notes=["bench fallback merge of the .conf"])
+
+
+def load_bunny() -> tuple[Cloud, str]:
+    """The merged bunny scans in the build frame (mm, up = +y -> +z), and which reader was used."""
+    try:
+        from thicklayer.core.io import read_cloud
+
+        return read_cloud(BUNNY_CONF, units="m", axis="y"), "thicklayer.core.io.read_cloud"
+    except Exception as exc:  # io.py is being written in parallel
+        return _merge_conf_fallback(BUNNY_CONF), f"bench fallback merge ({type(exc).__name__}: {exc})"
+
+
+def read_obj(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (n, 3) and triangles (m, 3) of a plain OBJ (``v`` and ``f`` lines; polygons fanned)."""
+    verts, faces = [], []
+    for line in path.read_text().splitlines():
+        if line.startswith("v "):
+            verts.append(line.split()[1:4])
+        elif line.startswith("f "):
+            idx = [int(t.split("/")[0]) for t in line.split()[1:]]
+            idx = [i - 1 if i > 0 else len(verts) + i for i in idx]
+            faces.extend([idx[0], idx[j], idx[j + 1]] for j in range(1, len(idx) - 1))
+    return np.array(verts, float), np.array(faces, np.int64)
+
+
+def bunny_reference(cloud: Cloud) -> tuple[np.ndarray, np.ndarray]:
+    """The reference bunny mesh (metres in the scans' frame) moved into ``cloud``'s build frame, mm."""
+    v, f = read_obj(BUNNY_MESH)
+    return (v * 1000.0 - cloud.offset) @ np.asarray(cloud.rotation).T, f
+
+
+# -- mesh sections ------------------------------------------------------------
+def mesh_sections(vertices: np.ndarray, faces: np.ndarray, z_values) -> list[list[tuple[np.ndarray, bool]]]:
+    """Sections of a triangle mesh by the planes z = ``z_values`` (trimesh), chained into polylines.
+
+    Returns, per plane, a list of ``(vertices (k, 2) mm, closed)``; an open
+    polyline is where the mesh has a hole or a border.
+    """
+    import trimesh
+
+    mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
+    z_values = np.asarray(z_values, float)
+    lines, to_3d, _ = trimesh.intersections.mesh_multiplane(mesh, [0.0, 0.0, 0.0], [0.0, 0.0, 1.0], z_values)
+    out = []
+    for seg2, T in zip(lines, to_3d):
+        seg2 = np.asarray(seg2, float).reshape(-1, 2)
+        if len(seg2) == 0:
+            out.append([])
+            continue
+        p3 = trimesh.transformations.transform_points(np.column_stack([seg2, np.zeros(len(seg2))]), T)
+        out.append(chain_segments(p3[:, :2].reshape(-1, 2, 2)))
+    return out
+
+
+def polylines_as_layers(z_values, sections) -> list[Layer]:
+    """Mesh sections as layers of :class:`Polyline` contours (the peer's output)."""
+    return [Layer(i, float(z), [Polyline(p, closed) for p, closed in sec if len(p) >= 2])
+            for i, (z, sec) in enumerate(zip(z_values, sections))]
+
+
+# -- scoring against a reference mesh --------------------------------------------
+def score_against_reference(layers, ref_sections, samples: int = 2000, ref_spacing: float = 0.1,
+                            margin: float = SCORE_MARGIN_MM, z_range=None) -> dict:
+    """Both-way distances between contours and the sections of a reference mesh, mm.
+
+    Only where the reference mesh has surface is scored: a contour sample
+    whose nearest reference point is the free end of an open reference piece
+    (the mesh is open there, e.g. the bunny's base) is not scored
+    (``unscored_over_holes`` counts them); reference -> contour uses only the
+    reference pieces, which exist only where the mesh has faces. Planes
+    within ``margin`` of ``z_range`` ends, or without any reference section,
+    are not scored.
+    """
+    c2r, r2c, missing = [], [], []
+    unscored = scored = 0
+    for layer, ref in zip(layers, ref_sections):
+        z = float(layer.z)
+        if not ref or (z_range is not None and not (z_range[0] + margin < z < z_range[1] - margin)):
+            continue
+        scored += 1
+        contours = list(layer.contours)
+        if not contours:
+            missing.append(z)
+            continue
+        for c in contours:
+            d, _, free = polyline_distance(c.sample(samples), ref)
+            c2r.append(d[~free])
+            unscored += int(free.sum())
+        dense = [densify(c) for c in contours]
+        for p, closed in ref:
+            pl = Polyline(p, closed)
+            n = max(2, int(np.ceil(pl.length() / ref_spacing)))
+            r2c.append(polyline_distance(pl.sample(n), dense)[0])
+    cm, cp, cx = distance_stats(np.concatenate(c2r) if c2r else np.zeros(0))
+    rm, rp, rx = distance_stats(np.concatenate(r2c) if r2c else np.zeros(0))
+    return {"median": cm, "p95": cp, "max": cx,
+            "ref_to_contour_median": rm, "ref_to_contour_p95": rp, "ref_to_contour_max": rx,
+            "missing_layers": len(missing), "missing_z": missing, "scored_layers": scored,
+            "unscored_over_holes": unscored}
