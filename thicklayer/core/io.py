@@ -317,6 +317,11 @@ def _axis_vector(axis, source) -> np.ndarray:
     return v / np.linalg.norm(v)
 
 
+def _clip(text: str, n: int = 60) -> str:
+    text = text.strip()
+    return text if len(text) <= n else text[:n] + "..."
+
+
 def _units_guess(extent_mm: float, declared: str) -> str:
     if extent_mm <= 0:
         return "unknown (no extent)"
@@ -409,7 +414,8 @@ def _parse_rows(rows: list[bytes], lines, source: str, ncols: int) -> np.ndarray
                 try:
                     float(tok)
                 except ValueError:
-                    raise malformed(source, f"bad number {tok.decode('latin-1')!r}", line=line_of(i)) from None
+                    raise malformed(source, f"bad number {_clip(tok.decode('latin-1'))!r}",
+                                    line=line_of(i)) from None
         raise malformed(source, "numbers that cannot be read", line=line_of(0))
     return flat.reshape(len(rows), ncols)
 
@@ -513,9 +519,9 @@ def _ply_header(data: bytes, source: str):
             elif len(tok) == 5 and tok[1] == "list" and tok[2] in _PLY_TYPES and tok[3] in _PLY_TYPES:
                 elements[-1].props.append((tok[4], _PLY_TYPES[tok[2]], _PLY_TYPES[tok[3]]))
             else:
-                raise malformed(source, f"cannot read PLY property line {line.strip()!r}", line=no)
+                raise malformed(source, f"cannot read PLY property line {_clip(line)!r}", line=no)
         else:
-            raise malformed(source, f"cannot read PLY header line {line.strip()!r}", line=no)
+            raise malformed(source, f"cannot read PLY header line {_clip(line)!r}", line=no)
     if fmt is None:
         raise malformed(source, "the PLY header has no 'format' line")
     return fmt, elements, body_start, len(lines) + 1
@@ -802,7 +808,7 @@ def _read_conf(path: Path, source: str) -> _Raw:
         if not tok or tok[0] == "camera":
             continue
         if tok[0] not in ("bmesh", "mesh"):
-            raise malformed(source, f"unknown .conf line {line.strip()!r}", line=no,
+            raise malformed(source, f"unknown .conf line {_clip(line)!r}", line=no,
                             hint="a Stanford .conf has 'camera' and 'bmesh FILE tx ty tz qx qy qz qw' lines")
         if len(tok) != 9:
             raise malformed(source, f"expected 'bmesh FILE tx ty tz qx qy qz qw', got {len(tok)} fields", line=no)
@@ -810,7 +816,7 @@ def _read_conf(path: Path, source: str) -> _Raw:
             t = np.array([float(v) for v in tok[2:5]])
             q = np.array([float(v) for v in tok[5:9]])
         except ValueError:
-            raise malformed(source, f"bad number in {line.strip()!r}", line=no) from None
+            raise malformed(source, f"bad number in {_clip(line)!r}", line=no) from None
         qn = float(np.linalg.norm(q))
         if not (math.isfinite(qn) and qn > 0 and np.all(np.isfinite(t))):
             raise malformed(source, "the quaternion is zero or not finite", line=no)
