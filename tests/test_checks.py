@@ -322,3 +322,12 @@ def test_path_problems(tmp_path):
     expect_error(lambda: read_cloud(path, units="yards"), path, "unknown units 'yards'")
     expect_error(lambda: read_cloud(path, axis="up"), path, "unknown axis 'up'")
     expect_error(lambda: read_cloud(Path(str(path)), recenter="maybe"), path, "recenter must be")
+
+
+def test_truncated_las(tmp_path):
+    src = Path(__file__).resolve().parents[2] / "shared" / "data" / "formats" / "simple.las"
+    if not src.exists():
+        pytest.skip("shared test data not found")
+    path = tmp_path / "cut.las"
+    path.write_bytes(src.read_bytes()[:20000])
+    expect_error(lambda: read_cloud(path), path, "laspy cannot read it")

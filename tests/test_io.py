@@ -490,3 +490,22 @@ def test_ply_vertex_with_list_property(tmp_path, fmt):
     path = tmp_path / "lists.ply"
     path.write_bytes(head + body)
     assert_close(read_cloud(path, recenter=False).points, pts, rtol=1e-12)
+
+
+def test_xyz_header_with_other_delimiter_than_data(tmp_path):
+    pts, _ = random_cloud()
+    path = tmp_path / "mixed.csv"
+    write_xyz(path, pts, delim=",", comments=True)
+    path.write_text("X Y Z\n" + path.read_text())
+    assert_close(read_cloud(path, recenter=False).points, pts, rtol=1e-12)
+
+
+@needs_data
+def test_laz_via_lazrs(tmp_path):
+    import laspy
+
+    las = laspy.read(str(FORMATS / "simple.las"))
+    las.write(str(tmp_path / "simple.laz"))
+    cloud = read_cloud(tmp_path / "simple.laz", units="m")
+    assert len(cloud) == 1065
+    assert np.abs(cloud.to_input_frame(cloud.points) / 1000.0 - np.column_stack([las.x, las.y, las.z])).max() < 1e-6

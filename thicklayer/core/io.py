@@ -28,6 +28,7 @@ naming the file (and the line, for text).
 from __future__ import annotations
 
 import math
+import re
 import struct
 import warnings
 from pathlib import Path
@@ -486,14 +487,10 @@ def _ply_header(data: bytes, source: str):
     if not data.startswith(b"ply"):
         raise malformed(source, "not a PLY file (it does not start with 'ply')",
                         hint="check the file, or give it the extension of its real format")
-    end = data.find(b"end_header")
-    if end < 0:
+    found = re.search(rb"\nend_header[ \t]*(\r\n|\n|\r)?", data)
+    if found is None:
         raise malformed(source, "the PLY header has no 'end_header' line")
-    body_start = end + len(b"end_header")
-    if data[body_start:body_start + 2] == b"\r\n":
-        body_start += 2
-    elif data[body_start:body_start + 1] in (b"\n", b"\r"):
-        body_start += 1
+    end, body_start = found.start() + 1, found.end()
     lines = data[:end].decode("latin-1").splitlines()
     fmt = None
     elements: list[_PlyElement] = []
@@ -639,17 +636,8 @@ def _read_xyz(path: Path, source: str) -> _Raw:
             numbered.append((no, line))
     if not numbered:
         raise InputError(f"{source}: no data rows", hint="the file is empty or holds only comments")
-    first = numbered[0][1]
-    delim = b"," if b"," in first else b";" if b";" in first else None
-    decimal_comma = delim == b";" and b"," in data and b"." not in data
-
-    def split(line: bytes) -> bytes:
-        if decimal_comma:
-            line = line.replace(b",", b".")
-        return line.replace(delim, b" ") if delim else line
-
     header = None
-    head_tok = split(first).split()
+    head_tok = re.split(rb"[,;\s]+", numbered[0][1].strip())
     try:
         [float(t) for t in head_tok]
     except ValueError:
@@ -657,6 +645,15 @@ def _read_xyz(path: Path, source: str) -> _Raw:
         numbered = numbered[1:]
         if not numbered:
             raise InputError(f"{source}: a header line but no data rows", hint="the file holds no points")
+    first = numbered[0][1]  # the delimiter is the first data row's
+    delim = b";" if b";" in first else b"," if b"," in first else None
+    decimal_comma = delim == b";" and b"," in first and b"." not in first
+
+    def split(line: bytes) -> bytes:
+        if decimal_comma:
+            line = line.replace(b",", b".")
+        return line.replace(delim, b" ") if delim else line
+
     linenos = [no for no, _ in numbered]
     rows = [split(line) for _, line in numbered]
     ncols = len(rows[0].split())
