@@ -23,9 +23,11 @@ from pathlib import Path
 
 import numpy as np
 
-from thicklayer.core.io import read_cloud
-
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # run from a checkout without installing
+
+from thicklayer.core.io import read_cloud  # noqa: E402
+
 VOXEL_MM = 1.42
 
 

@@ -509,3 +509,14 @@ def test_laz_via_lazrs(tmp_path):
     cloud = read_cloud(tmp_path / "simple.laz", units="m")
     assert len(cloud) == 1065
     assert np.abs(cloud.to_input_frame(cloud.points) / 1000.0 - np.column_stack([las.x, las.y, las.z])).max() < 1e-6
+
+
+@needs_data
+def test_sample_bunny_is_reproducible(tmp_path):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("make_bunny_sample", ROOT / "samples" / "make_bunny_sample.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    mod.main(["make_bunny_sample.py", str(DATA), str(tmp_path / "bunny.ply")])
+    assert (tmp_path / "bunny.ply").read_bytes() == (ROOT / "samples" / "bunny.ply").read_bytes()

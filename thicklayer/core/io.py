@@ -106,7 +106,7 @@ def read_cloud(path, units: str = "mm", axis="z", recenter="auto", min_points: i
     source = str(path)
     scale = _unit_scale(units, source)
     rotation = build_rotation(axis, source)
-    _check_recenter(recenter, source)
+    recenter = _recenter_mode(recenter, source)
     raw = _read_any(Path(path), source)
     return _finish(raw.points, raw.normals, scale, units, rotation, recenter, source, min_points, raw.notes)
 
@@ -137,7 +137,7 @@ def cloud_from_array(points, units: str = "mm", axis="z", recenter="auto", sourc
     """
     scale = _unit_scale(units, source)
     rotation = build_rotation(axis, source)
-    _check_recenter(recenter, source)
+    recenter = _recenter_mode(recenter, source)
     pts = as_points(points, source)
     nrm = None
     if normals is not None:
@@ -288,9 +288,12 @@ def _unit_scale(units, source) -> float:
     return UNIT_SCALE[_canonical_unit(units, source)]
 
 
-def _check_recenter(recenter, source) -> None:
-    if not (recenter is True or recenter is False or recenter == "auto"):
-        raise InputError(f"{source}: recenter must be 'auto', True or False, got {recenter!r}")
+def _recenter_mode(recenter, source):
+    if isinstance(recenter, (bool, np.bool_)):
+        return bool(recenter)
+    if isinstance(recenter, str) and recenter.strip().lower() == "auto":
+        return "auto"
+    raise InputError(f"{source}: recenter must be 'auto', True or False, got {recenter!r}")
 
 
 def _axis_vector(axis, source) -> np.ndarray:
