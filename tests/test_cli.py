@@ -1,0 +1,454 @@
+"""The command line, driven for real: measured geometry, every error path, atomic writes, start-up cost.
+
+Most tests call :func:`thicklayer.cli.main` in-process (fast; it is what the
+console script calls); the start-up tests run the installed ``thicklayer``
+script in a subprocess.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.interpolate import BSpline
+
+from thicklayer import cli
+from thicklayer.core.slicer import SliceParams
+from thicklayer.errors import InputError
+
+ROOT = Path(__file__).resolve().parents[1]
+KERNEL_MODULES = ("cadquery", "OCP", "manifold3d", "trimesh")
+
+
+def run(capsys, *argv) -> tuple[int, str, str]:
+    """Run ``thicklayer *argv`` in-process; (exit code, stdout, stderr)."""
+    rc = cli.main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def run_json(capsys, *argv) -> dict:
+    rc, out, err = run(capsys, *argv, "--json")
+    assert rc == 0, err
+    return json.loads(out)
+
+
+def one_error_line(err: str) -> str:
+    """The error output must be exactly one line starting with 'thicklayer: error:'."""
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("thicklayer: error: "), err
+    return lines[0]
+
+
+def leftovers(folder: Path) -> list[str]:
+    """Temporary files a write may have left behind."""
+    return sorted(p.name for p in folder.iterdir() if p.name.startswith("."))
+
+
+def eval_contour(c: dict, n: int = 1000) -> np.ndarray:
+    """Points of a contour from the JSON, exactly as the README's schema says."""
+    k, t = c["degree"], np.asarray(c["knots"])
+    spline = BSpline(t, np.asarray(c["control_points"]), k)
+    return spline(np.linspace(t[k], t[-k - 1], n))
+
+
+# ---------------------------------------------------------------------------
+# slice: measured geometry
+# ---------------------------------------------------------------------------
+
+def test_slice_sphere_contours_match_the_truth(capsys, clouds, tmp_path):
+    """Contours of a clean sphere, read back with scipy's BSpline, lie on the exact circles.
+
+    Tolerance: a sphere is a quadric, so the surfels reproduce it exactly and
+    the votes fall on the true circle; what remains is the cubic B-spline's
+    approximation of a circle with ~2 mm between control points (error of
+    order 1e-3 mm), the fairness term and the 7-digit text file. 0.05 mm is
+    1/17 of the point spacing: a fit that used the votes wrongly (wrong z,
+    wrong frame, a stray contour) is off by far more.
+    """
+    out = tmp_path / "c.json"
+    summary = run_json(capsys, "slice", clouds.sphere, "-o", out, "--layer-height", 10)
+    doc = json.loads(out.read_text())
+    assert doc["schema"] == "thicklayer.contours" and doc["units"] == "mm"
+    R = clouds.R
+    height = np.ptp(np.loadtxt(clouds.sphere)[:, 2])  # just under 2 R: samples miss the exact poles
+    assert len(doc["layers"]) == int(height // 10) == summary["contours"]
+    for layer, s_layer in zip(doc["layers"], summary["layers"]):
+        assert len(layer["contours"]) == 1
+        c = layer["contours"][0]
+        assert c["closed"] and not c["hole"]
+        truth = np.sqrt(R**2 - layer["z"] ** 2)
+        p = eval_contour(c)
+        r = np.linalg.norm(p, axis=1)
+        assert np.max(np.abs(r - truth)) < 0.05, (layer["z"], truth, r.min(), r.max())
+        # counter-clockwise (the guarantee for outer contours): positive shoelace area
+        assert 0.5 * np.sum(p[:-1, 0] * p[1:, 1] - p[1:, 0] * p[:-1, 1]) > 0
+        # the --json summary measures the same curve
+        s = s_layer["contours"][0]
+        assert s["area_mm2"] == pytest.approx(np.pi * truth**2, rel=2e-3)
+        assert s["length_mm"] == pytest.approx(2 * np.pi * truth, rel=2e-3)
+        assert np.hypot(*s["centroid_mm"]) < 0.05
+
+
+def test_slice_plane_heights_and_layer_count(capsys, clouds, tmp_path):
+    """Planes at zmin + (i + 1/2) h: --layers N gives N planes spread over the measured height."""
+    summary = run_json(capsys, "slice", clouds.sphere, "-o", tmp_path / "c.json", "--layers", 4)
+    pts = np.loadtxt(clouds.sphere)
+    zmin, zmax = pts[:, 2].min(), pts[:, 2].max()
+    h = (zmax - zmin) / 4
+    assert summary["layer_height_mm"] == pytest.approx(h)
+    assert [L["z"] for L in summary["layers"]] == pytest.approx(zmin + (np.arange(4) + 0.5) * h)
+
+
+def test_axis_turns_the_build_direction(capsys, clouds, tmp_path):
+    """--axis x slices an 80 x 60 x 45 ellipsoid across x: sections are pi b c (1 - (x/a)^2)."""
+    out = tmp_path / "e.json"
+    summary = run_json(capsys, "slice", clouds.ellipsoid, "-o", out, "--axis", "x", "--layers", 4)
+    rotation = np.asarray(summary["frame"]["rotation"])
+    assert rotation @ [1, 0, 0] == pytest.approx([0, 0, 1])
+    a, b, c = 80.0, 60.0, 45.0
+    for layer in summary["layers"]:
+        (contour,) = layer["contours"]
+        truth = np.pi * b * c * (1 - (layer["z"] / a) ** 2)
+        assert contour["area_mm2"] == pytest.approx(truth, rel=0.01), layer["z"]
+    assert summary["points"] == 8000
+
+
+def test_units_scale_to_millimetres(capsys, clouds, tmp_path):
+    """The sphere written in metres and read with --units m gives the mm sphere's contours."""
+    s_m = run_json(capsys, "slice", clouds.sphere_m, "--units", "m", "-o", tmp_path / "m.json", "--layers", 3)
+    s_mm = run_json(capsys, "slice", clouds.sphere, "-o", tmp_path / "mm.json", "--layers", 3)
+    for a, b in zip(s_m["layers"], s_mm["layers"]):
+        assert a["z"] == pytest.approx(b["z"], abs=1e-3)
+        assert a["contours"][0]["area_mm2"] == pytest.approx(b["contours"][0]["area_mm2"], rel=1e-4)
+
+
+def test_slicer_overrides_reach_the_slicer(capsys, clouds, tmp_path):
+    out = tmp_path / "c.json"
+    summary = run_json(capsys, "slice", clouds.sphere, "-o", out, "--layers", 2, "--neighbours", 30,
+                       "--separation", 6.5, "--band", 2.5, "--close-gaps", "--pole-spacing", 3)
+    params = json.loads(out.read_text())["params"]
+    assert params == summary["params"]
+    assert params["neighbours"] == 30 and params["separation"] == 6.5 and params["band"] == 2.5
+    assert params["close_gaps"] is True and params["pole_spacing"] == 3.0
+    # 3 mm between poles on a circle of length ~2 pi 34.6 mm: about 72 distinct poles
+    c = summary["layers"][0]["contours"][0]
+    assert 60 <= c["control_points"] - 3 <= 80
+
+
+def test_every_slice_param_has_an_option_with_its_true_default():
+    """Each SliceParams field has a --flag, and the default the help states is SliceParams' own."""
+    fields = {f.name: f.default for f in dataclasses.fields(SliceParams)}
+    options = {o.field: o for o in cli.SLICER_OPTIONS}
+    assert set(options) == set(fields)
+    for name, default in fields.items():
+        documented = options[name].default
+        if default is None:
+            assert documented.startswith("derived"), name
+        elif isinstance(default, bool):
+            assert documented == ("on" if default else "off"), name
+        else:
+            assert float(documented) == default, name
+
+
+def test_quiet_prints_nothing_and_human_summary_says_where(capsys, clouds, tmp_path):
+    out = tmp_path / "c.json"
+    rc, stdout, stderr = run(capsys, "slice", clouds.sphere, "-o", out, "--layers", 2, "-q")
+    assert rc == 0 and stdout == "" and stderr == ""
+    rc, stdout, stderr = run(capsys, "slice", clouds.sphere, "-o", out, "--layers", 2)
+    assert rc == 0 and stderr == ""  # not a terminal: no progress bars
+    assert f"wrote {out}" in stdout and "2 layers: 2 contours (2 closed, 0 open)" in stdout
+
+
+# ---------------------------------------------------------------------------
+# info
+# ---------------------------------------------------------------------------
+
+def test_info_measures_count_bounds_spacing(capsys, clouds):
+    d = run_json(capsys, "info", clouds.sphere)
+    pts = np.loadtxt(clouds.sphere)
+    assert d["points"] == clouds.n
+    assert d["bounds_input_mm"]["min"] == pytest.approx(pts.min(axis=0).tolist())
+    assert d["bounds_input_mm"]["max"] == pytest.approx(pts.max(axis=0).tolist())
+    # area-uniform random points (a Poisson process of density rho on the surface) have a median
+    # nearest-neighbour distance of sqrt(ln 2 / (pi rho)); the median of 6000 distances is good to ~1%
+    rho = clouds.n / (4 * np.pi * clouds.R**2)
+    assert d["spacing_mm"] == pytest.approx(np.sqrt(np.log(2) / (np.pi * rho)), rel=0.05)
+    assert d["noise_mm"] < 0.01  # clean samples of a smooth surface
+    assert 5 <= d["suggested_layer_height_mm"] <= 80 / 3
+    assert d["suggested_layers"] == int(np.floor(np.ptp(pts[:, 2]) / d["suggested_layer_height_mm"]))
+
+
+def test_info_noise_and_units_guess(capsys, clouds):
+    d = run_json(capsys, "info", clouds.noisy)
+    assert d["noise_mm"] == pytest.approx(0.1, rel=0.2)  # the 0.1 mm noise that was added
+    d = run_json(capsys, "info", clouds.sphere_m)  # metres read as mm: 0.08 mm across
+    assert "probably metres" in d["units_guess"]
+    d = run_json(capsys, "info", clouds.sphere_m, "--units", "m")
+    assert max(d["extent_mm"]) == pytest.approx(80, rel=0.01)
+    rc, out, _ = run(capsys, "info", clouds.sphere, "--axis", "y")
+    assert rc == 0 and "6,000" in out and "along y" in out and "try --layer-height" in out
+
+
+def test_suggested_layer_height_stays_in_the_thick_layer_range():
+    assert cli.suggest_layer_height(164.7) == 20  # the bunny: ~8 slabs
+    assert cli.suggest_layer_height(1000) == 50  # never thicker than 50 mm stock
+    assert cli.suggest_layer_height(30) == 5  # never thinner than 5 mm stock...
+    assert cli.suggest_layer_height(12) == 4  # ...unless that leaves fewer than three slabs
+    assert cli.suggest_layer_height(100, spacing_mm=3) == 12  # four spacings at least
+
+
+# ---------------------------------------------------------------------------
+# errors: one line, a hint, the right exit code, no output left behind
+# ---------------------------------------------------------------------------
+
+def test_missing_file(capsys, tmp_path):
+    rc, out, err = run(capsys, "slice", tmp_path / "nope.ply", "-o", tmp_path / "c.json", "--layers", 3)
+    line = one_error_line(err)
+    assert rc == cli.EXIT_CODES["input"] and out == ""
+    assert "nope.ply" in line and "no such file" in line and "hint:" in line
+    assert not (tmp_path / "c.json").exists() and leftovers(tmp_path) == []
+
+
+def test_unknown_extension(capsys, tmp_path):
+    f = tmp_path / "scan.foo"
+    f.write_text("1 2 3\n")
+    rc, _, err = run(capsys, "info", f)
+    line = one_error_line(err)
+    assert rc == cli.EXIT_CODES["input"] and "scan.foo" in line and "'.foo'" in line and ".ply" in line
+
+
+def test_malformed_file_names_file_and_line(capsys, tmp_path):
+    f = tmp_path / "bad.xyz"
+    rows = [f"{x} {x + 1} {x + 2}" for x in range(200)]
+    rows[57] = "1.0 2.0 abc"
+    f.write_text("\n".join(rows) + "\n")
+    rc, _, err = run(capsys, "info", f)
+    line = one_error_line(err)
+    assert rc == cli.EXIT_CODES["input"] and "bad.xyz" in line and "line 58" in line
+
+
+def test_truncated_ply(capsys, tmp_path):
+    f = tmp_path / "cut.ply"
+    header = "ply\nformat binary_little_endian 1.0\nelement vertex 1000\nproperty float x\n" \
+             "property float y\nproperty float z\nend_header\n"
+    f.write_bytes(header.encode() + np.zeros((10, 3), "<f4").tobytes())
+    rc, _, err = run(capsys, "info", f)
+    line = one_error_line(err)
+    assert rc == cli.EXIT_CODES["input"] and "cut.ply" in line and "truncated" in line
+
+
+@pytest.mark.parametrize("units", ["furlong", "MM2", ""])
+def test_bad_units(capsys, clouds, units):
+    rc, _, err = run(capsys, "info", clouds.sphere, "--units", units)
+    line = one_error_line(err)
+    assert rc == cli.EXIT_CODES["input"] and "units" in line and "mm, cm, m, in" in line
+
+
+@pytest.mark.parametrize("axis", ["w", "0,0,0", "1,2", "nan,0,1"])
+def test_bad_axis(capsys, clouds, axis):
+    rc, _, err = run(capsys, "info", clouds.sphere, f"--axis={axis}")
+    line = one_error_line(err)
+    assert rc == cli.EXIT_CODES["input"] and "axis" in line and "'0,1,0'" in line
+
+
+def test_signed_and_vector_axes_work(capsys, clouds):
+    d = run_json(capsys, "info", clouds.ellipsoid, "--axis=-y")
+    assert d["extent_mm"][2] == pytest.approx(120, rel=0.01)  # b = 60 along the build axis
+    d = run_json(capsys, "info", clouds.ellipsoid, "--axis", "1,0,0")
+    assert d["extent_mm"][2] == pytest.approx(160, rel=0.01)
+
+
+def test_layer_height_larger_than_the_part(capsys, clouds, tmp_path):
+    out = tmp_path / "c.json"
+    out.write_text("previous result")
+    rc, _, err = run(capsys, "slice", clouds.sphere, "-o", out, "--layer-height", 500)
+    line = one_error_line(err)
+    assert rc == cli.EXIT_CODES["input"]
+    height = np.ptp(np.loadtxt(clouds.sphere)[:, 2])
+    assert "500 mm is larger than the part" in line and f"({height:.4g} mm)" in line and "hint:" in line
+    assert out.read_text() == "previous result" and leftovers(tmp_path) == []
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--layer-height=-5"], "positive"),
+    (["--layers", "0"], "integer >= 1"),
+    (["--layers", "3", "--layer-height", "10"], "both"),
+    ([], "try --layer-height"),
+])
+def test_bad_layer_options(capsys, clouds, tmp_path, argv, needle):
+    rc, _, err = run(capsys, "slice", clouds.sphere, "-o", tmp_path / "c.json", *argv)
+    assert rc == cli.EXIT_CODES["input"] and needle in one_error_line(err)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_unwritable_output(capsys, clouds, tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    target = blocker / "sub" / "c.json"
+    t = time.perf_counter()
+    rc, _, err = run(capsys, "slice", clouds.sphere, "-o", target, "--layers", 3)
+    line = one_error_line(err)
+    assert rc == cli.EXIT_CODES["output"] and str(blocker) in line and "cannot write" in line
+    assert time.perf_counter() - t < 5  # refused before slicing, not after
+
+
+def test_output_with_wrong_extension_or_a_folder(capsys, clouds, tmp_path):
+    rc, _, err = run(capsys, "slice", clouds.sphere, "-o", tmp_path / "c.txt", "--layers", 3)
+    assert rc == cli.EXIT_CODES["input"] and ".json" in one_error_line(err)
+    (tmp_path / "d.json").mkdir()
+    rc, _, err = run(capsys, "slice", clouds.sphere, "-o", tmp_path / "d.json", "--layers", 3)
+    assert rc == cli.EXIT_CODES["input"] and "is a folder" in one_error_line(err)
+
+
+def test_failed_write_leaves_no_partial_file(capsys, clouds, tmp_path, monkeypatch):
+    """A crash half-way through writing keeps the old file and leaves no temporary file."""
+    out = tmp_path / "c.json"
+    out.write_text("previous result")
+
+    def half_write(self, text, *a, **k):  # writes part of the file, then the disk fills up
+        with open(self, "w") as fh:
+            fh.write(text[:100])
+        raise OSError(28, "No space left on device", str(self))
+
+    monkeypatch.setattr(Path, "write_text", half_write)
+    rc, _, err = run(capsys, "slice", clouds.sphere, "-o", out, "--layers", 2)
+    monkeypatch.undo()
+    line = one_error_line(err)
+    assert rc == cli.EXIT_CODES["output"] and "No space left on device" in line
+    assert out.read_text() == "previous result" and leftovers(tmp_path) == []
+
+
+def test_written_file_is_complete_and_readable_by_others(capsys, clouds, tmp_path):
+    out = tmp_path / "c.json"
+    run_json(capsys, "slice", clouds.sphere, "-o", out, "--layers", 2)
+    json.loads(out.read_text())
+    umask = os.umask(0)
+    os.umask(umask)
+    assert out.stat().st_mode & 0o777 == 0o666 & ~umask  # not mkstemp's 0600
+    assert leftovers(tmp_path) == []
+
+
+def test_internal_error_is_one_line_and_debug_shows_it(capsys, clouds, tmp_path, monkeypatch):
+    import thicklayer.core.slicer as slicer
+
+    def broken(*a, **k):
+        raise ZeroDivisionError("boom")
+
+    monkeypatch.setattr(slicer, "slice_cloud", broken)
+    rc, _, err = run(capsys, "slice", clouds.sphere, "-o", tmp_path / "c.json", "--layers", 2)
+    line = one_error_line(err)
+    assert rc == cli.EXIT_CODES["internal"] and "ZeroDivisionError: boom" in line and "--debug" in line
+    with pytest.raises(ZeroDivisionError):
+        cli.main(["slice", str(clouds.sphere), "-o", str(tmp_path / "c.json"), "--layers", "2", "--debug"])
+
+
+def test_debug_shows_the_traceback(thicklayer_cmd, tmp_path):
+    p = subprocess.run(thicklayer_cmd + ["info", str(tmp_path / "none.ply"), "--debug"],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode != 0 and "Traceback" in p.stderr and "InputError" in p.stderr
+
+
+def test_debug_reraises_the_library_error(clouds, tmp_path):
+    with pytest.raises(InputError, match="larger than the part"):
+        cli.main(["slice", str(clouds.sphere), "-o", str(tmp_path / "c.json"), "--layer-height", "900",
+                  "--debug"])
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["slice", "--bogus"], "No such option"),
+    (["info"], "Missing argument"),
+    (["frobnicate"], "No such command"),
+    (["slice", "x.ply", "--layers", "three", "-o", "c.json"], "--layers"),
+])
+def test_usage_errors_are_one_line_with_a_hint(capsys, argv, needle):
+    rc, _, err = run(capsys, *argv)
+    line = one_error_line(err)
+    assert rc == cli.EXIT_CODES["usage"] and needle in line and "--help" in line
+
+
+# ---------------------------------------------------------------------------
+# help, start-up cost, extension point
+# ---------------------------------------------------------------------------
+
+COMMANDS = ["slice", "build", "preview", "info"]
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_every_command_has_help_with_a_worked_example(capsys, command):
+    if command not in {c.name for c in cli.app.registered_commands}:
+        pytest.skip(f"{command} is not registered yet")
+    rc, out, _ = run(capsys, command, "--help")
+    assert rc == 0
+    assert "Example" in out and re.search(rf"thicklayer {command} \S+", out), out
+    for flag in ("--units", "--axis", "--quiet", "--json", "--debug"):
+        assert flag in out
+
+
+def test_help_is_fast_and_loads_no_cad_kernel(thicklayer_cmd):
+    """`thicklayer --help` answers in under 1 s (best of 3, on a shared machine) without the kernel."""
+    times = []
+    for _ in range(3):
+        t = time.perf_counter()
+        p = subprocess.run(thicklayer_cmd + ["--help"], capture_output=True, text=True, timeout=60,
+                           env={**os.environ, "PYTHONPROFILEIMPORTTIME": "1"})
+        times.append(time.perf_counter() - t)
+        assert p.returncode == 0 and "slice" in p.stdout
+    assert min(times) < 1.0, times
+    assert _imported(p.stderr) & set(KERNEL_MODULES) == set()
+    assert "scipy" not in _imported(p.stderr)  # not even the core's heavy half
+
+
+def test_slice_loads_no_cad_kernel(thicklayer_cmd, clouds, tmp_path):
+    p = subprocess.run(thicklayer_cmd + ["slice", str(clouds.sphere), "-o", str(tmp_path / "c.json"),
+                                         "--layers", "2", "-q"],
+                       capture_output=True, text=True, timeout=120,
+                       env={**os.environ, "PYTHONPROFILEIMPORTTIME": "1"})
+    assert p.returncode == 0, p.stderr[-2000:]
+    mods = _imported(p.stderr)
+    assert "scipy" in mods  # the probe works
+    assert mods & set(KERNEL_MODULES) == set()
+
+
+def _imported(importtime_log: str) -> set[str]:
+    """Top-level package names in a ``-X importtime`` log."""
+    names = re.findall(r"^import time:\s+\d+ \|\s+\d+ \|\s*([\w.]+)", importtime_log, re.M)
+    return {n.split(".")[0] for n in names}
+
+
+def test_python_m_and_import_stay_light():
+    code = ("import sys, thicklayer, thicklayer.cli; "
+            f"print([m for m in {KERNEL_MODULES!r} + ('scipy', 'matplotlib') if m in sys.modules])")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0 and p.stdout.strip() == "[]", p.stdout + p.stderr
+
+
+def test_fabrication_commands_register_when_present(monkeypatch):
+    """thicklayer.fabrication.cli.register(app) may add commands (the fabrication team's hook)."""
+    import importlib.machinery
+    import types
+
+    import typer
+
+    mod = types.ModuleType("thicklayer.fabrication.cli")
+    mod.__spec__ = importlib.machinery.ModuleSpec(mod.__name__, None)
+
+    def register(app):
+        @app.command("gcode")
+        def gcode():
+            """Write G-code."""
+
+    mod.register = register
+    monkeypatch.setitem(sys.modules, mod.__name__, mod)
+    fresh = typer.Typer()
+    cli._register_plugins(fresh)
+    assert [c.name for c in fresh.registered_commands] == ["gcode"]

@@ -1,0 +1,715 @@
+"""The ``thicklayer`` command line: ``slice``, ``build``, ``preview``, ``info``.
+
+Start-up is light: this module imports typer and the standard library only;
+the core (numpy/scipy) loads when a command runs, the CAD kernel only in
+``build`` (and in ``preview`` when it draws the part). ``thicklayer --help``
+and ``thicklayer slice`` never load cadquery, OCP or manifold3d.
+
+Conventions every command follows
+---------------------------------
+* Progress bars go to stderr, only when stderr is a terminal and ``--quiet``
+  is not given. The human summary goes to stdout; ``--json`` replaces it by
+  one JSON document.
+* An error is one line on stderr, ``thicklayer: error: <what> (hint: <what
+  to do>)``, and a non-zero exit code (see :data:`EXIT_CODES`); ``--debug``
+  shows the traceback instead.
+* Output files are written atomically (a temporary file in the same folder,
+  then ``os.replace``): a failed run leaves no partial file and keeps an
+  older file of the same name intact. Missing output folders are created.
+
+Extension point
+---------------
+A module ``thicklayer.fabrication.cli`` that defines ``register(app)`` gets
+to add its own commands to :data:`app` (``@app.command()``); it can reuse
+:func:`with_options`, :data:`READING`, :data:`OUTPUT`, :func:`preflight`,
+:func:`write_atomic`, :func:`progress_bars` and :func:`emit` from here. It must
+keep its module import light (no CAD kernel at import time).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import importlib
+import importlib.util
+import inspect
+import json
+import math
+import os
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from enum import Enum
+from pathlib import Path
+from typing import Annotated, Any, Callable
+
+import typer
+
+#: Command-line (usage) errors of the parser: typer's own since it vendors click, else click's.
+CliError: type[Exception] = getattr(typer, "TyperException", None)
+if CliError is None:  # pragma: no cover - typer versions built on an installed click
+    import click
+
+    CliError = click.ClickException
+
+#: Exit codes: 0 success, 1 bad input (file or parameter), 2 bad command line,
+#: 3 the method failed (contours or slabs), 4 an output could not be written,
+#: 70 an internal error (a bug: rerun with --debug and report it), 130 interrupted.
+EXIT_CODES = {"input": 1, "usage": 2, "method": 3, "output": 4, "internal": 70, "interrupted": 130}
+
+app = typer.Typer(
+    name="thicklayer",
+    help="Raw 3D scan (point cloud) straight to thick-layer parts: contours, slabs with "
+         "vertical, slanted or curved sides, STEP/STL/3MF.\n\n"
+         "Start with [bold]thicklayer info CLOUD[/bold], then [bold]thicklayer build[/bold]. "
+         "Every command has --help with a worked example.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    rich_markup_mode="rich",
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+
+
+class Sides(str, Enum):
+    vertical = "vertical"
+    slanted = "slanted"
+    curved = "curved"
+
+
+class Vertical(str, Enum):
+    mid = "mid"
+    outer = "outer"
+
+
+# ---------------------------------------------------------------------------
+# shared options, declared once and appended to the commands' signatures
+# ---------------------------------------------------------------------------
+
+def _opt(*decls: str, panel: str, **kw) -> Any:
+    return typer.Option(*decls, rich_help_panel=panel, show_default=False, **kw)
+
+
+def _reflow(doc: str | None) -> str:
+    """Join the lines of each help paragraph (typer's rich help keeps them); ``\\b`` paragraphs stay."""
+    paragraphs = inspect.cleandoc(doc or "").split("\n\n")
+    return "\n\n".join(p if p.startswith("\b") else " ".join(p.split()) for p in paragraphs)
+
+
+#: Reading options of every command that reads a cloud: (name, annotation, default).
+READING = [
+    ("units", Annotated[str, _opt("--units", panel="Reading", metavar="mm|cm|m|in",
+                                  help="Length unit of the file's coordinates. Default: mm.")], "mm"),
+    ("axis", Annotated[str, _opt("--axis", panel="Reading", metavar="x|y|z|VECTOR",
+                                 help="Build direction in the file's frame; it becomes +z. 'x', 'y', 'z' "
+                                      "(sign with '=': --axis=-y) or three numbers '0,1,0'. Default: z.")],
+     "z"),
+]
+
+#: Output options of every command.
+OUTPUT = [
+    ("quiet", Annotated[bool, _opt("--quiet", "-q", panel="Output",
+                                   help="No progress bars and no summary; errors are still shown.")], False),
+    ("json_out", Annotated[bool, _opt("--json", panel="Output",
+                                      help="Print a machine-readable JSON summary to stdout instead of the "
+                                           "human one.")], False),
+    ("debug", Annotated[bool, _opt("--debug", panel="Output",
+                                   help="Show the full traceback of an error.")], False),
+]
+
+#: Layer options: give one of them.
+LAYERS = [
+    ("layer_height", Annotated[float | None, _opt("--layer-height", panel="Layers", metavar="MM",
+                                                  help="Slab thickness in mm (your stock: foam, plywood, "
+                                                       "plate). Give this or --layers.")], None),
+    ("layers", Annotated[int | None, _opt("--layers", panel="Layers", metavar="N",
+                                          help="Number of slabs of equal thickness over the part's height. "
+                                               "Give this or --layer-height.")], None),
+]
+
+
+@dataclass(frozen=True)
+class SlicerOption:
+    """One command-line override of a :class:`~thicklayer.core.slicer.SliceParams` field."""
+
+    field: str
+    kind: type
+    unit: str
+    help: str
+    default: str  # as documented; tests check it against SliceParams
+
+    @property
+    def flag(self) -> str:
+        return "--" + self.field.replace("_", "-")
+
+
+#: Every SliceParams field, its unit and its documented default ("derived: ..." when
+#: SliceParams leaves it None and the slicer derives it from the cloud).
+SLICER_OPTIONS = [
+    SlicerOption("neighbours", int, "points", "Points per surfel fit (the paper's m).",
+                 "derived: 20 on clean scans, up to 80 as the noise grows"),
+    SlicerOption("attenuation", float, "", "Width of the Gaussian neighbour weights, as a fraction of "
+                 "the neighbourhood radius.", "0.7"),
+    SlicerOption("ridge", float, "", "Damping of the quadric's normal-direction terms.",
+                 "derived: grows with noise / spacing"),
+    SlicerOption("band", float, "mm", "Points within this distance (mm) of a slicing plane vote on it.",
+                 "derived: the median surfel radius"),
+    SlicerOption("reach", float, "surfel radii", "Votes farther than this many surfel radii from their "
+                 "point are dropped.", "2.0"),
+    SlicerOption("max_normal_z", float, "", "Near-horizontal surfels, |n_z| above this, do not vote.",
+                 "0.995"),
+    SlicerOption("separation", float, "mm", "Votes farther apart than this (mm) belong to different "
+                 "contours.", "derived: 4 x the 90th-percentile point spacing"),
+    SlicerOption("min_feature", float, "mm", "Contours smaller than this (mm) are dropped.",
+                 "derived: the separation"),
+    SlicerOption("min_weight", float, "", "Contours whose votes weigh less than this in total are dropped.",
+                 "3.0"),
+    SlicerOption("pole_spacing", float, "mm", "Arc length (mm) per B-spline control point.",
+                 "derived: 2.5 x the point spacing, at least 0.5 mm"),
+    SlicerOption("smooth", float, "", "Fairness weight of the B-spline fit.", "0.0001"),
+    SlicerOption("close_gaps", bool, "", "Close contours left open by gaps in the scan (an open base, "
+                 "a shadow) instead of reporting them open.", "off"),
+]
+
+
+def _slicer_annotation(o: SlicerOption):
+    text = f"{o.help} Default: {o.default}."
+    if o.kind is bool:
+        return Annotated[bool, _opt(o.flag, panel="Slicer", help=text)]
+    metavar = {"mm": "MM", "points": "N"}.get(o.unit, "INT" if o.kind is int else "X")
+    return Annotated[o.kind | None, _opt(o.flag, panel="Slicer", metavar=metavar, help=text)]
+
+
+SLICER = [(o.field, _slicer_annotation(o), False if o.kind is bool else None) for o in SLICER_OPTIONS]
+
+
+@dataclass
+class Options:
+    """What the shared options resolve to, handed to a command as ``opts``."""
+
+    units: str = "mm"
+    axis: str = "z"
+    quiet: bool = False
+    json_out: bool = False
+    debug: bool = False
+    layer_height: float | None = None
+    layers: int | None = None
+    slicer: dict[str, Any] = field(default_factory=dict)  # only the overrides given
+
+    def slice_params(self):
+        from .core.slicer import SliceParams
+        return SliceParams(**self.slicer)
+
+
+def with_options(*groups: list) -> Callable:
+    """Give a command the shared options ``groups`` (READING, OUTPUT, LAYERS, SLICER).
+
+    The decorated function takes ``opts: Options`` instead of them; it runs
+    under :func:`guard`, so a :class:`~thicklayer.errors.ThickLayerError` or an
+    ``OSError`` becomes one line on stderr and an exit code.
+    """
+    extra = [spec for group in groups for spec in group]
+    slicer_fields = {o.field for o in SLICER_OPTIONS}
+
+    def decorate(fn):
+        sig = inspect.signature(fn, eval_str=True)
+        own = [p for p in sig.parameters.values() if p.name != "opts"]
+        added = [inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=default, annotation=ann)
+                 for name, ann, default in extra]
+
+        @functools.wraps(fn)
+        def command(**kwargs):
+            opts = Options()
+            for name, _, _ in extra:
+                value = kwargs.pop(name)
+                if name in slicer_fields:
+                    if value not in (None, False):
+                        opts.slicer[name] = value
+                else:
+                    setattr(opts, name, value)
+            with guard(opts.debug):
+                return fn(**kwargs, opts=opts)
+
+        command.__doc__ = _reflow(fn.__doc__)
+        command.__signature__ = sig.replace(parameters=own + added)
+        command.__annotations__ = {p.name: p.annotation for p in own + added}
+        return command
+
+    return decorate
+
+
+# ---------------------------------------------------------------------------
+# errors, output, progress
+# ---------------------------------------------------------------------------
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+def fail(message: str, code: int) -> None:
+    """Print ``thicklayer: error: message`` (one line) on stderr and exit with ``code``."""
+    sys.stderr.write(f"thicklayer: error: {_one_line(message)}\n")
+    sys.stderr.flush()
+    raise typer.Exit(code)
+
+
+def _os_message(exc: OSError) -> str:
+    name = exc.filename or ""
+    what = exc.strerror or type(exc).__name__
+    return f"{name}: cannot write ({what}) (hint: choose a folder you can write to, or free some space)"
+
+
+@contextlib.contextmanager
+def guard(debug: bool = False):
+    """Turn the errors a user can meet into one line and an exit code (re-raise with ``debug``)."""
+    from .errors import ContourError, ExportError, LoftError, ThickLayerError
+    try:
+        yield
+    except (typer.Exit, typer.Abort, CliError):
+        raise
+    except KeyboardInterrupt:
+        if debug:
+            raise
+        fail("interrupted", EXIT_CODES["interrupted"])
+    except ThickLayerError as exc:
+        if debug:
+            raise
+        if isinstance(exc, ExportError):
+            code = EXIT_CODES["output"]
+        elif isinstance(exc, (ContourError, LoftError)):
+            code = EXIT_CODES["method"]
+        else:
+            code = EXIT_CODES["input"]
+        fail(str(exc), code)
+    except OSError as exc:
+        if debug:
+            raise
+        fail(_os_message(exc), EXIT_CODES["output"])
+    except MemoryError:
+        if debug:
+            raise
+        fail("out of memory (hint: subsample the cloud or use fewer layers)", EXIT_CODES["input"])
+    except Exception as exc:  # a bug: say so in one line, keep the traceback for --debug
+        if debug:
+            raise
+        fail(f"internal error: {type(exc).__name__}: {exc} (hint: rerun with --debug and report it)",
+             EXIT_CODES["internal"])
+
+
+def preflight(path: str | os.PathLike, suffixes: tuple[str, ...], what: str) -> Path:
+    """Check an output path before any heavy work: extension, folder (created), writable.
+
+    Parameters
+    ----------
+    path : path-like
+        Where the output will go.
+    suffixes : tuple of str
+        Accepted extensions, lower case with the dot (``(".step", ".stp")``).
+    what : str
+        The option that named it, for the message (``"-o"``, ``"--stl"``).
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    InputError
+        Wrong extension, or the path is a folder.
+    OSError
+        The folder cannot be created or written to.
+    """
+    from .errors import InputError
+    p = Path(path)
+    if p.suffix.lower() not in suffixes:
+        raise InputError(f"{what} {p}: expected a {' or '.join(suffixes)} file, got "
+                         f"{p.suffix or 'no extension'!r}", hint=f"name it like {p.stem or 'part'}{suffixes[0]}")
+    if p.is_dir():
+        raise InputError(f"{what} {p}: is a folder", hint=f"give a file name, e.g. {p / ('part' + suffixes[0])}")
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fd, probe = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".probe", dir=p.parent)
+    os.close(fd)
+    os.unlink(probe)
+    return p
+
+
+def write_atomic(path: str | os.PathLike, write: Callable[[Path], None]) -> Path:
+    """Write a file through a temporary sibling and ``os.replace``.
+
+    ``write(tmp)`` writes the content to ``tmp``, a fresh path in the same
+    folder that keeps the final extension (exporters choose formats by it).
+    On any failure the temporary file is removed and ``path`` is untouched.
+    The result gets the usual permissions (``0o666`` minus the umask).
+    """
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{p.stem}.", suffix=f".tmp{p.suffix}", dir=p.parent)
+    os.close(fd)
+    tmp = Path(tmp_name)
+    try:
+        write(tmp)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        os.replace(tmp, p)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+    return p
+
+
+def write_json_atomic(path: str | os.PathLike, data: Any, indent: int | None = 1) -> Path:
+    """:func:`write_atomic` for a JSON document (strict JSON: no NaN)."""
+    text = json.dumps(data, indent=indent, allow_nan=False)
+    return write_atomic(path, lambda tmp: tmp.write_text(text + "\n", encoding="utf-8"))
+
+
+def emit(opts: Options, summary: dict[str, Any], lines: list[str]) -> None:
+    """Print the result: ``summary`` as JSON with ``--json``, else ``lines`` (unless ``--quiet``)."""
+    if opts.json_out:
+        sys.stdout.write(json.dumps(summary, indent=2, allow_nan=False) + "\n")
+    elif not opts.quiet:
+        sys.stdout.write("\n".join(lines) + "\n")
+    sys.stdout.flush()
+
+
+_STAGE_LABELS = {
+    "reading": "reading the cloud",
+    "surfels": "fitting surfels",
+    "voting": "voting",
+    "contours": "voting + fitting contours",
+    "fitting": "fitting contours",
+}
+
+
+class _Bars:
+    """A progress callback ``(stage, done, total)`` drawing one rich bar per stage on stderr.
+
+    A stage's clock starts when the previous stage ended (a stage may report
+    for the first time only when it is done, e.g. one chunk of surfels).
+    """
+
+    def __init__(self, progress):
+        self._progress = progress
+        self._tasks: dict[str, Any] = {}
+        self._since = progress.get_time()
+
+    def __call__(self, stage: str, done: int, total: int) -> None:
+        total = max(int(total), 1)
+        if stage not in self._tasks:
+            for other in self._tasks.values():  # a new stage means the previous ones are over
+                self._finish(other)
+            self._tasks[stage] = task = self._progress.add_task(_STAGE_LABELS.get(stage, stage), total=total)
+            self._progress.tasks[-1].start_time = self._since  # backdate to the end of the last stage
+        else:
+            task = self._tasks[stage]
+        self._progress.update(task, completed=int(done), total=total)
+        if done >= total:
+            self._since = self._progress.get_time()
+
+    def _finish(self, task) -> None:
+        t = next(t for t in self._progress.tasks if t.id == task)
+        if not t.finished:
+            self._progress.update(task, completed=t.total)
+
+    @contextlib.contextmanager
+    def stage(self, name: str):
+        """A stage without its own reports (e.g. reading): a bar that fills when it ends."""
+        self(name, 0, 1)
+        yield
+        self(name, 1, 1)
+
+
+class _NoBars:
+    def __call__(self, stage: str, done: int, total: int) -> None:
+        pass
+
+    @contextlib.contextmanager
+    def stage(self, name: str):
+        yield
+
+
+@contextlib.contextmanager
+def progress_bars(opts: Options):
+    """Yield a progress callback: rich bars on stderr if it is a terminal and not ``--quiet``."""
+    if opts.quiet or not sys.stderr.isatty():
+        yield _NoBars()
+        return
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    with Progress(TextColumn("{task.description:<28}"), BarColumn(), MofNCompleteColumn(),
+                  TimeElapsedColumn(), console=Console(stderr=True), transient=False) as progress:
+        yield _Bars(progress)
+
+
+# ---------------------------------------------------------------------------
+# pieces the commands share
+# ---------------------------------------------------------------------------
+
+def _read(cloud: Path, opts: Options, bars):
+    from .core.io import read_cloud
+    with bars.stage("reading"):
+        return read_cloud(cloud, units=opts.units, axis=opts.axis)
+
+
+def _axis_name(axis: str) -> str:
+    return axis.strip() or "z"
+
+
+def suggest_layer_height(extent_mm: float, spacing_mm: float = 0.0) -> float:
+    """A starting layer height for thick-layer stock, mm.
+
+    About a tenth of the part's height, rounded to 1, 2, 2.5 or 5 times a
+    power of ten, kept within the thick-layer range 5-50 mm, but never more
+    than a third of the height (at least three slabs) and never below four
+    point spacings (a plane's band needs points on both sides).
+    """
+    if not extent_mm > 0:
+        return 1.0
+    raw = extent_mm / 10
+    mag = 10 ** math.floor(math.log10(raw))
+    nice = min((f * mag for f in (1, 2, 2.5, 5, 10)), key=lambda v: abs(math.log(v / raw)))
+    h = min(max(nice, 5.0), 50.0, extent_mm / 3)
+    return float(round(max(h, 4 * spacing_mm), 2))
+
+
+def _layer_height(cloud, opts: Options) -> float:
+    """Check --layer-height / --layers against the cloud; refuse when neither is given."""
+    import numpy as np
+
+    from .core.checks import check_layer_height
+    from .errors import InputError
+    if opts.layer_height is None and opts.layers is None:
+        extent = float(np.ptp(cloud.points[:, 2]))
+        h = suggest_layer_height(extent)
+        raise InputError(f"{cloud.source}: give the slab thickness: --layer-height MM or --layers N",
+                         hint=f"this part is {extent:.4g} mm tall along {_axis_name(opts.axis)}; "
+                              f"try --layer-height {h:g} (about {max(1, round(extent / h))} slabs)")
+    return check_layer_height(cloud, opts.layer_height, opts.layers, axis_name=_axis_name(opts.axis))
+
+
+def contour_summary(contour) -> dict[str, Any]:
+    """Measured geometry of one contour: area, length, centroid, bounding box (mm)."""
+    import numpy as np
+    p = contour.sample(2000)
+    d = contour.to_dict()
+    out = {k: d[k] for k in ("closed", "hole", "parent", "votes", "residual_median_mm", "residual_max_mm")}
+    out.update(area_mm2=d["area_mm2"], length_mm=contour.length(), centroid_mm=p.mean(axis=0).tolist(),
+               bbox_mm={"min": p.min(axis=0).tolist(), "max": p.max(axis=0).tolist()},
+               control_points=len(contour.control_points))
+    if not np.isfinite(out["length_mm"]):
+        out["length_mm"] = None
+    return out
+
+
+def _slice_summary(result) -> tuple[dict[str, Any], list[str]]:
+    layers = [{"index": L.index, "z": L.z, "area_mm2": L.area,
+               "contours": [contour_summary(c) for c in L.contours]} for L in result.layers]
+    n = sum(len(L.contours) for L in result.layers)
+    n_open = sum(not c.closed for L in result.layers for c in L.contours)
+    empty = [L.index for L in result.layers if not L.contours]
+    lines = [f"sliced {len(layers)} layers: {n} contours ({n - n_open} closed, {n_open} open)"]
+    if empty:
+        lines.append(f"  no contour on layer(s) {', '.join(map(str, empty))} (no surface crosses those planes "
+                     "steeply enough: a flat top or bottom, or a hole in the scan)")
+    if n_open:
+        lines.append("  open contours come from gaps in the scan; --close-gaps closes them")
+    return {"layers": layers, "contours": n, "open_contours": n_open, "empty_layers": empty}, lines
+
+
+def _cloud_line(cloud) -> str:
+    import numpy as np
+    e = np.ptp(cloud.points, axis=0)
+    return f"read {cloud.source}: {len(cloud):,} points, {e[0]:.1f} x {e[1]:.1f} x {e[2]:.1f} mm (build frame)"
+
+
+def _size(path: Path) -> str:
+    n = path.stat().st_size
+    return f"{n / 1e6:.1f} MB" if n >= 1e6 else f"{n / 1e3:.0f} kB"
+
+
+CloudArg = Annotated[Path, typer.Argument(metavar="CLOUD", show_default=False,
+                                          help="Scan file: .ply .xyz .txt .csv .asc .pcd .las .laz or a "
+                                               "Stanford .conf.")]
+
+
+# ---------------------------------------------------------------------------
+# commands
+# ---------------------------------------------------------------------------
+
+@app.command("slice")
+@with_options(LAYERS, READING, SLICER, OUTPUT)
+def slice_command(
+    cloud: CloudArg,
+    output: Annotated[Path, typer.Option("--output", "-o", metavar="CONTOURS.json", show_default=False,
+                                         help="Where to write the contours (JSON, schema in the README).")],
+    opts: Options,
+):
+    """Slice a point cloud into smooth B-spline contours, one set per layer.
+
+    Each plane sits at mid-height of its slab: zmin + (i + 1/2) x layer height, in the build frame
+    (z along --axis, mm). The JSON gives, per layer, its height z and for each contour its degree,
+    knots and control points (x, y in mm), so that scipy.interpolate.BSpline(knots, control_points,
+    degree) traces it.
+
+    [bold]Example[/bold] (the bundled bunny, up = +y, 10 mm slabs):
+
+    \b
+      thicklayer slice samples/bunny.ply --axis y --layer-height 10 -o out/contours.json
+    """
+    t0 = time.perf_counter()
+    out = preflight(output, (".json",), "-o")
+    with progress_bars(opts) as bars:
+        cloud_ = _read(cloud, opts, bars)
+        h = _layer_height(cloud_, opts)
+        from .core.slicer import slice_cloud
+        result = slice_cloud(cloud_, layer_height=h if opts.layers is None else None, layers=opts.layers,
+                             params=opts.slice_params(), progress=bars)
+    doc = result.to_dict()
+    write_json_atomic(out, doc)
+    summary, lines = _slice_summary(result)
+    summary = {"command": "slice", "source": str(cloud), "output": str(out), "layer_height_mm": h,
+               "points": len(cloud_), "frame": doc["frame"], "params": doc["params"], **summary,
+               "timings_s": {**result.timings, "wall": time.perf_counter() - t0}}
+    emit(opts, summary, [_cloud_line(cloud_)] + lines +
+         [f"wrote {out} ({_size(out)}) in {time.perf_counter() - t0:.1f} s"])
+
+
+@app.command("info")
+@with_options(READING, OUTPUT)
+def info_command(cloud: CloudArg, opts: Options):
+    """Describe a cloud: points, bounds, a units guess, spacing, noise and a layer height to start from.
+
+    Bounds are given in the file's frame (scaled to mm) and in the build frame (z along --axis).
+    Spacing is the median nearest-neighbour distance; noise the median scatter of the points about
+    local quadratic fits (both mm).
+
+    [bold]Example[/bold]:
+
+    \b
+      thicklayer info samples/bunny.ply --axis y
+    """
+    with progress_bars(opts) as bars:
+        cloud_ = _read(cloud, opts, bars)
+        from .core.io import describe_cloud
+        with bars.stage("statistics"):
+            d = describe_cloud(cloud_)
+    height = d["extent_mm"][2]
+    h = suggest_layer_height(height, d["spacing_mm"] or 0.0)
+    d.update(command="info", axis=opts.axis, suggested_layer_height_mm=h,
+             suggested_layers=max(1, int(math.floor(height / h + 1e-9))))
+    lo, hi = d["bounds_input_mm"]["min"], d["bounds_input_mm"]["max"]
+    e = d["extent_mm"]
+
+    def mm(v):
+        return "n/a" if v is None else f"{v:.3g} mm"
+
+    lines = [
+        f"{cloud}",
+        f"  points        {d['points']:,}" + ("  (with normals)" if d["normals"] else ""),
+        f"  bounds (file) x {lo[0]:.4g} .. {hi[0]:.4g}   y {lo[1]:.4g} .. {hi[1]:.4g}   "
+        f"z {lo[2]:.4g} .. {hi[2]:.4g} mm",
+        f"  size (build)  {e[0]:.4g} x {e[1]:.4g} x {e[2]:.4g} mm, height {e[2]:.4g} mm along {opts.axis}",
+        f"  units         {d['units_guess']}",
+        f"  spacing       {mm(d['spacing_mm'])} (median nearest neighbour)",
+        f"  noise         {mm(d['noise_mm'])} (median scatter about local fits)",
+        f"  layer height  try --layer-height {h:g} ({d['suggested_layers']} slabs)",
+    ] + [f"  note          {n}" for n in d["notes"]]
+    emit(opts, d, lines)
+
+
+@app.command("preview")
+@with_options(LAYERS, READING, SLICER, OUTPUT)
+def preview_command(
+    cloud: CloudArg,
+    output: Annotated[Path, typer.Option("--output", "-o", metavar="DIR", show_default=False,
+                                         help="Folder for the PNG pictures (created if missing).")],
+    opts: Options,
+    count: Annotated[int, typer.Option("--plan-layers", metavar="N", min=1, max=12,
+                                       help="How many layers to show in plan view with their votes.")] = 4,
+):
+    """Render PNG pictures of a slicing: the contours over the cloud in 3D, and a few layers in plan view
+    with their votes.
+
+    Writes DIR/contours.png and DIR/votes.png. Rendering is headless (matplotlib, Agg): no display needed.
+
+    [bold]Example[/bold]:
+
+    \b
+      thicklayer preview samples/bunny.ply --axis y --layer-height 10 -o out/preview
+    """
+    from .errors import InputError
+    t0 = time.perf_counter()
+    folder = Path(output)
+    if folder.suffix.lower() == ".png":
+        raise InputError(f"-o {folder}: give a folder, not a file", hint=f"e.g. -o {folder.parent / 'preview'}")
+    if folder.exists() and not folder.is_dir():
+        raise InputError(f"-o {folder}: exists and is not a folder", hint="give a new or existing folder")
+    targets = {name: preflight(folder / f"{name}.png", (".png",), "-o") for name in ("contours", "votes")}
+    with progress_bars(opts) as bars:
+        cloud_ = _read(cloud, opts, bars)
+        h = _layer_height(cloud_, opts)
+        from .core.slicer import slice_cloud
+        result = slice_cloud(cloud_, layer_height=h if opts.layers is None else None, layers=opts.layers,
+                             params=opts.slice_params(), progress=bars, keep_votes=True)
+        from . import preview
+        with bars.stage("drawing"):
+            write_atomic(targets["contours"], lambda tmp: preview.render_contours(
+                cloud_.points, result.layers, tmp, title=f"{Path(cloud).name}: {len(result.layers)} layers "
+                                                         f"of {h:.3g} mm"))
+            shown = preview.pick_layers(result.layers, count)
+            write_atomic(targets["votes"], lambda tmp: preview.render_votes(result.layers, tmp, count=count))
+    summary, lines = _slice_summary(result)
+    pictures = {k: str(v) for k, v in targets.items()}
+    summary = {"command": "preview", "source": str(cloud), "output": str(folder), "pictures": pictures,
+               "plan_layers": [L.index for L in shown], "layer_height_mm": h, **summary,
+               "timings_s": {"wall": time.perf_counter() - t0}}
+    emit(opts, summary, [_cloud_line(cloud_)] + lines +
+         [f"wrote {p} ({_size(Path(p))})" for p in pictures.values()] +
+         [f"done in {time.perf_counter() - t0:.1f} s"])
+
+
+# ---------------------------------------------------------------------------
+# entry point
+# ---------------------------------------------------------------------------
+
+def _register_plugins(target: typer.Typer = app) -> None:
+    """Let ``thicklayer.fabrication.cli`` add its commands (``register(app)``), if it exists."""
+    try:
+        spec = importlib.util.find_spec("thicklayer.fabrication.cli")
+    except (ImportError, ValueError):
+        spec = None
+    if spec is not None:
+        importlib.import_module("thicklayer.fabrication.cli").register(target)
+
+
+_register_plugins()
+
+
+def _usage_hint(argv: list[str]) -> str:
+    names = [a for a in argv if not a.startswith("-")]
+    command = names[0] if names and names[0] in {c.name for c in typer.main.get_command(app).commands.values()} else ""
+    return f"thicklayer {command} --help".replace("  ", " ")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the command line; returns the exit code (the console script exits with it)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    command = typer.main.get_command(app)
+    try:
+        rv = command.main(args=argv, prog_name="thicklayer", standalone_mode=False)
+    except CliError as exc:
+        code = getattr(exc, "exit_code", EXIT_CODES["usage"])
+        hint = f" (hint: see '{_usage_hint(argv)}')" if code == EXIT_CODES["usage"] else ""
+        sys.stderr.write(f"thicklayer: error: {_one_line(exc.format_message())}{hint}\n")
+        return code
+    except typer.Abort:
+        sys.stderr.write("thicklayer: interrupted\n")
+        return EXIT_CODES["interrupted"]
+    return rv if isinstance(rv, int) else 0
+
+
+if __name__ == "__main__":  # python -m thicklayer.cli
+    sys.exit(main())
