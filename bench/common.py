@@ -182,19 +182,65 @@ def polylines_as_layers(z_values, sections) -> list[Layer]:
 
 
 # -- scoring against a reference mesh --------------------------------------------
+class MeshBorder:
+    """Tells which 3D points have their nearest reference-mesh point on the mesh's border.
+
+    The border is the set of edges used by one triangle only (the bunny's
+    open base and the scan holes the reconstruction left). Closest points
+    come from Open3D's ``RaycastingScene`` (float32, so the test tolerance is
+    ``tol`` = 0.01 mm).
+    """
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, tol: float = 0.01, spacing: float = 0.02):
+        import open3d as o3d
+        from scipy.spatial import cKDTree
+
+        self.scene = o3d.t.geometry.RaycastingScene()
+        self.scene.add_triangles(o3d.core.Tensor(vertices.astype(np.float32)),
+                                 o3d.core.Tensor(faces.astype(np.uint32)))
+        e = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+        uniq, count = np.unique(e, axis=0, return_counts=True)
+        border = uniq[count == 1]
+        a, b = vertices[border[:, 0]], vertices[border[:, 1]]
+        n = np.maximum(1, np.ceil(np.linalg.norm(b - a, axis=1) / spacing).astype(int))
+        t = np.concatenate([np.arange(k + 1) / k for k in n])
+        i = np.repeat(np.arange(len(border)), n + 1)
+        self.n_border_edges = len(border)
+        self.tree = cKDTree(a[i] + t[:, None] * (b[i] - a[i])) if len(border) else None
+        self.tol = tol + spacing
+
+    def __call__(self, points3: np.ndarray) -> np.ndarray:
+        import open3d as o3d
+
+        if self.tree is None:
+            return np.zeros(len(points3), bool)
+        q = self.scene.compute_closest_points(o3d.core.Tensor(np.asarray(points3, np.float32)))
+        d, _ = self.tree.query(q["points"].numpy().astype(float))
+        return d < self.tol
+
+
 def score_against_reference(layers, ref_sections, samples: int = 2000, ref_spacing: float = 0.1,
-                            margin: float = SCORE_MARGIN_MM, z_range=None) -> dict:
+                            margin: float = SCORE_MARGIN_MM, z_range=None, border: MeshBorder | None = None,
+                            scans=None, support_radius: float = 1.0) -> dict:
     """Both-way distances between contours and the sections of a reference mesh, mm.
 
-    Only where the reference mesh has surface is scored: a contour sample
-    whose nearest reference point is the free end of an open reference piece
-    (the mesh is open there, e.g. the bunny's base) is not scored
-    (``unscored_over_holes`` counts them); reference -> contour uses only the
-    reference pieces, which exist only where the mesh has faces. Planes
-    within ``margin`` of ``z_range`` ends, or without any reference section,
-    are not scored.
+    Only where the reference mesh has surface is scored. A contour sample is
+    not scored (``unscored_over_holes`` counts them) when its nearest point
+    on the reference section is the free end of an open section piece, or,
+    given ``border``, when its nearest point on the reference mesh in 3D is
+    on the mesh's border: such a sample spans a hole of the mesh (the
+    bunny's open base), where there is nothing to compare with. Reference ->
+    contour uses only the reference section pieces, which exist only where
+    the mesh has faces. Planes within ``margin`` of ``z_range`` ends, or
+    without any reference section, are not scored.
+
+    Given ``scans`` (a ``cKDTree`` of the scanned points), the reference ->
+    contour figures are also given over the reference samples that have a
+    scanned point within ``support_radius`` mm (``ref_to_contour_supported_*``):
+    where the reconstruction filled in surface the scanner never saw (inside
+    the bunny's hollow base), no slicer of the scans can be expected to follow.
     """
-    c2r, r2c, missing = [], [], []
+    c2r, r2c, r2c_sup, missing = [], [], [], []
     unscored = scored = 0
     for layer, ref in zip(layers, ref_sections):
         z = float(layer.z)
@@ -206,17 +252,30 @@ def score_against_reference(layers, ref_sections, samples: int = 2000, ref_spaci
             missing.append(z)
             continue
         for c in contours:
-            d, _, free = polyline_distance(c.sample(samples), ref)
+            p = c.sample(samples)
+            d, _, free = polyline_distance(p, ref)
+            if border is not None:
+                free |= border(np.column_stack([p, np.full(len(p), z)]))
             c2r.append(d[~free])
             unscored += int(free.sum())
         dense = [densify(c) for c in contours]
         for p, closed in ref:
             pl = Polyline(p, closed)
             n = max(2, int(np.ceil(pl.length() / ref_spacing)))
-            r2c.append(polyline_distance(pl.sample(n), dense)[0])
+            q = pl.sample(n)
+            r2c.append(polyline_distance(q, dense)[0])
+            if scans is not None:
+                gap, _ = scans.query(np.column_stack([q, np.full(len(q), z)]), distance_upper_bound=support_radius)
+                r2c_sup.append(r2c[-1][np.isfinite(gap)])
     cm, cp, cx = distance_stats(np.concatenate(c2r) if c2r else np.zeros(0))
     rm, rp, rx = distance_stats(np.concatenate(r2c) if r2c else np.zeros(0))
+    sm, sp, sx = distance_stats(np.concatenate(r2c_sup) if r2c_sup else np.zeros(0))
+    n_ref = int(sum(len(d) for d in r2c))
     return {"median": cm, "p95": cp, "max": cx,
             "ref_to_contour_median": rm, "ref_to_contour_p95": rp, "ref_to_contour_max": rx,
+            "ref_to_contour_supported_median": sm, "ref_to_contour_supported_p95": sp,
+            "ref_to_contour_supported_max": sx,
+            "unsupported_ref_samples": n_ref - int(sum(len(d) for d in r2c_sup)) if scans is not None else None,
+            "ref_samples": n_ref,
             "missing_layers": len(missing), "missing_z": missing, "scored_layers": scored,
             "unscored_over_holes": unscored}

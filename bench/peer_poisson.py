@@ -7,13 +7,14 @@ depth 9, trim, then cut the mesh with trimesh at the same planes.
 
 Density trimming: Poisson closes every hole with a smooth membrane supported
 by few or no points; Open3D reports, per vertex, the density of the samples
-that supported it (in octree-depth units, about log2 of the sampling density).
-Vertices more than ``TRIM_BELOW_MEDIAN`` (0.5) below the median density are
-removed. That is a quantile chosen by the data: 0 % on the closed, evenly
-sampled synthetic shapes (their densities span about median -0.5 ... +0.4, so a
-fixed quantile such as 2 % would punch holes all over them and break every
-section into pieces) and the low tail, a few per cent, on the bunny, which
-is its membrane across the open base. The fraction trimmed is reported.
+that supported it, on a log-like scale (higher = better supported).
+Vertices more than ``TRIM_BELOW_MEDIAN`` (1.0) below the median density
+are removed. That is a quantile
+chosen by the data: 0 % on the closed, evenly sampled synthetic shapes (at
+depth 9 their densities span about median -0.8 ... +0.8; a fixed quantile, or
+even a 0.5 drop, punches holes all over them and breaks every section into
+pieces) and the low tail on the bunny, which is its membrane across the open
+base. The fraction trimmed is reported (``trimmed_fraction``).
 
 Usable alone: ``python bench/peer_poisson.py [--n 54000]`` slices a
 torus and prints the timings. Needs the ``[bench]`` extra (open3d).
@@ -35,7 +36,7 @@ except ImportError:  # imported as bench.peer_poisson
 DEPTH = 9
 NORMAL_KNN = 30
 ORIENT_K = 15
-TRIM_BELOW_MEDIAN = 0.5
+TRIM_BELOW_MEDIAN = 1.0
 
 
 def poisson_mesh(points: np.ndarray, depth: int = DEPTH, normal_knn: int = NORMAL_KNN,
