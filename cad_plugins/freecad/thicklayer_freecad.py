@@ -21,15 +21,16 @@ from __future__ import annotations
 import os
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import FreeCAD
 import numpy as np
 import Part
 
+from thicklayer.build import _planes as build_planes  # pure python: the same planes as build_part
 from thicklayer.core.contours import point_in_polygon
 from thicklayer.core.io import cloud_from_array, read_cloud
-from thicklayer.core.slicer import Slicer, plane_heights
+from thicklayer.core.slicer import SliceParams, Slicer
 from thicklayer.core.types import Cloud, Contour
 from thicklayer.errors import InputError, LoftError, ThickLayerError
 
@@ -45,6 +46,7 @@ ENVIRONMENT = {
     "THICKLAYER_SIDES": "vertical | slanted | curved (default slanted)",
     "THICKLAYER_UNITS": "mm | cm | m | in, units of the file (default mm)",
     "THICKLAYER_AXIS": "build direction in the file's frame (default z)",
+    "THICKLAYER_CLOSE_GAPS": "1 to close contours left open by gaps in the scan (default 0)",
     "THICKLAYER_PATH": "folder holding the thicklayer package (optional)",
 }
 
@@ -69,6 +71,9 @@ class Settings:
         Build direction in the cloud's frame (``"z"``, ``"-y"``, ``"0,1,0"``).
     curved_sections : int
         Contours sliced inside each slab for ``sides="curved"`` (1: mid-height).
+    close_gaps : bool
+        Close contours left open by gaps in the scan (``SliceParams.close_gaps``);
+        otherwise an open contour where a slab needs one is an error, as in ``build_part``.
     """
 
     layer_height: float | None = None
@@ -77,6 +82,7 @@ class Settings:
     units: str = "mm"
     axis: str = "z"
     curved_sections: int = 1
+    close_gaps: bool = False
 
     def check(self) -> "Settings":
         if self.sides not in SIDES:
@@ -111,7 +117,8 @@ def settings_from_env(env=None) -> tuple[str, str, Settings]:
     s = Settings(layer_height=number("THICKLAYER_LAYER_HEIGHT", float), layers=number("THICKLAYER_LAYERS", int),
                  sides=env.get("THICKLAYER_SIDES", "slanted").strip().lower() or "slanted",
                  units=env.get("THICKLAYER_UNITS", "mm").strip().lower() or "mm",
-                 axis=env.get("THICKLAYER_AXIS", "z").strip() or "z")
+                 axis=env.get("THICKLAYER_AXIS", "z").strip() or "z",
+                 close_gaps=env.get("THICKLAYER_CLOSE_GAPS", "0").strip().lower() in ("1", "true", "yes", "on"))
     if s.layer_height is None and s.layers is None:
         raise InputError("set THICKLAYER_LAYER_HEIGHT (mm) or THICKLAYER_LAYERS")
     return cloud, out, s.check()
@@ -121,8 +128,10 @@ def settings_from_env(env=None) -> tuple[str, str, Settings]:
 # curves
 # ---------------------------------------------------------------------------
 
-def bspline_curve(contour: Contour, z: float, cloud: Cloud) -> Part.BSplineCurve:
+def bspline_curve(contour: Contour, z: float, cloud: Cloud | None) -> Part.BSplineCurve:
     """The contour at height ``z`` (build frame) as an exact ``Part.BSplineCurve`` in the input frame.
+
+    Without ``cloud`` the curve stays in the build frame.
 
     A closed contour becomes a periodic curve on its distinct poles with the knots
     of its domain (all of multiplicity 1); an open one a clamped curve. Moving the
@@ -131,7 +140,9 @@ def bspline_curve(contour: Contour, z: float, cloud: Cloud) -> Part.BSplineCurve
     k = int(contour.degree)
     poles2 = contour.poles
     n = len(poles2)
-    p3 = cloud.to_input_frame(np.column_stack([poles2, np.full(n, float(z))]))
+    p3 = np.column_stack([poles2, np.full(n, float(z))])
+    if cloud is not None:
+        p3 = cloud.to_input_frame(p3)
     poles = [FreeCAD.Vector(*map(float, p)) for p in p3]
     curve = Part.BSplineCurve()
     if contour.closed:
@@ -148,8 +159,18 @@ def contour_wire(contour: Contour, z: float, cloud: Cloud) -> Part.Wire:
 
 
 # ---------------------------------------------------------------------------
-# planning: which contours loft together (simple overlap pairing)
+# planning: which contours loft together
 # ---------------------------------------------------------------------------
+# thicklayer.kernel.plan does this for build_part, but it needs manifold3d (not in FreeCAD's
+# Python), so the macro has this small overlap pairing with the same rules: slabs between
+# consecutive planes; one-to-one matches are lofted (ruled, or smooth through mid-slab
+# contours for curved sides); a contour matched by none ends inside the slab at the height
+# found by bisection, with a flat cap; splits and merges are the union of one ruled loft per
+# overlapping pair; holes are matched among holes and cut.
+
+#: Bisection steps for the height where a contour ends inside a slab (to h / 2**CAP_STEPS).
+CAP_STEPS = 4
+
 
 @dataclass
 class Loft:
@@ -161,7 +182,7 @@ class Loft:
 
 @dataclass
 class SolidPlan:
-    """One solid of a slab: the union of ``adds`` minus the union of ``cuts``."""
+    """One solid of a slab: the union of ``adds`` minus the union of ``cuts`` (lists of Loft)."""
 
     adds: list
     cuts: list = field(default_factory=list)
@@ -180,116 +201,164 @@ class SlabPlan:
         return f"layer_{self.index:03d}"
 
 
-def _polygon(contour: Contour) -> np.ndarray:
-    return contour.sample(256)
+def overlap(a: Contour, b: Contour) -> float:
+    """Fraction of the smaller contour's samples inside the other one (0 when the regions are apart)."""
+    pa, pb = a.sample(256), b.sample(256)
+    return float(max(point_in_polygon(pa, pb).mean(), point_in_polygon(pb, pa).mean()))
 
 
-def overlaps(a: Contour, b: Contour) -> bool:
-    """Do the regions of two closed contours (seen from +z) overlap?"""
-    pa, pb = _polygon(a), _polygon(b)
-    return bool(point_in_polygon(pa, pb).any() or point_in_polygon(pb, pa).any())
+def links(lower: list[Contour], upper: list[Contour], h: float) -> np.ndarray:
+    """Which lower contour continues into which upper one: overlap, else the nearest one closer than ``h``."""
+    link = np.array([[overlap(a, b) > 0 for b in upper] for a in lower], bool).reshape(len(lower), len(upper))
+    for i in np.flatnonzero(~link.any(axis=1)) if len(upper) else []:
+        free = np.flatnonzero(~link.any(axis=0))
+        if len(free):
+            d = [np.min(np.linalg.norm(lower[i].poles[:, None] - upper[j].poles[None], axis=2)) for j in free]
+            if min(d) < h:
+                link[i, free[int(np.argmin(d))]] = True
+    return link
+
+
+def components(link: np.ndarray) -> list[tuple[list[int], list[int]]]:
+    """Connected components (lower indices, upper indices) of a lower x upper link matrix."""
+    nl, nu = link.shape
+    label = list(range(nl + nu))
+
+    def root(k):
+        while label[k] != k:
+            label[k] = label[label[k]]
+            k = label[k]
+        return k
+
+    for i, j in zip(*np.nonzero(link)):
+        label[root(int(i))] = root(nl + int(j))
+    groups: dict = {}
+    for k in range(nl + nu):
+        groups.setdefault(root(k), []).append(k)
+    return [([k for k in g if k < nl], [k - nl for k in g if k >= nl]) for g in groups.values()]
+
+
+def best_match(c: Contour, candidates: list[Contour]) -> Contour | None:
+    ov = [overlap(c, x) for x in candidates]
+    return candidates[int(np.argmax(ov))] if ov and max(ov) > 0 else None
+
+
+def simple(c: Contour) -> bool:
+    """Does the contour bound a valid face (it does not cross itself)? Near a tip the votes are few."""
+    return Part.Face(Part.Wire([bspline_curve(c, 0.0, None).toShape()])).isValid()
+
+
+def shrunk(c: Contour, factor: float) -> Contour:
+    """The contour scaled about its pole centroid (exact: the poles are scaled)."""
+    cp = np.asarray(c.control_points, float)
+    centre = c.poles.mean(axis=0)
+    return replace(c, control_points=centre + factor * (cp - centre))
 
 
 def slab_bounds(zmin: float, zmax: float, s: Settings) -> np.ndarray:
-    """Slab boundary heights ``zmin + i h`` (i = 0..N), each from its integer index."""
-    mids = plane_heights(zmin, zmax, s.layer_height, s.layers)
-    h = (mids[1] - mids[0]) if len(mids) > 1 else 2 * (mids[0] - zmin)
-    return zmin + np.arange(len(mids) + 1) * h
+    """Slab planes, as ``build_part`` puts them: ``zmin + i h`` from zmin to the first at or above zmax."""
+    return build_planes(zmin, zmax, s.layer_height, s.layers, None)
 
 
-def section_heights(z0: float, z1: float, sides: str, curved_sections: int) -> list[float]:
-    if sides == "vertical":
-        return [0.5 * (z0 + z1)]
-    if sides == "slanted":
-        return [z0, z1]
-    m = int(curved_sections)
-    return [z0 + (z1 - z0) * j / (m + 1) for j in range(m + 2)]
+class Planner:
+    """Slices the heights the slabs need (each once) and decides every slab's lofts."""
 
+    def __init__(self, slicer: Slicer, s: Settings):
+        self.slicer, self.s = slicer, s
+        z = slicer.cloud.points[:, 2]
+        self.bounds = slab_bounds(float(z.min()), float(z.max()), s)
+        self._cache: dict[float, list[Contour]] = {}
 
-def _components(planes: list[list[Contour]]) -> list[list[tuple[int, int]]]:
-    """Groups of (plane, contour) linked by overlap between consecutive planes."""
-    nodes = [(p, i) for p, cs in enumerate(planes) for i in range(len(cs))]
-    parent = {n: n for n in nodes}
+    def contours(self, heights, probe: bool = False) -> list[list[Contour]]:
+        """Contours at each height (sliced once per height).
 
-    def root(n):
-        while parent[n] != n:
-            parent[n] = parent[parent[n]]
-            n = parent[n]
-        return n
+        An open contour (a gap in the scan) raises, as in ``build_part``; a
+        ``probe`` (cap bisection) leaves open ones out instead.
+        """
+        heights = [float(v) for v in heights]
+        todo = sorted({v for v in heights if v not in self._cache})
+        if todo:
+            for v, layer in zip(todo, self.slicer.slice_at(todo)):
+                self._cache[v] = layer.contours
+        if not probe:
+            for v in heights:
+                if not all(c.closed for c in self._cache[v]):
+                    raise LoftError(f"the contour at z = {v:.2f} mm (build frame) is open (a gap in the scan); "
+                                    "a slab side cannot be built on it",
+                                    hint="close the gaps (THICKLAYER_CLOSE_GAPS=1, or the dialog's "
+                                         "checkbox), or fill the scan's gap")
+        return [[c for c in self._cache[v] if c.closed] for v in heights]
 
-    for p in range(len(planes) - 1):
-        for i, a in enumerate(planes[p]):
-            for j, b in enumerate(planes[p + 1]):
-                if overlaps(a, b):
-                    parent[root((p, i))] = root((p + 1, j))
-    groups: dict = {}
-    for n in nodes:
-        groups.setdefault(root(n), []).append(n)
-    return list(groups.values())
+    def plan(self, progress=None) -> list[SlabPlan]:
+        b = self.bounds
+        n = len(b) - 1
+        if self.s.sides == "vertical":
+            mids = self.contours(0.5 * (b[:-1] + b[1:]))
+            plans = [self._vertical(i, mids[i]) for i in range(n)]
+        else:
+            planes = self.contours(b)
+            m = self.s.curved_sections if self.s.sides == "curved" else 0
+            inner = [[b[i] + (b[i + 1] - b[i]) * k / (m + 1) for k in range(1, m + 1)] for i in range(n)]
+            got = self.contours([z for zs in inner for z in zs])
+            mids = [list(zip(inner[i], got[i * m:(i + 1) * m])) for i in range(n)]
+            plans = [self._slab(i, planes[i], planes[i + 1], mids[i]) for i in range(n)]
+        if progress:
+            progress("plan", n, n)
+        return plans
 
+    def _vertical(self, i: int, mid: list[Contour]) -> SlabPlan:
+        z0, z1 = float(self.bounds[i]), float(self.bounds[i + 1])
+        solids = [SolidPlan([Loft([(z0, c), (z1, c)], True)]) for c in mid if not c.hole]
+        for c in mid:
+            if c.hole:
+                _attach_hole(solids, c, [Loft([(z0, c), (z1, c)], True)])
+        return SlabPlan(i, z0, z1, solids, [(0.5 * (z0 + z1), c) for c in mid])
 
-def _group_lofts(group, planes, zs, sides) -> list[Loft]:
-    """The lofts of one overlap group: a chain when it is one contour per plane, else pairwise."""
-    per_plane = {}
-    for p, i in group:
-        per_plane.setdefault(p, []).append(planes[p][i])
-    if len(zs) == 1:  # vertical: the mid-height contour over the whole slab (z0, z1 set by the caller)
-        return [Loft([(None, c), (None, c)], True) for c in per_plane[0]]
-    if len(per_plane) == len(zs) and all(len(v) == 1 for v in per_plane.values()):
-        return [Loft([(zs[p], per_plane[p][0]) for p in range(len(zs))], sides == "slanted")]
-    lofts = []
-    for p in range(len(zs) - 1):
-        lower, upper = per_plane.get(p, []), per_plane.get(p + 1, [])
-        paired_u = set()
-        for a in lower:
-            partners = [j for j, b in enumerate(upper) if overlaps(a, b)]
-            paired_u.update(partners)
-            for j in partners:
-                lofts.append(Loft([(zs[p], a), (zs[p + 1], upper[j])], True))
-            if not partners:  # the contour ends inside this interval: a flat top half-way up
-                lofts.append(Loft([(zs[p], a), (0.5 * (zs[p] + zs[p + 1]), a)], True))
-        for j, b in enumerate(upper):
-            if j not in paired_u:
-                lofts.append(Loft([(0.5 * (zs[p] + zs[p + 1]), b), (zs[p + 1], b)], True))
-    return lofts
-
-
-def plan_slabs(slicer: Slicer, s: Settings, progress=None) -> list[SlabPlan]:
-    """Slice every height the slabs need (once each) and pair the contours up."""
-    z = slicer.cloud.points[:, 2]
-    bounds = slab_bounds(float(z.min()), float(z.max()), s)
-    per_slab = [section_heights(bounds[i], bounds[i + 1], s.sides, s.curved_sections)
-                for i in range(len(bounds) - 1)]
-    heights = sorted({float(v) for zs in per_slab for v in zs})
-    layers = {float(L.z): L for L in slicer.slice_at(heights)}
-    plans = []
-    for i, zs in enumerate(per_slab):
-        z0, z1 = float(bounds[i]), float(bounds[i + 1])
-        closed = [[c for c in layers[float(v)].contours if c.closed] for v in zs]
-        solids = []
-        for want_hole in (False, True):
-            planes = [[c for c in cs if c.hole == want_hole] for cs in closed]
-            for group in _components(planes):
-                lofts = _group_lofts(group, planes, zs, s.sides)
-                if len(zs) == 1:
-                    lofts = [Loft([(z0, lf.sections[0][1]), (z1, lf.sections[1][1])], True) for lf in lofts]
-                if want_hole:
-                    _attach_hole(solids, group, planes, lofts)
+    def _slab(self, i: int, lower: list[Contour], upper: list[Contour], mids: list) -> SlabPlan:
+        z0, z1 = float(self.bounds[i]), float(self.bounds[i + 1])
+        solids: list[SolidPlan] = []
+        for hole in (False, True):
+            lo_c = [c for c in lower if c.hole == hole]
+            up_c = [c for c in upper if c.hole == hole]
+            link = links(lo_c, up_c, z1 - z0)
+            for lo, up in components(link):
+                if lo and up and len(lo) + len(up) == 2:  # one to one
+                    a, b = lo_c[lo[0]], up_c[up[0]]
+                    inner = [(z, best_match(a, [c for c in cs if c.hole == hole])) for z, cs in mids]
+                    smooth = bool(inner) and all(c is not None and best_match(c, up_c) is b for _, c in inner)
+                    lofts = [Loft([(z0, a)] + (inner if smooth else []) + [(z1, b)], not smooth)]
+                elif lo and up:  # split or merge
+                    lofts = [Loft([(z0, lo_c[p]), (z1, up_c[q])], True) for p, q in zip(*np.nonzero(link))
+                             if p in lo and q in up]
+                else:  # ends inside the slab
+                    lofts = [self._cap(c, z0, z1) for c in (lo_c[k] for k in lo)] + \
+                            [self._cap(c, z1, z0) for c in (up_c[k] for k in up)]
+                if hole:
+                    _attach_hole(solids, lo_c[lo[0]] if lo else up_c[up[0]], lofts)
                 else:
                     solids.append(SolidPlan(lofts))
-        plans.append(SlabPlan(i, z0, z1, solids,
-                              [(float(v), c) for v, cs in zip(zs, closed) for c in cs]))
-        if progress:
-            progress("plan", i + 1, len(per_slab))
-    return plans
+        shown = [(z0, c) for c in lower] + [(z, c) for z, cs in mids for c in cs] + [(z1, c) for c in upper]
+        return SlabPlan(i, z0, z1, solids, shown)
+
+    def _cap(self, c: Contour, zp: float, zq: float) -> Loft:
+        """A contour at plane ``zp`` that ends before plane ``zq``: loft to where it ends, flat cap there."""
+        lo, hi, last, end = zp, zq, c, None
+        for _ in range(CAP_STEPS):
+            z = 0.5 * (lo + hi)
+            hit = best_match(last, [x for x in self.contours([z], probe=True)[0] if x.hole == c.hole and simple(x)])
+            if hit is None:
+                hi = z
+            else:
+                last, lo, end = hit, z, (z, hit)
+        if end is None:  # gone before the first probe: half-size contour half-way there
+            end = (zp + 0.5 * (hi - zp), shrunk(c, 0.5))
+        return Loft(sorted([(zp, c), end], key=lambda t: t[0]), True)
 
 
-def _attach_hole(solids: list[SolidPlan], group, planes, lofts) -> None:
+def _attach_hole(solids: list[SolidPlan], hole: Contour, lofts: list[Loft]) -> None:
     """Give a hole's lofts to the solid whose outer contours overlap it."""
-    p, i = group[0]
-    hole = planes[p][i]
     for sp in solids:
-        if any(overlaps(hole, c) for lf in sp.adds for _, c in lf.sections):
+        if any(overlap(hole, c) > 0 for lf in sp.adds for _, c in lf.sections):
             sp.cuts.extend(lofts)
             return
 
@@ -344,7 +413,7 @@ def build_document(doc, cloud: Cloud, s: Settings, progress=None) -> Report:
     """Slice ``cloud`` and add a group per layer (contour wires and slab solids) to ``doc``."""
     t = time.perf_counter()
     s.check()
-    plans = plan_slabs(Slicer(cloud), s, progress)
+    plans = Planner(Slicer(cloud, SliceParams(close_gaps=s.close_gaps)), s).plan(progress)
     rep = Report(layers=len(plans))
     for plan in plans:
         group = doc.addObject("App::DocumentObjectGroup", plan.name)
@@ -467,6 +536,7 @@ def _dialog(QtGui, default_step: str):
     units.addItems(list(UNITS))
     axis = QtGui.QLineEdit("z")
     axis.setToolTip("Build direction in the cloud's frame: x, y, z, -y or three numbers 0,1,0")
+    gaps = QtGui.QCheckBox("Close contours left open by gaps in the scan")
     step = QtGui.QLineEdit(default_step)
     browse = QtGui.QPushButton("...")
     row = QtGui.QHBoxLayout()
@@ -483,6 +553,7 @@ def _dialog(QtGui, default_step: str):
     form.addRow("Sides", sides)
     form.addRow("Units of the cloud", units)
     form.addRow("Build axis", axis)
+    form.addRow("", gaps)
     form.addRow("STEP file", row)
     buttons = QtGui.QDialogButtonBox(QtGui.QDialogButtonBox.Ok | QtGui.QDialogButtonBox.Cancel)
     buttons.accepted.connect(dlg.accept)
@@ -491,7 +562,7 @@ def _dialog(QtGui, default_step: str):
 
     def values():
         s = Settings(layer_height=height.value(), sides=sides.currentText(), units=units.currentText(),
-                     axis=axis.text().strip() or "z")
+                     axis=axis.text().strip() or "z", close_gaps=gaps.isChecked())
         return s.check(), step.text().strip()
 
     return dlg, values
