@@ -64,7 +64,7 @@ def _solve(u, pts, w, degree, n_poles, periodic, smooth):
     return knots, poles
 
 
-def _closest_params(knots, poles_full, degree, pts, domain, periodic, samples_per_span=12):
+def _closest_params(knots, poles_full, degree, pts, domain, periodic, samples_per_span=6):
     """Closest-point parameters of ``pts`` on the curve (dense seed + 3 Newton steps)."""
     a, b = domain
     spl = BSpline(knots, poles_full, degree)
@@ -73,7 +73,7 @@ def _closest_params(knots, poles_full, degree, pts, domain, periodic, samples_pe
     _, j = cKDTree(spl(us)).query(pts)
     u = us[j]
     d1, d2 = spl.derivative(1), spl.derivative(2)
-    for _ in range(3):
+    for _ in range(2):
         uu = np.mod(u - a, b - a) + a if periodic else np.clip(u, a, b)
         r = spl(uu) - pts
         t1, t2 = d1(uu), d2(uu)
@@ -88,7 +88,7 @@ def _closest_params(knots, poles_full, degree, pts, domain, periodic, samples_pe
 
 def fit_bspline(points: np.ndarray, params: np.ndarray | None = None, weights: np.ndarray | None = None,
                 n_poles: int | None = None, closed: bool = True, degree: int = 3,
-                smooth: float = 1e-4, iterations: int = 2) -> Contour:
+                smooth: float = 1e-4, iterations: int = 2, with_residuals: bool = True) -> Contour:
     """Weighted least-squares B-spline through planar data.
 
     Parameters
@@ -110,6 +110,8 @@ def fit_bspline(points: np.ndarray, params: np.ndarray | None = None, weights: n
         relative to the data term. Keeps spans without data well defined.
     iterations : int
         Parameter-correction rounds (project data onto the curve, refit).
+    with_residuals : bool
+        Compute the final orthogonal residuals (one more projection).
 
     Returns
     -------
@@ -140,9 +142,10 @@ def fit_bspline(points: np.ndarray, params: np.ndarray | None = None, weights: n
     for it in range(iterations + 1):
         knots, poles = _solve(u, pts, w, degree, n_poles, closed, smooth)
         full = np.vstack([poles, poles[:degree]]) if closed else poles
-        u, dist = _closest_params(knots, full, degree, pts, domain, closed)
+        if it < iterations or with_residuals:
+            u, dist = _closest_params(knots, full, degree, pts, domain, closed)
     return Contour(degree=degree, knots=knots, control_points=full, closed=closed,
-                   residuals=dist, weights=w.copy())
+                   residuals=dist if with_residuals else np.zeros(0), weights=w.copy())
 
 
 def fit_closed_bspline(points: np.ndarray, weights: np.ndarray | None = None,
@@ -158,3 +161,17 @@ def curve_distance(contour: Contour, pts: np.ndarray) -> np.ndarray:
     _, d = _closest_params(np.asarray(contour.knots, float), np.asarray(contour.control_points, float),
                            contour.degree, np.asarray(pts, float), contour.domain, contour.closed)
     return d
+
+
+def arc_length_params(contour: Contour, pts: np.ndarray, samples: int = 4000) -> np.ndarray:
+    """Normalised arc-length parameters (in [0, 1]) of the closest curve points to ``pts``."""
+    a, b = contour.domain
+    us = np.linspace(a, b, samples)
+    knots = np.asarray(contour.knots, float)
+    cps = np.asarray(contour.control_points, float)
+    spl = BSpline(knots, cps, contour.degree)
+    seg = np.linalg.norm(np.diff(spl(us), axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    u, _ = _closest_params(knots, cps, contour.degree, np.asarray(pts, float), contour.domain, contour.closed)
+    out = np.interp(u, us, s) / s[-1]
+    return np.mod(out, 1.0) if contour.closed else out

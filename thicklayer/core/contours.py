@@ -26,7 +26,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from .bspline import curve_distance, fit_bspline
+from .bspline import arc_length_params, curve_distance, fit_bspline
 from .types import Contour, Votes
 
 
@@ -43,11 +43,18 @@ def separate(votes: Votes, tol: float) -> list[np.ndarray]:
     return np.split(order, splits)
 
 
+def cell_index(pos: np.ndarray, cell: float) -> np.ndarray:
+    """Dense index (0..m-1) of the grid cell of side ``cell`` holding each point."""
+    key = np.floor(pos / cell).astype(np.int64)
+    key -= key.min(axis=0)
+    flat = key[:, 0] * (int(key[:, 1].max()) + 1) + key[:, 1]
+    _, inv = np.unique(flat, return_inverse=True)
+    return inv.ravel()
+
+
 def thin(pos: np.ndarray, tan: np.ndarray, w: np.ndarray, cell: float):
     """Weighted averages of votes per grid cell: a denoised chain ~``cell`` apart."""
-    key = np.floor(pos / cell).astype(np.int64)
-    _, inv = np.unique(key, axis=0, return_inverse=True)
-    inv = inv.ravel()
+    inv = cell_index(pos, cell)
     m = inv.max() + 1
     ws = np.bincount(inv, w, m)
     ws = np.where(ws > 0, ws, 1e-300)
@@ -61,35 +68,53 @@ def thin(pos: np.ndarray, tan: np.ndarray, w: np.ndarray, cell: float):
     return np.stack([cx, cy], 1), np.stack([np.cos(a), np.sin(a)], 1), ws
 
 
-def _walk(chain, tang, nbrs, start, direction, used):
-    """Walk the chain from ``start`` along ``direction``; returns (path, closed)."""
+def _walk(chain, tang, nbrs, start, direction, used, reach):
+    """Walk the chain from ``start`` along ``direction``; returns (path, closed).
+
+    From each point the next is the nearest unvisited chain point ahead
+    (within 60 degrees of the walking direction). Points beside or behind
+    the current point are retired as the walk passes them, so a noisy band
+    is walked once, not zig-zagged. The walk closes when its start is ahead
+    and within reach after at least ``3 reach`` of travel.
+    """
     path = [start]
     used[start] = True
     cur, d = start, direction
+    p0 = chain[start]
+    travelled = 0.0
     while True:
-        cand = nbrs[cur]
-        best, best_d = -1, np.inf
         p = chain[cur]
-        for j in cand:
-            if used[j] and not (j == start and len(path) > 3):
-                continue
+        best, best_d, can_close = -1, np.inf, False
+        for j in nbrs[cur]:
             e = chain[j] - p
             dist = np.hypot(e[0], e[1])
-            if dist == 0 or (e[0] * d[0] + e[1] * d[1]) < 0.5 * dist:
+            ahead = (e[0] * d[0] + e[1] * d[1]) >= 0.5 * dist
+            if j == start:
+                can_close = ahead and travelled > 3 * reach
                 continue
+            if used[j]:
+                continue
+            if dist == 0 or not ahead:
+                if dist < 0.45 * reach and np.hypot(*(chain[j] - p0)) > reach:
+                    used[j] = True  # beside or behind: part of the band just walked
+                continue  # (but the points around the start are kept to close on)
             if dist < best_d:
                 best, best_d = j, dist
+        if can_close:
+            return path, True
         if best < 0:
             return path, False
-        if best == start:
-            return path, True
         e = (chain[best] - p) / best_d
         t = tang[best]
-        t = t if t[0] * e[0] + t[1] * e[1] >= 0 else -t
-        d = 0.5 * (t + e)
+        te = t[0] * e[0] + t[1] * e[1]
+        t = t if te >= 0 else -t
+        # trust the vote tangent only where it agrees with the step (noisy
+        # near-horizontal surfels give poor tangents); keep some momentum
+        d = e + d * 0.5 + (t if abs(te) > 0.7 else 0.0)
         d = d / max(np.hypot(d[0], d[1]), 1e-300)
         used[best] = True
         path.append(best)
+        travelled += best_d
         cur = best
 
 
@@ -107,22 +132,73 @@ def order_loops(chain: np.ndarray, tang: np.ndarray, weight: np.ndarray, reach: 
     for start in order:
         if used[start]:
             continue
-        fwd, closed = _walk(chain, tang, nbrs, start, tang[start], used)
+        fwd, closed = _walk(chain, tang, nbrs, start, tang[start], used, reach)
         path = fwd
         if not closed:
-            back, _ = _walk(chain, tang, nbrs, start, -tang[start], used)
+            path, closed = _trim_to_closure(chain, fwd, close_gap, reach)
+        if not closed:
+            back, _ = _walk(chain, tang, nbrs, start, -tang[start], used, reach)
             path = back[::-1] + fwd[1:]
-            if len(path) > 3 and np.linalg.norm(chain[path[0]] - chain[path[-1]]) <= close_gap:
-                closed = True
+            path, closed = _trim_to_closure(chain, path, close_gap, reach)
         path = np.asarray(path)
         # chain points beside the walked path belong to it
         if len(path) >= 2:
-            near = tree.query_ball_point(chain[path], 0.6 * reach)
+            near = tree.query_ball_point(chain[path], 0.45 * reach)
             for lst in near:
                 used[lst] = True
-        if len(path) >= min_points:
+        if len(path) >= 2:
             loops.append((path, closed))
-    return loops
+    loops = join_fragments(chain, loops, close_gap)
+    return [(p, c) for p, c in loops if len(p) >= min_points]
+
+
+def _trim_to_closure(chain, path, gap, reach):
+    """A walk that passed back by its start (beside it) is a closed loop: cut it there."""
+    if len(path) < 4:
+        return path, False
+    p = chain[path]
+    step = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    travelled = np.concatenate([[0.0], np.cumsum(step)])
+    d0 = np.linalg.norm(p - p[0], axis=1)
+    cand = np.flatnonzero((travelled > 3 * reach) & (d0 <= gap))
+    if cand.size == 0:
+        return path, False
+    # the first return near the start, at its closest approach
+    j = cand[0]
+    while j + 1 < len(p) and d0[j + 1] < d0[j] and travelled[j + 1] > 3 * reach:
+        j += 1
+    return list(path[: j + 1]), True
+
+
+def join_fragments(chain: np.ndarray, loops: list, gap: float) -> list:
+    """Join open paths whose ends are within ``gap``; close a path whose own ends meet."""
+    closed = [lp for lp in loops if lp[1]]
+    open_ = [np.asarray(p) for p, c in loops if not c]
+    while open_:
+        best = None
+        ends = [(chain[p[0]], chain[p[-1]]) for p in open_]
+        for i, p in enumerate(open_):
+            if len(p) > 3:
+                dself = np.linalg.norm(ends[i][0] - ends[i][1])
+                if dself <= gap and (best is None or dself < best[0]):
+                    best = (dself, i, i, 0)
+            for j in range(i + 1, len(open_)):
+                for kind, (a, b) in enumerate(((1, 0), (1, 1), (0, 0), (0, 1))):
+                    d = np.linalg.norm(ends[i][a] - ends[j][b])
+                    if d <= gap and (best is None or d < best[0]):
+                        best = (d, i, j, kind)
+        if best is None:
+            break
+        _, i, j, kind = best
+        if i == j:
+            closed.append((open_.pop(i), True))
+            continue
+        p, q = open_[i], open_[j]
+        # kinds: end(p)-start(q), end(p)-end(q), start(p)-start(q), start(p)-end(q)
+        merged = {0: lambda: np.concatenate([p, q]), 1: lambda: np.concatenate([p, q[::-1]]),
+                  2: lambda: np.concatenate([p[::-1], q]), 3: lambda: np.concatenate([q, p])}[kind]()
+        open_ = [x for k, x in enumerate(open_) if k not in (i, j)] + [merged]
+    return closed + [(p, False) for p in open_]
 
 
 def _polyline_params(poly: np.ndarray, closed: bool, pts: np.ndarray):
@@ -133,7 +209,7 @@ def _polyline_params(poly: np.ndarray, closed: bool, pts: np.ndarray):
     cum = np.concatenate([[0.0], np.cumsum(L)])
     total = cum[-1]
     # dense resampling then nearest
-    step = max(total / (20 * len(seg)), 1e-9)
+    step = max(total / (8 * len(seg)), 1e-9)
     nsub = np.maximum(1, np.ceil(L / step).astype(int))
     rep = np.repeat(np.arange(len(seg)), nsub)
     frac = np.concatenate([np.arange(k) / k for k in nsub])
@@ -174,26 +250,42 @@ def nest(contours: list[Contour]) -> list[Contour]:
 
 def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight: float,
               pole_spacing: float, close_gaps: bool = False, smooth: float = 1e-4) -> list[Contour]:
-    """All contours of one plane from its votes (steps 1 to 4 above)."""
+    """All contours of one plane from its votes (steps 1 to 4 above).
+
+    Separation runs on the cell averages of the votes (cells of
+    ``separation / 2.5``): linking cells closer than the tolerance gives the
+    same components as cutting the votes' EMST, at a fraction of the cost.
+    """
+    if len(votes) < 8:
+        return []
+    cell = separation / 2.5
+    vote_cell = cell_index(votes.positions, cell)
+    chain_all, ctan_all, cw_all = thin(votes.positions, votes.tangents, votes.weights, cell)
+    chain_votes = Votes(chain_all, ctan_all, cw_all, np.arange(len(chain_all)))
     contours: list[Contour] = []
-    for g in separate(votes, separation):
-        pos, w = votes.positions[g], votes.weights[g]
-        ext = pos.max(0) - pos.min(0)
-        if np.hypot(*ext) < min_feature or w.sum() < min_weight:
+    for cg in separate(chain_votes, separation):
+        chain, ctan, cw = chain_all[cg], ctan_all[cg], cw_all[cg]
+        ext = chain.max(0) - chain.min(0)
+        if np.hypot(*ext) < min_feature or cw.sum() < min_weight:
             continue
-        cell = separation / 2.5
-        chain, ctan, cw = thin(pos, votes.tangents[g], w, cell)
+        in_group = np.zeros(len(chain_all), bool)
+        in_group[cg] = True
+        g = np.flatnonzero(in_group[vote_cell])
+        pos, w, tan = votes.positions[g], votes.weights[g], votes.tangents[g]
         loops = order_loops(chain, ctan, cw, reach=separation, close_gap=separation)
         if not loops:
             continue
         # assign every vote of the group to its nearest loop
         best_d = np.full(len(pos), np.inf)
-        best_u = np.zeros(len(pos))
         best_l = np.full(len(pos), -1)
         for li, (path, closed) in enumerate(loops):
             u, d, _ = _polyline_params(chain[path], closed, pos)
+            if not closed:
+                # votes past the ends of an open path would all get the end
+                # parameter and drag the clamped end of the spline
+                d = np.where((u <= 1e-9) | (u >= 1 - 1e-9), np.inf, d)
             better = d < best_d
-            best_d[better], best_u[better], best_l[better] = d[better], u[better], li
+            best_d[better], best_l[better] = d[better], li
         for li, (path, closed) in enumerate(loops):
             sel = (best_l == li) & (best_d <= separation)
             if sel.sum() < 8:
@@ -206,13 +298,31 @@ def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight
             is_closed = closed or close_gaps
             # fit to cell averages of the votes (a few per control span): same
             # least-squares solution to second order, a fraction of the cost
-            cpos, _, cwt = thin(pos[sel], votes.tangents[g][sel], w[sel], pole_spacing / 6)
-            cu, _, _ = _polyline_params(poly, closed, cpos)
-            n_poles = int(np.clip(round(length / pole_spacing), 8, max(8, len(cpos) // 3)))
+            cell_w = pole_spacing / 6
+            cpos, _, cwt = thin(pos[sel], tan[sel], w[sel], cell_w)
             if len(cpos) < 8:
                 continue
-            c = fit_bspline(cpos, params=cu, weights=cwt, n_poles=n_poles,
-                            closed=is_closed, smooth=smooth)
+            # mean (not summed) vote weight per cell: evenly spread data
+            cwt = cwt / np.bincount(cell_index(pos[sel], cell_w))
+            cu, _, _ = _polyline_params(poly, closed, cpos)
+            n_poles = int(np.clip(round(length / pole_spacing), 8, max(8, len(cpos) // 3)))
+            # coarse-to-fine: the chain polygon zig-zags at the cell scale, and
+            # its arc length would give the fine spline an uneven speed that
+            # costs accuracy; a coarse fit's arc length is an even parameter
+            coarse = fit_bspline(cpos, params=cu, weights=cwt, n_poles=max(8, n_poles // 4),
+                                 closed=is_closed, smooth=smooth, iterations=1, with_residuals=False)
+            cu = arc_length_params(coarse, cpos)
+            c = None
+            for sm in (smooth, smooth * 100, smooth * 1e4):
+                c = fit_bspline(cpos, params=cu, weights=cwt, n_poles=n_poles,
+                                closed=is_closed, smooth=sm, with_residuals=False)
+                # the curve must stay with its votes: where data are thin an
+                # under-constrained span can swing away; refit stiffer if so
+                swing, _ = cKDTree(cpos).query(c.sample(max(64, 4 * n_poles)))
+                if swing.max() <= separation or (is_closed and not closed):
+                    break  # (a gap closed on request has no votes to stay with)
+            else:
+                continue
             c.residuals = curve_distance(c, pos[sel])
             c.weights = w[sel].copy()
             contours.append(c)

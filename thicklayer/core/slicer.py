@@ -12,6 +12,8 @@ cloud (point spacing ``s`` and noise ``nu``, see :mod:`thicklayer.core.stats`);
 from __future__ import annotations
 
 import math
+import multiprocessing as mp
+import os
 import time
 from dataclasses import asdict, dataclass, replace
 
@@ -34,8 +36,8 @@ class SliceParams:
     Attributes
     ----------
     neighbours : int
-        Points per surfel fit (paper: m = 20). Default 20 on clean clouds,
-        more as the noise-to-spacing ratio grows (up to 80).
+        Points per surfel fit (paper: m = 20). Default ``20 (1 + 75 (nu/s)^2)``:
+        20 on clean clouds, 80 at a noise of 0.2 spacings, at most 120.
     attenuation : float
         Width of the Gaussian neighbour weights, as a fraction of the
         neighbourhood radius (default 0.7).
@@ -47,7 +49,7 @@ class SliceParams:
     reach : float
         Votes farther than ``reach`` surfel radii from their point are dropped (2).
     max_normal_z : float
-        Near-horizontal surfels, ``|n_z|`` above this, do not vote (0.97, i.e. 14 deg).
+        Near-horizontal surfels, ``|n_z|`` above this, do not vote (0.995, i.e. 5.7 deg).
     separation : float, mm
         Votes farther apart than this belong to different contours (MST cut).
         Default: 4 x the 90th-percentile point spacing.
@@ -57,7 +59,7 @@ class SliceParams:
         Groups whose total vote weight is below this are dropped (default 3).
     pole_spacing : float, mm
         Arc length per B-spline control point. Default: 2.5 x point spacing,
-        at least 0.5 mm.
+        at least 0.5 mm, times ``1 + 4 nu/s`` on noisy clouds.
     smooth : float
         Fairness weight of the B-spline fit (dimensionless, 1e-4).
     close_gaps : bool
@@ -70,7 +72,7 @@ class SliceParams:
     ridge: float | None = None
     band: float | None = None
     reach: float = 2.0
-    max_normal_z: float = 0.97
+    max_normal_z: float = 0.995
     separation: float | None = None
     min_feature: float | None = None
     min_weight: float = 3.0
@@ -140,12 +142,14 @@ class Slicer:
         ratio = self.noise / s
         k = p.neighbours
         if k is None:
-            k = int(np.clip(round(20 * (1 + 8 * ratio * ratio)), 20, 80))
+            # the surfel averages the noise over its k points: grow k with the
+            # squared noise-to-spacing ratio (20 when clean, 80 at ratio 0.2)
+            k = int(np.clip(round(20 * (1 + 75 * ratio * ratio)), 20, 120))
         ridge = p.ridge
         if ridge is None:
             ridge = 1e-6 + 10.0 * ratio * ratio
         sep = p.separation if p.separation is not None else 4.0 * max(self.spacing90, s)
-        pole = p.pole_spacing if p.pole_spacing is not None else max(2.5 * s, 0.5)
+        pole = p.pole_spacing if p.pole_spacing is not None else max(2.5 * s, 0.5) * (1 + 4 * min(ratio, 1.0))
         mf = p.min_feature if p.min_feature is not None else sep
         return replace(p, neighbours=k, ridge=ridge, separation=sep, pole_spacing=pole, min_feature=mf)
 
@@ -181,26 +185,58 @@ class Slicer:
         idx = self._order[lo:hi]
         return cast_votes(surf, idx, float(z), max_normal_z=self.params.max_normal_z, reach=self.params.reach)
 
-    def slice_at(self, z_values, keep_votes: bool = False) -> list[Layer]:
-        """Contours at the heights ``z_values`` (mm, build frame)."""
-        z_values = np.atleast_1d(np.asarray(z_values, float))
+    def _slice_one(self, z: float, keep_votes: bool):
         p = self.params
-        layers = []
-        tv = tf = 0.0
-        for i, z in enumerate(z_values):
-            t0 = time.perf_counter()
-            votes = self.votes_at(z)
-            t1 = time.perf_counter()
-            contours = fit_layer(votes, separation=p.separation, min_feature=p.min_feature,
-                                 min_weight=p.min_weight, pole_spacing=p.pole_spacing,
-                                 close_gaps=p.close_gaps, smooth=p.smooth)
-            tf += time.perf_counter() - t1
-            tv += t1 - t0
-            layers.append(Layer(i, float(z), contours, votes if keep_votes else None))
-            report(self.progress, "contours", i + 1, len(z_values))
-        self.timings["voting"] = self.timings.get("voting", 0.0) + tv
-        self.timings["fitting"] = self.timings.get("fitting", 0.0) + tf
+        t0 = time.perf_counter()
+        votes = self.votes_at(z)
+        t1 = time.perf_counter()
+        contours = fit_layer(votes, separation=p.separation, min_feature=p.min_feature,
+                             min_weight=p.min_weight, pole_spacing=p.pole_spacing,
+                             close_gaps=p.close_gaps, smooth=p.smooth)
+        t2 = time.perf_counter()
+        return contours, (votes if keep_votes else None), t1 - t0, t2 - t1
+
+    def slice_at(self, z_values, keep_votes: bool = False, workers: int | None = None) -> list[Layer]:
+        """Contours at the heights ``z_values`` (mm, build frame).
+
+        Layers are independent once the surfels exist, so with ``workers`` > 1
+        (default: ``THICKLAYER_WORKERS`` or the CPU count, at most 4) they are
+        sliced in forked worker processes; results do not depend on it.
+        """
+        z_values = np.atleast_1d(np.asarray(z_values, float))
+        self.surfels  # computed once, before any fork
+        if workers is None:
+            workers = int(os.environ.get("THICKLAYER_WORKERS", min(4, os.cpu_count() or 1)))
+        n = len(z_values)
+        results = []
+        use_pool = workers > 1 and n >= 4 and "fork" in mp.get_all_start_methods()
+        if use_pool:
+            global _ACTIVE
+            _ACTIVE = (self, keep_votes)
+            try:
+                with mp.get_context("fork").Pool(min(workers, n)) as pool:
+                    chunk = max(1, n // (8 * workers))
+                    for i, r in enumerate(pool.imap(_slice_in_worker, z_values, chunksize=chunk)):
+                        results.append(r)
+                        report(self.progress, "contours", i + 1, n)
+            finally:
+                _ACTIVE = None
+        else:
+            for i, z in enumerate(z_values):
+                results.append(self._slice_one(float(z), keep_votes))
+                report(self.progress, "contours", i + 1, n)
+        layers = [Layer(i, float(z), r[0], r[1]) for i, (z, r) in enumerate(zip(z_values, results))]
+        self.timings["voting"] = self.timings.get("voting", 0.0) + sum(r[2] for r in results)
+        self.timings["fitting"] = self.timings.get("fitting", 0.0) + sum(r[3] for r in results)
         return layers
+
+
+_ACTIVE: tuple | None = None
+
+
+def _slice_in_worker(z: float):
+    slicer, keep_votes = _ACTIVE
+    return slicer._slice_one(float(z), keep_votes)
 
 
 def slice_cloud(cloud: Cloud, *, layer_height: float | None = None, layers: int | None = None,
@@ -233,5 +269,6 @@ def slice_cloud(cloud: Cloud, *, layer_height: float | None = None, layers: int 
         z_values = plane_heights(float(z.min()), float(z.max()), layer_height, layers)
     result_layers = slicer.slice_at(z_values, keep_votes=keep_votes)
     slicer.timings["total"] = time.perf_counter() - t
+    # voting/fitting are summed over worker processes (CPU time, not wall time)
     return SliceResult(result_layers, params=slicer.resolved, frame=cloud.frame_dict(),
                        timings=dict(slicer.timings))

@@ -56,9 +56,9 @@ def local_frames(neigh: np.ndarray, weights: np.ndarray | None = None) -> np.nda
     if weights is None:
         weights = np.ones(neigh.shape[:2])
     w = weights / weights.sum(axis=1, keepdims=True)
-    mean = np.einsum("nk,nkd->nd", w, neigh)
-    c = neigh - mean[:, None, :]
-    cov = np.einsum("nk,nki,nkj->nij", w, c, c)
+    mean = np.matmul(w[:, None, :], neigh)
+    c = neigh - mean
+    cov = np.matmul((c * w[..., None]).transpose(0, 2, 1), c)
     _, vecs = np.linalg.eigh(cov)  # ascending eigenvalues
     return vecs[:, :, [2, 1, 0]]
 

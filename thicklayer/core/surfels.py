@@ -74,7 +74,7 @@ class Surfels:
 
 
 def fit_surfels(points: np.ndarray, k: int = 20, attenuation: float = 0.7, ridge: float = 1e-6,
-                tree: cKDTree | None = None, chunk: int = 50_000, progress: ProgressFn = None) -> Surfels:
+                tree: cKDTree | None = None, chunk: int = 8_192, progress: ProgressFn = None) -> Surfels:
     """Fit a quadric surfel to every point.
 
     Parameters
@@ -108,16 +108,16 @@ def fit_surfels(points: np.ndarray, k: int = 20, attenuation: float = 0.7, ridge
         neigh = pts[nb] - pts[s:e, None, :]
         wts = np.exp(-(dist / (attenuation * r[:, None])) ** 2)
         frames = local_frames(neigh, wts)
-        loc = np.einsum("nkd,ndj->nkj", neigh, frames) / r[:, None, None]
+        loc = np.matmul(neigh, frames) / r[:, None, None]
         u, v, w = loc[..., 0], loc[..., 1], loc[..., 2]
         one = np.ones_like(u)
         # columns: a b c | g h i | d e f
         M = np.stack([u * u, u * v, v * v, u * w, v * w, w * w, u, v, one], axis=-1)
-        MtW = M * wts[..., None]
-        lhs = np.einsum("nki,nkj->nij", MtW, M) + reg
-        rhs = np.einsum("nki,nk->ni", MtW, w)
-        coef = np.linalg.solve(lhs, rhs[..., None])[..., 0]
-        res = w - np.einsum("nki,ni->nk", M, coef)
+        MtW = (M * wts[..., None]).transpose(0, 2, 1)
+        lhs = np.matmul(MtW, M) + reg
+        rhs = np.matmul(MtW, w[..., None])
+        coef = np.linalg.solve(lhs, rhs)[..., 0]
+        res = w - np.matmul(M, coef[..., None])[..., 0]
         resid[s:e] = np.sqrt((wts * res ** 2).sum(1) / wts.sum(1)) * r
         a, bb, cc, g, h, ii, d, ee, f = coef.T
         # F in scaled local coords; multiply by r to get F in mm with y_loc in mm

@@ -17,8 +17,8 @@ from .surfels import Surfels
 from .types import Votes
 
 
-def cast_votes(surfels: Surfels, idx: np.ndarray, z: float, *, max_normal_z: float = 0.97,
-               reach: float = 2.0, sigma: float | None = None) -> Votes:
+def cast_votes(surfels: Surfels, idx: np.ndarray, z: float, *, max_normal_z: float = 0.995,
+               reach: float = 2.0, sigma: float | None = None, slope_weight: bool = True) -> Votes:
     """Votes of the surfels ``idx`` onto the plane ``z``.
 
     Parameters
@@ -35,6 +35,9 @@ def cast_votes(surfels: Surfels, idx: np.ndarray, z: float, *, max_normal_z: flo
     sigma : float, mm, optional
         Attenuation of the vote weight ``alpha = exp(-d^2 / sigma^2)``; the
         paper's choice, the standard deviation of the vote distances d, if omitted.
+    slope_weight : bool
+        Also weight votes by ``|n_h|^2`` (horizontal part of the unit normal):
+        near-horizontal surfels place their votes less precisely.
     """
     idx = np.asarray(idx, dtype=np.int64)
     if idx.size == 0:
@@ -79,4 +82,10 @@ def cast_votes(surfels: Surfels, idx: np.ndarray, z: float, *, max_normal_z: flo
         sigma = float(np.std(dist)) if len(dist) > 1 else 1.0
     sigma = max(sigma, 1e-9)
     alpha = np.exp(-(dist / sigma) ** 2)
+    # a surfel's error along its normal moves the vote by error / |n_h| in the
+    # plane: weight by the inverse variance, |n_h|^2 (relative to the layer's
+    # typical slope so that weights stay comparable between layers)
+    nh2 = (grad[:, 0] ** 2 + grad[:, 1] ** 2) / np.maximum((grad ** 2).sum(1), 1e-300)
+    alpha = alpha * nh2 / max(float(np.median(nh2)), 1e-12) if slope_weight else alpha
+    alpha = np.minimum(alpha, 1.0)
     return Votes(pos3[good, :2], t[good], alpha[good], idx[good])

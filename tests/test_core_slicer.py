@@ -1,0 +1,146 @@
+"""The whole slicer on analytic clouds: accuracy, topology, metamorphic relations, JSON."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from scipy.interpolate import BSpline
+from scipy.spatial import cKDTree
+
+from thicklayer.core.analytic import Sphere, Torus, contour_to_truth
+from thicklayer.core.io import cloud_from_array
+from thicklayer.core.slicer import SliceParams, Slicer, plane_heights, slice_cloud
+from thicklayer.core.types import SliceResult
+from thicklayer.errors import InputError
+
+
+@pytest.fixture(scope="module")
+def torus_z():
+    shape = Torus(30.0, 12.0)
+    return shape, shape.sample(20000, seed=11)
+
+
+def test_sphere_contours_are_circles(tmp_path):
+    R = 40.0
+    pts = Sphere(R).sample(15000, seed=1)
+    res = slice_cloud(cloud_from_array(pts), layers=12)
+    assert len(res.layers) == 12
+    for layer in res.layers:
+        assert len(layer.contours) == 1
+        c = layer.contours[0]
+        assert c.closed and not c.hole and c.signed_area() > 0
+        s = c.sample(1000)
+        r_true = np.sqrt(R * R - layer.z ** 2)
+        # clean quadric: the surfels are exact, only fitting error remains
+        assert np.abs(np.hypot(s[:, 0], s[:, 1]) - r_true).max() < 0.01
+
+
+def test_vertical_torus_has_a_hole_in_every_section(torus_z):
+    shape, pts = torus_z
+    res = slice_cloud(cloud_from_array(pts), layers=10)
+    m = contour_to_truth(res.layers, shape)
+    for layer in res.layers:
+        assert [c.hole for c in sorted(layer.contours, key=lambda c: -c.area)] == [False, True]
+    assert m["p95"] < 0.01 and m["truth_to_contour_p95"] < 0.01 and m["missing_layers"] == 0
+
+
+def test_lying_torus_sections_split_and_merge():
+    shape = Torus(30.0, 12.0, axis="x")
+    pts = shape.sample(20000, seed=12)
+    slicer = Slicer(cloud_from_array(pts))
+    z = [0.0, 25.0, 40.0]  # two ovals | one merged crescent-like loop with a hole? no: one blob | near top
+    counts = [len(L.contours) for L in slicer.slice_at(z)]
+    truth = [len(shape.section(v)) for v in z]
+    assert counts == truth and truth[0] == 2
+
+
+def test_rigid_motion_moves_contours_the_same_way(torus_z):
+    shape, pts = torus_z
+    ang = np.radians(37.0)
+    rot = np.array([[np.cos(ang), -np.sin(ang), 0], [np.sin(ang), np.cos(ang), 0], [0, 0, 1]])
+    shift = np.array([1500.0, -700.0, 20.0])
+    moved = pts @ rot.T + shift
+    a = slice_cloud(cloud_from_array(pts, recenter=False), z_values=[-5.0, 3.0])
+    b = slice_cloud(cloud_from_array(moved, recenter=False), z_values=[15.0, 23.0])
+    for la, lb in zip(a.layers, b.layers):
+        assert len(la.contours) == len(lb.contours) == 2
+        sb = np.vstack([c.sample(40000) for c in lb.contours])  # 0.007 mm apart
+        sa = np.vstack([c.sample(2000) for c in la.contours]) @ rot[:2, :2].T + shift[:2]
+        d, _ = cKDTree(sb).query(sa)
+        # both are within ~0.005 mm of the truth, so within 0.01 + sampling of each other
+        assert d.max() < 0.015
+
+
+def test_doubling_density_changes_contours_less_than_tolerance():
+    shape = Torus(30.0, 12.0)
+    sparse = slice_cloud(cloud_from_array(shape.sample(15000, seed=21)), z_values=[2.0])
+    dense = slice_cloud(cloud_from_array(shape.sample(30000, seed=22)), z_values=[2.0])
+    sa = np.vstack([c.sample(2000) for c in sparse.layers[0].contours])
+    sb = np.vstack([c.sample(40000) for c in dense.layers[0].contours])
+    d, _ = cKDTree(sb).query(sa)
+    assert d.max() < 0.05 < sparse.params["separation"]
+
+
+def test_noisy_torus_within_targets():
+    shape = Torus(30.0, 12.0)
+    pts = shape.sample(30000, noise=0.1, seed=31)
+    res = slice_cloud(cloud_from_array(pts), layers=8)
+    assert res.params["neighbours"] > 20  # noise was seen and the neighbourhood grew
+    m = contour_to_truth(res.layers, shape)
+    assert m["median"] < 0.03 and m["p95"] < 0.1 and m["max"] < 0.5
+
+
+def test_json_round_trip_evaluates_to_the_same_curve(torus_z):
+    _, pts = torus_z
+    res = slice_cloud(cloud_from_array(pts), layers=3)
+    d = json.loads(res.to_json())
+    assert d["units"] == "mm" and len(d["layers"]) == 3
+    for lj, layer in zip(d["layers"], res.layers):
+        assert lj["z"] == pytest.approx(layer.z)
+        for cj, c in zip(lj["contours"], layer.contours):
+            k = cj["degree"]
+            t = np.asarray(cj["knots"])
+            spl = BSpline(t, np.asarray(cj["control_points"]), k)
+            u = np.linspace(t[k], t[-k - 1], 500)
+            assert np.allclose(spl(u), c.evaluate(u), atol=1e-12)
+            assert np.allclose(spl(t[k]), spl(t[-k - 1]))  # closed
+            assert cj["hole"] == c.hole and cj["closed"] == c.closed
+    back = SliceResult.from_dict(d)
+    assert back.layers[1].contours[0].area == pytest.approx(res.layers[1].contours[0].area)
+
+
+def test_parameters_are_derived_and_overridable(torus_z):
+    _, pts = torus_z
+    auto = Slicer(cloud_from_array(pts))
+    assert auto.params.neighbours == 20  # clean cloud
+    assert auto.params.separation == pytest.approx(4 * max(auto.spacing90, auto.spacing))
+    fixed = Slicer(cloud_from_array(pts), SliceParams(neighbours=33, separation=7.0, band=1.0))
+    assert fixed.params.neighbours == 33 and fixed.params.separation == 7.0 and fixed.band == 1.0
+
+
+def test_plane_heights_and_bad_layer_requests():
+    z = plane_heights(0.0, 100.0, layer_height=10.0)
+    assert np.allclose(z, np.arange(5, 100, 10))
+    assert len(plane_heights(0.0, 100.0, layers=7)) == 7
+    with pytest.raises(InputError, match="larger than the part"):
+        plane_heights(0.0, 10.0, layer_height=25.0)
+    with pytest.raises(InputError, match="positive"):
+        plane_heights(0.0, 10.0, layer_height=-1.0)
+    with pytest.raises(InputError, match="whole number"):
+        plane_heights(0.0, 10.0, layers=0)
+    with pytest.raises(InputError, match="layer height"):
+        plane_heights(0.0, 10.0)
+
+
+def test_workers_do_not_change_results(torus_z):
+    _, pts = torus_z
+    s = Slicer(cloud_from_array(pts))
+    z = np.linspace(-10, 10, 6)
+    a = s.slice_at(z, workers=1)
+    b = s.slice_at(z, workers=2)
+    for la, lb in zip(a, b):
+        assert len(la.contours) == len(lb.contours)
+        for ca, cb in zip(la.contours, lb.contours):
+            assert np.array_equal(ca.control_points, cb.control_points)

@@ -1,0 +1,101 @@
+"""Surfels and voting against quadrics they must reproduce exactly."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from thicklayer.core.analytic import Cylinder, Sphere
+from thicklayer.core.surfels import fit_surfels
+from thicklayer.core.voting import cast_votes
+
+
+def _probe(surf, i, pts_on_surface):
+    """Algebraic distance of surface points to surfel i, divided by the gradient (= geometric, to 1st order)."""
+    idx = np.full(len(pts_on_surface), i)
+    f = surf.value(idx, pts_on_surface)
+    g = np.linalg.norm(surf.gradient(idx, pts_on_surface), axis=1)
+    return np.abs(f / g)
+
+
+@pytest.mark.parametrize("shape", [Sphere(50.0), Cylinder(30.0, 80.0)], ids=["sphere", "cylinder"])
+def test_quadric_surfels_are_exact_on_quadrics(shape):
+    pts = shape.sample(8000, seed=2)
+    surf = fit_surfels(pts, k=20, ridge=0.0)
+    # near each of 50 points, exact surface points 1-3 mm away lie on its surfel
+    rng = np.random.default_rng(0)
+    worst = 0.0
+    for i in rng.choice(len(pts), 50, replace=False):
+        near = shape.sample(20000, seed=int(i))
+        near = near[np.linalg.norm(near - pts[i], axis=1) < 3.0][:20]
+        worst = max(worst, _probe(surf, i, near).max())
+    # a paraboloid (plane + curvature only) would be off by ~r^4/(8 R^3) ~ 1e-4 mm
+    # here; what is left is round-off of the tiny w^2 column (w ~ r^2 / 2R)
+    assert worst < 1e-5
+    n = surf.normals()
+    true_n = shape.normals(pts)
+    assert np.abs(np.abs(np.einsum("ij,ij->i", n, true_n)) - 1).max() < 1e-8
+
+
+def test_plane_through_origin_is_well_conditioned():
+    # the paper's d = -1 normalisation cannot represent a plane through the origin
+    rng = np.random.default_rng(1)
+    xy = rng.uniform(-40, 40, (4000, 2))
+    pts = np.c_[xy, np.zeros(len(xy))]
+    surf = fit_surfels(pts, k=20)
+    assert np.abs(np.abs(surf.normals()[:, 2]) - 1).max() < 1e-9
+    assert np.abs(surf.c).max() < 1e-9
+    assert np.abs(surf.A).max() < 1e-9
+
+
+def test_noise_is_damped_by_neighbourhood():
+    sphere = Sphere(60.0)
+    pts = sphere.sample(20000, noise=0.1, seed=4)
+    small = fit_surfels(pts, k=20, ridge=0.4)
+    large = fit_surfels(pts, k=80, ridge=0.4)
+    # distance of the surfel's own centre projection from the true sphere
+    def centre_err(s):
+        p = s.points
+        n = s.normals()
+        foot = p - (s.c / np.linalg.norm(2 * s.b, axis=1))[:, None] * n
+        return np.abs(np.linalg.norm(foot, axis=1) - 60.0)
+    e20, e80 = np.median(centre_err(small)), np.median(centre_err(large))
+    assert e80 < 0.6 * e20 and e80 < 0.05
+
+
+def test_votes_of_a_cylinder_lie_on_its_circle():
+    cyl = Cylinder(30.0, 80.0)
+    pts = cyl.sample(10000, seed=5)
+    surf = fit_surfels(pts, k=20, ridge=0.0)
+    z = 3.3
+    idx = np.flatnonzero(np.abs(pts[:, 2] - z) < 2.0)
+    v = cast_votes(surf, idx, z)
+    assert len(v) > 0.95 * len(idx)
+    r = np.linalg.norm(v.positions, axis=1)
+    assert np.abs(r - 30.0).max() < 1e-6
+    radial = v.positions / r[:, None]
+    assert np.abs(np.einsum("ij,ij->i", radial, v.tangents)).max() < 1e-5
+    assert (v.weights > 0).all() and (v.weights <= 1).all()
+
+
+def test_votes_of_a_sphere_follow_the_surfel_not_the_perpendicular():
+    R = 50.0
+    sph = Sphere(R)
+    pts = sph.sample(30000, seed=6)
+    surf = fit_surfels(pts, k=20, ridge=0.0)
+    z = 30.0
+    idx = np.flatnonzero(np.abs(pts[:, 2] - z) < 2.0)
+    v = cast_votes(surf, idx, z)
+    r = np.linalg.norm(v.positions, axis=1)
+    # perpendicular projection would spread the votes over ~1.5 mm of radius
+    assert np.abs(r - np.sqrt(R * R - z * z)).max() < 1e-5
+
+
+def test_near_horizontal_surfels_do_not_vote():
+    sph = Sphere(50.0)
+    pts = sph.sample(30000, seed=7)
+    surf = fit_surfels(pts, k=20, ridge=0.0)
+    idx = np.flatnonzero(pts[:, 2] > 49.9)
+    v = cast_votes(surf, idx, 49.5, max_normal_z=0.995)
+    n = surf.normals()[v.source]
+    assert np.all(np.abs(n[:, 2]) <= 0.995)
