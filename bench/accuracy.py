@@ -35,6 +35,7 @@ from common import (
     SHAPES,
     MeshBorder,
     bunny_reference,
+    code_version,
     load_bunny,
     mesh_sections,
     planes,
@@ -65,7 +66,9 @@ def verdict_synthetic(s: dict, kind: str) -> dict:
     checks = {"median": _check(s["median"], med), "p95": _check(s["p95"], p95), "max": _check(s["max"], mx),
               "truth_to_contour_p95": _check(s["truth_to_contour_p95"], p95),
               "no_missing_layers": s["missing_layers"] == 0}
-    return {"targets_mm": {"median": med, "p95": p95, "max": mx}, "checks": checks, "pass": all(checks.values())}
+    gaps = bool(s["open_contours"] or s["loop_count_mismatch"] or not _check(s["truth_to_contour_max"], mx))
+    return {"targets_mm": {"median": med, "p95": p95, "max": mx}, "checks": checks, "pass": all(checks.values()),
+            "gaps": gaps}
 
 
 def verdict_bunny(s: dict) -> dict:
@@ -93,7 +96,7 @@ def row(case: str, method: str, s: dict, v: dict, seconds: float, back: str) -> 
             f"{_fmt(s['max'], c['max'])}{_fmt(s[back + '_median'], c.get(back + '_median'))}"
             f"{_fmt(s[back + '_p95'], c.get(back + '_p95'))}{_fmt(s[back + '_max'], c.get(back + '_max'))}"
             f"{s['missing_layers']:>5}{s.get('loop_count_mismatch', 0):>7}{s.get('open_contours', 0):>5}"
-            f"{seconds:>8.1f}  {'PASS' if v['pass'] else 'FAIL'}")
+            f"{seconds:>8.1f}  {'PASS' if v['pass'] else 'FAIL'}{' +gaps' if v.get('gaps') else ''}")
 
 
 def supported_row(s: dict) -> str:
@@ -174,11 +177,13 @@ def main(argv=None) -> dict:
     if why:
         print(f"thicklayer slicer not importable yet ({why}): running the peer only")
     out = {"started": time.strftime("%Y-%m-%d %H:%M:%S"), "machine": platform.platform(),
-           "targets_mm": TARGETS, "thicklayer_error": why}
+           "code": code_version(), "targets_mm": TARGETS, "thicklayer_error": why}
     t0 = time.perf_counter()
     print("c→t: contour -> truth (or reference), t→c: truth (reference) -> contour, mm; "
           "miss: scored planes without contour; loops≠: planes whose closed-contour count differs from "
-          "the truth's; open: open contours; ✓/✗: against the target")
+          "the truth's; open: open contours; ✓/✗: against the target; PASS/FAIL: c→t median, p95, max, "
+          "t→c p95 and no missing plane; +gaps: passes that still have open contours, a wrong loop count "
+          "or a t→c max over the max target (a missing piece of contour)")
     print(HEADER)
     run_synthetic([c for c in args.cases.split(",") if c], not args.no_peer, out, why is None)
     if not args.no_bunny:

@@ -46,6 +46,19 @@ def planes(zmin: float, zmax: float, n: int) -> np.ndarray:
     return zmin + (np.arange(n) + 0.5) * (zmax - zmin) / n
 
 
+def code_version() -> dict:
+    """The commit the benchmark ran on and the core files that differed from it."""
+    import subprocess
+
+    def git(*a):
+        r = subprocess.run(["git", "-C", str(ROOT), *a], capture_output=True, text=True)
+        return r.stdout if r.returncode == 0 else ""
+
+    dirty = git("status", "--porcelain", "--", "thicklayer")
+    return {"commit": git("rev-parse", "HEAD").strip() or None,
+            "uncommitted": [ln[3:] for ln in dirty.splitlines() if ln.strip()]}
+
+
 # -- thicklayer -------------------------------------------------------------
 def thicklayer_available() -> str | None:
     """None if the slicer imports, else why not."""

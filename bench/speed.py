@@ -25,7 +25,7 @@ import subprocess
 import sys
 import time
 
-from common import RESULTS, planes
+from common import RESULTS, code_version, planes
 
 GIB = 1024**3
 CASES = {
@@ -143,7 +143,7 @@ def main(argv=None) -> dict:
             ratios[case] = pe["wall_s"] / tl["wall_s"]
             print(f"{case}: Poisson peer {pe['wall_s']:.1f} s / thicklayer {tl['wall_s']:.1f} s = "
                   f"{ratios[case]:.2f}x")
-    out = {"started": time.strftime("%Y-%m-%d %H:%M:%S"), "cases": CASES, "results": results,
+    out = {"started": time.strftime("%Y-%m-%d %H:%M:%S"), "code": code_version(), "cases": CASES, "results": results,
            "peer_over_thicklayer": ratios}
     RESULTS.mkdir(parents=True, exist_ok=True)
     with open(args.out, "w") as fh:
