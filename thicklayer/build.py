@@ -1,0 +1,322 @@
+"""The building API: point cloud (or contours) -> thick slabs -> one part -> STEP/STL/3MF.
+
+>>> from thicklayer.core.io import read_cloud
+>>> part = build_part(read_cloud("scan.ply"), layer_height=12.0, sides="curved")   # doctest: +SKIP
+>>> part.export_step("part.step"); part.export_stl("part.stl")                    # doctest: +SKIP
+>>> print(part.deviation(cloud).table())                                          # doctest: +SKIP
+
+Planes
+------
+Plane ``i`` is at ``z_start + i * h``, computed once from its integer index,
+so the face two stacked slabs share is the same plane to the last bit. Planes
+run from the last one at or below the cloud's lowest point to the first at or
+above its highest; the slabs that hold the part's ends are capped (see
+:mod:`thicklayer.kernel.plan`).
+
+Sides
+-----
+``"vertical"``: prisms, the staircase of an ordinary slicer; ``vertical="mid"``
+extrudes the mid-height contour, ``vertical="outer"`` a contour enclosing the
+slab's sections (cut oversize, sand to finish). ``"slanted"``: the ruled
+surface between the bottom and top contours (what a 4-axis hot wire or a
+tilted laser cuts). ``"curved"``: a C2 surface through the plane contours and
+``curved_sections`` intermediate contours per slab, cut at the planes, so the
+sides are tangent-continuous across slabs (except where contours split or merge).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from .core.types import Cloud, Layer, SliceResult
+from .errors import InputError
+from .kernel.params import BuildParams
+from .progress import ProgressFn, report
+
+Sides = Literal["vertical", "slanted", "curved"]
+Vertical = Literal["mid", "outer"]
+
+__all__ = ["build_part", "Part", "Slab", "BuildParams"]
+
+
+@dataclass
+class Slab:
+    """One slab of a part.
+
+    Attributes
+    ----------
+    index : int
+    z0, z1 : float, mm
+        Bottom and top planes.
+    solids : list of cadquery.Solid
+        Exact B-spline solids between the planes (one per separate piece).
+    volume : float, mm^3
+        Kernel volume of the solids.
+    prismatoid_volume : float, mm^3
+        ``h/6 (A0 + 4 Am + A1)`` of the slab's sections, which ``volume`` was checked against.
+    name : str
+        ``layer_000``, ... (the STEP product name).
+    kinds : list of str
+        How each solid was made: ``loft``, ``cap``, ``split`` or ``prism``.
+    """
+
+    index: int
+    z0: float
+    z1: float
+    solids: list
+    volume: float
+    prismatoid_volume: float
+    name: str
+    kinds: list[str] = field(default_factory=list)
+    mesh_vertices: np.ndarray = field(default=None, repr=False)
+    mesh_triangles: np.ndarray = field(default=None, repr=False)
+
+
+class Part:
+    """A built part: its slabs (exact solids) and their union (a watertight mesh body).
+
+    Attributes
+    ----------
+    slabs : list of Slab
+    sides, vertical : str
+    layer_height : float, mm
+    planes : (n + 1,) float64, mm
+    params : BuildParams
+    timings : dict of str to float, s
+        Time per stage (slicing, planning, kernel, union, and the exports run so far).
+    """
+
+    def __init__(self, slabs: list[Slab], body, planes: np.ndarray, sides: str, vertical: str,
+                 params: BuildParams, timings: dict[str, float], frame: dict[str, Any] | None = None):
+        self.slabs = slabs
+        self.manifold = body
+        self.planes = planes
+        self.sides, self.vertical, self.params = sides, vertical, params
+        self.timings = timings
+        self.frame = frame or {}
+        self._mesh_cache: dict[float, Any] = {}
+
+    @property
+    def layer_height(self) -> float:
+        return float(self.planes[1] - self.planes[0]) if len(self.planes) > 1 else 0.0
+
+    @property
+    def volume(self) -> float:
+        """Sum of the slabs' exact kernel volumes, mm^3."""
+        return float(sum(s.volume for s in self.slabs))
+
+    @property
+    def genus(self) -> int:
+        """Genus of the union body (0 for a sphere, 1 for a torus)."""
+        return int(self.manifold.genus())
+
+    def _arrays(self, tolerance: float | None):
+        from .kernel.union import manifold_arrays
+
+        if tolerance is None or tolerance == self.params.mesh_tolerance:
+            return manifold_arrays(self.manifold)
+        if tolerance not in self._mesh_cache:
+            self._mesh_cache[tolerance] = manifold_arrays(_remesh(self, tolerance))
+        return self._mesh_cache[tolerance]
+
+    def mesh(self, tolerance: float | None = None):
+        """The union body as ``trimesh.Trimesh(process=False)`` (mm)."""
+        import trimesh
+
+        v, f = self._arrays(tolerance)
+        return trimesh.Trimesh(v, f, process=False)
+
+    def export_step(self, path) -> None:
+        """STEP AP214 (mm): each slab's exact solids as one product named ``layer_000``, ... (atomic)."""
+        from .kernel.export import write_step
+
+        t = time.perf_counter()
+        write_step(path, [(s.name, _slab_shape(s)) for s in self.slabs])
+        self.timings["step"] = time.perf_counter() - t
+
+    def export_stl(self, path, tolerance: float | None = None) -> None:
+        """Binary STL of the union body; ``tolerance`` (mm) re-tessellates the slabs (atomic)."""
+        from .kernel.export import write_stl
+
+        t = time.perf_counter()
+        write_stl(path, *self._arrays(tolerance))
+        self.timings["stl"] = time.perf_counter() - t
+
+    def export_3mf(self, path, tolerance: float | None = None) -> None:
+        """3MF (millimetre) of the union body; ``tolerance`` as for :meth:`export_stl` (atomic)."""
+        from .kernel.export import write_3mf
+
+        t = time.perf_counter()
+        write_3mf(path, *self._arrays(tolerance))
+        self.timings["3mf"] = time.perf_counter() - t
+
+    def deviation(self, cloud):
+        """Distances from the cloud's points (a Cloud or (n, 3) array, build frame) to the surface.
+
+        Returns a :class:`~thicklayer.kernel.deviation.DeviationReport`
+        (overall and per-slab median, p95, max; the volume). Every point is counted.
+        """
+        from .kernel.deviation import deviation_report
+
+        pts = cloud.points if isinstance(cloud, Cloud) else np.asarray(cloud, float)
+        t = time.perf_counter()
+        v, f = self._arrays(None)
+        rep = deviation_report(pts, v, f, self.planes, [s.name for s in self.slabs], self.volume)
+        self.timings["deviation"] = time.perf_counter() - t
+        return rep
+
+
+def _slab_shape(slab: Slab):
+    if len(slab.solids) == 1:
+        return slab.solids[0].wrapped
+    from OCP.BRep import BRep_Builder
+    from OCP.TopoDS import TopoDS_Compound
+
+    comp = TopoDS_Compound()
+    b = BRep_Builder()
+    b.MakeCompound(comp)
+    for s in slab.solids:
+        b.Add(comp, s.wrapped)
+    return comp
+
+
+def _remesh(part: Part, tolerance: float):
+    """Union body at another tessellation tolerance (BRepMesh of every slab solid)."""
+    from .kernel.occ import tessellate
+    from .kernel.union import union
+
+    meshes, labels = [], []
+    for s in part.slabs:
+        for k, sol in enumerate(s.solids):
+            meshes.append(tessellate(sol.wrapped, tolerance, part.params.mesh_angular, s.name))
+            labels.append(f"{s.name} solid {k}")
+    return union(meshes, labels, 1e-4)
+
+
+# -- the entry point ---------------------------------------------------------------
+def _planes(zmin: float, zmax: float, layer_height, layers, z_start) -> np.ndarray:
+    if (layer_height is None) == (layers is None):
+        raise InputError("give exactly one of layer_height (mm) or layers (a count)")
+    if layers is not None:
+        if int(layers) != layers or layers < 1:
+            raise InputError(f"layers must be a whole number >= 1, got {layers}")
+        base = zmin if z_start is None else float(z_start)
+        h = (zmax - min(base, zmin)) / int(layers)
+    else:
+        h = float(layer_height)
+        if not (h > 0 and math.isfinite(h)):
+            raise InputError(f"layer_height must be a positive number of mm, got {layer_height}")
+    if h > zmax - zmin + 1e-9 and layers is None:
+        raise InputError(f"layer height {h:g} mm is larger than the part ({zmax - zmin:.4g} mm tall)",
+                         hint=f"use at most {zmax - zmin:.4g} mm")
+    z0 = zmin if z_start is None else float(z_start)
+    i0 = math.floor((zmin - z0) / h + 1e-9)
+    i1 = math.ceil((zmax - z0) / h - 1e-9)
+    i1 = max(i1, i0 + 1)
+    return z0 + np.arange(i0, i1 + 1, dtype=float) * h
+
+
+def build_part(source, *, layer_height: float | None = None, layers: int | None = None,
+               sides: Sides = "slanted", vertical: Vertical = "mid", params: BuildParams | None = None,
+               progress: ProgressFn = None, z_start: float | None = None, slice_params=None) -> Part:
+    """Build a thick-layer part from a point cloud.
+
+    Parameters
+    ----------
+    source : Cloud, Slicer, SliceResult or list of Layer
+        A cloud (sliced here), a :class:`~thicklayer.core.slicer.Slicer`
+        (any object with ``slice_at(z_values) -> list[Layer]`` and a
+        ``cloud``), or contours already sliced at the slab planes (their
+        heights are the planes; ``sides`` "vertical" or "slanted" only, and
+        without contours between the planes the volume check uses a frustum
+        estimate and end caps are guessed: half-size contour at mid-slab).
+    layer_height : float, mm
+        Slab thickness (5 to 50 mm is the working range). Or give ``layers``.
+    layers : int
+        Number of slabs over the cloud's height.
+    sides : "vertical", "slanted" or "curved"
+    vertical : "mid" or "outer"
+        For ``sides="vertical"``: prisms of the mid-height contour, or of a
+        contour enclosing every section of the slab (``outer_margin`` oversize).
+    params : BuildParams, optional
+        Tolerances, timeouts, mesh tolerance (see :class:`BuildParams`).
+    progress : callable(stage, done, total), optional
+    z_start : float, mm, optional
+        Height one plane passes through (default: the cloud's lowest point).
+    slice_params : SliceParams, optional
+        For the slicer made when ``source`` is a cloud.
+
+    Returns
+    -------
+    Part
+
+    Raises
+    ------
+    InputError
+        Bad parameters or a source that cannot be used.
+    LoftError
+        A slab could not be built or failed a check; the message names the layer.
+    """
+    from .kernel.plan import Planner
+    from .kernel.slabs import build_slabs
+    from .kernel.union import union
+
+    params = params or BuildParams()
+    if sides not in ("vertical", "slanted", "curved"):
+        raise InputError(f"sides must be 'vertical', 'slanted' or 'curved', got {sides!r}")
+    if vertical not in ("mid", "outer"):
+        raise InputError(f"vertical must be 'mid' or 'outer', got {vertical!r}")
+    timings: dict[str, float] = {}
+    t = time.perf_counter()
+    frame: dict[str, Any] = {}
+    if isinstance(source, Cloud):
+        from .core.slicer import Slicer
+
+        source = Slicer(source, slice_params, progress)
+    if hasattr(source, "slice_at"):
+        cloud = source.cloud
+        frame = cloud.frame_dict() if hasattr(cloud, "frame_dict") else {}
+        z = np.asarray(cloud.points, float)[:, 2]
+        zs = _planes(float(z.min()), float(z.max()), layer_height, layers, z_start)
+
+        def sampler(z_values):
+            return [layer.contours for layer in source.slice_at(np.asarray(z_values, float))]
+
+        planes = sampler(zs)
+    else:
+        lays = source.layers if isinstance(source, SliceResult) else list(source)
+        if not lays or not all(isinstance(x, Layer) for x in lays):
+            raise InputError("source must be a Cloud, a Slicer, a SliceResult or a list of Layer")
+        if isinstance(source, SliceResult):
+            frame = dict(source.frame)
+        if layer_height is not None or layers is not None or z_start is not None:
+            raise InputError("with contours given, the planes are their layers' heights: "
+                             "leave layer_height, layers and z_start unset")
+        zs = np.array([x.z for x in lays], float)
+        if len(zs) < 2 or np.any(np.diff(zs) <= 0):
+            raise InputError("the layers must be at least two, at increasing heights")
+        planes = [x.contours for x in lays]
+        sampler = None
+    timings["slicing"] = time.perf_counter() - t
+    t = time.perf_counter()
+    report(progress, "planning", 0, 1)
+    plans = Planner(zs, planes, sides, vertical, params, sampler).plan()
+    timings["planning"] = time.perf_counter() - t
+    t = time.perf_counter()
+    built = build_slabs(plans, params, progress)
+    timings["kernel"] = time.perf_counter() - t
+    t = time.perf_counter()
+    import cadquery as cq
+
+    slabs = [Slab(b.plan.index, b.plan.z0, b.plan.z1, [cq.Solid(s) for s in b.shapes], b.volume,
+                  b.plan.prismatoid, f"layer_{k:03d}", [s.kind for s in b.plan.specs],
+                  b.vertices, b.triangles) for k, b in enumerate(built)]
+    body = union([(s.mesh_vertices, s.mesh_triangles) for s in slabs], [s.name for s in slabs],
+                 params.union_rel_tol)
+    timings["union"] = time.perf_counter() - t
+    return Part(slabs, body, zs, sides, vertical, params, timings, frame)

@@ -1,0 +1,198 @@
+"""Distance from a cloud's points to the part's surface, overall and per slab.
+
+Distances are exact point-to-triangle distances to the part's tessellation
+(union body), found through a k-d tree of triangle centroids with a bound
+that makes the search exact (a triangle farther than its centroid distance
+minus its radius is never nearer). The tessellation lies within
+``mesh_tolerance`` of the B-spline surfaces, so the figures are good to that
+(0.01 mm by default).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+
+def _point_triangle(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Squared distance from points p (n, 3) to triangles (a, b, c) (n, 3 each).
+
+    Ericson's Voronoi regions, resolved on the barycentric pair (v, w) of the
+    closest point ``a + v (b - a) + w (c - a)``.
+    """
+    ab, ac, ap = b - a, c - a, p - a
+    d1 = np.einsum("ij,ij->i", ab, ap)
+    d2 = np.einsum("ij,ij->i", ac, ap)
+    d3 = d1 - np.einsum("ij,ij->i", ab, ab)          # ab . (p - b)
+    d4 = d2 - np.einsum("ij,ij->i", ac, ab)          # ac . (p - b)
+    d5 = d1 - np.einsum("ij,ij->i", ab, ac)          # ab . (p - c)
+    d6 = d2 - np.einsum("ij,ij->i", ac, ac)          # ac . (p - c)
+    va = d3 * d6 - d5 * d4
+    vb = d5 * d2 - d1 * d6
+    vc = d1 * d4 - d3 * d2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        den = va + vb + vc
+        v, w = vb / den, vc / den
+        t_bc = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        t_ac = d2 / (d2 - d6)
+        t_ab = d1 / (d1 - d3)
+    # regions in reverse priority, so that the first that applies is the last written
+    for mask, vv, ww in (
+        ((va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0), 1 - t_bc, t_bc),
+        ((vb <= 0) & (d2 >= 0) & (d6 <= 0), 0.0, t_ac),
+        ((d6 >= 0) & (d5 <= d6), 0.0, 1.0),
+        ((vc <= 0) & (d1 >= 0) & (d3 <= 0), t_ab, 0.0),
+        ((d3 >= 0) & (d4 <= d3), 1.0, 0.0),
+        ((d1 <= 0) & (d2 <= 0), 0.0, 0.0),
+    ):
+        v = np.where(mask, vv, v)
+        w = np.where(mask, ww, w)
+    bad = ~(np.isfinite(v) & np.isfinite(w))  # degenerate triangle: its nearest vertex
+    v, w = np.where(bad, 0.0, v), np.where(bad, 0.0, w)
+    r = ap - ab * v[:, None] - ac * w[:, None]
+    d = np.einsum("ij,ij->i", r, r)
+    if bad.any():
+        dv = np.minimum(((p - b) ** 2).sum(1), ((p - c) ** 2).sum(1))
+        d = np.where(bad, np.minimum(d, dv), d)
+    return d
+
+
+def split_long(tri: np.ndarray, max_edge: float) -> np.ndarray:
+    """Triangles (m, 3, 3) with every edge longer than ``max_edge`` halved (the same surface,
+    a triangle soup): keeps the centroid search below tight for long thin triangles."""
+    done = []
+    while len(tri):
+        e = np.linalg.norm(np.roll(tri, -1, axis=1) - tri, axis=2)  # edge k runs from vertex k to k+1
+        k = e.argmax(axis=1)
+        long = e[np.arange(len(tri)), k] > max_edge
+        done.append(tri[~long])
+        t, k = tri[long], k[long]
+        if not len(t):
+            break
+        r = np.arange(len(t))
+        a, b, c = t[r, k], t[r, (k + 1) % 3], t[r, (k + 2) % 3]
+        m = 0.5 * (a + b)
+        tri = np.concatenate([np.stack([a, m, c], axis=1), np.stack([m, b, c], axis=1)])
+    return np.concatenate(done) if done else tri
+
+
+def point_mesh_distance(points: np.ndarray, vertices: np.ndarray, triangles: np.ndarray,
+                        k: int = 8) -> np.ndarray:
+    """(n,) float64 mm: exact distance from each point to the nearest triangle of the mesh."""
+    p = np.asarray(points, float)
+    tri = vertices[triangles]
+    short = np.linalg.norm(tri - np.roll(tri, -1, axis=1), axis=2).min(axis=1)
+    tri = split_long(tri, max(2.0 * float(np.median(short)), 0.5))
+    cen = tri.mean(axis=1)
+    rad = np.linalg.norm(tri - cen[:, None], axis=2).max(axis=1)
+    rmax = float(rad.max())
+    tree = cKDTree(cen)
+    k = min(k, len(cen))
+    dc, idx = tree.query(p, k)
+    dc, idx = dc.reshape(len(p), -1), idx.reshape(len(p), -1)
+    best = np.full(len(p), np.inf)
+    for j in range(idx.shape[1]):
+        t = tri[idx[:, j]]
+        best = np.minimum(best, _point_triangle(p, t[:, 0], t[:, 1], t[:, 2]))
+    best = np.sqrt(best)
+    todo = np.flatnonzero(best > dc[:, -1] - rmax)  # a triangle beyond the k nearest may be nearer
+    for chunk in np.array_split(todo, max(1, len(todo) // 4096)):
+        if not len(chunk):
+            continue
+        cands = tree.query_ball_point(p[chunk], best[chunk] + rmax)
+        lens = np.array([len(c) for c in cands])
+        rows = np.repeat(chunk, lens)
+        cols = np.concatenate([np.asarray(c, dtype=np.int64) for c in cands])
+        t = tri[cols]
+        d2 = _point_triangle(p[rows], t[:, 0], t[:, 1], t[:, 2])
+        m = np.full(len(p), np.inf)
+        np.minimum.at(m, rows, d2)
+        best[chunk] = np.minimum(best[chunk], np.sqrt(m[chunk]))
+    return best
+
+
+def _stats(d: np.ndarray) -> dict[str, float]:
+    if len(d) == 0:
+        return {"count": 0, "median": None, "p95": None, "max": None}
+    return {"count": int(len(d)), "median": float(np.median(d)), "p95": float(np.percentile(d, 95)),
+            "max": float(d.max())}
+
+
+@dataclass
+class DeviationReport:
+    """Distances (mm) from a cloud's points to a part's surface.
+
+    Attributes
+    ----------
+    overall : dict
+        ``count, median, p95, max`` over every point (nothing excluded).
+    per_slab : list of dict
+        The same per slab (points binned by z between the slab's planes),
+        with ``index, name, z0, z1``.
+    volume : float, mm^3
+        The part's volume.
+    distances : (n,) float64, mm
+        Per point.
+    slab_of_point : (n,) int64
+        Slab index of each point (-1 below the first plane, len(slabs) above the last).
+    """
+
+    overall: dict[str, Any]
+    per_slab: list[dict[str, Any]]
+    volume: float
+    distances: np.ndarray = field(repr=False)
+    slab_of_point: np.ndarray = field(repr=False)
+
+    def subset(self, slabs) -> dict[str, float]:
+        """``count, median, p95, max`` over the points of the given slab indices only."""
+        mask = np.isin(self.slab_of_point, np.asarray(list(slabs), int))
+        return _stats(self.distances[mask])
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"units": "mm", "overall": self.overall, "per_slab": self.per_slab,
+                "volume_mm3": self.volume}
+
+    def to_json(self, indent: int | None = 2) -> str:
+        return json.dumps(self.to_dict(), indent=indent)
+
+    def write_json(self, path) -> None:
+        from .export import atomic_write
+
+        text = self.to_json()
+        atomic_write(path, lambda tmp: open(tmp, "w").write(text))
+
+    def table(self) -> str:
+        """A short text table: one line per slab, then the overall figures and the volume."""
+        def f(x):
+            return "      -" if x is None else f"{x:7.3f}"
+
+        lines = [f"{'slab':<10} {'z0':>8} {'z1':>8} {'points':>7} {'median':>7} {'p95':>7} {'max':>7}  (mm)"]
+        for s in self.per_slab:
+            lines.append(f"{s['name']:<10} {s['z0']:8.2f} {s['z1']:8.2f} {s['count']:7d} "
+                         f"{f(s['median'])} {f(s['p95'])} {f(s['max'])}")
+        o = self.overall
+        lines.append(f"{'all':<10} {'':>8} {'':>8} {o['count']:7d} {f(o['median'])} {f(o['p95'])} {f(o['max'])}")
+        lines.append(f"volume {self.volume:.6g} mm^3")
+        return "\n".join(lines)
+
+
+def deviation_report(points: np.ndarray, vertices: np.ndarray, triangles: np.ndarray,
+                     planes: np.ndarray, names: list[str], volume: float) -> DeviationReport:
+    """Distances of ``points`` (n, 3) to the mesh, binned per slab by the plane heights ``planes``."""
+    d = point_mesh_distance(points, vertices, triangles)
+    z = np.asarray(points, float)[:, 2]
+    slab = np.searchsorted(planes, z, side="right") - 1
+    slab = np.where(z == planes[-1], len(planes) - 2, slab)
+    slab = np.clip(slab, -1, len(planes) - 1)
+    per = []
+    for i, name in enumerate(names):
+        s = _stats(d[slab == i])
+        s.update(index=i, name=name, z0=float(planes[i]), z1=float(planes[i + 1]))
+        per.append(s)
+    overall = _stats(d)
+    overall["outside_planes"] = int(((slab < 0) | (slab >= len(names))).sum())
+    return DeviationReport(overall, per, float(volume), d, slab)

@@ -1,0 +1,183 @@
+"""Writing parts: STEP (AP214, mm, exact B-spline slabs, one named shape per slab), STL, 3MF.
+
+Every output is written atomically: to a temporary file beside the target,
+flushed to disk, then renamed over it, so a reader never sees half a file and
+a failed export leaves any previous file as it was.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+import tempfile
+import zipfile
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from ..errors import ExportError
+
+
+def atomic_write(path, write: Callable[[str], None]) -> Path:
+    """Call ``write(tmp_path)``, then rename the temporary file to ``path``."""
+    path = Path(path)
+    if not path.parent.exists():
+        raise ExportError(f"{path}: folder {path.parent} does not exist", hint="create it first")
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        write(tmp)
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        if os.path.getsize(tmp) == 0:
+            raise ExportError(f"{path}: the writer produced an empty file")
+        os.replace(tmp, path)
+    except ExportError:
+        _remove(tmp)
+        raise
+    except Exception as e:
+        _remove(tmp)
+        raise ExportError(f"{path}: could not write ({type(e).__name__}: {e})") from e
+    return path
+
+
+def _remove(p: str) -> None:
+    try:
+        os.remove(p)
+    except OSError:
+        pass
+
+
+# -- STEP -----------------------------------------------------------------------
+def write_step(path, named_shapes: list[tuple[str, object]]) -> Path:
+    """STEP AP214 in mm: one product per (name, TopoDS shape), exact geometry as built."""
+    from OCP.IFSelect import IFSelect_RetDone
+    from OCP.Interface import Interface_Static
+    from OCP.STEPCAFControl import STEPCAFControl_Writer
+    from OCP.STEPControl import STEPControl_AsIs
+    from OCP.TCollection import TCollection_ExtendedString
+    from OCP.TDataStd import TDataStd_Name
+    from OCP.TDocStd import TDocStd_Document
+    from OCP.XCAFDoc import XCAFDoc_DocumentTool
+
+    doc = TDocStd_Document(TCollection_ExtendedString("XmlOcaf"))
+    tool = XCAFDoc_DocumentTool.ShapeTool_s(doc.Main())
+    for name, shape in named_shapes:
+        label = tool.AddShape(shape, False)
+        TDataStd_Name.Set_s(label, TCollection_ExtendedString(name))
+
+    def write(tmp: str) -> None:
+        Interface_Static.SetCVal_s("write.step.schema", "AP214IS")
+        Interface_Static.SetCVal_s("write.step.unit", "MM")
+        Interface_Static.SetIVal_s("write.precision.mode", 0)
+        writer = STEPCAFControl_Writer()
+        writer.SetNameMode(True)
+        if not writer.Transfer(doc, STEPControl_AsIs):
+            raise ExportError(f"{path}: the STEP translator refused the slabs")
+        if writer.Write(tmp) != IFSelect_RetDone:
+            raise ExportError(f"{path}: the STEP writer failed")
+
+    return atomic_write(path, write)
+
+
+def read_step(path) -> list[tuple[str, object]]:
+    """(name, TopoDS shape) of every top-level product of a STEP file."""
+    from OCP.IFSelect import IFSelect_RetDone
+    from OCP.STEPCAFControl import STEPCAFControl_Reader
+    from OCP.TCollection import TCollection_ExtendedString
+    from OCP.TDataStd import TDataStd_Name
+    from OCP.TDF import TDF_LabelSequence
+    from OCP.TDocStd import TDocStd_Document
+    from OCP.XCAFDoc import XCAFDoc_DocumentTool
+
+    reader = STEPCAFControl_Reader()
+    reader.SetNameMode(True)
+    if reader.ReadFile(str(path)) != IFSelect_RetDone:
+        raise ExportError(f"{path}: not a readable STEP file")
+    doc = TDocStd_Document(TCollection_ExtendedString("XmlOcaf"))
+    if not reader.Transfer(doc):
+        raise ExportError(f"{path}: could not translate the STEP file")
+    tool = XCAFDoc_DocumentTool.ShapeTool_s(doc.Main())
+    labels = TDF_LabelSequence()
+    tool.GetFreeShapes(labels)
+    out = []
+    for i in range(1, labels.Length() + 1):
+        lab = labels.Value(i)
+        name = TDataStd_Name()
+        text = name.Get().ToExtString() if lab.FindAttribute(TDataStd_Name.GetID_s(), name) else ""
+        out.append((text, tool.GetShape_s(lab)))
+    return out
+
+
+# -- meshes ---------------------------------------------------------------------
+def write_stl(path, vertices: np.ndarray, triangles: np.ndarray) -> Path:
+    """Binary STL (mm) of a closed outward mesh."""
+    v = np.asarray(vertices, float)
+    f = np.asarray(triangles, np.int64)
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    n = np.cross(b - a, c - a)
+    n /= np.maximum(np.linalg.norm(n, axis=1), 1e-300)[:, None]
+    rec = np.zeros(len(f), dtype=np.dtype([("n", "<f4", 3), ("v", "<f4", (3, 3)), ("attr", "<u2")]))
+    rec["n"] = n
+    rec["v"] = np.stack([a, b, c], axis=1)
+
+    def write(tmp: str) -> None:
+        with open(tmp, "wb") as fh:
+            fh.write(b"thicklayer part, mm".ljust(80, b" "))
+            fh.write(struct.pack("<I", len(f)))
+            fh.write(rec.tobytes())
+
+    return atomic_write(path, write)
+
+
+_CONTENT_TYPES = """<?xml version="1.0" encoding="UTF-8"?>
+<Types xmlns="http://schemas.openxmlformats.org/package/2006/content-types">
+<Default Extension="rels" ContentType="application/vnd.openxmlformats-package.relationships+xml"/>
+<Default Extension="model" ContentType="application/vnd.ms-package.3dmanufacturing-3dmodel+xml"/>
+</Types>
+"""
+_RELS = """<?xml version="1.0" encoding="UTF-8"?>
+<Relationships xmlns="http://schemas.openxmlformats.org/package/2006/relationships">
+<Relationship Target="/3D/3dmodel.model" Id="rel0" Type="http://schemas.microsoft.com/3dmanufacturing/2013/01/3dmodel"/>
+</Relationships>
+"""
+
+
+def write_3mf(path, vertices: np.ndarray, triangles: np.ndarray, name: str = "part") -> Path:
+    """3MF (core spec, unit millimeter) with one mesh object."""
+    v = np.asarray(vertices, float)
+    f = np.asarray(triangles, np.int64)
+    vx = "".join(f'<vertex x="{x:.9g}" y="{y:.9g}" z="{z:.9g}"/>' for x, y, z in v)
+    tx = "".join(f'<triangle v1="{a}" v2="{b}" v3="{c}"/>' for a, b, c in f)
+    model = ('<?xml version="1.0" encoding="UTF-8"?>\n'
+             '<model unit="millimeter" xml:lang="en-US" '
+             'xmlns="http://schemas.microsoft.com/3dmanufacturing/core/2015/02">\n'
+             f'<resources><object id="1" type="model" name="{name}"><mesh>'
+             f'<vertices>{vx}</vertices><triangles>{tx}</triangles></mesh></object></resources>\n'
+             '<build><item objectid="1"/></build>\n</model>\n')
+
+    def write(tmp: str) -> None:
+        with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
+            z.writestr("[Content_Types].xml", _CONTENT_TYPES)
+            z.writestr("_rels/.rels", _RELS)
+            z.writestr("3D/3dmodel.model", model)
+
+    return atomic_write(path, write)
+
+
+def read_3mf(path) -> tuple[np.ndarray, np.ndarray]:
+    """(vertices, triangles) of every mesh object of a 3MF file, concatenated."""
+    import xml.etree.ElementTree as ET
+
+    ns = {"m": "http://schemas.microsoft.com/3dmanufacturing/core/2015/02"}
+    with zipfile.ZipFile(path) as z:
+        root = ET.fromstring(z.read("3D/3dmodel.model"))
+    verts, tris, base = [], [], 0
+    for mesh in root.iter(f"{{{ns['m']}}}mesh"):
+        v = np.array([[float(e.get(k)) for k in "xyz"] for e in mesh.iter(f"{{{ns['m']}}}vertex")])
+        t = np.array([[int(e.get(k)) for k in ("v1", "v2", "v3")] for e in mesh.iter(f"{{{ns['m']}}}triangle")])
+        verts.append(v)
+        tris.append(t + base)
+        base += len(v)
+    return np.vstack(verts), np.vstack(tris)

@@ -1,0 +1,140 @@
+"""Tessellation of slab pieces straight from their B-spline sides (numpy + manifold3d's triangulator).
+
+A piece built directly (no boolean) is tessellated here rather than by
+BRepMesh: its sides are grids in (u, v) of points evaluated exactly on the
+B-spline surfaces, its caps are the planar polygons of the grids' end rows
+triangulated by ``manifold3d.triangulate``. The mesh is closed by
+construction (caps and sides share their boundary vertices).
+
+Spacing: in u, samples are spread so that every chord sags at most
+``tolerance / 2`` below the section curves (curvature-equidistributed,
+shared by all slabs of one chain so that two slabs stacked on one plane get
+the very same boundary points and cap triangles, the case manifold3d unions
+best); in v, rows are added until both the bending of the side in z and the
+twist of each grid cell stay below ``tolerance / 2``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from manifold3d import triangulate
+
+from ..errors import LoftError
+from .patches import PieceSpec, SidePatch
+from .sections import evaluate
+
+MAX_EDGE_MM = 4.0
+
+
+def _row_points(poles: np.ndarray, u: np.ndarray, u_degree: int) -> np.ndarray:
+    if u_degree == 1:
+        n = len(poles)
+        i = np.floor(u).astype(int) % n
+        t = (u - np.floor(u))[:, None]
+        return poles[i] * (1 - t) + poles[(i + 1) % n] * t
+    return evaluate(poles, u)
+
+
+def u_samples(rows: list[np.ndarray], tolerance: float, u_degree: int = 3,
+              max_edge: float = MAX_EDGE_MM) -> np.ndarray:
+    """Parameters in [0, n) at which to sample section curves with these poles.
+
+    Samples are placed by equidistributing ``sqrt(kappa / (4 tol))`` ds (so that
+    each chord sags at most ``tol / 2``) over the worst of the given rows, with
+    edges no longer than ``max_edge`` mm.
+    """
+    n = len(rows[0])
+    if u_degree == 1:
+        return np.arange(n, dtype=float)
+    per = 16
+    u = np.arange(n * per) / per
+    dens = np.zeros(len(u))
+    for poles in rows:
+        p = evaluate(poles, u)
+        d = np.roll(p, -1, axis=0) - p
+        ds = np.linalg.norm(d, axis=1)
+        t = d / np.maximum(ds, 1e-300)[:, None]
+        ang = np.arccos(np.clip(np.einsum("ij,ij->i", t, np.roll(t, 1, axis=0)), -1.0, 1.0))
+        kappa = ang / np.maximum(0.5 * (ds + np.roll(ds, 1)), 1e-300)
+        need = np.maximum(np.sqrt(kappa / (4.0 * tolerance)), 1.0 / max_edge) * ds
+        dens = np.maximum(dens, need)
+    cum = np.concatenate([[0.0], np.cumsum(dens)])
+    m = max(int(np.ceil(cum[-1])), 8)
+    targets = np.arange(m) * (cum[-1] / m)
+    return np.interp(targets, cum, np.append(u, float(n)))
+
+
+def v_rows(patch: SidePatch, u: np.ndarray, tolerance: float) -> np.ndarray:
+    """Heights of the grid rows of a side: every knot in z (ends included), each span subdivided
+    until the bending of the side in z and the twist of the grid cells stay below ``tolerance / 2``."""
+    br = np.unique(np.concatenate([[patch.z0, patch.z1], patch.v_knots]))
+    br = br[(br >= patch.z0) & (br <= patch.z1)]
+    rows = [br[:1]]
+    for z0, z1 in zip(br[:-1], br[1:]):
+        m = _span_rows(patch, u, z0, z1, tolerance)
+        rows.append(np.linspace(z0, z1, m + 1)[1:])
+    return np.concatenate(rows)
+
+
+def _span_rows(patch: SidePatch, u: np.ndarray, z0: float, z1: float, tolerance: float) -> int:
+    m = 1
+    probe = np.linspace(z0, z1, 9 if patch.v_degree > 1 else 2)
+    pts = np.stack([_row_points(patch.row(z), u, patch.u_degree) for z in probe])  # (k, nu, 2)
+    if patch.v_degree > 1:
+        dz = probe[1] - probe[0]
+        second = np.abs(pts[2:] - 2 * pts[1:-1] + pts[:-2]).max() / (dz * dz)
+        if second > 0:
+            m = max(m, int(np.ceil((z1 - z0) / np.sqrt(4.0 * tolerance / second))))
+    # twist of a grid cell: the normal part of (P11 - P10) - (P01 - P00), over 4
+    a, b = pts[0], pts[-1]
+    da = np.roll(a, -1, axis=0) - a
+    db = np.roll(b, -1, axis=0) - b
+    e_u = np.column_stack([da, np.zeros(len(da))])
+    e_v = np.column_stack([b - a, np.full(len(a), z1 - z0)])
+    nrm = np.cross(e_u, e_v)
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=1), 1e-300)[:, None]
+    twist = np.abs(np.einsum("ij,ij->i", np.column_stack([db - da, np.zeros(len(da))]), nrm)).max() / 4
+    m = max(m, int(np.ceil(twist / (0.5 * tolerance))))
+    return min(m, 400)
+
+
+def _grid(patch: SidePatch, u: np.ndarray, tolerance: float):
+    zs = v_rows(patch, u, tolerance)
+    pts = [np.column_stack([_row_points(patch.row(z), u, patch.u_degree), np.full(len(u), z)]) for z in zs]
+    v = np.vstack(pts)
+    nu, nv = len(u), len(zs)
+    j = np.arange(nu)
+    jn = (j + 1) % nu
+    tris = []
+    for k in range(nv - 1):
+        a, b = k * nu + j, k * nu + jn
+        c, d = (k + 1) * nu + jn, (k + 1) * nu + j
+        tris.append(np.column_stack([a, b, c]))
+        tris.append(np.column_stack([a, c, d]))
+    return v, np.vstack(tris), nu, nv
+
+
+def piece_mesh(piece: PieceSpec, samples: list[np.ndarray], tolerance: float):
+    """Closed outward mesh of a piece: (vertices (n, 3) float64 mm, triangles (m, 3) int64).
+
+    ``samples[i]`` are the u parameters of ``[piece.outer, *piece.holes][i]``.
+    """
+    verts, tris, bottoms, tops, base = [], [], [], [], 0
+    for patch, u in zip([piece.outer, *piece.holes], samples):
+        v, f, nu, nv = _grid(patch, u, tolerance)
+        verts.append(v)
+        tris.append(f + base)
+        bottoms.append(base + np.arange(nu))
+        tops.append(base + (nv - 1) * nu + np.arange(nu))
+        base += len(v)
+    v = np.vstack(verts)
+    for rings, top in ((bottoms, False), (tops, True)):
+        polys = [v[r, :2] for r in rings]
+        t = np.asarray(triangulate(polys), dtype=np.int64)
+        if len(t) == 0:
+            raise LoftError(f"{piece.label}: the flat cap at z = {v[rings[0][0], 2]:g} mm could not be "
+                            "triangulated", hint="the contours of this layer may cross each other")
+        idx = np.concatenate(rings)
+        t = idx[t]
+        tris.append(t if top else t[:, ::-1])
+    return v, np.vstack(tris)

@@ -1,0 +1,347 @@
+"""OCCT calls: B-spline side faces, planar caps, sewing, booleans, checks, tessellation.
+
+Every call is checked (``IsDone``, ``BRepCheck_Analyzer``, the count and type
+of what came out, the volume against the estimate of the sections) and a
+failure raises :class:`~thicklayer.errors.LoftError` naming the slab and what
+to try. Nothing here is skipped silently.
+"""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+from OCP.BRep import BRep_Tool
+from OCP.BRepAlgoAPI import BRepAlgoAPI_Cut, BRepAlgoAPI_Fuse
+from OCP.BRepBuilderAPI import (
+    BRepBuilderAPI_MakeEdge,
+    BRepBuilderAPI_MakeFace,
+    BRepBuilderAPI_MakeSolid,
+    BRepBuilderAPI_MakeWire,
+    BRepBuilderAPI_Sewing,
+)
+from OCP.BRepCheck import BRepCheck_Analyzer
+from OCP.BRepGProp import BRepGProp
+from OCP.BRepLib import BRepLib
+from OCP.BRepMesh import BRepMesh_IncrementalMesh
+from OCP.Geom import Geom_BSplineCurve, Geom_BSplineSurface
+from OCP.gp import gp_Dir, gp_Pln, gp_Pnt
+from OCP.GProp import GProp_GProps
+from OCP.ShapeUpgrade import ShapeUpgrade_UnifySameDomain
+from OCP.TColgp import TColgp_Array1OfPnt, TColgp_Array2OfPnt
+from OCP.TColStd import TColStd_Array1OfInteger, TColStd_Array1OfReal
+from OCP.TopAbs import TopAbs_FACE, TopAbs_REVERSED, TopAbs_SHELL, TopAbs_SOLID
+from OCP.TopExp import TopExp_Explorer
+from OCP.TopLoc import TopLoc_Location
+from OCP.TopoDS import TopoDS, TopoDS_Shape
+from OCP.TopTools import TopTools_ListOfShape
+from scipy.spatial import cKDTree
+
+from ..errors import LoftError
+from .patches import PieceSpec, SidePatch, SolidSpec
+
+
+# -- geometry ----------------------------------------------------------------
+def _reals(values) -> TColStd_Array1OfReal:
+    a = TColStd_Array1OfReal(1, len(values))
+    for i, v in enumerate(values):
+        a.SetValue(i + 1, float(v))
+    return a
+
+
+def _ints(values) -> TColStd_Array1OfInteger:
+    a = TColStd_Array1OfInteger(1, len(values))
+    for i, v in enumerate(values):
+        a.SetValue(i + 1, int(v))
+    return a
+
+
+def _knots_mults(full: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    vals, mults = np.unique(np.asarray(full, float), return_counts=True)
+    return vals, mults
+
+
+def _u_knots(n_u: int):
+    return _reals(np.arange(n_u + 1, dtype=float)), _ints(np.ones(n_u + 1, int))
+
+
+def side_surface(patch: SidePatch) -> Geom_BSplineSurface:
+    """The exact B-spline surface of a side patch (periodic in u, clamped in v)."""
+    p3 = patch.poles3d()
+    n_v, n_u, _ = p3.shape
+    poles = TColgp_Array2OfPnt(1, n_u, 1, n_v)
+    for j in range(n_v):
+        for i in range(n_u):
+            x, y, z = p3[j, i]
+            poles.SetValue(i + 1, j + 1, gp_Pnt(float(x), float(y), float(z)))
+    uk, um = _u_knots(n_u)
+    vk, vm = _knots_mults(patch.v_knots)
+    return Geom_BSplineSurface(poles, uk, _reals(vk), um, _ints(vm), patch.u_degree, patch.v_degree,
+                               True, False)
+
+
+def section_curve(poles2d: np.ndarray, z: float, u_degree: int) -> Geom_BSplineCurve:
+    """The exact periodic B-spline curve of a section's poles at height ``z``."""
+    n = len(poles2d)
+    arr = TColgp_Array1OfPnt(1, n)
+    for i, (x, y) in enumerate(poles2d):
+        arr.SetValue(i + 1, gp_Pnt(float(x), float(y), float(z)))
+    uk, um = _u_knots(n)
+    return Geom_BSplineCurve(arr, uk, um, u_degree, True)
+
+
+def _wire(patch: SidePatch, top: bool):
+    z = patch.z1 if top else patch.z0
+    edge = BRepBuilderAPI_MakeEdge(section_curve(patch.row(z), z, patch.u_degree))
+    if not edge.IsDone():
+        raise LoftError(f"could not make the section edge at z = {z:g} mm")
+    wire = BRepBuilderAPI_MakeWire(edge.Edge())
+    if not wire.IsDone():
+        raise LoftError(f"could not make the section wire at z = {z:g} mm")
+    return wire.Wire()
+
+
+def _cap(piece: PieceSpec, top: bool):
+    z = piece.z1 if top else piece.z0
+    plane = gp_Pln(gp_Pnt(0.0, 0.0, z), gp_Dir(0.0, 0.0, 1.0))
+    mk = BRepBuilderAPI_MakeFace(plane, _wire(piece.outer, top), True)
+    for h in piece.holes:
+        mk.Add(_wire(h, top))
+    if not mk.IsDone():
+        raise LoftError(f"{piece.label}: could not make the flat cap at z = {z:g} mm")
+    return mk.Face()
+
+
+def _side_face(patch: SidePatch, tol: float):
+    mk = BRepBuilderAPI_MakeFace(side_surface(patch), tol)
+    if not mk.IsDone():
+        raise LoftError(f"could not make a side face between z = {patch.z0:g} and {patch.z1:g} mm")
+    return mk.Face()
+
+
+# -- checks ------------------------------------------------------------------
+def volume(shape: TopoDS_Shape, precise: bool = False) -> float:
+    """Volume (mm^3). OCCT's default Gauss rule is fast but can be off by a few tenths of a
+    percent on B-spline faces with many knot spans; ``precise`` integrates adaptively to 1e-7."""
+    g = GProp_GProps()
+    if precise:
+        BRepGProp.VolumeProperties_s(shape, g, 1e-7, True)
+    else:
+        BRepGProp.VolumeProperties_s(shape, g)
+    return float(g.Mass())
+
+
+def _count(shape: TopoDS_Shape, kind) -> int:
+    ex = TopExp_Explorer(shape, kind)
+    n = 0
+    while ex.More():
+        n += 1
+        ex.Next()
+    return n
+
+
+def solids_of(shape: TopoDS_Shape) -> list:
+    out = []
+    ex = TopExp_Explorer(shape, TopAbs_SOLID)
+    while ex.More():
+        out.append(TopoDS.Solid_s(ex.Current()))
+        ex.Next()
+    return out
+
+
+def check_solid(shape: TopoDS_Shape, where: str, hint: str) -> float:
+    """Valid, one closed solid, positive volume; returns the volume (mm^3)."""
+    if shape.IsNull():
+        raise LoftError(f"{where}: the kernel returned nothing", hint=hint)
+    if _count(shape, TopAbs_SOLID) != 1:
+        raise LoftError(f"{where}: expected exactly one solid, the kernel made {_count(shape, TopAbs_SOLID)}",
+                        hint=hint)
+    if not BRepCheck_Analyzer(shape).IsValid():
+        raise LoftError(f"{where}: the kernel made an invalid solid", hint=hint)
+    for sh in _shells(shape):
+        if not BRep_Tool.IsClosed_s(sh):
+            raise LoftError(f"{where}: the solid's shell is not closed", hint=hint)
+    v = volume(shape)
+    if not v > 0:
+        raise LoftError(f"{where}: the solid has volume {v:g} mm^3 (inside out or empty)", hint=hint)
+    return v
+
+
+def _shells(shape):
+    ex = TopExp_Explorer(shape, TopAbs_SHELL)
+    while ex.More():
+        yield TopoDS.Shell_s(ex.Current())
+        ex.Next()
+
+
+# -- solids ------------------------------------------------------------------
+def piece_solid(piece: PieceSpec, sew_tolerance: float, rel_tol: float, abs_tol: float):
+    """Sew a piece's side faces and flat caps into a solid and check it.
+
+    The kernel's volume must match the exact volume of the piece as specified
+    (``PieceSpec.volume``, integrated from the B-spline sides) within
+    ``rel_tol`` (plus ``abs_tol`` mm^3): a face built inside out or a shell
+    sewn wrong shows there.
+    """
+    hint = "try sides='slanted', another layer height, or check the contours of this layer"
+    sew = BRepBuilderAPI_Sewing(sew_tolerance)
+    for patch in [piece.outer, *piece.holes]:
+        sew.Add(_side_face(patch, sew_tolerance))
+    sew.Add(_cap(piece, top=False))
+    sew.Add(_cap(piece, top=True))
+    sew.Perform()
+    shells = list(_shells(sew.SewedShape()))
+    if len(shells) != 1:
+        raise LoftError(f"{piece.label}: sewing the sides and caps gave {len(shells)} shells, not one",
+                        hint=hint)
+    mk = BRepBuilderAPI_MakeSolid(shells[0])
+    if not mk.IsDone():
+        raise LoftError(f"{piece.label}: could not close the sewn shell into a solid", hint=hint)
+    solid = mk.Solid()
+    BRepLib.OrientClosedSolid_s(solid)
+    v = check_solid(solid, piece.label, hint)
+    expected = piece.volume()
+    if abs(v - expected) > rel_tol * abs(expected) + abs_tol:
+        raise LoftError(f"{piece.label}: kernel volume {v:.6g} mm^3 differs from the volume of its "
+                        f"B-spline sides {expected:.6g} mm^3 by {100 * (v / expected - 1):+.2f} %", hint=hint)
+    return solid
+
+
+def _boolean(op, shapes: list, tools: list, where: str):
+    args, tls = TopTools_ListOfShape(), TopTools_ListOfShape()
+    for s in shapes:
+        args.Append(s)
+    for t in tools:
+        tls.Append(t)
+    op.SetArguments(args)
+    op.SetTools(tls)
+    op.SetFuzzyValue(1e-6)
+    op.SetRunParallel(False)
+    op.Build()
+    if not op.IsDone():
+        raise LoftError(f"{where}: the boolean operation failed",
+                        hint="try another layer height or z_start so the planes miss the split")
+    unify = ShapeUpgrade_UnifySameDomain(op.Shape(), True, True, False)
+    unify.Build()
+    return unify.Shape()
+
+
+def spec_solid(spec: SolidSpec, sew_tolerance: float, rel_tol: float, abs_tol: float) -> list:
+    """The solid(s) of one SolidSpec, each with its volume (mm^3): pieces built and checked,
+    fused, holes cut.
+
+    A union of lofts normally gives one solid; pieces that do not touch stay
+    separate and are returned as such, none dropped. A piece built directly
+    gets the exact volume of its specification; a boolean result OCCT's
+    adaptive integral.
+    """
+    adds = [piece_solid(p, sew_tolerance, rel_tol, abs_tol) for p in spec.adds]
+    cuts = [piece_solid(p, sew_tolerance, rel_tol, abs_tol) for p in spec.cuts]
+    if len(adds) == 1 and not cuts:
+        return [(adds[0], spec.adds[0].volume())]
+    shape = adds[0]
+    if len(adds) > 1:
+        shape = _boolean(BRepAlgoAPI_Fuse(), adds[:1], adds[1:], spec.label)
+    if cuts:
+        shape = _boolean(BRepAlgoAPI_Cut(), [shape], cuts, spec.label)
+    out = solids_of(shape)
+    if not out:
+        raise LoftError(f"{spec.label}: the union of lofts left nothing",
+                        hint="try another layer height")
+    va = [p.volume() for p in spec.adds]
+    lo = max(va) - sum(p.volume() for p in spec.cuts)
+    hi = sum(va)
+    vols = []
+    for s in out:
+        check_solid(s, spec.label, "try another layer height")
+        vols.append(volume(s, precise=True))
+    total = sum(vols)
+    if not (lo - abs_tol - rel_tol * hi <= total <= hi + abs_tol + rel_tol * hi):
+        raise LoftError(f"{spec.label}: the union of lofts has volume {total:.6g} mm^3, outside "
+                        f"[{lo:.6g}, {hi:.6g}] mm^3 spanned by its lofts", hint="try another layer height")
+    return list(zip(out, vols))
+
+
+# -- tessellation ----------------------------------------------------------------
+def tessellate(shape: TopoDS_Shape, tolerance: float, angular: float, where: str = "slab"):
+    """Triangle mesh of a solid: (vertices (n, 3) float64 mm, triangles (m, 3) int64), outward.
+
+    Every face must have been triangulated (CadQuery's ``tessellate`` skips
+    faces silently; this raises instead); vertices shared by faces are
+    merged; the mesh must be closed (every edge used twice, once each way).
+    """
+    mesher = BRepMesh_IncrementalMesh(shape, float(tolerance), False, float(angular), False)
+    if not mesher.IsDone():
+        raise LoftError(f"{where}: tessellation failed", hint="try a coarser mesh tolerance")
+    verts, tris, base = [], [], 0
+    ex = TopExp_Explorer(shape, TopAbs_FACE)
+    while ex.More():
+        face = TopoDS.Face_s(ex.Current())
+        loc = TopLoc_Location()
+        tri = BRep_Tool.Triangulation_s(face, loc)
+        if tri is None or tri.NbTriangles() == 0:
+            raise LoftError(f"{where}: a face could not be triangulated", hint="try another mesh tolerance")
+        trsf = loc.Transformation()
+        nodes = np.array([_xyz(tri.Node(i).Transformed(trsf)) for i in range(1, tri.NbNodes() + 1)])
+        t = np.array([tri.Triangle(i).Get() for i in range(1, tri.NbTriangles() + 1)], dtype=np.int64) - 1
+        if face.Orientation() == TopAbs_REVERSED:
+            t = t[:, ::-1]
+        verts.append(nodes)
+        tris.append(t + base)
+        base += len(nodes)
+        ex.Next()
+    v = np.vstack(verts)
+    f = np.vstack(tris)
+    v, f = merge_vertices(v, f, 1e-7 * max(1.0, float(np.abs(v).max())))
+    check_closed(f, where)
+    return v, f
+
+
+def _xyz(p):
+    return (p.X(), p.Y(), p.Z())
+
+
+def merge_vertices(v: np.ndarray, f: np.ndarray, tol: float):
+    """Merge vertices closer than ``tol`` and drop triangles that collapse."""
+    tree = cKDTree(v)
+    pairs = tree.query_pairs(tol, output_type="ndarray")
+    parent = np.arange(len(v))
+    if len(pairs):
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import connected_components
+
+        g = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(v), len(v)))
+        _, parent = connected_components(g, directed=False)
+    uniq, first = np.unique(parent, return_index=True)
+    remap = np.searchsorted(uniq, parent)
+    f = remap[f]
+    keep = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])
+    return v[first], f[keep]
+
+
+def check_closed(f: np.ndarray, where: str) -> None:
+    """Every directed edge once, and its reverse once: a closed, consistently oriented mesh."""
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    key = e[:, 0].astype(np.int64) * (int(f.max()) + 1) + e[:, 1]
+    rkey = e[:, 1].astype(np.int64) * (int(f.max()) + 1) + e[:, 0]
+    uk, cnt = np.unique(key, return_counts=True)
+    if (cnt > 1).any() or not np.isin(rkey, uk).all():
+        raise LoftError(f"{where}: the tessellated slab is not a closed oriented surface",
+                        hint="try another mesh tolerance")
+
+
+# -- transport -------------------------------------------------------------------
+def to_bytes(shape: TopoDS_Shape) -> bytes:
+    from OCP.BinTools import BinTools
+
+    buf = io.BytesIO()
+    BinTools.Write_s(shape, buf)
+    return buf.getvalue()
+
+
+def from_bytes(data: bytes) -> TopoDS_Shape:
+    from OCP.BinTools import BinTools
+
+    shape = TopoDS_Shape()
+    BinTools.Read_s(shape, io.BytesIO(data))
+    return shape

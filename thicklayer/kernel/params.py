@@ -1,0 +1,89 @@
+"""Every tolerance and knob of the building step, in one place, with its unit.
+
+``BuildParams`` is what :func:`thicklayer.build.build_part` takes as ``params``.
+The tests turn on ``strict`` (tighter volume checks, no fallbacks).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+
+@dataclass(frozen=True)
+class BuildParams:
+    """Parameters of slab building, union, export and deviation.
+
+    Attributes
+    ----------
+    refit_tolerance : float, mm
+        Contours are refitted to one shared uniform periodic cubic B-spline
+        space (same pole count, arc-length parametrisation) so that any two
+        of them loft without re-approximation. The refit may move a contour
+        by at most this much (measured on a dense sampling); the pole count
+        is doubled until it holds.
+    max_poles : int
+        Upper bound of that shared pole count.
+    curved_sections : int
+        Intermediate sections sliced inside each slab for ``sides="curved"``
+        (evenly spaced; 1 = the mid-height contour). More follow the surface
+        more closely between the planes and cost slicing time.
+    cap_steps : int
+        Bisection steps used to find where a contour vanishes inside a slab
+        (the end cap's height is known to ``h / 2**cap_steps``). Needs a slicer.
+    outer_samples : int
+        Heights sliced per slab (both planes included) for ``vertical="outer"``.
+    outer_margin : float, mm
+        Extra outward offset of the ``vertical="outer"`` contour, on top of
+        the chord sag of its sampling, so it encloses the surface between
+        the sampled heights.
+    volume_rel_tol : float
+        A slab's kernel volume may differ from its prismatoid estimate
+        ``h/6 (A0 + 4 Am + A1)`` by this fraction (plus ``volume_abs_tol``).
+        Twisted lofts lose far more.
+    split_volume_rel_tol : float
+        The same for slabs where contours split or merge (union of lofts,
+        which follows the surface less closely there).
+    volume_abs_tol : float, mm^3
+    twist_tolerance : float
+        Sections handed to a loft must be aligned: the cyclic shift of the
+        upper poles that best matches the lower ones must be within this
+        fraction of the period of the shift the loft uses.
+    sew_tolerance : float, mm
+        Tolerance of sewing the side faces and caps of a slab into a shell.
+    mesh_tolerance : float, mm
+        Linear deflection of the slab tessellation (chord error) used for the
+        union body, STL/3MF export and the deviation report.
+    mesh_angular : float, rad
+        Angular deflection of that tessellation.
+    kernel_timeout : float or None, s
+        Wall-clock limit per slab for the CAD kernel, which runs in a child
+        process. ``None`` runs the kernel in this process without a limit
+        (debugging only).
+    union_rel_tol : float
+        Union volume must match the sum of the slab mesh volumes this closely.
+    strict : bool
+        Turn on extra self-checks (the tests do).
+    """
+
+    refit_tolerance: float = 2e-3
+    max_poles: int = 1024
+    curved_sections: int = 1
+    cap_steps: int = 4
+    outer_samples: int = 5
+    outer_margin: float = 0.05
+    volume_rel_tol: float = 0.05
+    split_volume_rel_tol: float = 0.35
+    volume_abs_tol: float = 1.0
+    twist_tolerance: float = 0.05
+    sew_tolerance: float = 1e-5
+    mesh_tolerance: float = 0.01
+    mesh_angular: float = 0.2
+    kernel_timeout: float | None = 120.0
+    union_rel_tol: float = 1e-6
+    strict: bool = False
+
+    def to_dict(self) -> dict[str, Any]:
+        from dataclasses import asdict
+
+        return asdict(self)

@@ -1,0 +1,244 @@
+"""Side patches and chains: the B-spline surfaces of slab sides (numpy only).
+
+A :class:`SidePatch` is one side surface of one slab piece: periodic in u (the
+contour direction, uniform knots shared by every section), clamped in v
+(the build direction) between two heights. Its z coordinate is exactly
+linear in v (``z = v``, the control rows sit at the Greville abscissae of the
+v knots, the end rows exactly at the plane heights), so every iso-curve
+``v = const`` is a planar section and the end rows lie on the slab planes.
+
+A :class:`Chain` is a run of sections of one contour followed through the
+stack (bottom to top, seams aligned); its surface interpolates every section
+with a B-spline in z of degree 1 (ruled between consecutive sections) or 3
+(smooth: C2 through every section of the chain, so tangents are continuous
+across the slabs it crosses). A slab's side is the chain's surface cut at the
+slab's planes: :meth:`Chain.segment`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.interpolate import BSpline, make_interp_spline, make_lsq_spline
+
+from ..errors import LoftError
+from .sections import Section, check_pair, curve_area, evaluate, polygon_area
+
+
+@dataclass
+class SidePatch:
+    """One side surface of a slab piece.
+
+    Attributes
+    ----------
+    poles : (n_v, n_u, 2) float64, mm
+        x, y of the control net (rows along v, columns along u).
+    v_knots : (n_v + v_degree + 1,) float64, mm
+        Clamped knot vector in z, from ``z0`` to ``z1``.
+    v_degree : int
+    z0, z1 : float, mm
+        Bottom and top heights (exact plane heights where the patch ends on a plane).
+    hole : bool
+        An inner side (clockwise in u seen from +z).
+    u_degree : int
+        3 (uniform periodic cubic, the section space) or 1 (a polygon).
+    """
+
+    poles: np.ndarray
+    v_knots: np.ndarray
+    v_degree: int
+    z0: float
+    z1: float
+    hole: bool
+    u_degree: int = 3
+    u_samples: np.ndarray | None = None
+
+    @property
+    def n_u(self) -> int:
+        return self.poles.shape[1]
+
+    def row(self, z: float) -> np.ndarray:
+        """Poles (n_u, 2) of the iso-curve at height ``z`` (a section of the patch)."""
+        if z <= self.z0:
+            return self.poles[0]
+        if z >= self.z1:
+            return self.poles[-1]
+        spl = BSpline(self.v_knots, self.poles.reshape(len(self.poles), -1), self.v_degree)
+        return spl(z).reshape(-1, 2)
+
+    def curve_points(self, z: float, per_pole: int = 4) -> np.ndarray:
+        """Points of the section at ``z`` (m, 2), evenly spaced in u."""
+        p = self.row(z)
+        if self.u_degree == 1:
+            t = np.arange(per_pole) / per_pole
+            nxt = np.roll(p, -1, axis=0)
+            return (p[:, None, :] * (1 - t)[None, :, None] + nxt[:, None, :] * t[None, :, None]).reshape(-1, 2)
+        return evaluate(p, np.arange(len(p) * per_pole) / per_pole)
+
+    def area(self, z: float) -> float:
+        """Exact enclosed area of the section at ``z``, mm^2 (positive)."""
+        p = self.row(z)
+        return abs(curve_area(p) if self.u_degree == 3 else polygon_area(p))
+
+    def z_rows(self) -> np.ndarray:
+        """z of each control row: Greville abscissae (z is linear in v), ends exactly z0 and z1."""
+        k = self.v_degree
+        t = self.v_knots
+        g = np.array([t[j + 1:j + k + 1].mean() for j in range(len(self.poles))])
+        g[0], g[-1] = self.z0, self.z1
+        return g
+
+    def poles3d(self) -> np.ndarray:
+        """(n_v, n_u, 3) control net with z."""
+        z = self.z_rows()
+        return np.concatenate([self.poles, np.broadcast_to(z[:, None, None], self.poles.shape[:2] + (1,))], axis=2)
+
+    def reversed(self) -> "SidePatch":
+        """The same surface with u running the other way (an inner side becomes an outer one)."""
+        return SidePatch(self.poles[:, ::-1].copy(), self.v_knots, self.v_degree, self.z0, self.z1,
+                         not self.hole, self.u_degree)
+
+    def volume(self) -> float:
+        """Volume this side encloses between z0 and z1 (mm^3), exactly: the section area is a
+        polynomial of degree <= 2 v_degree on each knot span in z, integrated by 4-point Gauss."""
+        br = np.unique(np.concatenate([[self.z0, self.z1], self.v_knots]))
+        br = br[(br >= self.z0) & (br <= self.z1)]
+        x, w = _G4
+        total = 0.0
+        for a, b in zip(br[:-1], br[1:]):
+            zq = a + 0.5 * (b - a) * (x + 1)
+            total += 0.5 * (b - a) * float(sum(wi * self.area(z) for wi, z in zip(w, zq)))
+        return total
+
+
+_G4 = np.polynomial.legendre.leggauss(4)
+
+
+def prism(points: np.ndarray, z0: float, z1: float, hole: bool, u_degree: int) -> SidePatch:
+    """A vertical side: the same curve (poles or polygon ``points`` (n, 2)) at both heights."""
+    p = np.asarray(points, float)
+    return SidePatch(np.stack([p, p]), np.array([z0, z0, z1, z1], float), 1, z0, z1, hole, u_degree)
+
+
+def ruled(lower: Section, upper: Section) -> SidePatch:
+    """The ruled side between two aligned sections (their heights are the patch ends)."""
+    return SidePatch(np.stack([lower.poles, upper.poles]), np.array([lower.z, lower.z, upper.z, upper.z]),
+                     1, lower.z, upper.z, lower.hole)
+
+
+class Chain:
+    """Sections of one contour followed up the stack, and the surface through them.
+
+    Parameters
+    ----------
+    sections : list of Section
+        At increasing heights. Each is rolled onto the previous one here
+        (seams lined up) and every consecutive pair is checked (direction,
+        twist) before anything is lofted.
+    degree : int
+        1 = ruled between consecutive sections, 3 = smooth (C2) through all.
+    twist_tolerance : float
+        See :func:`thicklayer.kernel.sections.check_pair`.
+    align : bool
+        Line the seams up (the normal case). ``False`` takes the sections as
+        given, so that a twisted input is refused rather than repaired.
+    """
+
+    def __init__(self, sections: list[Section], degree: int, twist_tolerance: float = 0.05,
+                 align: bool = True):
+        from .sections import align as align_pair
+
+        if len(sections) < 2:
+            raise LoftError(f"{sections[0].label if sections else 'chain'}: a loft needs two sections or more")
+        secs = sorted(sections, key=lambda s: s.z)
+        out = [secs[0]]
+        for s in secs[1:]:
+            if s.z - out[-1].z <= 1e-9:
+                raise LoftError(f"{s.label}: two sections of one side at the same height {s.z:g} mm")
+            s = align_pair(out[-1], s) if align else s
+            check_pair(out[-1], s, twist_tolerance, where=s.label)
+            out.append(s)
+        self.sections = out
+        self.hole = out[0].hole
+        self.z = np.array([s.z for s in out])
+        self.degree = int(min(degree, len(out) - 1))
+        rows = np.stack([s.poles for s in out])
+        self._shape = rows.shape[1:]
+        self.spline = make_interp_spline(self.z, rows.reshape(len(out), -1), k=self.degree)
+        self.u_samples: np.ndarray | None = None  # tessellation parameters shared by the chain's slabs
+
+    @property
+    def z0(self) -> float:
+        return float(self.z[0])
+
+    @property
+    def z1(self) -> float:
+        return float(self.z[-1])
+
+    def covers(self, za: float, zb: float) -> bool:
+        return self.z0 <= za + 1e-9 and zb <= self.z1 + 1e-9
+
+    def segment(self, za: float, zb: float) -> SidePatch:
+        """The chain's surface between heights ``za`` < ``zb`` (inside the chain), exactly."""
+        if not self.covers(za, zb):
+            raise LoftError(f"{self.sections[0].label}: side asked for [{za:g}, {zb:g}] mm, "
+                            f"outside its sections [{self.z0:g}, {self.z1:g}] mm")
+        k = self.degree
+        t = self.spline.t
+        inner = t[(t > za + 1e-9) & (t < zb - 1e-9)]
+        knots = np.concatenate([np.full(k + 1, za), inner, np.full(k + 1, zb)])
+        n_ctrl = len(knots) - k - 1
+        if k == 1 and n_ctrl == 2:
+            rows = self.spline(np.array([za, zb]))
+        else:
+            x = np.linspace(za, zb, 4 * n_ctrl + 4)
+            rows = make_lsq_spline(x, self.spline(x), knots, k).c
+        rows = np.array(rows).reshape((n_ctrl,) + self._shape)
+        for end, z in ((0, za), (-1, zb)):  # exact section poles on the planes: stacked slabs share them bit for bit
+            hit = np.flatnonzero(self.z == z)
+            if len(hit):
+                rows[end] = self.sections[hit[0]].poles
+        return SidePatch(rows, knots, k, float(za), float(zb), self.hole, u_samples=self.u_samples)
+
+
+@dataclass
+class PieceSpec:
+    """One solid to build directly: an outer side, inner sides, flat caps at ``z0`` and ``z1``.
+
+    Every side spans exactly [z0, z1]; the caps are the planar regions
+    between the outer side's end curves and the holes' end curves.
+    """
+
+    outer: SidePatch
+    holes: list[SidePatch]
+    label: str
+
+    @property
+    def z0(self) -> float:
+        return self.outer.z0
+
+    @property
+    def z1(self) -> float:
+        return self.outer.z1
+
+    def volume(self) -> float:
+        """Exact volume of the piece as specified, mm^3 (see :meth:`SidePatch.volume`)."""
+        return self.outer.volume() - sum(p.volume() for p in self.holes)
+
+
+@dataclass
+class SolidSpec:
+    """One solid of one slab: the union of ``adds`` minus the union of ``cuts``.
+
+    ``kind`` says how it was made: ``"loft"`` (one contour to one contour,
+    built directly), ``"cap"`` (the contour vanishes inside the slab, flat cap
+    at the height where it does) or ``"split"`` (contours that split or merge:
+    union of one loft per overlapping pair). ``cuts`` are holes that do not
+    run through the whole piece (capped, split or merged holes).
+    """
+
+    adds: list[PieceSpec]
+    cuts: list[PieceSpec]
+    label: str
+    kind: str = "loft"

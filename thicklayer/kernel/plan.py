@@ -1,0 +1,513 @@
+"""Planning the slabs: which contour lofts to which, where caps go, what each solid is made of.
+
+Matching
+--------
+Between two consecutive planes, outer contours are matched by the overlap of
+the regions they enclose (manifold3d's polygon clipper), holes likewise among
+holes. A contour that overlaps nothing is paired with the nearest unmatched
+contour of the other plane if that one is closer than the slab thickness
+(a steep side). The overlap graph's connected components decide each piece:
+
+* **one to one** (``kind="loft"``): a side from one contour to the other;
+  consecutive one-to-one matches form a *chain*, one surface through the
+  whole run of slabs (ruled per slab, or C2 through all its sections for
+  ``sides="curved"``), cut at the planes;
+* **one to none** (``kind="cap"``): the contour vanishes inside the slab.
+  With a slicer, the height where it does is found by bisection
+  (``cap_steps`` steps, to h / 2**steps) and the side runs to the last
+  contour found there, closed by a flat cap; without one, the side runs to
+  the contour shrunk by half at mid-slab. Holes that close inside a slab are
+  capped the same way and cut from the piece;
+* **split or merge** (``kind="split"``): one contour meets two or more (the
+  bunny's ears joining the head, a torus on its side). The piece is the
+  union of one ruled loft per overlapping pair (each from the whole lower to
+  the whole upper contour), fused by the kernel; holes in it are cut. No
+  contour is left out: every contour of both planes is in exactly one
+  component. Tangent continuity across planes holds on chains; it is lost
+  (only position is continuous) at the slabs where contours split or merge.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+from manifold3d import CrossSection, JoinType, OpType
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+from ..core.types import Contour
+from ..errors import InputError, LoftError
+from .mesh import u_samples
+from .params import BuildParams
+from .patches import Chain, PieceSpec, SidePatch, SolidSpec, prism, ruled
+from .sections import Section, align
+
+Sampler = Callable[[np.ndarray], list[list[Contour]]]
+
+
+# -- regions ------------------------------------------------------------------
+def region(sec: Section) -> CrossSection:
+    """The region a section encloses (holes as their own filled region)."""
+    p = sec.polygon(2)
+    return CrossSection([p[::-1] if sec.hole else p])
+
+
+def overlap_matrix(lower: list[Section], upper: list[Section]) -> np.ndarray:
+    a = np.zeros((len(lower), len(upper)))
+    rl = [region(s) for s in lower]
+    ru = [region(s) for s in upper]
+    for i, x in enumerate(rl):
+        bx = x.bounds()
+        for j, y in enumerate(ru):
+            by = y.bounds()
+            if bx[0] > by[2] or by[0] > bx[2] or bx[1] > by[3] or by[1] > bx[3]:
+                continue
+            a[i, j] = (x ^ y).area()
+    return a
+
+
+def components(lower: list[Section], upper: list[Section], h: float) -> list[tuple[list[int], list[int], np.ndarray]]:
+    """Connected components of the overlap graph: (lower indices, upper indices, overlap pairs)."""
+    nl, nu = len(lower), len(upper)
+    ov = overlap_matrix(lower, upper)
+    small = np.minimum.outer(np.array([s.area for s in lower]), np.array([s.area for s in upper])) \
+        if nl and nu else np.zeros((nl, nu))
+    link = ov > 1e-6 * np.maximum(small, 1e-9)
+    # nearest-neighbour fallback for contours that overlap nothing (steep sides)
+    for i in np.flatnonzero(~link.any(axis=1)) if nu else []:
+        free = np.flatnonzero(~link.any(axis=0))
+        if len(free):
+            d = [np.min(np.linalg.norm(lower[i].poles[:, None] - upper[j].poles[None], axis=2)) for j in free]
+            if min(d) < h:
+                link[i, free[int(np.argmin(d))]] = True
+    n = nl + nu
+    r, c = np.nonzero(link)
+    g = coo_matrix((np.ones(len(r)), (r, c + nl)), shape=(n, n))
+    ncomp, lab = connected_components(g, directed=False)
+    out = []
+    for k in range(ncomp):
+        lo = [i for i in range(nl) if lab[i] == k]
+        up = [j for j in range(nu) if lab[nl + j] == k]
+        pairs = np.array([(i, j) for i in lo for j in up if link[i, j]], dtype=int).reshape(-1, 2)
+        out.append((lo, up, pairs))
+    return out
+
+
+# -- plan ---------------------------------------------------------------------
+@dataclass
+class SlabPlan:
+    """What one slab is made of, ready for the kernel."""
+
+    index: int
+    z0: float
+    z1: float
+    specs: list[SolidSpec]
+    prismatoid: float
+    topology: bool = False  # has caps, splits or merges (wider volume tolerance)
+    encloses: bool = False  # an enclosing prism (vertical="outer"): only a lower volume bound holds
+
+
+def _sections(contours: list[Contour], z: float, n: int, label: str) -> tuple[list[Section], list[int | None]]:
+    """Sections of one height and, for each, the index (in the list) of its parent outer section."""
+    secs = [Section.from_contour(c, z, n, f"{label} contour {k}") for k, c in enumerate(contours)]
+    parent: list[int | None] = []
+    for k, c in enumerate(contours):
+        p = c.parent
+        if not c.hole:
+            parent.append(None)
+            continue
+        if p is None or p >= len(contours) or contours[p].hole:
+            p = _enclosing(secs, k)
+        parent.append(p)
+    return secs, parent
+
+
+def _enclosing(secs: list[Section], k: int) -> int | None:
+    pt = secs[k].polygon(1)[0]
+    best, area = None, np.inf
+    for j, s in enumerate(secs):
+        if s.hole or j == k:
+            continue
+        poly = s.polygon(2)
+        if _inside(pt, poly) and s.area < area:
+            best, area = j, s.area
+    return best
+
+
+def _inside(pt: np.ndarray, poly: np.ndarray) -> bool:
+    x, y = pt
+    xs, ys = poly[:, 0], poly[:, 1]
+    xn, yn = np.roll(xs, -1), np.roll(ys, -1)
+    cross = ((ys > y) != (yn > y)) & (x < (xn - xs) * (y - ys) / np.where(yn != ys, yn - ys, 1e-300) + xs)
+    return bool(cross.sum() % 2)
+
+
+def material_area(secs: list[Section]) -> float:
+    return float(sum(-s.area if s.hole else s.area for s in secs))
+
+
+class Planner:
+    """Turns plane contours (and a slicer, if any) into :class:`SlabPlan` s.
+
+    Parameters
+    ----------
+    zs : (n + 1,) float64, mm
+        Plane heights, computed once from their integer index.
+    planes : list of list of Contour
+        Contours at each plane.
+    sides : "vertical", "slanted" or "curved"
+    vertical : "mid" or "outer"
+    params : BuildParams
+    sampler : callable or None
+        ``sampler(z_values) -> list of list of Contour`` (a slicer); needed for
+        curved sides, mid-height prismatoid estimates, cap heights and outer prisms.
+    """
+
+    def __init__(self, zs, planes, sides, vertical, params: BuildParams, sampler: Sampler | None = None):
+        self.zs = np.asarray(zs, float)
+        self.n = len(self.zs) - 1
+        self.sides, self.vertical, self.params, self.sampler = sides, vertical, params, sampler
+        if sides == "curved" and sampler is None:
+            raise InputError("curved sides need contours between the planes: pass the cloud or a Slicer, "
+                             "not plane contours", hint="or use sides='slanted'")
+        self.planes_c = planes
+        # intermediate heights (fractions of each slab); 0.5 always when a slicer is there
+        fr = {0.5} if sampler is not None else set()
+        if sides == "curved":
+            m = params.curved_sections
+            fr |= {k / (m + 1) for k in range(1, m + 1)}
+        if sides == "vertical" and vertical == "outer" and sampler is not None:
+            m = params.outer_samples - 2
+            fr |= {k / (m + 1) for k in range(1, m + 1)}
+        self.fractions = sorted(fr)
+        mids_c: list[list[list[Contour]]] = [[] for _ in range(self.n)]
+        if self.fractions and self.n:
+            hz = np.array([[self.zs[i] + f * (self.zs[i + 1] - self.zs[i]) for f in self.fractions]
+                           for i in range(self.n)])
+            got = sampler(hz.ravel())
+            for i in range(self.n):
+                mids_c[i] = got[i * len(self.fractions):(i + 1) * len(self.fractions)]
+        self.mid_z = [[self.zs[i] + f * (self.zs[i + 1] - self.zs[i]) for f in self.fractions] for i in range(self.n)]
+        all_c = [c for cs in planes for c in cs] + [c for m in mids_c for cs in m for c in cs]
+        from .sections import pole_count
+
+        self.n_poles = pole_count([c for c in all_c if c.closed], params.refit_tolerance, params.max_poles)
+        self.secs, self.parent = [], []
+        for i, cs in enumerate(planes):
+            s, p = _sections(cs, self.zs[i], self.n_poles, f"layer {i} (z = {self.zs[i]:g} mm)")
+            self.secs.append(s)
+            self.parent.append(p)
+        self.mids: list[list[list[Section]]] = []
+        self.mid_parent: list[list[list[int | None]]] = []
+        for i in range(self.n):
+            got = [_sections(cs, z, self.n_poles, f"slab {i} at z = {z:g} mm")
+                   for z, cs in zip(self.mid_z[i], mids_c[i])]
+            self.mids.append([g[0] for g in got])
+            self.mid_parent.append([g[1] for g in got])
+
+    # -- helpers ------------------------------------------------------------------
+    def _mid_area(self, i: int) -> float | None:
+        if 0.5 not in self.fractions:
+            return None
+        return material_area(self.mids[i][self.fractions.index(0.5)])
+
+    def prismatoid(self, i: int, comps_outer) -> float:
+        h = self.zs[i + 1] - self.zs[i]
+        a0, a1 = material_area(self.secs[i]), material_area(self.secs[i + 1])
+        am = self._mid_area(i)
+        if am is None:
+            am = 0.0  # frustum estimate per matched region
+            for lo, up, _ in comps_outer:
+                x = sum(self._region_area(i, k) for k in lo)
+                y = sum(self._region_area(i + 1, k) for k in up)
+                am += (0.5 * (np.sqrt(max(x, 0)) + np.sqrt(max(y, 0)))) ** 2
+        return h / 6 * (a0 + 4 * am + a1)
+
+    def _region_area(self, i: int, k: int) -> float:
+        return self.secs[i][k].area - sum(s.area for s, p in zip(self.secs[i], self.parent[i]) if p == k)
+
+    def _split(self, i: int):
+        """Outer and hole indices of plane i."""
+        outer = [k for k, s in enumerate(self.secs[i]) if not s.hole]
+        holes = [k for k, s in enumerate(self.secs[i]) if s.hole]
+        return outer, holes
+
+    def _match(self, i: int, hole: bool):
+        lo_idx = [k for k, s in enumerate(self.secs[i]) if s.hole == hole]
+        up_idx = [k for k, s in enumerate(self.secs[i + 1]) if s.hole == hole]
+        comps = components([self.secs[i][k] for k in lo_idx], [self.secs[i + 1][k] for k in up_idx],
+                           self.zs[i + 1] - self.zs[i])
+        out = []
+        for lo, up, pairs in comps:
+            out.append(([lo_idx[k] for k in lo], [up_idx[k] for k in up],
+                        np.array([(lo_idx[a], up_idx[b]) for a, b in pairs], int).reshape(-1, 2)))
+        return out
+
+    # -- caps -------------------------------------------------------------------------
+    def _find_ends(self, requests):
+        """Where each vanishing section ends. ``requests``: (slab, plane section, direction +1/-1).
+
+        Returns, per request, the sections beyond the plane in order away from
+        it (intermediate sections that still continue it, then the end section
+        found by bisection); the side ends, with a flat cap, at the last one.
+        """
+        state = []
+        for i, sec, d in requests:
+            zp = self.zs[i] if d > 0 else self.zs[i + 1]
+            zq = self.zs[i + 1] if d > 0 else self.zs[i]
+            members, last, lo, hi = [], sec, zp, zq
+            order = range(len(self.fractions)) if d > 0 else range(len(self.fractions) - 1, -1, -1)
+            for f in order:
+                hit = _best_overlap(last, [s for s in self.mids[i][f] if s.hole == sec.hole])
+                if hit is None:
+                    hi = self.mid_z[i][f]
+                    break
+                last, lo = hit, self.mid_z[i][f]
+                members.append(hit)
+            state.append({"members": members, "last": last, "lo": lo, "hi": hi, "end": None})
+        if self.sampler is not None and state:
+            for _ in range(self.params.cap_steps):
+                zq = np.array([0.5 * (s["lo"] + s["hi"]) for s in state])
+                for s, z, cs in zip(state, zq, self.sampler(zq)):
+                    last = s["last"]
+                    cand = [Section.from_contour(c, z, self.n_poles, f"{last.label} end at z = {z:g} mm")
+                            for c in cs if c.closed and bool(c.hole) == last.hole]
+                    hit = _best_overlap(last, cand)
+                    if hit is None:
+                        s["hi"] = z
+                    else:
+                        s["last"], s["lo"], s["end"] = hit, z, hit
+        results = []
+        for (i, sec, d), s in zip(requests, state):
+            members = s["members"] + ([s["end"]] if s["end"] is not None else [])
+            if not members:  # vanishes before anything was seen: half-size contour half-way to there
+                zp = self.zs[i] if d > 0 else self.zs[i + 1]
+                members = [sec.scaled(0.5, zp + 0.5 * (s["hi"] - zp))]
+            results.append(members)
+        return results
+
+    # -- main -------------------------------------------------------------------------
+    def plan(self) -> list[SlabPlan]:
+        if self.sides == "vertical":
+            return [self._vertical(i) for i in range(self.n)]
+        deg = 3 if self.sides == "curved" else 1
+        comps = {hole: [self._match(i, hole) for i in range(self.n)] for hole in (False, True)}
+        # cap requests
+        reqs = []
+        for hole in (False, True):
+            for i in range(self.n):
+                for lo, up, pairs in comps[hole][i]:
+                    if lo and not up:
+                        reqs.extend((i, self.secs[i][k], +1, (hole, i, k, +1)) for k in lo)
+                    elif up and not lo:
+                        reqs.extend((i, self.secs[i + 1][k], -1, (hole, i + 1, k, -1)) for k in up)
+        ends = self._find_ends([(a, b, c) for a, b, c, _ in reqs])
+        end_of = {key: e for (_, _, _, key), e in zip(reqs, ends)}
+        chains, chain_of = self._chains(comps, end_of, deg)
+        return [self._slab(i, comps, chains, chain_of) for i in range(self.n)]
+
+    def _chains(self, comps, end_of, deg):
+        """Sections of every chain; chain_of[(hole, plane, k)] = chain index."""
+        members: list[list[Section]] = []
+        chain_of: dict = {}
+        use_mids = self.sides == "curved"
+        for hole in (False, True):
+            for i in range(self.n):
+                for lo, up, pairs in comps[hole][i]:
+                    if len(lo) == 1 and len(up) == 1:
+                        b, t = lo[0], up[0]
+                        key = (hole, i, b)
+                        if key not in chain_of:
+                            chain_of[key] = len(members)
+                            members.append([self.secs[i][b]])
+                        c = chain_of[key]
+                        if use_mids:
+                            for f in range(len(self.fractions)):
+                                cand = [s for s in self.mids[i][f] if s.hole == hole]
+                                hit = _best_overlap(self.secs[i][b], cand)
+                                if hit is not None and _best_overlap(self.secs[i + 1][t], cand) is hit \
+                                        and _unique_overlap(hit, [s for s in self.secs[i + 1] if s.hole == hole]) \
+                                        and _unique_overlap(hit, [s for s in self.secs[i] if s.hole == hole]):
+                                    members[c].append(hit)
+                        members[c].append(self.secs[i + 1][t])
+                        chain_of[(hole, i + 1, t)] = c
+                    elif lo and not up:
+                        for b in lo:
+                            key = (hole, i, b)
+                            if key not in chain_of:
+                                chain_of[key] = len(members)
+                                members.append([self.secs[i][b]])
+                            members[chain_of[key]].extend(end_of[key + (+1,)])
+                    elif up and not lo:
+                        for t in up:
+                            key = (hole, i + 1, t)
+                            if key not in chain_of:
+                                chain_of[key] = len(members)
+                                members.append(list(end_of[key + (-1,)]) + [self.secs[i + 1][t]])
+        chains: list[Chain | None] = []
+        for m in members:
+            m = _dedupe(m)
+            if len(m) < 2:
+                chains.append(None)
+                continue
+            ch = Chain(m, deg, self.params.twist_tolerance)
+            ch.u_samples = u_samples([s.poles for s in ch.sections], self.params.mesh_tolerance)
+            chains.append(ch)
+        return chains, chain_of
+
+    def _slab(self, i, comps, chains, chain_of) -> SlabPlan:
+        z0, z1 = self.zs[i], self.zs[i + 1]
+        label = f"slab {i} (z {z0:g} to {z1:g} mm)"
+        specs: list[SolidSpec] = []
+        topology = False
+        # the holes of this slab, by the outer (plane, index) they sit in: a chain over a
+        # z range, or a lower/upper pair of a split or merge
+        holes_in: dict = {}
+        for lo, up, pairs in comps[True][i]:
+            owner = (i, self.parent[i][lo[0]]) if lo else (i + 1, self.parent[i + 1][up[0]])
+            items = holes_in.setdefault(owner, [])
+            if len(lo) == 1 and len(up) == 1:
+                items.append(chains[chain_of[(True, i, lo[0])]])
+            elif lo and not up:
+                items.append(chains[chain_of[(True, i, lo[0])]])
+            elif up and not lo:
+                items.append(chains[chain_of[(True, i + 1, up[0])]])
+            else:
+                items.extend((self.secs[i][a], self.secs[i + 1][b]) for a, b in pairs)
+        for lo, up, pairs in comps[False][i]:
+            items = [it for o in [(i, k) for k in lo] + [(i + 1, k) for k in up] for it in holes_in.get(o, [])]
+            if len(lo) == 1 and len(up) == 1:
+                ch = chains[chain_of[(False, i, lo[0])]]
+                za, zb, kind = z0, z1, "loft"
+            elif len(lo) + len(up) == 1:
+                ch = chains[chain_of[(False, i, lo[0])]] if lo else chains[chain_of[(False, i + 1, up[0])]]
+                (za, zb), kind = ((z0, ch.z1) if lo else (ch.z0, z1)), "cap"
+            else:
+                ch, za, zb, kind = None, z0, z1, "split"
+            topology |= kind != "loft"
+            faces, cuts = [], []
+            for it in items:
+                if isinstance(it, tuple):
+                    cuts.append(self._tool(ruled(it[0], align(it[0], it[1])), label))
+                    continue
+                a, b = max(za, it.z0), min(zb, it.z1)
+                if ch is not None and a <= za + 1e-9 and b >= zb - 1e-9:
+                    faces.append(it.segment(za, zb))
+                elif b - a > 1e-9:
+                    cuts.append(self._tool(it.segment(a, b), label))
+            if ch is not None:
+                adds = [PieceSpec(ch.segment(za, zb), faces, label)]
+            else:
+                adds = [PieceSpec(ruled(self.secs[i][a], align(self.secs[i][a], self.secs[i + 1][b])), [],
+                                  f"{label}: loft {self.secs[i][a].label} to {self.secs[i + 1][b].label}")
+                        for a, b in pairs]
+            specs.append(SolidSpec(adds, cuts, label, kind))
+        return SlabPlan(i, z0, z1, specs, self.prismatoid(i, comps[False][i]), topology)
+
+    def _tool(self, patch: SidePatch, label: str) -> PieceSpec:
+        """A hole that does not run through its piece, as a solid to cut from it."""
+        return PieceSpec(patch.reversed(), [], f"{label}: hole")
+
+    # -- vertical -----------------------------------------------------------------------
+    def _vertical(self, i: int) -> SlabPlan:
+        """Prisms: of the mid-height sections (exact), or of the region that encloses the slab's sections."""
+        z0, z1 = self.zs[i], self.zs[i + 1]
+        label = f"slab {i} (z {z0:g} to {z1:g} mm)"
+        comps = self._match(i, False)
+        if self.vertical == "mid" and 0.5 in self.fractions:
+            f = self.fractions.index(0.5)
+            secs, parent = self.mids[i][f], self.mid_parent[i][f]
+            specs = []
+            for k, s in enumerate(secs):
+                if s.hole:
+                    continue
+                sides = [s] + [h for h, p in zip(secs, parent) if h.hole and p == k]
+                patches = []
+                for x in sides:
+                    pt = prism(x.poles, z0, z1, x.hole, 3)
+                    pt.u_samples = u_samples([x.poles], self.params.mesh_tolerance)
+                    patches.append(pt)
+                specs.append(SolidSpec([PieceSpec(patches[0], patches[1:], f"{label} prism {k}")], [],
+                                       f"{label} prism {k}", "prism"))
+        elif self.vertical == "outer":
+            regs = [_material(self.secs[i]), _material(self.secs[i + 1])] + [_material(m) for m in self.mids[i]]
+            cs = _union(regs).offset(self.params.outer_margin, JoinType.Round, 2.0, 0)
+            specs = _prisms_of(cs, z0, z1, label)
+        else:
+            # plane contours only: the mid-height section of the ruled side where contours
+            # match one to one, the union of both planes' regions where they do not
+            parts = []
+            for lo, up, pairs in comps:
+                if len(lo) == 1 and len(up) == 1:
+                    a, b = self.secs[i][lo[0]], self.secs[i + 1][up[0]]
+                    parts.append(region(Section(0.5 * (z0 + z1), 0.5 * (a.poles + align(a, b).poles), False, 0.0)))
+                else:
+                    parts += [region(self.secs[i][k]) for k in lo] + [region(self.secs[i + 1][k]) for k in up]
+            cs = _union(parts) - _union([region(s) for s in self.secs[i] + self.secs[i + 1] if s.hole])
+            specs = _prisms_of(cs, z0, z1, label)
+        topo = any(not (len(lo) == 1 and len(up) == 1) for lo, up, _ in comps)
+        return SlabPlan(i, z0, z1, specs, self.prismatoid(i, comps), topology=topo,
+                        encloses=self.vertical == "outer")
+
+
+def _union(regs: list[CrossSection]) -> CrossSection:
+    regs = [r for r in regs if not r.is_empty()]
+    return CrossSection.batch_boolean(regs, OpType.Add) if regs else CrossSection()
+
+
+def _dedupe(members: list[Section]) -> list[Section]:
+    out, seen = [], set()
+    for m in sorted(members, key=lambda s: s.z):
+        key = round(m.z, 9)
+        if key in seen:
+            continue
+        seen.add(key)
+        out.append(m)
+    return out
+
+
+def _best_overlap(sec: Section, cands: list[Section]) -> Section | None:
+    if not cands:
+        return None
+    ov = overlap_matrix([sec], cands)[0]
+    k = int(np.argmax(ov))
+    return cands[k] if ov[k] > 1e-6 * min(sec.area, cands[k].area) else None
+
+
+def _unique_overlap(sec: Section, cands: list[Section]) -> bool:
+    if not cands:
+        return False
+    ov = overlap_matrix([sec], cands)[0]
+    return int((ov > 1e-6 * sec.area).sum()) == 1
+
+
+def _material(secs: list[Section]) -> CrossSection:
+    return _union([region(s) for s in secs if not s.hole]) - _union([region(s) for s in secs if s.hole])
+
+
+def _prisms_of(cs: CrossSection, z0: float, z1: float, label: str) -> list[SolidSpec]:
+    """One prism per connected region of ``cs`` (outer polygon + its holes), degree-1 sides."""
+    specs = []
+    for k, part in enumerate(cs.decompose()):
+        polys = [np.asarray(p, float) for p in part.to_polygons()]
+        outer = [p for p in polys if _signed(p) > 0]
+        holes = [p for p in polys if _signed(p) < 0]  # clockwise, as hole sides run
+        if len(outer) != 1:
+            raise LoftError(f"{label}: a prism region has {len(outer)} outer boundaries",
+                            hint="report this shape; try vertical='mid'")
+        o = prism(outer[0], z0, z1, False, 1)
+        o.u_samples = np.arange(len(outer[0]), dtype=float)
+        hs = []
+        for h in holes:
+            p = prism(h, z0, z1, True, 1)
+            p.u_samples = np.arange(len(h), dtype=float)
+            hs.append(p)
+        specs.append(SolidSpec([PieceSpec(o, hs, f"{label} prism {k}")], [], f"{label} prism {k}", "prism"))
+    return specs
+
+
+def _signed(p: np.ndarray) -> float:
+    x, y = p[:, 0], p[:, 1]
+    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))

@@ -1,0 +1,212 @@
+"""Sections: contours made compatible for lofting (numpy only).
+
+A :class:`Section` is one closed contour at one height, refitted into the
+shared B-spline space every section of a part uses: a uniform periodic cubic
+with ``n`` poles, parametrised by arc length from its seam. Two sections of
+that space loft without any re-approximation: a ruled side is two rows of
+poles, a smooth side a B-spline in z through rows of poles.
+
+Compatibility, as the loft needs it:
+
+* **direction**: outer sections run counter-clockwise seen from +z, holes
+  clockwise (reversed here if a contour came in the other way);
+* **seam and parametrisation**: equal parameters sit at equal fractions of
+  arc length, and :func:`align` rolls the upper poles (an exact re-indexing:
+  the curve does not change) so that the seams line up with the lower section;
+* :func:`check_pair` refuses a pair whose alignment is not the best one
+  (a twisted loft) or whose directions differ (a mismatched one).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy.interpolate import BSpline
+from scipy.sparse import csr_matrix
+from scipy.sparse.linalg import splu
+
+from ..core.types import Contour
+from ..errors import LoftError
+
+DEGREE = 3
+
+
+def periodic_design(u: np.ndarray, n: int) -> csr_matrix:
+    """Sparse basis matrix (len(u), n) of the uniform periodic cubic, domain [0, n)."""
+    knots = np.arange(-DEGREE, n + DEGREE + 1, dtype=float)
+    m = BSpline.design_matrix(np.mod(u, n), knots, DEGREE).tocoo()
+    return csr_matrix((m.data, (m.row, m.col % n)), shape=(len(u), n))
+
+
+def evaluate(poles: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Points (len(u), d) of the uniform periodic cubic with ``poles`` (n, d) at ``u`` in [0, n)."""
+    n = len(poles)
+    knots = np.arange(-DEGREE, n + DEGREE + 1, dtype=float)
+    full = np.vstack([poles, poles[:DEGREE]])
+    return BSpline(knots, full, DEGREE)(np.mod(u, n))
+
+
+def sample(poles: np.ndarray, per_pole: int = 4) -> np.ndarray:
+    """Points evenly spaced in parameter, ``per_pole`` per knot span (no repeated end)."""
+    n = len(poles)
+    return evaluate(poles, np.arange(n * per_pole) / per_pole)
+
+
+_G3 = np.polynomial.legendre.leggauss(3)
+
+
+def curve_area(poles: np.ndarray) -> float:
+    """Exact signed area (mm^2) enclosed by the uniform periodic cubic with ``poles`` (n, 2):
+    1/2 of the integral of x y' - y x', by 3-point Gauss per knot span (exact: degree 5)."""
+    n = len(poles)
+    x, w = _G3
+    u = (np.arange(n)[:, None] + 0.5 * (x + 1)[None, :]).ravel()
+    knots = np.arange(-DEGREE, n + DEGREE + 1, dtype=float)
+    spl = BSpline(knots, np.vstack([poles, poles[:DEGREE]]), DEGREE)
+    p, d = spl(u), spl.derivative()(u)
+    f = (p[:, 0] * d[:, 1] - p[:, 1] * d[:, 0]).reshape(n, 3)
+    return 0.25 * float((f * w[None, :]).sum())
+
+
+def polygon_area(p: np.ndarray) -> float:
+    """Signed shoelace area of a closed polygon (m, 2), mm^2 (positive counter-clockwise)."""
+    x, y = p[:, 0], p[:, 1]
+    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+
+
+def _arc_samples(contour: Contour, count: int) -> tuple[np.ndarray, np.ndarray]:
+    """Dense points of a contour and their normalised arc length in [0, 1)."""
+    a, b = contour.domain
+    p = contour.evaluate(np.linspace(a, b, count, endpoint=False))
+    seg = np.linalg.norm(np.diff(np.vstack([p, p[:1]]), axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    return p, s[:-1] / s[-1]
+
+
+def refit(contour: Contour, n: int, samples: int | None = None) -> tuple[np.ndarray, float]:
+    """Least-squares fit of ``contour`` in the uniform periodic cubic space with ``n`` poles.
+
+    Parameters are arc-length fractions times ``n`` from the contour's own
+    start. Returns the poles (n, 2) and the largest distance (mm) between a
+    dense sampling of the contour and the fit at the same parameters (an upper
+    bound of the geometric change).
+    """
+    count = samples or max(8 * n, 2000)
+    p, s = _arc_samples(contour, count)
+    a = periodic_design(s * n, n)
+    poles = splu((a.T @ a).tocsc()).solve(np.asarray(a.T @ p))
+    err = float(np.linalg.norm(a @ poles - p, axis=1).max())
+    return poles, err
+
+
+def pole_count(contours: list[Contour], tolerance: float, max_poles: int) -> int:
+    """Smallest shared pole count (multiple of 16, doubled as needed) that refits every contour within ``tolerance``."""
+    if not contours:
+        return 16
+    n = 16 * int(np.ceil(2 * max(len(c.poles) for c in contours) / 16))
+    n = min(max(n, 32), max_poles)
+    worst = sorted(contours, key=lambda c: -len(c.poles))[:8]
+    while n < max_poles and any(refit(c, n)[1] > tolerance for c in worst):
+        n = min(2 * n, max_poles)
+    return n
+
+
+@dataclass
+class Section:
+    """One contour at one height, in the shared B-spline space.
+
+    Attributes
+    ----------
+    z : float, mm
+    poles : (n, 2) float64, mm
+        Uniform periodic cubic, arc-length parametrised; counter-clockwise for
+        an outer section, clockwise for a hole.
+    hole : bool
+    area : float, mm^2
+        Enclosed area (positive).
+    label : str
+        Where it came from, for messages (``"layer 3 contour 1"``).
+    refit_error : float, mm
+    """
+
+    z: float
+    poles: np.ndarray
+    hole: bool
+    area: float
+    label: str = ""
+    refit_error: float = 0.0
+
+    @classmethod
+    def from_contour(cls, contour: Contour, z: float, n: int, label: str = "") -> "Section":
+        if not contour.closed:
+            raise LoftError(f"{label}: the contour is open, a slab side cannot be built on it",
+                            hint="slice with close_gaps=True, or fill the scan's gap")
+        poles, err = refit(contour, n)
+        area = curve_area(poles)
+        if (area < 0) != bool(contour.hole):
+            poles = poles[::-1].copy()
+        return cls(float(z), poles, bool(contour.hole), abs(area), label, err)
+
+    def polygon(self, per_pole: int = 4) -> np.ndarray:
+        return sample(self.poles, per_pole)
+
+    def rolled(self, k: int) -> "Section":
+        """The same curve with its seam moved ``k`` poles on (exact)."""
+        return replace(self, poles=np.roll(self.poles, -int(k), axis=0))
+
+    def scaled(self, factor: float, z: float) -> "Section":
+        """The section shrunk about its pole centroid to ``factor``, moved to height ``z``."""
+        c = self.poles.mean(axis=0)
+        return replace(self, z=float(z), poles=c + factor * (self.poles - c),
+                       area=self.area * factor * factor, label=self.label + " (shrunk)")
+
+    def at(self, z: float) -> "Section":
+        return replace(self, z=float(z))
+
+
+def best_roll(lower: np.ndarray, upper: np.ndarray) -> tuple[int, np.ndarray]:
+    """Cyclic shift k of ``upper`` poles best matching ``lower`` (centroids removed), and the cost of every k."""
+    a = lower - lower.mean(axis=0)
+    b = upper - upper.mean(axis=0)
+    za = a[:, 0] + 1j * a[:, 1]
+    zb = b[:, 0] + 1j * b[:, 1]
+    corr = np.real(np.fft.ifft(np.conj(np.fft.fft(za)) * np.fft.fft(zb)))
+    cost = (np.abs(za) ** 2).sum() + (np.abs(zb) ** 2).sum() - 2 * corr
+    return int(np.argmin(cost)), cost
+
+
+def align(lower: Section, upper: Section) -> Section:
+    """``upper`` with its seam lined up with ``lower`` (an exact roll of its poles)."""
+    k, _ = best_roll(lower.poles, upper.poles)
+    return upper.rolled(k)
+
+
+def check_pair(lower: Section, upper: Section, tolerance: float, where: str) -> None:
+    """Refuse a loft between ``lower`` and ``upper`` that would be twisted or mismatched.
+
+    Raises
+    ------
+    LoftError
+        If the directions differ (one clockwise, one counter-clockwise), the
+        pole counts differ, or the best cyclic alignment of the upper poles is
+        farther than ``tolerance`` of the period from the one given (and is
+        clearly better).
+    """
+    if len(lower.poles) != len(upper.poles):
+        raise LoftError(f"{where}: sections {lower.label!r} and {upper.label!r} are not compatible "
+                        f"({len(lower.poles)} vs {len(upper.poles)} poles)",
+                        hint="refit both with the same pole count (Section.from_contour)")
+    s0 = polygon_area(lower.polygon(2))
+    s1 = polygon_area(upper.polygon(2))
+    if (s0 > 0) != (s1 > 0):
+        raise LoftError(f"{where}: sections {lower.label!r} and {upper.label!r} run in opposite "
+                        "directions; the loft would turn inside out",
+                        hint="make outer contours counter-clockwise and holes clockwise")
+    n = len(lower.poles)
+    k, cost = best_roll(lower.poles, upper.poles)
+    shift = min(k, n - k) / n
+    if shift > tolerance and cost[0] > 1.05 * cost[k] + 1e-9:
+        raise LoftError(f"{where}: sections {lower.label!r} and {upper.label!r} are twisted by "
+                        f"{360 * shift:.0f} deg of their period (seams not lined up)",
+                        hint="line the seams up (sections.align) before lofting")
