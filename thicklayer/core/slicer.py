@@ -37,7 +37,7 @@ class SliceParams:
     ----------
     neighbours : int
         Points per surfel fit (paper: m = 20). Default ``20 (1 + 75 (nu/s)^2)``:
-        20 on clean clouds, 80 at a noise of 0.2 spacings, at most 120.
+        20 on clean clouds, 80 (the most) at a noise of 0.2 spacings.
     attenuation : float
         Width of the Gaussian neighbour weights, as a fraction of the
         neighbourhood radius (default 0.7).
@@ -65,6 +65,11 @@ class SliceParams:
     close_gaps : bool
         Close open contours (gaps left by an open scan) with the periodic
         fit across the gap. Off by default: open contours are reported as open.
+    voter_spacing : float, mm
+        Surfels are fitted (and votes cast) at one point per voxel of this
+        size; their neighbourhoods still use every point. A dense noisy scan
+        needs large neighbourhoods but not a surfel at every point. Default:
+        half the neighbourhood radius, ``s sqrt(k / pi) / 2``.
     """
 
     neighbours: int | None = None
@@ -79,6 +84,23 @@ class SliceParams:
     pole_spacing: float | None = None
     smooth: float = 1e-4
     close_gaps: bool = False
+    voter_spacing: float | None = None
+
+
+def voxel_subsample(points: np.ndarray, cell: float) -> np.ndarray:
+    """Indices of one point per voxel of side ``cell`` (the lowest index), sorted; all if cell is tiny."""
+    n = len(points)
+    if not cell > 0:
+        return np.arange(n)
+    key = np.floor((points - points.min(0)) / cell).astype(np.int64)
+    dims = key.max(0) + 1
+    if float(dims[0]) * dims[1] * dims[2] >= 2 ** 62:
+        return np.arange(n)
+    flat = (key[:, 0] * dims[1] + key[:, 1]) * dims[2] + key[:, 2]
+    _, first = np.unique(flat, return_index=True)
+    if len(first) > 0.8 * n:  # hardly any reduction: keep every point
+        return np.arange(n)
+    return np.sort(first)
 
 
 def plane_heights(zmin: float, zmax: float, layer_height: float | None = None,
@@ -132,9 +154,10 @@ class Slicer:
         self.timings["stats"] = time.perf_counter() - t
         self.params = self._resolve(self._given)
         self._surfels: Surfels | None = None
-        order = np.argsort(pts[:, 2], kind="stable")
+        self.voters = voxel_subsample(pts, self.params.voter_spacing)
+        order = np.argsort(pts[self.voters, 2], kind="stable")
         self._order = order
-        self._zsorted = pts[order, 2]
+        self._zsorted = pts[self.voters[order], 2]
 
     # -- parameters ---------------------------------------------------------
     def _resolve(self, p: SliceParams) -> SliceParams:
@@ -144,20 +167,24 @@ class Slicer:
         if k is None:
             # the surfel averages the noise over its k points: grow k with the
             # squared noise-to-spacing ratio (20 when clean, 80 at ratio 0.2)
-            k = int(np.clip(round(20 * (1 + 75 * ratio * ratio)), 20, 120))
+            k = int(np.clip(round(20 * (1 + 75 * ratio * ratio)), 20, 80))
         ridge = p.ridge
         if ridge is None:
             ridge = 1e-6 + 10.0 * ratio * ratio
         sep = p.separation if p.separation is not None else 4.0 * max(self.spacing90, s)
         pole = p.pole_spacing if p.pole_spacing is not None else max(2.5 * s, 0.5) * (1 + 4 * min(ratio, 1.0))
         mf = p.min_feature if p.min_feature is not None else sep
-        return replace(p, neighbours=k, ridge=ridge, separation=sep, pole_spacing=pole, min_feature=mf)
+        vs = p.voter_spacing
+        if vs is None:
+            vs = s * np.sqrt(k / np.pi) / 2.0
+        return replace(p, neighbours=k, ridge=ridge, separation=sep, pole_spacing=pole, min_feature=mf,
+                       voter_spacing=float(vs))
 
     @property
     def resolved(self) -> dict:
         d = asdict(self.params)
         d["band"] = self.band
-        d.update(point_spacing_mm=self.spacing, noise_mm=self.noise)
+        d.update(point_spacing_mm=self.spacing, noise_mm=self.noise, voters=int(len(self.voters)))
         return d
 
     # -- surfels ------------------------------------------------------------
@@ -167,7 +194,8 @@ class Slicer:
             t = time.perf_counter()
             self._surfels = fit_surfels(self.cloud.points, k=self.params.neighbours,
                                         attenuation=self.params.attenuation, ridge=self.params.ridge,
-                                        tree=self.tree, progress=self.progress)
+                                        tree=self.tree, progress=self.progress,
+                                        centres=None if len(self.voters) == len(self.cloud.points) else self.voters)
             self.timings["surfels"] = time.perf_counter() - t
         return self._surfels
 
@@ -183,7 +211,9 @@ class Slicer:
         band = self.band
         lo, hi = np.searchsorted(self._zsorted, [z - band, z + band])
         idx = self._order[lo:hi]
-        return cast_votes(surf, idx, float(z), max_normal_z=self.params.max_normal_z, reach=self.params.reach)
+        votes = cast_votes(surf, idx, float(z), max_normal_z=self.params.max_normal_z, reach=self.params.reach)
+        votes.source = self.voters[votes.source]  # cloud point indices
+        return votes
 
     def _slice_one(self, z: float, keep_votes: bool):
         p = self.params

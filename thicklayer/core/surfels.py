@@ -74,7 +74,8 @@ class Surfels:
 
 
 def fit_surfels(points: np.ndarray, k: int = 20, attenuation: float = 0.7, ridge: float = 1e-6,
-                tree: cKDTree | None = None, chunk: int = 8_192, progress: ProgressFn = None) -> Surfels:
+                tree: cKDTree | None = None, chunk: int = 8_192, progress: ProgressFn = None,
+                centres: np.ndarray | None = None) -> Surfels:
     """Fit a quadric surfel to every point.
 
     Parameters
@@ -89,10 +90,14 @@ def fit_surfels(points: np.ndarray, k: int = 20, attenuation: float = 0.7, ridge
     ridge : float
         Damping of the three normal-direction terms (dimensionless, in the
         scaled frame); raise it for noisy clouds.
+    centres : (m,) int, optional
+        Fit surfels only at these points (their neighbours still come from
+        all points); every point if omitted.
     """
-    pts = np.asarray(points, float)
+    allpts = np.asarray(points, float)
+    tree = tree if tree is not None else cKDTree(allpts)
+    pts = allpts if centres is None else allpts[np.asarray(centres)]
     n = len(pts)
-    tree = tree if tree is not None else cKDTree(pts)
     A = np.empty((n, 3, 3))
     B = np.empty((n, 3))
     C = np.empty(n)
@@ -105,7 +110,7 @@ def fit_surfels(points: np.ndarray, k: int = 20, attenuation: float = 0.7, ridge
         e = min(n, s + chunk)
         dist, nb = tree.query(pts[s:e], k=k, workers=-1)
         r = np.maximum(dist[:, -1], 1e-12)
-        neigh = pts[nb] - pts[s:e, None, :]
+        neigh = allpts[nb] - pts[s:e, None, :]
         wts = np.exp(-(dist / (attenuation * r[:, None])) ** 2)
         frames = local_frames(neigh, wts)
         loc = np.matmul(neigh, frames) / r[:, None, None]
