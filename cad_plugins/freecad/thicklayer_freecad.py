@@ -28,6 +28,7 @@ import numpy as np
 import Part
 
 from thicklayer.build import _planes as build_planes  # pure python: the same planes as build_part
+from thicklayer.core.checks import check_layer_height
 from thicklayer.core.contours import point_in_polygon
 from thicklayer.core.io import cloud_from_array, read_cloud
 from thicklayer.core.slicer import SliceParams, Slicer
@@ -413,6 +414,7 @@ def build_document(doc, cloud: Cloud, s: Settings, progress=None) -> Report:
     """Slice ``cloud`` and add a group per layer (contour wires and slab solids) to ``doc``."""
     t = time.perf_counter()
     s.check()
+    check_layer_height(cloud, s.layer_height, s.layers, axis_name=s.axis)
     plans = Planner(Slicer(cloud, SliceParams(close_gaps=s.close_gaps)), s).plan(progress)
     rep = Report(layers=len(plans))
     for plan in plans:

@@ -1,0 +1,231 @@
+"""The FreeCAD macro, run headless in Debian's real FreeCAD (``freecadcmd``), its STEP read back here.
+
+Skipped only where ``freecadcmd`` is not installed (CI installs it: ``apt-get install
+freecad-python3``). Each build uses a small analytic cloud at 10 mm layers (about 5 to 10 s).
+Volumes are exact (``BRepGProp`` with a tolerance: the default Gauss rule is off by
+several % on B-spline faces with many spans).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from thicklayer.core.analytic import Ellipsoid, Torus
+
+ROOT = Path(__file__).resolve().parents[1]
+MACRO = ROOT / "cad_plugins" / "freecad" / "ThickLayer.FCMacro"
+FREECADCMD = shutil.which("freecadcmd") or shutil.which("FreeCADCmd")
+
+pytestmark = [
+    pytest.mark.freecad,
+    pytest.mark.skipif(FREECADCMD is None, reason="freecadcmd is not installed (apt-get install freecad-python3)"),
+]
+
+#: Layer height per cloud (mm), chosen so that no plane grazes a tip of the part (a plane just
+#: below the top meets a few votes only, and build_part refuses the open contour they give).
+H = {"torus_z": 10.0, "torus_x": 12.0, "ellipsoid": 10.0}
+TORUS = (55.0, 25.0)  # R, r (mm): exact volume 2 pi^2 R r^2
+
+
+def _xyz(path: Path, pts: np.ndarray) -> Path:
+    np.savetxt(path, pts, fmt="%.6f")
+    return path
+
+
+@pytest.fixture(scope="module")
+def shapes(tmp_path_factory):
+    d = tmp_path_factory.mktemp("freecad_clouds")
+    return {
+        "torus_z": _xyz(d / "torus_z.xyz", Torus(*TORUS, axis="z").sample(12000, noise=0.05, seed=1)),
+        "torus_x": _xyz(d / "torus_x.xyz", Torus(*TORUS, axis="x").sample(12000, noise=0.05, seed=2)),
+        "ellipsoid": _xyz(d / "ellipsoid.xyz", Ellipsoid(80.0, 60.0, 45.0).sample(8000, seed=5)),
+    }
+
+
+def run_macro(env_vars: dict, macro: Path = MACRO, timeout: float = 120) -> tuple[int, str]:
+    """Run the macro in freecadcmd; returns (exit code, its one ``ThickLayer:`` line)."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("THICKLAYER_")}
+    env.update({k: str(v) for k, v in env_vars.items()})
+    p = subprocess.run([FREECADCMD, str(macro)], env=env, capture_output=True, text=True, timeout=timeout)
+    lines = [ln for ln in (p.stdout + p.stderr).splitlines() if ln.startswith("ThickLayer:")]
+    assert len(lines) == 1, f"expected one ThickLayer line, got {lines}\n{p.stdout[-2000:]}\n{p.stderr[-2000:]}"
+    return p.returncode, lines[0]
+
+
+def exact_volume(shape) -> float:
+    from OCP.BRepGProp import BRepGProp
+    from OCP.GProp import GProp_GProps
+
+    g = GProp_GProps()
+    BRepGProp.VolumeProperties_s(shape.wrapped, g, 1e-6)
+    return float(g.Mass())
+
+
+def read_step(path: Path):
+    import cadquery as cq
+
+    solids = cq.importers.importStep(str(path)).solids().vals()
+    return solids, sum(exact_volume(s) for s in solids)
+
+
+def section_estimates(cloud_path: Path, h: float) -> tuple[float, float, int]:
+    """Independent estimates from the slicer alone, at build_part's planes.
+
+    Returns the prismatoid sum ``h/6 (A0 + 4 Am + A1)`` of the section areas, the
+    mid-section prism sum ``h Am`` and the number of slabs with material.
+    """
+    from thicklayer.build import _planes
+    from thicklayer.core.io import read_cloud
+    from thicklayer.core.slicer import Slicer
+
+    cloud = read_cloud(cloud_path)
+    z = cloud.points[:, 2]
+    zs = _planes(float(z.min()), float(z.max()), h, None, None)
+    slicer = Slicer(cloud)
+    a = [layer.area for layer in slicer.slice_at(zs)]
+    m = [layer.area for layer in slicer.slice_at(0.5 * (zs[:-1] + zs[1:]))]
+    prismatoid = sum(h / 6 * (a[i] + 4 * m[i] + a[i + 1]) for i in range(len(m)))
+    return prismatoid, sum(h * x for x in m), sum(1 for i in range(len(m)) if max(a[i], m[i], a[i + 1]) > 0)
+
+
+def build_part_reference(cloud_path: Path, h: float, sides: str) -> tuple[int, float]:
+    """Solid count and exact volume that ``build_part`` gives at the same settings."""
+    from thicklayer.build import build_part
+    from thicklayer.core.io import read_cloud
+
+    part = build_part(read_cloud(cloud_path), layer_height=h, sides=sides)
+    solids = [s for slab in part.slabs for s in slab.solids]
+    return len(solids), sum(exact_volume(s) for s in solids)
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory, shapes):
+    """``built(name, sides)``: run the macro once per cloud and sides; (solids, exact volume, line)."""
+    out_dir = tmp_path_factory.mktemp("freecad_out")
+    cache = {}
+
+    def get(name: str, sides: str):
+        if (name, sides) not in cache:
+            out = out_dir / f"{name}_{sides}.step"
+            code, line = run_macro({"THICKLAYER_CLOUD": shapes[name], "THICKLAYER_OUT": out,
+                                    "THICKLAYER_LAYER_HEIGHT": H[name], "THICKLAYER_SIDES": sides})
+            assert code == 0, line
+            assert line.startswith(f"ThickLayer: wrote {out}"), line
+            assert out.stat().st_size > 0
+            assert out.with_suffix(".FCStd").stat().st_size > 0
+            solids, volume = read_step(out)
+            assert solids and all(s.isValid() for s in solids)
+            cache[name, sides] = solids, volume, line
+        return cache[name, sides]
+
+    return get
+
+
+TORUS_VOLUME = 2 * math.pi**2 * TORUS[0] * TORUS[1] ** 2
+
+
+# -- builds ----------------------------------------------------------------------------------
+def test_torus_with_holes_slanted(built, shapes):
+    """Upright torus: every section an annulus (outer loft minus hole loft), capped ends."""
+    solids, volume, line = built("torus_z", "slanted")
+    prismatoid, _, slabs = section_estimates(shapes["torus_z"], H["torus_z"])
+    assert len(solids) == slabs
+    assert all(len(s.Faces()) >= 4 for s in solids)  # outer side, hole side, two caps
+    # ruled sides cut the chords of a convex section profile: a little under the surface's volume
+    assert 0.92 * prismatoid < volume < 1.005 * prismatoid
+    assert 0.92 < volume / TORUS_VOLUME < 1.0
+
+
+def test_torus_curved_follows_the_surface(built, shapes):
+    solids, volume, _ = built("torus_z", "curved")
+    prismatoid, _, slabs = section_estimates(shapes["torus_z"], H["torus_z"])
+    assert len(solids) == slabs
+    # within 3 %: the two end slabs are capped (ruled to the last contour the bisection finds)
+    assert volume == pytest.approx(prismatoid, rel=0.03)
+    assert volume == pytest.approx(TORUS_VOLUME, rel=0.03)
+
+
+def test_torus_on_its_side_splits_and_merges(built, shapes):
+    """Lying torus: the section splits in two and merges again (unions of ruled lofts there)."""
+    solids, volume, _ = built("torus_x", "slanted")
+    prismatoid, _, slabs = section_estimates(shapes["torus_x"], H["torus_x"])
+    assert len(solids) > slabs  # the slabs below and above the hole hold two solids
+    assert 0.88 * prismatoid < volume < 1.02 * prismatoid
+
+
+def test_ellipsoid_vertical_is_exactly_the_mid_section_prisms(built, shapes):
+    solids, volume, _ = built("ellipsoid", "vertical")
+    _, prisms, slabs = section_estimates(shapes["ellipsoid"], H["ellipsoid"])
+    assert volume == pytest.approx(prisms, rel=2e-3)
+
+
+@pytest.mark.parametrize("shape, sides", [("torus_z", "slanted"), ("torus_z", "curved"), ("torus_x", "slanted")])
+def test_matches_build_part(built, shapes, shape, sides):
+    """Same planes, pairing and caps as build_part: same solid count, volume within 1.5 %."""
+    solids, volume, _ = built(shape, sides)
+    n_ref, v_ref = build_part_reference(shapes[shape], H[shape], sides)
+    assert len(solids) == n_ref
+    assert volume == pytest.approx(v_ref, rel=0.015)
+
+
+# -- failures: exit 1 and one clear line -----------------------------------------------------
+@pytest.mark.parametrize("env, message", [
+    ({}, "THICKLAYER_CLOUD is not set"),
+    ({"THICKLAYER_CLOUD": "x.ply"}, "THICKLAYER_OUT is not set"),
+    ({"THICKLAYER_CLOUD": "{missing}", "THICKLAYER_OUT": "{out}", "THICKLAYER_LAYER_HEIGHT": "10"}, "missing.xyz"),
+    ({"THICKLAYER_CLOUD": "{cloud}", "THICKLAYER_OUT": "{out}", "THICKLAYER_LAYER_HEIGHT": "10",
+      "THICKLAYER_SIDES": "wavy"}, "sides must be one of vertical, slanted, curved"),
+    ({"THICKLAYER_CLOUD": "{cloud}", "THICKLAYER_OUT": "{out}", "THICKLAYER_LAYER_HEIGHT": "-2"},
+     "layer height must be a positive number"),
+    ({"THICKLAYER_CLOUD": "{cloud}", "THICKLAYER_OUT": "{out}"}, "THICKLAYER_LAYER_HEIGHT"),
+])
+def test_failures_exit_1_with_one_line(tmp_path, shapes, env, message):
+    fill = {"missing": tmp_path / "missing.xyz", "out": tmp_path / "o.step", "cloud": shapes["ellipsoid"]}
+    code, line = run_macro({k: v.format(**fill) for k, v in env.items()})
+    assert code == 1
+    assert line.startswith("ThickLayer: error: ") and message in line, line
+    assert not (tmp_path / "o.step").exists()
+
+
+# -- how the macro finds thicklayer ----------------------------------------------------------
+@pytest.fixture
+def installed_macro(tmp_path) -> Path:
+    """The macro as a user installs it in FreeCAD's macro folder: its two files, nothing else."""
+    d = tmp_path / "Macro"
+    d.mkdir()
+    for name in ("ThickLayer.FCMacro", "thicklayer_freecad.py"):
+        shutil.copy(MACRO.parent / name, d / name)
+    return d / "ThickLayer.FCMacro"
+
+
+def test_finds_thicklayer_through_its_own_location():
+    """In the repository (or site-packages) the macro's ../.. holds thicklayer: no variable needed."""
+    code, line = run_macro({})
+    assert (code, line) == (1, "ThickLayer: error: THICKLAYER_CLOUD is not set (hint: set it to the cloud file to slice)")
+
+
+def test_finds_thicklayer_through_thicklayer_path(installed_macro):
+    code, line = run_macro({"THICKLAYER_PATH": ROOT}, macro=installed_macro)
+    assert code == 1 and "THICKLAYER_CLOUD is not set" in line, line  # got as far as reading the variables
+
+
+def test_says_where_to_point_when_thicklayer_is_not_found(installed_macro):
+    code, line = run_macro({}, macro=installed_macro)
+    assert code == 1 and "thicklayer not found: set THICKLAYER_PATH" in line, line
+
+
+def test_freecad_numpy_is_not_shadowed(tmp_path, installed_macro):
+    """A THICKLAYER_PATH that also holds another numpy (a venv's site-packages) must not replace FreeCAD's."""
+    site = tmp_path / "site-packages"
+    (site / "numpy").mkdir(parents=True)
+    (site / "numpy" / "__init__.py").write_text("raise ImportError('the wrong numpy was imported')\n")
+    (site / "thicklayer").symlink_to(ROOT / "thicklayer")
+    code, line = run_macro({"THICKLAYER_PATH": site}, macro=installed_macro)
+    assert code == 1 and "THICKLAYER_CLOUD is not set" in line, line
