@@ -8,6 +8,7 @@ script in a subprocess.
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 import json
 import os
 import re
@@ -452,3 +453,241 @@ def test_fabrication_commands_register_when_present(monkeypatch):
     fresh = typer.Typer()
     cli._register_plugins(fresh)
     assert [c.name for c in fresh.registered_commands] == ["gcode"]
+
+
+# ---------------------------------------------------------------------------
+# build: measured geometry of the part and its files
+# ---------------------------------------------------------------------------
+
+needs_builder = pytest.mark.skipif(importlib.util.find_spec("thicklayer.build") is None,
+                                   reason="the builder (thicklayer.build) is not there yet")
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory, clouds):
+    """The clean sphere built through the command line with each kind of side (10 mm slabs)."""
+    out = {}
+    for sides in ("vertical", "slanted", "curved"):
+        d = tmp_path_factory.mktemp(sides)
+        argv = ["build", str(clouds.sphere), "--layer-height", "10", "--sides", sides, "-o", str(d / "p.step"),
+                "--stl", str(d / "p.stl"), "--3mf", str(d / "p.3mf"), "--report", str(d / "r.json"), "--json"]
+        from contextlib import redirect_stdout
+        from io import StringIO
+        buf = StringIO()
+        with redirect_stdout(buf):
+            rc = cli.main(argv)
+        assert rc == 0, buf.getvalue()
+        out[sides] = (d, json.loads(buf.getvalue()))
+    return out
+
+
+def _sphere_r(z, R=40.0):
+    return np.sqrt(np.clip(R**2 - np.asarray(z) ** 2, 0, None))
+
+
+@needs_builder
+def test_build_report_matches_the_summary_and_the_files(built):
+    d, summary = built["curved"]
+    assert json.loads((d / "r.json").read_text()) == summary
+    assert summary["files"] == {k: str(d / n) for k, n in
+                                (("step", "p.step"), ("stl", "p.stl"), ("3mf", "p.3mf"), ("report", "r.json"))}
+    assert len(summary["slabs"]) == 8 and summary["planes_mm"] == pytest.approx(np.arange(-40, 41, 10), abs=0.05)
+    assert summary["deviation"]["overall"]["count"] == 6000
+    assert summary["slicer_params"]["close_gaps"] is True  # build closes gaps by default
+    assert leftovers(d) == []
+
+
+@needs_builder
+def test_build_volume_and_deviation_follow_the_sides(built):
+    """Curved sides follow a sphere closely, slanted ones to the chord sag, vertical ones to the step."""
+    R = 40.0
+    dev = {s: built[s][1]["deviation"] for s in built}
+    med = {s: dev[s]["overall"]["median"] for s in dev}
+    assert med["curved"] < med["slanted"] < med["vertical"]
+    # curved: a C2 surface through the plane and mid-slab contours of a quadric; the residue is the
+    # contours' own error (< 0.05 mm, see the slice test) plus the tessellation (0.01 mm)
+    assert med["curved"] < 0.05
+    assert built["curved"][1]["volume_mm3"] == pytest.approx(4 / 3 * np.pi * R**3, rel=0.005)
+    for s in dev["slanted"]["per_slab"][2:6]:  # away from the poles' caps
+        # a ruled side between the circles at z0 and z1 is the chord of the sphere's meridian:
+        # it sags at most R (1 - cos(a / 2)) below the arc of angle a between them
+        a = abs(np.arcsin(s["z1"] / R) - np.arcsin(s["z0"] / R))
+        assert s["max"] <= R * (1 - np.cos(a / 2)) + 0.05
+    # vertical: the union of prisms of the mid contours is a staircase in the (r, z) half-plane; the
+    # cloud's farthest point in a slab is as far from it as the meridian's farthest point
+    planes = np.asarray(built["vertical"][1]["planes_mm"])
+    r_mid = _sphere_r(0.5 * (planes[:-1] + planes[1:]))
+    stair = [(0.0, planes[0])]
+    for i, r in enumerate(r_mid):
+        stair += [(r, planes[i]), (r, planes[i + 1])]
+    stair = np.array(stair + [(0.0, planes[-1])])
+    for s in dev["vertical"]["per_slab"][2:6]:
+        z = np.linspace(s["z0"], s["z1"], 2001)
+        meridian = np.column_stack([_sphere_r(z), z])
+        expected = _polyline_distance(meridian, stair).max()
+        assert s["max"] == pytest.approx(expected, abs=0.1), (s["z0"], expected)
+
+
+def _polyline_distance(pts: np.ndarray, line: np.ndarray) -> np.ndarray:
+    """Distance from 2D points (n, 2) to a polyline (m, 2)."""
+    a, b = line[:-1], line[1:]
+    ab = b - a
+    t = np.clip(np.einsum("nmk,mk->nm", pts[:, None] - a, ab) / np.maximum((ab**2).sum(1), 1e-300), 0, 1)
+    foot = a + t[..., None] * ab
+    return np.linalg.norm(pts[:, None] - foot, axis=2).min(axis=1)
+
+
+@needs_builder
+def test_build_files_read_back(built):
+    import trimesh
+
+    d, summary = built["curved"]
+    volume = summary["volume_mm3"]
+    import cadquery as cq
+    shape = cq.importers.importStep(str(d / "p.step"))
+    solids = shape.solids().vals()
+    assert len(solids) == 8
+    assert sum(s.Volume() for s in solids) == pytest.approx(volume, rel=1e-3)
+    mesh = trimesh.load(d / "p.stl", process=False)
+    n = (d / "p.stl").stat().st_size
+    assert n == 84 + 50 * len(mesh.faces)  # binary STL, complete
+    mesh.merge_vertices()
+    assert mesh.is_watertight and mesh.volume == pytest.approx(volume, rel=0.005)
+    import zipfile
+    with zipfile.ZipFile(d / "p.3mf") as z:
+        model = z.read("3D/3dmodel.model").decode()
+    assert 'unit="millimeter"' in model
+    umask = os.umask(0)
+    os.umask(umask)
+    assert all((d / f).stat().st_mode & 0o777 == 0o666 & ~umask for f in ("p.step", "p.stl", "p.3mf"))
+
+
+@needs_builder
+def test_build_refuses_bad_outputs_before_slicing(capsys, clouds, tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    for argv, code, needle in (
+        (["-o", tmp_path / "p.step", "--stl", blocker / "p.stl"], "output", "cannot write"),
+        (["-o", tmp_path / "p.stl"], "input", ".step or .stp"),
+        (["-o", tmp_path / "p.step", "--3mf", tmp_path / "p.obj"], "input", ".3mf"),
+        (["-o", tmp_path / "p.step", "--mesh-tolerance", 0], "input", "--mesh-tolerance"),
+    ):
+        t = time.perf_counter()
+        rc, _, err = run(capsys, "build", clouds.sphere, "--layer-height", 10, *argv)
+        assert rc == cli.EXIT_CODES[code] and needle in one_error_line(err)
+        assert time.perf_counter() - t < 5
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]
+    rc, _, err = run(capsys, "build", clouds.sphere, "--layer-height", 10, "-o", tmp_path / "p.step",
+                     "--sides", "wavy")
+    assert rc == cli.EXIT_CODES["usage"] and "--sides" in one_error_line(err)
+
+
+@needs_builder
+def test_build_open_scan_needs_closed_gaps(capsys, tmp_path):
+    """A sphere scanned with a vertical strip missing: build closes the gaps, or refuses (exit 3)."""
+    from thicklayer.core.analytic import Sphere
+    pts = Sphere(40.0).sample(6000, seed=4)
+    np.savetxt(tmp_path / "full.xyz", pts)
+    pts = pts[~((np.abs(pts[:, 1]) < 6) & (pts[:, 0] > 0))]
+    f = tmp_path / "open.xyz"
+    np.savetxt(f, pts)
+    rc, _, err = run(capsys, "build", f, "--layer-height", 20, "-o", tmp_path / "p.step", "--no-close-gaps")
+    line = one_error_line(err)
+    assert rc == cli.EXIT_CODES["method"] and "open" in line
+    assert not (tmp_path / "p.step").exists() and leftovers(tmp_path) == []
+    closed = run_json(capsys, "build", f, "--layer-height", 20, "-o", tmp_path / "p.step")
+    full = run_json(capsys, "build", tmp_path / "full.xyz", "--layer-height", 20, "-o", tmp_path / "f.step")
+    # closing a 12 mm gap across circles of radius >= 20 mm bridges an arc the fit knows both ends and
+    # tangents of: the part is the one the complete scan gives, to a fraction of the strip's share
+    assert closed["volume_mm3"] == pytest.approx(full["volume_mm3"], rel=0.01)
+
+
+def test_mesh_tolerance_default_is_the_builders():
+    from thicklayer.kernel.params import BuildParams
+    opt = next(p for p in cli.typer.main.get_command(cli.app).commands["build"].params
+               if p.name == "mesh_tolerance")
+    assert f"Default: {BuildParams().mesh_tolerance:g}," in opt.help
+
+
+# ---------------------------------------------------------------------------
+# progress bars on a terminal
+# ---------------------------------------------------------------------------
+
+def test_progress_bars_on_a_terminal(thicklayer_cmd, clouds, tmp_path):
+    """With stderr a terminal, every stage gets a bar; stdout keeps the summary."""
+    import pty
+
+    master, slave = pty.openpty()
+    p = subprocess.Popen(thicklayer_cmd + ["slice", str(clouds.sphere), "-o", str(tmp_path / "c.json"),
+                                           "--layers", "3"],
+                         stdout=subprocess.PIPE, stderr=slave, stdin=subprocess.DEVNULL,
+                         env={**os.environ, "TERM": "xterm", "COLUMNS": "100"})
+    os.close(slave)
+    chunks = []
+    while True:
+        try:
+            data = os.read(master, 65536)
+        except OSError:  # EIO: the child closed the terminal
+            break
+        if not data:
+            break
+        chunks.append(data)
+    os.close(master)
+    stdout = p.stdout.read().decode()
+    assert p.wait(timeout=120) == 0
+    bars = re.sub(r"\x1b\[[0-9;?]*[a-zA-Z]", "", b"".join(chunks).decode(errors="replace"))
+    for label in ("reading the cloud", "fitting surfels", "voting + fitting contours"):
+        assert label in bars
+    assert "3/3" in bars and "━" in bars
+    assert "wrote" in stdout and "━" not in stdout
+
+
+# ---------------------------------------------------------------------------
+# the README is what runs
+# ---------------------------------------------------------------------------
+
+README = (ROOT / "README.md").read_text()
+
+
+def _readme_commands() -> list[str]:
+    """The shell lines of the README's first two code blocks (the two commands)."""
+    blocks = re.findall(r"```sh\n(.*?)```", README, re.S)
+    return [b.strip() for b in blocks[:2]]
+
+
+def test_ci_runs_the_readme_test_command():
+    ci = (ROOT / ".ci" / "run").read_text().strip().splitlines()
+    assert ci[-1].strip() == _readme_commands()[1]
+
+
+def test_readme_documents_every_option():
+    group = cli.typer.main.get_command(cli.app)
+    missing = []
+    for name, command in group.commands.items():
+        for param in command.params:
+            for flag in param.opts + getattr(param, "secondary_opts", []):
+                if flag.startswith("--") and flag != "--help" and f"`{flag}" not in README:
+                    missing.append(f"{name} {flag}")
+    assert missing == []
+
+
+@needs_builder
+@pytest.mark.slow
+def test_readme_first_command_builds_the_sample(thicklayer_cmd, tmp_path):
+    """The README's first command, minus the install, run from a copy of its working directory."""
+    first = _readme_commands()[0]
+    argv = first.split("&& .venv/bin/thicklayer ", 1)[1].split()
+    (tmp_path / "samples").symlink_to(ROOT / "samples")
+    t = time.perf_counter()
+    p = subprocess.run(thicklayer_cmd + argv, capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    wall = time.perf_counter() - t
+    report = json.loads((tmp_path / "out" / "report.json").read_text())
+    for f in ("out/bunny.step", "out/bunny.stl"):
+        assert f"wrote {f}" in p.stdout and (tmp_path / f).stat().st_size > 10_000
+    o = report["deviation"]["overall"]
+    assert f"median {o['median']:.3f} mm" in p.stdout
+    assert o["count"] == 40_263 and report["sides"] == "curved" and report["layer_height_mm"] == 10
+    # the bunny is a closed-ish scan ~165 mm tall: about 17 slabs of 10 mm; most points within 1 mm
+    assert 16 <= len(report["slabs"]) <= 18 and o["median"] < 1.0
+    assert wall < 240  # leaves the install more than a minute of the 5 the README promises

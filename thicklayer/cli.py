@@ -148,7 +148,7 @@ class SlicerOption:
 #: SliceParams leaves it None and the slicer derives it from the cloud).
 SLICER_OPTIONS = [
     SlicerOption("neighbours", int, "points", "Points per surfel fit (the paper's m).",
-                 "derived: 20 on clean scans, up to 80 as the noise grows"),
+                 "derived: 20 (1 + 75 (noise/spacing)^2), 20 on clean scans, at most 80"),
     SlicerOption("attenuation", float, "", "Width of the Gaussian neighbour weights, as a fraction of "
                  "the neighbourhood radius.", "0.7"),
     SlicerOption("ridge", float, "", "Damping of the quadric's normal-direction terms.",
@@ -166,22 +166,23 @@ SLICER_OPTIONS = [
     SlicerOption("min_weight", float, "", "Contours whose votes weigh less than this in total are dropped.",
                  "3.0"),
     SlicerOption("pole_spacing", float, "mm", "Arc length (mm) per B-spline control point.",
-                 "derived: 2.5 x the point spacing, at least 0.5 mm"),
+                 "derived: 2.5 x the point spacing, at least 0.5 mm, times 1 + 4 noise/spacing"),
     SlicerOption("smooth", float, "", "Fairness weight of the B-spline fit.", "0.0001"),
     SlicerOption("close_gaps", bool, "", "Close contours left open by gaps in the scan (an open base, "
-                 "a shadow) instead of reporting them open.", "off"),
+                 "a shadow) across the gap; --no-close-gaps reports them open. build closes them unless "
+                 "told not to (a slab needs a closed contour).", "off"),
 ]
 
 
 def _slicer_annotation(o: SlicerOption):
     text = f"{o.help} Default: {o.default}."
     if o.kind is bool:
-        return Annotated[bool, _opt(o.flag, panel="Slicer", help=text)]
+        return Annotated[bool | None, _opt(f"{o.flag}/--no-{o.flag[2:]}", panel="Slicer", help=text)]
     metavar = {"mm": "MM", "points": "N"}.get(o.unit, "INT" if o.kind is int else "X")
     return Annotated[o.kind | None, _opt(o.flag, panel="Slicer", metavar=metavar, help=text)]
 
 
-SLICER = [(o.field, _slicer_annotation(o), False if o.kind is bool else None) for o in SLICER_OPTIONS]
+SLICER = [(o.field, _slicer_annotation(o), None) for o in SLICER_OPTIONS]
 
 
 @dataclass
@@ -224,7 +225,7 @@ def with_options(*groups: list) -> Callable:
             for name, _, _ in extra:
                 value = kwargs.pop(name)
                 if name in slicer_fields:
-                    if value not in (None, False):
+                    if value is not None:
                         opts.slicer[name] = value
                 else:
                     setattr(opts, name, value)
@@ -381,6 +382,15 @@ _STAGE_LABELS = {
     "voting": "voting",
     "contours": "voting + fitting contours",
     "fitting": "fitting contours",
+    "planning": "planning slabs",
+    "slabs": "lofting slabs (CAD kernel)",
+    "lofting": "lofting slabs (CAD kernel)",
+    "union": "uniting slabs",
+    "export": "writing files",
+    "step": "writing STEP",
+    "stl": "writing STL",
+    "3mf": "writing 3MF",
+    "deviation": "measuring the deviation",
 }
 
 
@@ -618,6 +628,119 @@ def info_command(cloud: CloudArg, opts: Options):
         f"  layer height  try --layer-height {h:g} ({d['suggested_layers']} slabs)",
     ] + [f"  note          {n}" for n in d["notes"]]
     emit(opts, d, lines)
+
+
+@app.command("build")
+@with_options(LAYERS, READING, SLICER, OUTPUT)
+def build_command(
+    cloud: CloudArg,
+    output: Annotated[Path, typer.Option("--output", "-o", metavar="PART.step", show_default=False,
+                                         help="STEP file to write (AP214, mm, exact B-spline slabs, one "
+                                              "product per slab).")],
+    opts: Options,
+    sides: Annotated[Sides, typer.Option("--sides", help="Slab sides: vertical (prisms, the staircase), "
+                                         "slanted (ruled between the slab's contours) or curved (smooth "
+                                         "through contours inside the slab).")] = Sides.slanted,
+    vertical: Annotated[Vertical, typer.Option("--vertical", help="For --sides vertical: extrude the "
+                                               "mid-height contour (mid) or one enclosing the whole slab "
+                                               "(outer: cut oversize, sand to finish).")] = Vertical.mid,
+    stl: Annotated[Path | None, typer.Option("--stl", metavar="PART.stl", show_default=False,
+                                             help="Also write a binary STL of the united part.")] = None,
+    three_mf: Annotated[Path | None, typer.Option("--3mf", metavar="PART.3mf", show_default=False,
+                                                  help="Also write a 3MF (mm) of the united part.")] = None,
+    report: Annotated[Path | None, typer.Option("--report", metavar="REPORT.json", show_default=False,
+                                                help="Write the deviation report (per slab and overall "
+                                                     "median, p95, max distance from the cloud, mm) and the "
+                                                     "build's figures as JSON.")] = None,
+    mesh_tolerance: Annotated[float | None, typer.Option(
+        "--mesh-tolerance", metavar="MM", show_default=False,
+        help="Chord tolerance (mm) of the STL/3MF tessellation. Default: 0.01, the part's own "
+             "mesh, which the deviation is measured on.")] = None,
+):
+    """Build a thick-layer part from a point cloud: slice, loft the slabs, unite them, write STEP
+    (and STL, 3MF), and measure how far the part is from the cloud.
+
+    The part is in the build frame (z along --axis, mm); the report gives the rotation and offset back
+    to the file's frame. Open contours (gaps in the scan) are closed across the gap unless
+    --no-close-gaps is given, in which case a slab on an open contour is refused.
+
+    [bold]Example[/bold] (the bundled bunny, up = +y, 10 mm slabs with curved sides):
+
+    \b
+      thicklayer build samples/bunny.ply --axis y --layer-height 10 \\
+          --sides curved -o out/bunny.step --stl out/bunny.stl --report out/report.json
+    """
+    t0 = time.perf_counter()
+    targets = {"step": preflight(output, (".step", ".stp"), "-o")}
+    for key, path, suffix, flag in (("stl", stl, ".stl", "--stl"), ("3mf", three_mf, ".3mf", "--3mf"),
+                                    ("report", report, ".json", "--report")):
+        if path is not None:
+            targets[key] = preflight(path, (suffix,), flag)
+    if mesh_tolerance is not None and not (math.isfinite(mesh_tolerance) and mesh_tolerance > 0):
+        from .errors import InputError
+        raise InputError(f"--mesh-tolerance must be a positive number of mm, got {mesh_tolerance:g}",
+                         hint="e.g. --mesh-tolerance 0.05")
+    opts.slicer.setdefault("close_gaps", True)
+    with progress_bars(opts) as bars:
+        cloud_ = _read(cloud, opts, bars)
+        h = _layer_height(cloud_, opts)
+        from .build import build_part
+        from .core.slicer import Slicer
+        slicer = Slicer(cloud_, opts.slice_params(), bars)
+        part = build_part(slicer, layer_height=h if opts.layers is None else None, layers=opts.layers,
+                          sides=sides.value, vertical=vertical.value, progress=bars)
+        with bars.stage("step"):
+            write_atomic(targets["step"], part.export_step)
+        if "stl" in targets:
+            with bars.stage("stl"):
+                write_atomic(targets["stl"], lambda tmp: part.export_stl(tmp, tolerance=mesh_tolerance))
+        if "3mf" in targets:
+            with bars.stage("3mf"):
+                write_atomic(targets["3mf"], lambda tmp: part.export_3mf(tmp, tolerance=mesh_tolerance))
+        with bars.stage("deviation"):
+            deviation = part.deviation(cloud_)
+    files = {k: str(v) for k, v in targets.items()}
+    summary = build_summary(part, deviation, slicer, cloud_, files, time.perf_counter() - t0)
+    if "report" in targets:
+        write_json_atomic(targets["report"], summary, indent=2)
+    o = deviation.overall
+    lines = [_cloud_line(cloud_),
+             f"built {len(part.slabs)} slabs of {part.layer_height:.3g} mm with {sides.value} sides: "
+             f"volume {part.volume / 1e3:,.1f} cm^3, genus {summary['genus']}"]
+    lines += [f"wrote {files[k]} ({_size(targets[k])})" for k in ("step", "stl", "3mf") if k in targets]
+    lines += [f"distance from the cloud's {o['count']:,} points to the part: median {o['median']:.3f} mm, "
+              f"p95 {o['p95']:.3f} mm, max {o['max']:.3f} mm", "", deviation.table(), ""]
+    if "report" in targets:
+        lines.append(f"wrote {files['report']}")
+    lines.append(f"done in {time.perf_counter() - t0:.1f} s")
+    emit(opts, summary, lines)
+
+
+def build_summary(part, deviation, slicer, cloud, files: dict[str, str], wall: float) -> dict[str, Any]:
+    """What ``build --report`` writes and ``build --json`` prints."""
+    try:
+        genus = part.genus
+    except Exception:  # the union body may not offer it; the figure is informative only
+        genus = None
+    return {
+        "command": "build",
+        "source": cloud.source,
+        "points": len(cloud),
+        "files": files,
+        "sides": part.sides,
+        "vertical": part.vertical,
+        "layer_height_mm": part.layer_height,
+        "planes_mm": [float(z) for z in part.planes],
+        "frame": part.frame or cloud.frame_dict(),
+        "volume_mm3": part.volume,
+        "genus": genus,
+        "slabs": [{"index": s.index, "name": s.name, "z0": s.z0, "z1": s.z1, "volume_mm3": s.volume,
+                   "prismatoid_volume_mm3": s.prismatoid_volume, "kinds": list(s.kinds)} for s in part.slabs],
+        "deviation": deviation.to_dict(),
+        "slicer_params": slicer.resolved,
+        "build_params": part.params.to_dict(),
+        "timings_s": {**part.timings, "wall": wall},
+    }
 
 
 @app.command("preview")
