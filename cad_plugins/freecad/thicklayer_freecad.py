@@ -47,7 +47,7 @@ ENVIRONMENT = {
     "THICKLAYER_SIDES": "vertical | slanted | curved (default slanted)",
     "THICKLAYER_UNITS": "mm | cm | m | in, units of the file (default mm)",
     "THICKLAYER_AXIS": "build direction in the file's frame (default z)",
-    "THICKLAYER_CLOSE_GAPS": "1 to close contours left open by gaps in the scan (default 0)",
+    "THICKLAYER_CLOSE_GAPS": "0 to refuse contours left open by gaps in the scan instead of closing them (default 1)",
     "THICKLAYER_PATH": "folder holding the thicklayer package (optional)",
 }
 
@@ -73,8 +73,9 @@ class Settings:
     curved_sections : int
         Contours sliced inside each slab for ``sides="curved"`` (1: mid-height).
     close_gaps : bool
-        Close contours left open by gaps in the scan (``SliceParams.close_gaps``);
-        otherwise an open contour where a slab needs one is an error, as in ``build_part``.
+        Close contours left open by gaps in the scan (``SliceParams.close_gaps``),
+        as ``thicklayer build`` does by default; if False an open contour where a
+        slab needs one is an error (``thicklayer build --no-close-gaps``).
     """
 
     layer_height: float | None = None
@@ -83,7 +84,7 @@ class Settings:
     units: str = "mm"
     axis: str = "z"
     curved_sections: int = 1
-    close_gaps: bool = False
+    close_gaps: bool = True
 
     def check(self) -> "Settings":
         if self.sides not in SIDES:
@@ -119,7 +120,7 @@ def settings_from_env(env=None) -> tuple[str, str, Settings]:
                  sides=env.get("THICKLAYER_SIDES", "slanted").strip().lower() or "slanted",
                  units=env.get("THICKLAYER_UNITS", "mm").strip().lower() or "mm",
                  axis=env.get("THICKLAYER_AXIS", "z").strip() or "z",
-                 close_gaps=env.get("THICKLAYER_CLOSE_GAPS", "0").strip().lower() in ("1", "true", "yes", "on"))
+                 close_gaps=env.get("THICKLAYER_CLOSE_GAPS", "1").strip().lower() not in ("0", "false", "no", "off"))
     if s.layer_height is None and s.layers is None:
         raise InputError("set THICKLAYER_LAYER_HEIGHT (mm) or THICKLAYER_LAYERS")
     return cloud, out, s.check()
@@ -286,8 +287,8 @@ class Planner:
                 if not all(c.closed for c in self._cache[v]):
                     raise LoftError(f"the contour at z = {v:.2f} mm (build frame) is open (a gap in the scan); "
                                     "a slab side cannot be built on it",
-                                    hint="close the gaps (THICKLAYER_CLOSE_GAPS=1, or the dialog's "
-                                         "checkbox), or fill the scan's gap")
+                                    hint="close the gaps (leave THICKLAYER_CLOSE_GAPS unset or 1, or tick "
+                                         "the dialog's checkbox), or fill the scan's gap")
         return [[c for c in self._cache[v] if c.closed] for v in heights]
 
     def plan(self, progress=None) -> list[SlabPlan]:
@@ -539,6 +540,7 @@ def _dialog(QtGui, default_step: str):
     axis = QtGui.QLineEdit("z")
     axis.setToolTip("Build direction in the cloud's frame: x, y, z, -y or three numbers 0,1,0")
     gaps = QtGui.QCheckBox("Close contours left open by gaps in the scan")
+    gaps.setChecked(True)
     step = QtGui.QLineEdit(default_step)
     browse = QtGui.QPushButton("...")
     row = QtGui.QHBoxLayout()
