@@ -666,7 +666,8 @@ def test_readme_documents_every_option():
     for name, command in group.commands.items():
         for param in command.params:
             for flag in param.opts + getattr(param, "secondary_opts", []):
-                if flag.startswith("--") and flag != "--help" and f"`{flag}" not in README:
+                documented = re.search(rf"[`/]{re.escape(flag)}(?![\w-])", README)  # `--flag or `--a/--no-a`
+                if flag.startswith("--") and flag != "--help" and not documented:
                     missing.append(f"{name} {flag}")
     assert missing == []
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import subprocess
@@ -97,11 +98,11 @@ def test_rendering_is_headless(tmp_path):
 
 def test_preview_command(capsys, clouds, tmp_path):
     out = tmp_path / "pics"
-    rc = cli.main(["preview", str(clouds.sphere), "--layers", "4", "-o", str(out), "--json"])
+    rc = cli.main(["preview", str(clouds.sphere), "--layers", "4", "-o", str(out), "--json", "--no-part"])
     stdout, err = capsys.readouterr()
     assert rc == 0, err
     summary = json.loads(stdout)
-    assert set(summary["pictures"]) >= {"contours", "votes"}
+    assert set(summary["pictures"]) == {"contours", "votes"}
     for path in summary["pictures"].values():
         read_png(out / os.path.basename(path))
     assert summary["plan_layers"] == [0, 1, 2, 3]
@@ -114,3 +115,31 @@ def test_preview_refuses_a_file_as_folder(capsys, clouds, tmp_path, target, need
     rc = cli.main(["preview", str(clouds.sphere), "--layers", "4", "-o", str(tmp_path / target)])
     _, err = capsys.readouterr()
     assert rc == cli.EXIT_CODES["input"] and needle in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.skipif(importlib.util.find_spec("thicklayer.build") is None, reason="no builder yet")
+def test_preview_draws_the_part_coloured_by_deviation(capsys, clouds, tmp_path):
+    rc = cli.main(["preview", str(clouds.sphere), "--layer-height", "20", "-o", str(tmp_path), "--json",
+                   "--sides", "vertical"])
+    stdout, err = capsys.readouterr()
+    assert rc == 0, err
+    summary = json.loads(stdout)
+    img = read_png(tmp_path / "deviation.png")
+    assert img.shape[:2] == (600, 680)
+    # 20 mm prisms on a 40 mm sphere are off by millimetres: the scale reaches past 2 mm
+    assert summary["deviation"]["overall"]["max"] > 2.0
+    assert summary["deviation"]["overall"]["count"] == clouds.n
+
+
+def test_deviation_from_cloud_points_colours_the_near_faces(tmp_path):
+    """Per-point distances are carried to the faces next to those points."""
+    v, f = _uv_sphere()
+    pts = Sphere(30.0).sample(3000, seed=2)
+    dist = np.where(pts[:, 2] > 20, 1.0, 0.0)  # only the top cap is off, by half the scale
+    img = read_png(preview.render_deviation(v, f, dist, tmp_path / "p.png", points=pts, limit=2.0))
+    from matplotlib import colormaps
+    dark = np.asarray(colormaps["magma_r"](0.5)[:3])  # a magenta, unlike text or the light faces
+    h = img.shape[0]
+    top, bottom = img[: h // 3], img[2 * h // 3:]
+    near = lambda part: np.mean(np.all(np.abs(part[..., :3] - dark) < 0.15, axis=-1))  # noqa: E731
+    assert near(top) > 0.01 and near(bottom) < 0.001

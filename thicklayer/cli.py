@@ -171,6 +171,9 @@ SLICER_OPTIONS = [
     SlicerOption("close_gaps", bool, "", "Close contours left open by gaps in the scan (an open base, "
                  "a shadow) across the gap; --no-close-gaps reports them open. build closes them unless "
                  "told not to (a slab needs a closed contour).", "off"),
+    SlicerOption("voter_spacing", float, "mm", "Surfels are fitted, and votes cast, at one point per voxel "
+                 "of this size (mm); their neighbourhoods still use every point.",
+                 "derived: half the neighbourhood radius, spacing x sqrt(neighbours / pi) / 2"),
 ]
 
 
@@ -540,6 +543,13 @@ def _size(path: Path) -> str:
     return f"{n / 1e6:.1f} MB" if n >= 1e6 else f"{n / 1e3:.0f} kB"
 
 
+SidesOpt = Annotated[Sides, typer.Option("--sides", help="Slab sides: vertical (prisms, the staircase), "
+                                         "slanted (ruled between the slab's contours) or curved (smooth "
+                                         "through contours inside the slab).")]
+VerticalOpt = Annotated[Vertical, typer.Option("--vertical", help="For --sides vertical: extrude the mid-height "
+                                               "contour (mid) or one enclosing the whole slab (outer: cut "
+                                               "oversize, sand to finish).")]
+
 CloudArg = Annotated[Path, typer.Argument(metavar="CLOUD", show_default=False,
                                           help="Scan file: .ply .xyz .txt .csv .asc .pcd .las .laz or a "
                                                "Stanford .conf.")]
@@ -638,12 +648,8 @@ def build_command(
                                          help="STEP file to write (AP214, mm, exact B-spline slabs, one "
                                               "product per slab).")],
     opts: Options,
-    sides: Annotated[Sides, typer.Option("--sides", help="Slab sides: vertical (prisms, the staircase), "
-                                         "slanted (ruled between the slab's contours) or curved (smooth "
-                                         "through contours inside the slab).")] = Sides.slanted,
-    vertical: Annotated[Vertical, typer.Option("--vertical", help="For --sides vertical: extrude the "
-                                               "mid-height contour (mid) or one enclosing the whole slab "
-                                               "(outer: cut oversize, sand to finish).")] = Vertical.mid,
+    sides: SidesOpt = Sides.slanted,
+    vertical: VerticalOpt = Vertical.mid,
     stl: Annotated[Path | None, typer.Option("--stl", metavar="PART.stl", show_default=False,
                                              help="Also write a binary STL of the united part.")] = None,
     three_mf: Annotated[Path | None, typer.Option("--3mf", metavar="PART.3mf", show_default=False,
@@ -684,11 +690,9 @@ def build_command(
     with progress_bars(opts) as bars:
         cloud_ = _read(cloud, opts, bars)
         h = _layer_height(cloud_, opts)
-        from .build import build_part
         from .core.slicer import Slicer
         slicer = Slicer(cloud_, opts.slice_params(), bars)
-        part = build_part(slicer, layer_height=h if opts.layers is None else None, layers=opts.layers,
-                          sides=sides.value, vertical=vertical.value, progress=bars)
+        part = _build(slicer, h, opts, sides, vertical, bars)
         with bars.stage("step"):
             write_atomic(targets["step"], part.export_step)
         if "stl" in targets:
@@ -714,6 +718,12 @@ def build_command(
         lines.append(f"wrote {files['report']}")
     lines.append(f"done in {time.perf_counter() - t0:.1f} s")
     emit(opts, summary, lines)
+
+
+def _build(slicer, h: float, opts: Options, sides: Sides, vertical: Vertical, bars):
+    from .build import build_part
+    return build_part(slicer, layer_height=h if opts.layers is None else None, layers=opts.layers,
+                      sides=sides.value, vertical=vertical.value, progress=bars)
 
 
 def build_summary(part, deviation, slicer, cloud, files: dict[str, str], wall: float) -> dict[str, Any]:
@@ -743,6 +753,10 @@ def build_summary(part, deviation, slicer, cloud, files: dict[str, str], wall: f
     }
 
 
+#: Triangles above which the preview re-tessellates the part coarser (mm chord) before drawing it.
+PREVIEW_MAX_FACES, PREVIEW_MESH_TOLERANCE = 150_000, 0.25
+
+
 @app.command("preview")
 @with_options(LAYERS, READING, SLICER, OUTPUT)
 def preview_command(
@@ -752,11 +766,17 @@ def preview_command(
     opts: Options,
     count: Annotated[int, typer.Option("--plan-layers", metavar="N", min=1, max=12,
                                        help="How many layers to show in plan view with their votes.")] = 4,
+    part: Annotated[bool, typer.Option("--part/--no-part", help="Also build the part and draw it coloured by "
+                                       "its deviation from the cloud (needs the CAD kernel; slower).")] = True,
+    sides: SidesOpt = Sides.slanted,
+    vertical: VerticalOpt = Vertical.mid,
 ):
-    """Render PNG pictures of a slicing: the contours over the cloud in 3D, and a few layers in plan view
-    with their votes.
+    """Render PNG pictures: the contours of every layer over the cloud in 3D, a few layers in plan view
+    with their votes, and the part coloured by its deviation from the cloud.
 
-    Writes DIR/contours.png and DIR/votes.png. Rendering is headless (matplotlib, Agg): no display needed.
+    Writes DIR/contours.png, DIR/votes.png and (unless --no-part) DIR/deviation.png. The contours are
+    cut at mid-slab; the part is built as 'thicklayer build' would (gaps closed unless --no-close-gaps).
+    Rendering is headless (matplotlib, Agg): no display needed.
 
     [bold]Example[/bold]:
 
@@ -770,25 +790,46 @@ def preview_command(
         raise InputError(f"-o {folder}: give a folder, not a file", hint=f"e.g. -o {folder.parent / 'preview'}")
     if folder.exists() and not folder.is_dir():
         raise InputError(f"-o {folder}: exists and is not a folder", hint="give a new or existing folder")
-    targets = {name: preflight(folder / f"{name}.png", (".png",), "-o") for name in ("contours", "votes")}
+    names = ("contours", "votes", "deviation") if part else ("contours", "votes")
+    targets = {name: preflight(folder / f"{name}.png", (".png",), "-o") for name in names}
+    if part:
+        opts.slicer.setdefault("close_gaps", True)
+    extra: dict[str, Any] = {}
     with progress_bars(opts) as bars:
         cloud_ = _read(cloud, opts, bars)
         h = _layer_height(cloud_, opts)
-        from .core.slicer import slice_cloud
-        result = slice_cloud(cloud_, layer_height=h if opts.layers is None else None, layers=opts.layers,
-                             params=opts.slice_params(), progress=bars, keep_votes=True)
+        from .core.slicer import Slicer, plane_heights
+        slicer = Slicer(cloud_, opts.slice_params(), bars)
+        z = cloud_.points[:, 2]
+        zs = plane_heights(float(z.min()), float(z.max()), h if opts.layers is None else None, opts.layers)
+        layers = slicer.slice_at(zs, keep_votes=True)
         from . import preview
         with bars.stage("drawing"):
             write_atomic(targets["contours"], lambda tmp: preview.render_contours(
-                cloud_.points, result.layers, tmp, title=f"{Path(cloud).name}: {len(result.layers)} layers "
-                                                         f"of {h:.3g} mm"))
-            shown = preview.pick_layers(result.layers, count)
-            write_atomic(targets["votes"], lambda tmp: preview.render_votes(result.layers, tmp, count=count))
-    summary, lines = _slice_summary(result)
+                cloud_.points, layers, tmp, title=f"{Path(cloud).name}: {len(layers)} layers of {h:.3g} mm, "
+                                                  "contours at mid-slab"))
+            shown = preview.pick_layers(layers, count)
+            write_atomic(targets["votes"], lambda tmp: preview.render_votes(layers, tmp, count=count))
+        if part:
+            built = _build(slicer, h, opts, sides, vertical, bars)
+            with bars.stage("deviation"):
+                deviation = built.deviation(cloud_)
+            with bars.stage("drawing"):
+                mesh = built.mesh()
+                if len(mesh.faces) > PREVIEW_MAX_FACES:
+                    mesh = built.mesh(tolerance=PREVIEW_MESH_TOLERANCE)
+                o = deviation.overall
+                write_atomic(targets["deviation"], lambda tmp: preview.render_deviation(
+                    mesh.vertices, mesh.faces, deviation.distances, tmp, points=cloud_.points,
+                    title=f"{len(built.slabs)} slabs, {sides.value} sides: median {o['median']:.2f} mm, "
+                          f"p95 {o['p95']:.2f} mm, max {o['max']:.2f} mm from the cloud"))
+            extra["deviation"] = deviation.to_dict()
+    from .core.types import SliceResult
+    summary, lines = _slice_summary(SliceResult(layers))
     pictures = {k: str(v) for k, v in targets.items()}
     summary = {"command": "preview", "source": str(cloud), "output": str(folder), "pictures": pictures,
-               "plan_layers": [L.index for L in shown], "layer_height_mm": h, **summary,
-               "timings_s": {"wall": time.perf_counter() - t0}}
+               "plan_layers": [L.index for L in shown], "layer_height_mm": h, **summary, **extra,
+               "params": slicer.resolved, "timings_s": {"wall": time.perf_counter() - t0}}
     emit(opts, summary, [_cloud_line(cloud_)] + lines +
          [f"wrote {p} ({_size(Path(p))})" for p in pictures.values()] +
          [f"done in {time.perf_counter() - t0:.1f} s"])

@@ -168,7 +168,7 @@ def render_votes(layers: Sequence, path, *, count: int = 4, title: str | None = 
 
 
 def render_deviation(vertices: np.ndarray, faces: np.ndarray, deviation: np.ndarray, path, *,
-                     limit: float | None = None, title: str | None = None, max_faces: int = 60_000,
+                     points: np.ndarray | None = None, limit: float | None = None, title: str | None = None,
                      elev: float = 18.0, azim: float = -60.0) -> Path:
     """The part's surface coloured by its distance from the cloud.
 
@@ -178,48 +178,59 @@ def render_deviation(vertices: np.ndarray, faces: np.ndarray, deviation: np.ndar
         Part mesh, build frame.
     faces : (f, 3) int
         Triangles.
-    deviation : (v,) or (f,) float64, mm
-        Distance from each vertex (or face) to the cloud; signed values
-        (outside positive) are drawn on a diverging scale.
+    deviation : (n,), (v,) or (f,) float64, mm
+        With ``points``: the distance of each cloud point to the part (the
+        deviation report's ``distances``); every face gets the mean of its
+        four nearest points' values, after long faces are split so that the
+        colour stays local. Without: one value per vertex or per face; signed
+        values (outside positive) are drawn on a diverging scale.
+    points : (n, 3) float64, mm, optional
+        The cloud, build frame.
     limit : float, mm, optional
         Colour-scale limit; default the 98th percentile of ``|deviation|``.
-    max_faces : int
-        Larger meshes are drawn with an even subset of their faces.
 
     Returns
     -------
     Path
     """
+    from matplotlib import colormaps
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.colors import Normalize
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
     vertices = np.asarray(vertices, float)
     faces = np.asarray(faces, np.int64)
     dev = np.asarray(deviation, float)
-    per_face = dev[faces].mean(axis=1) if len(dev) == len(vertices) else dev
-    if len(faces) > max_faces:
-        keep = np.sort(np.random.default_rng(0).choice(len(faces), max_faces, replace=False))
-        faces, per_face = faces[keep], per_face[keep]
+    tri = vertices[faces]
+    if points is not None:
+        from scipy.spatial import cKDTree
+
+        from .kernel.deviation import split_long
+        diag = float(np.linalg.norm(np.ptp(vertices, axis=0)))
+        tri = split_long(tri, max(diag / 120.0, 1e-6))
+        _, idx = cKDTree(np.asarray(points, float)).query(tri.mean(axis=1), k=min(4, len(dev)))
+        per_face = dev[idx].reshape(len(tri), -1).mean(axis=1)
+    elif len(dev) == len(vertices):
+        per_face = dev[faces].mean(axis=1)
+    else:
+        per_face = dev
     signed = bool(np.any(per_face < 0))
     lim = limit if limit is not None else float(np.quantile(np.abs(per_face), 0.98)) if len(per_face) else 1.0
     lim = max(lim, 1e-6)
-    from matplotlib import colormaps
-    from matplotlib.colors import Normalize
     cmap = colormaps["coolwarm" if signed else "magma_r"]
     norm = Normalize(-lim if signed else 0.0, lim)
-    tri = vertices[faces]
-    # simple lambert shading so the shape reads, times the deviation colour
+    # a little Lambert shading so the shape reads, kept light so the colour stays readable
     nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
     light = np.array([-0.4, -0.6, 0.7]) / np.linalg.norm([-0.4, -0.6, 0.7])
-    shade = 0.55 + 0.45 * np.abs(nrm @ light)
+    shade = 0.75 + 0.25 * np.abs(nrm @ light)
     rgba = cmap(norm(per_face))
     rgba[:, :3] *= shade[:, None]
     fig = _figure(6.8, 6.0)
     ax = fig.add_subplot(projection="3d")
-    ax.add_collection3d(Poly3DCollection(tri, facecolors=rgba, edgecolors="none", linewidths=0))
+    ax.add_collection3d(Poly3DCollection(tri, facecolors=rgba, edgecolors=rgba, linewidths=0.2))
     ax.view_init(elev=elev, azim=azim)
     _equal_3d(ax, vertices)
-    from matplotlib.cm import ScalarMappable
     fig.colorbar(ScalarMappable(norm, cmap), ax=ax, shrink=0.6,
                  label="distance to the cloud (mm)" + (", + outside" if signed else ""))
     ax.set_title(title or "part coloured by its deviation from the cloud", fontsize=10)
