@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.interpolate import BSpline
-from scipy.sparse import csr_matrix
+from scipy.sparse import coo_matrix, csr_matrix
 from scipy.sparse.linalg import splu
 from scipy.spatial import cKDTree
 
@@ -47,7 +47,73 @@ def _second_difference(n: int, periodic: bool):
     return csr_matrix((v, (r, c)), shape=(rows, n))
 
 
+# -- fast path: uniform periodic cubic (the closed contours) --------------------
+# On span [i, i+1) with t = u - i the four non-zero basis functions act on the
+# poles i, i+1, i+2, i+3 (mod n); these are the standard uniform cubic weights.
+
+def _cubic_basis(u: np.ndarray, n: int, der: int = 0):
+    i = np.floor(u).astype(np.int64)
+    t = (u - i)[:, None]
+    i = np.mod(i, n)
+    idx = np.mod(i[:, None] + np.arange(4), n)
+    if der == 0:
+        v = np.hstack([(1 - t) ** 3, 3 * t ** 3 - 6 * t ** 2 + 4, -3 * t ** 3 + 3 * t ** 2 + 3 * t + 1, t ** 3]) / 6
+    elif der == 1:
+        v = np.hstack([-(1 - t) ** 2, 3 * t ** 2 - 4 * t, -3 * t ** 2 + 2 * t + 1, t ** 2]) / 2
+    else:
+        v = np.hstack([1 - t, 3 * t - 2, 1 - 3 * t, t])
+    return idx, v
+
+
+def _cubic_eval(poles: np.ndarray, u: np.ndarray, der: int = 0) -> np.ndarray:
+    idx, v = _cubic_basis(u, len(poles), der)
+    return np.einsum("mc,mcd->md", v, poles[idx])
+
+
+def _solve_periodic_cubic(u, pts, w, n, smooth):
+    idx, v = _cubic_basis(u, n)
+    wv = v * w[:, None]
+    rows = np.repeat(idx, 4, axis=1).ravel()
+    cols = np.tile(idx, (1, 4)).ravel()
+    vals = (np.repeat(wv, 4, axis=1) * np.tile(v, (1, 4))).ravel()
+    rhs = np.stack([np.bincount(idx.ravel(), (wv * pts[:, d:d + 1]).ravel(), n) for d in range(2)], 1)
+    diag = np.bincount(rows[rows == cols], vals[rows == cols], n)
+    scale = diag.sum() / n
+    # periodic second-difference fairness D^T D: stencil 1 -4 6 -4 1
+    k = np.arange(n)
+    f_rows = np.tile(k, 5)
+    f_cols = np.concatenate([np.mod(k + off, n) for off in (0, 1, -1, 2, -2)])
+    f_vals = np.repeat(np.array([6.0, -4.0, -4.0, 1.0, 1.0]) * smooth * scale, n)
+    # sparse LU: the matrix is banded with periodic corners; dense LAPACK
+    # through a threaded BLAS is slower here and erratic on a loaded machine
+    lhs = coo_matrix((np.concatenate([vals, f_vals]), (np.concatenate([rows, f_rows]),
+                      np.concatenate([cols, f_cols]))), shape=(n, n)).tocsc()
+    try:
+        return splu(lhs).solve(rhs)
+    except RuntimeError:  # singular: least squares
+        return np.linalg.lstsq(lhs.toarray(), rhs, rcond=None)[0]
+
+
+def _closest_periodic_cubic(poles, pts, samples_per_span=6):
+    n = len(poles)
+    us = np.arange(n * samples_per_span) / samples_per_span
+    _, j = cKDTree(_cubic_eval(poles, us)).query(pts)
+    u = us[j]
+    for _ in range(2):
+        u = np.mod(u, n)
+        r = _cubic_eval(poles, u) - pts
+        t1, t2 = _cubic_eval(poles, u, 1), _cubic_eval(poles, u, 2)
+        f = np.einsum("ij,ij->i", r, t1)
+        fp = np.einsum("ij,ij->i", t1, t1) + np.einsum("ij,ij->i", r, t2)
+        ok = np.abs(fp) > 1e-12
+        u = u - np.clip(np.where(ok, f / np.where(ok, fp, 1.0), 0.0), -0.5, 0.5)
+    u = np.mod(u, n)
+    return u, np.linalg.norm(_cubic_eval(poles, u) - pts, axis=1)
+
+
 def _solve(u, pts, w, degree, n_poles, periodic, smooth):
+    if periodic and degree == 3:
+        return periodic_knots(n_poles, 3), _solve_periodic_cubic(u, pts, w, n_poles, smooth)
     knots = periodic_knots(n_poles, degree) if periodic else clamped_knots(n_poles, degree)
     b = _design(u, knots, degree, n_poles, periodic)
     bw = b.multiply(w[:, None]).tocsr()
@@ -65,7 +131,9 @@ def _solve(u, pts, w, degree, n_poles, periodic, smooth):
 
 
 def _closest_params(knots, poles_full, degree, pts, domain, periodic, samples_per_span=6):
-    """Closest-point parameters of ``pts`` on the curve (dense seed + 3 Newton steps)."""
+    """Closest-point parameters of ``pts`` on the curve (dense seed + 2 Newton steps)."""
+    if periodic and degree == 3:
+        return _closest_periodic_cubic(np.asarray(poles_full)[:-3], pts, samples_per_span)
     a, b = domain
     spl = BSpline(knots, poles_full, degree)
     ns = max(64, int((b - a) * samples_per_span))

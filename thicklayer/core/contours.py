@@ -125,7 +125,9 @@ def order_loops(chain: np.ndarray, tang: np.ndarray, weight: np.ndarray, reach: 
     if n < 3:
         return []
     tree = cKDTree(chain)
-    nbrs = tree.query_ball_point(chain, reach)
+    # candidates a little beyond the separation: the group is connected at
+    # the tolerance, but not always by a step that is also ahead
+    nbrs = tree.query_ball_point(chain, 1.3 * reach)
     used = np.zeros(n, bool)
     loops = []
     order = np.argsort(-weight)
@@ -310,12 +312,12 @@ def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight
             # its arc length would give the fine spline an uneven speed that
             # costs accuracy; a coarse fit's arc length is an even parameter
             coarse = fit_bspline(cpos, params=cu, weights=cwt, n_poles=max(8, n_poles // 4),
-                                 closed=is_closed, smooth=smooth, iterations=1, with_residuals=False)
+                                 closed=is_closed, smooth=smooth, iterations=0, with_residuals=False)
             cu = arc_length_params(coarse, cpos)
             c = None
             for sm in (smooth, smooth * 100, smooth * 1e4):
                 c = fit_bspline(cpos, params=cu, weights=cwt, n_poles=n_poles,
-                                closed=is_closed, smooth=sm, with_residuals=False)
+                                closed=is_closed, smooth=sm, iterations=1, with_residuals=False)
                 # the curve must stay with its votes: where data are thin an
                 # under-constrained span can swing away; refit stiffer if so
                 swing, _ = cKDTree(cpos).query(c.sample(max(64, 4 * n_poles)))

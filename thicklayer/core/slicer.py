@@ -69,7 +69,8 @@ class SliceParams:
         Surfels are fitted (and votes cast) at one point per voxel of this
         size; their neighbourhoods still use every point. A dense noisy scan
         needs large neighbourhoods but not a surfel at every point. Default:
-        half the neighbourhood radius, ``s sqrt(k / pi) / 2``.
+        half the neighbourhood radius, ``s sqrt(k / pi) / 2``, when k > 24;
+        0 (every point) otherwise.
     """
 
     neighbours: int | None = None
@@ -176,7 +177,9 @@ class Slicer:
         mf = p.min_feature if p.min_feature is not None else sep
         vs = p.voter_spacing
         if vs is None:
-            vs = s * np.sqrt(k / np.pi) / 2.0
+            # clean clouds: every point votes (sparse votes leave gaps in the
+            # contours); noisy dense clouds: large neighbourhoods, fewer voters
+            vs = s * np.sqrt(k / np.pi) / 2.0 if k > 24 else 0.0
         return replace(p, neighbours=k, ridge=ridge, separation=sep, pole_spacing=pole, min_feature=mf,
                        voter_spacing=float(vs))
 
