@@ -353,6 +353,13 @@ def test_internal_error_is_one_line_and_debug_shows_it(capsys, clouds, tmp_path,
         cli.main(["slice", str(clouds.sphere), "-o", str(tmp_path / "c.json"), "--layers", "2", "--debug"])
 
 
+def test_hints_speak_command_line():
+    assert cli.cli_terms("try sides='slanted', close_gaps=True or layer_height=5") == \
+        "try --sides slanted, --close-gaps or --layer-height 5"
+    assert cli.cli_terms("close_gaps=False") == "--no-close-gaps"
+    assert cli.cli_terms("z_start=3 and tolerance=0.1") == "z_start=3 and tolerance=0.1"  # no such options
+
+
 def test_debug_shows_the_traceback(thicklayer_cmd, tmp_path):
     p = subprocess.run(thicklayer_cmd + ["info", str(tmp_path / "none.ply"), "--debug"],
                        capture_output=True, text=True, timeout=60)
@@ -594,6 +601,7 @@ def test_build_open_scan_needs_closed_gaps(capsys, tmp_path):
     rc, _, err = run(capsys, "build", f, "--layer-height", 20, "-o", tmp_path / "p.step", "--no-close-gaps")
     line = one_error_line(err)
     assert rc == cli.EXIT_CODES["method"] and "open" in line
+    assert "close_gaps" not in line  # hints name the option to type, not the library's keyword
     assert not (tmp_path / "p.step").exists() and leftovers(tmp_path) == []
     closed = run_json(capsys, "build", f, "--layer-height", 20, "-o", tmp_path / "p.step")
     full = run_json(capsys, "build", tmp_path / "full.xyz", "--layer-height", 20, "-o", tmp_path / "f.step")

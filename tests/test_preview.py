@@ -143,3 +143,21 @@ def test_deviation_from_cloud_points_colours_the_near_faces(tmp_path):
     top, bottom = img[: h // 3], img[2 * h // 3:]
     near = lambda part: np.mean(np.all(np.abs(part[..., :3] - dark) < 0.15, axis=-1))  # noqa: E731
     assert near(top) > 0.01 and near(bottom) < 0.001
+
+
+def test_section_polylines_of_a_sphere_are_its_great_circle():
+    v, f = _uv_sphere(r=30.0, n=48)
+    (loop,) = preview.section_polylines(v, f, [0, 0, 0], [1, 0, 0], axes=(1, 2))
+    assert np.allclose(loop[0], loop[-1])  # closed, first point repeated
+    r = np.linalg.norm(loop, axis=1)
+    # chords of a 48 x 96 UV sphere: the cut lies between the inscribed polygon and the circle
+    assert r.max() <= 30.0 + 1e-9 and r.min() > 30.0 * np.cos(np.pi / 47) - 1e-6
+    assert preview.section_polylines(v, f, [0, 0, 99], [0, 0, 1]) == []
+
+
+def test_sides_picture(tmp_path):
+    t = np.linspace(0, 2 * np.pi, 50)
+    square = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1], [-1, -1]], float) * 20
+    img = read_png(preview.render_sides({"a": [square], "b": [np.column_stack([20 * np.cos(t), 20 * np.sin(t)])]},
+                                        np.zeros((0, 2)), [-20, 0, 20], tmp_path / "s.png"))
+    assert img.shape[:2] == (430, 640)

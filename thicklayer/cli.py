@@ -36,6 +36,7 @@ import inspect
 import json
 import math
 import os
+import re
 import sys
 import tempfile
 import time
@@ -258,6 +259,24 @@ def fail(message: str, code: int) -> None:
     raise typer.Exit(code)
 
 
+_CLI_NAMES = {"sides", "vertical", "layer_height", "layers", "units", "axis"} | {o.field for o in SLICER_OPTIONS}
+_PY_SETTING = re.compile(r"\b([a-z_]+)=(?:'([^']*)'|\"([^\"]*)\"|(True|False|[\w.+-]+))")
+
+
+def cli_terms(message: str) -> str:
+    """Say the library's ``close_gaps=True`` / ``sides='slanted'`` as the options a user types."""
+    def option(m: re.Match) -> str:
+        name = m.group(1)
+        if name not in _CLI_NAMES:
+            return m.group(0)
+        value = next(g for g in m.groups()[1:] if g is not None)
+        flag = "--" + name.replace("_", "-")
+        if value in ("True", "False"):
+            return flag if value == "True" else f"--no-{flag[2:]}"
+        return f"{flag} {value}"
+    return _PY_SETTING.sub(option, message)
+
+
 def _os_message(exc: OSError) -> str:
     name = exc.filename or ""
     what = exc.strerror or type(exc).__name__
@@ -285,7 +304,7 @@ def guard(debug: bool = False):
             code = EXIT_CODES["method"]
         else:
             code = EXIT_CODES["input"]
-        fail(str(exc), code)
+        fail(cli_terms(str(exc)), code)
     except OSError as exc:
         if debug:
             raise

@@ -256,7 +256,7 @@ def render_sides(sections: dict, cloud_points: np.ndarray, plane_heights: Sequen
     Path
     """
     names = list(sections)
-    fig = _figure(3.2 * max(len(names), 1), 4.0)
+    fig = _figure(3.2 * max(len(names), 1), 4.3)
     axes = fig.subplots(1, max(len(names), 1), squeeze=False, sharey=True).ravel()
     cp = np.asarray(cloud_points, float)
     for ax, name in zip(axes, names):
@@ -269,8 +269,40 @@ def render_sides(sections: dict, cloud_points: np.ndarray, plane_heights: Sequen
         if len(cp):
             ax.scatter(cp[:, 0], cp[:, 1], s=0.6, c="k", linewidths=0)
         ax.set_aspect("equal")
-        ax.set_title(name, fontsize=10)
+        ax.set_title(name, fontsize=8)
         ax.tick_params(labelsize=7)
         ax.set_xlabel("mm", fontsize=7)
-    fig.suptitle(title or "section through the part (orange) and the scan (black)", fontsize=10)
+    fig.suptitle(title or "section through the part (orange) and the scan (black)", fontsize=9)
     return _save(fig, path)
+
+
+def section_polylines(vertices: np.ndarray, faces: np.ndarray, origin, normal,
+                      axes: tuple[int, int] = (0, 1)) -> list[np.ndarray]:
+    """Where a plane cuts a mesh: polylines, as 2D coordinates along ``axes``.
+
+    Parameters
+    ----------
+    vertices : (v, 3) float64, mm
+    faces : (f, 3) int
+    origin, normal : (3,) array_like
+        The cutting plane.
+    axes : pair of int
+        Which coordinates of the 3D section points to keep (e.g. ``(1, 2)``
+        for (y, z) on a plane x = const).
+
+    Returns
+    -------
+    list of (m, 2) float64, mm
+        Closed polylines repeat their first point at the end (ready to draw or fill).
+    """
+    import trimesh
+
+    from .core.analytic import chain_segments
+
+    mesh = trimesh.Trimesh(np.asarray(vertices, float), np.asarray(faces), process=False)
+    seg = trimesh.intersections.mesh_plane(mesh, np.asarray(normal, float), np.asarray(origin, float))
+    if not len(seg):
+        return []
+    seg2 = np.asarray(seg, float)[:, :, list(axes)]
+    scale = float(np.ptp(vertices, axis=0).max()) or 1.0
+    return [np.vstack([p, p[:1]]) if closed else p for p, closed in chain_segments(seg2, 1e-7 * scale)]
