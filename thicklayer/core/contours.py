@@ -151,7 +151,49 @@ def order_loops(chain: np.ndarray, tang: np.ndarray, weight: np.ndarray, reach: 
         if len(path) >= 2:
             loops.append((path, closed))
     loops = join_fragments(chain, loops, close_gap)
+    loops = bridge_covered_gaps(chain, tree, loops, reach)
     return [(p, c) for p, c in loops if len(p) >= min_points]
+
+
+def bridge_covered_gaps(chain: np.ndarray, tree: cKDTree, loops: list, reach: float) -> list:
+    """Close an open walk whose gap is covered by votes (a doubled band, not a hole in the scan).
+
+    A multi-view scan with registration error can show a surface as two
+    parallel bands of votes; the walk then follows one and leaves the other
+    as a fragment, and neither closes. An open walk is closed across its
+    gap when the gap is short (at most 10 % of the walk and 8 tolerances)
+    and every point of the chord has a vote chain point within 3 tolerances;
+    fragments lying within 3 tolerances of the closed walk are absorbed.
+    A real gap in the scan (no votes across it) stays open.
+    """
+    out = [lp for lp in loops if lp[1]]
+    open_ = sorted([lp for lp in loops if not lp[1]], key=lambda lp: -len(lp[0]))
+    absorbed = np.zeros(len(open_), bool)
+    for i, (path, _) in enumerate(open_):
+        if absorbed[i]:
+            continue
+        p = chain[path]
+        length = np.linalg.norm(np.diff(p, axis=0), axis=1).sum()
+        gap = np.linalg.norm(p[-1] - p[0])
+        closed = False
+        if len(path) >= 8 and gap <= min(0.1 * length, 8 * reach):
+            m = max(2, int(np.ceil(gap / (0.4 * reach))))
+            chord = p[0] + np.linspace(0, 1, m)[:, None] * (p[-1] - p[0])
+            d, _ = tree.query(chord)
+            closed = bool(d.max() <= 3 * reach)
+        if closed:
+            ptree = cKDTree(p)
+            for j in range(i + 1, len(open_)):
+                if not absorbed[j]:
+                    dj, _ = ptree.query(chain[open_[j][0]])
+                    absorbed[j] = dj.max() <= 3 * reach
+        out.append((path, closed))
+    # an open fragment hugging a closed loop is the loop's doubled band
+    closed_pts = [chain[p] for p, c in out if c]
+    if closed_pts:
+        ctree = cKDTree(np.vstack(closed_pts))
+        out = [(p, c) for p, c in out if c or ctree.query(chain[p])[0].max() > 3 * reach]
+    return out
 
 
 def _trim_to_closure(chain, path, gap, reach):
