@@ -115,7 +115,7 @@ def test_parameters_are_derived_and_overridable(torus_z):
     _, pts = torus_z
     auto = Slicer(cloud_from_array(pts))
     assert auto.params.neighbours == 20  # clean cloud
-    assert auto.params.separation == pytest.approx(4 * max(auto.spacing90, auto.spacing))
+    assert auto.params.separation == pytest.approx(max(4 * max(auto.spacing90, auto.spacing), 1.5))
     fixed = Slicer(cloud_from_array(pts), SliceParams(neighbours=33, separation=7.0, band=1.0))
     assert fixed.params.neighbours == 33 and fixed.params.separation == 7.0 and fixed.band == 1.0
 

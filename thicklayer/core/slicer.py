@@ -52,14 +52,14 @@ class SliceParams:
         Near-horizontal surfels, ``|n_z|`` above this, do not vote (0.995, i.e. 5.7 deg).
     separation : float, mm
         Votes farther apart than this belong to different contours (MST cut).
-        Default: 4 x the 90th-percentile point spacing.
+        Default: 4 x the 90th-percentile point spacing, at least 1.5 mm.
     min_feature : float, mm
         Groups smaller than this are dropped. Default: the separation.
     min_weight : float
         Groups whose total vote weight is below this are dropped (default 3).
     pole_spacing : float, mm
         Arc length per B-spline control point. Default: 2.5 x point spacing,
-        at least 0.5 mm, times ``1 + 4 nu/s`` on noisy clouds.
+        at least 1 mm, times ``1 + 4 nu/s`` on noisy clouds.
     smooth : float
         Fairness weight of the B-spline fit (dimensionless, 1e-4).
     close_gaps : bool
@@ -172,8 +172,11 @@ class Slicer:
         ridge = p.ridge
         if ridge is None:
             ridge = 1e-6 + 10.0 * ratio * ratio
-        sep = p.separation if p.separation is not None else 4.0 * max(self.spacing90, s)
-        pole = p.pole_spacing if p.pole_spacing is not None else max(2.5 * s, 0.5) * (1 + 4 * min(ratio, 1.0))
+        # floors: contours closer than 1.5 mm, or detail finer than 1 mm of
+        # arc, do not matter for slabs 5-50 mm thick and only cost time on
+        # very dense clouds
+        sep = p.separation if p.separation is not None else max(4.0 * max(self.spacing90, s), 1.5)
+        pole = p.pole_spacing if p.pole_spacing is not None else max(2.5 * s, 1.0) * (1 + 4 * min(ratio, 1.0))
         mf = p.min_feature if p.min_feature is not None else sep
         vs = p.voter_spacing
         if vs is None:
