@@ -169,7 +169,7 @@ def run_case(case: str, method: str) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-def verdict(r: dict) -> tuple[bool, str]:
+def verdict(r: dict) -> tuple[bool | None, str]:
     spec = CASES[r["case"]]
     notes, ok = [], True
     if spec.get("target_s") is not None:
@@ -180,7 +180,7 @@ def verdict(r: dict) -> tuple[bool, str]:
         good = r["peak_bytes"] <= spec["target_peak_gib"] * GIB
         ok &= good
         notes.append(f"peak <= {spec['target_peak_gib']:g} GiB {'✓' if good else '✗'}")
-    return ok, ", ".join(notes)
+    return (ok if notes else None), ", ".join(notes) or "no target"
 
 
 def main(argv=None) -> dict:
