@@ -591,11 +591,11 @@ def test_build_refuses_bad_outputs_before_slicing(capsys, clouds, tmp_path):
 
 @needs_builder
 def test_build_open_scan_needs_closed_gaps(capsys, tmp_path):
-    """A sphere scanned with a vertical strip missing: build closes the gaps, or refuses (exit 3)."""
+    """A sphere scanned with a 24 mm strip missing: build closes the gaps, or refuses (exit 3)."""
     from thicklayer.core.analytic import Sphere
     pts = Sphere(40.0).sample(6000, seed=4)
     np.savetxt(tmp_path / "full.xyz", pts)
-    pts = pts[~((np.abs(pts[:, 1]) < 6) & (pts[:, 0] > 0))]
+    pts = pts[~((np.abs(pts[:, 1]) < 12) & (pts[:, 0] > 0))]  # 24 mm: wider than any separation
     f = tmp_path / "open.xyz"
     np.savetxt(f, pts)
     rc, _, err = run(capsys, "build", f, "--layer-height", 20, "-o", tmp_path / "p.step", "--no-close-gaps")
@@ -605,7 +605,7 @@ def test_build_open_scan_needs_closed_gaps(capsys, tmp_path):
     assert not (tmp_path / "p.step").exists() and leftovers(tmp_path) == []
     closed = run_json(capsys, "build", f, "--layer-height", 20, "-o", tmp_path / "p.step")
     full = run_json(capsys, "build", tmp_path / "full.xyz", "--layer-height", 20, "-o", tmp_path / "f.step")
-    # closing a 12 mm gap across circles of radius >= 20 mm bridges an arc the fit knows both ends and
+    # closing a 24 mm gap across circles of radius >= 34 mm bridges an arc the fit knows both ends and
     # tangents of: the part is the one the complete scan gives, to a fraction of the strip's share
     assert closed["volume_mm3"] == pytest.approx(full["volume_mm3"], rel=0.01)
 
