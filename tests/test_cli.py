@@ -353,6 +353,20 @@ def test_internal_error_is_one_line_and_debug_shows_it(capsys, clouds, tmp_path,
         cli.main(["slice", str(clouds.sphere), "-o", str(tmp_path / "c.json"), "--layers", "2", "--debug"])
 
 
+def test_errors_with_json_are_machine_readable_too(capsys, tmp_path):
+    rc, out, err = run(capsys, "info", tmp_path / "none.ply", "--json")
+    doc = json.loads(out)
+    assert doc == {"command": "info", "error": one_error_line(err).removeprefix("thicklayer: error: "),
+                   "exit_code": rc} and rc == cli.EXIT_CODES["input"]
+
+
+def test_every_error_has_a_hint():
+    message, code = cli.explain(InputError("cloud.ply: something without a hint"), "slice")
+    assert message.endswith("(hint: see 'thicklayer slice --help')") and code == cli.EXIT_CODES["input"]
+    message, code = cli.explain(OSError(13, "Permission denied", "/root/x.json"))
+    assert "/root/x.json: cannot write (Permission denied) (hint:" in message and code == cli.EXIT_CODES["output"]
+
+
 def test_hints_speak_command_line():
     assert cli.cli_terms("try sides='slanted', close_gaps=True or layer_height=5") == \
         "try --sides slanted, --close-gaps or --layer-height 5"

@@ -201,6 +201,7 @@ class Options:
     layer_height: float | None = None
     layers: int | None = None
     slicer: dict[str, Any] = field(default_factory=dict)  # only the overrides given
+    command: str = ""
 
     def slice_params(self):
         from .core.slicer import SliceParams
@@ -225,7 +226,7 @@ def with_options(*groups: list) -> Callable:
 
         @functools.wraps(fn)
         def command(**kwargs):
-            opts = Options()
+            opts = Options(command=fn.__name__.removesuffix("_command"))
             for name, _, _ in extra:
                 value = kwargs.pop(name)
                 if name in slicer_fields:
@@ -233,7 +234,7 @@ def with_options(*groups: list) -> Callable:
                         opts.slicer[name] = value
                 else:
                     setattr(opts, name, value)
-            with guard(opts.debug):
+            with guard(opts):
                 return fn(**kwargs, opts=opts)
 
         command.__doc__ = _reflow(fn.__doc__)
@@ -252,10 +253,17 @@ def _one_line(text: str) -> str:
     return " ".join(str(text).split())
 
 
-def fail(message: str, code: int) -> None:
-    """Print ``thicklayer: error: message`` (one line) on stderr and exit with ``code``."""
-    sys.stderr.write(f"thicklayer: error: {_one_line(message)}\n")
+def fail(message: str, code: int, opts: Options | None = None) -> None:
+    """Print ``thicklayer: error: message`` (one line) on stderr and exit with ``code``.
+
+    With ``--json``, stdout also gets ``{"command", "error", "exit_code"}``.
+    """
+    message = _one_line(message)
+    sys.stderr.write(f"thicklayer: error: {message}\n")
     sys.stderr.flush()
+    if opts is not None and opts.json_out:
+        sys.stdout.write(json.dumps({"command": opts.command, "error": message, "exit_code": code}) + "\n")
+        sys.stdout.flush()
     raise typer.Exit(code)
 
 
@@ -284,40 +292,41 @@ def _os_message(exc: OSError) -> str:
 
 
 @contextlib.contextmanager
-def guard(debug: bool = False):
-    """Turn the errors a user can meet into one line and an exit code (re-raise with ``debug``)."""
-    from .errors import ContourError, ExportError, LoftError, ThickLayerError
+def guard(opts: Options | None = None):
+    """Turn the errors a user can meet into one line and an exit code (re-raise with ``--debug``)."""
+    opts = opts or Options()
     try:
         yield
     except (typer.Exit, typer.Abort, CliError):
         raise
-    except KeyboardInterrupt:
-        if debug:
+    except (Exception, KeyboardInterrupt) as exc:
+        if opts.debug:
             raise
-        fail("interrupted", EXIT_CODES["interrupted"])
-    except ThickLayerError as exc:
-        if debug:
-            raise
+        fail(*explain(exc, opts.command), opts)
+
+
+def explain(exc: BaseException, command: str = "") -> tuple[str, int]:
+    """The one-line message (with a hint) and the exit code for an exception."""
+    from .errors import ContourError, ExportError, LoftError, ThickLayerError
+    if isinstance(exc, KeyboardInterrupt):
+        return "interrupted", EXIT_CODES["interrupted"]
+    if isinstance(exc, ThickLayerError):
         if isinstance(exc, ExportError):
             code = EXIT_CODES["output"]
         elif isinstance(exc, (ContourError, LoftError)):
             code = EXIT_CODES["method"]
         else:
             code = EXIT_CODES["input"]
-        fail(cli_terms(str(exc)), code)
-    except OSError as exc:
-        if debug:
-            raise
-        fail(_os_message(exc), EXIT_CODES["output"])
-    except MemoryError:
-        if debug:
-            raise
-        fail("out of memory (hint: subsample the cloud or use fewer layers)", EXIT_CODES["input"])
-    except Exception as exc:  # a bug: say so in one line, keep the traceback for --debug
-        if debug:
-            raise
-        fail(f"internal error: {type(exc).__name__}: {exc} (hint: rerun with --debug and report it)",
-             EXIT_CODES["internal"])
+        message = cli_terms(str(exc))
+        if not exc.hint:
+            message += f" (hint: see 'thicklayer {command} --help')".replace("  ", " ")
+        return message, code
+    if isinstance(exc, OSError):
+        return _os_message(exc), EXIT_CODES["output"]
+    if isinstance(exc, MemoryError):
+        return "out of memory (hint: subsample the cloud or use fewer layers)", EXIT_CODES["input"]
+    return (f"internal error: {type(exc).__name__}: {exc} (hint: rerun with --debug and report it)",
+            EXIT_CODES["internal"])
 
 
 def preflight(path: str | os.PathLike, suffixes: tuple[str, ...], what: str) -> Path:
