@@ -75,6 +75,7 @@ class Slab:
     kinds: list[str] = field(default_factory=list)
     mesh_vertices: np.ndarray = field(default=None, repr=False)
     mesh_triangles: np.ndarray = field(default=None, repr=False)
+    plan: Any = field(default=None, repr=False)
 
 
 class Part:
@@ -89,16 +90,22 @@ class Part:
     params : BuildParams
     timings : dict of str to float, s
         Time per stage (slicing, planning, kernel, union, and the exports run so far).
+    notes : list of str
+        What was repaired or estimated on the way (contours that crossed
+        themselves, cap sides made vertical, volume estimates that do not
+        hold where contours split or end). Empty for a clean build.
     """
 
     def __init__(self, slabs: list[Slab], body, planes: np.ndarray, sides: str, vertical: str,
-                 params: BuildParams, timings: dict[str, float], frame: dict[str, Any] | None = None):
+                 params: BuildParams, timings: dict[str, float], frame: dict[str, Any] | None = None,
+                 notes: list[str] | None = None):
         self.slabs = slabs
         self.manifold = body
         self.planes = planes
         self.sides, self.vertical, self.params = sides, vertical, params
         self.timings = timings
         self.frame = frame or {}
+        self.notes = notes or []
         self._mesh_cache: dict[float, Any] = {}
 
     @property
@@ -186,16 +193,13 @@ def _slab_shape(slab: Slab):
 
 
 def _remesh(part: Part, tolerance: float):
-    """Union body at another tessellation tolerance (BRepMesh of every slab solid)."""
-    from .kernel.occ import tessellate
+    """Union body at another tessellation tolerance (every slab re-tessellated from its sides)."""
+    from .kernel.slabs import slab_mesh
     from .kernel.union import union
 
-    meshes, labels = [], []
-    for s in part.slabs:
-        for k, sol in enumerate(s.solids):
-            meshes.append(tessellate(sol.wrapped, tolerance, part.params.mesh_angular, s.name))
-            labels.append(f"{s.name} solid {k}")
-    return union(meshes, labels, 1e-4)
+    meshes = [slab_mesh(s.plan, tolerance)[1:] for s in part.slabs]
+    return union(meshes, [s.name for s in part.slabs], part.params.union_rel_tol,
+                 [(s.z0, s.z1) for s in part.slabs])
 
 
 # -- the entry point ---------------------------------------------------------------
@@ -249,7 +253,8 @@ def build_part(source, *, layer_height: float | None = None, layers: int | None 
     z_start : float, mm, optional
         Height one plane passes through (default: the cloud's lowest point).
     slice_params : SliceParams, optional
-        For the slicer made when ``source`` is a cloud.
+        For the slicer made when ``source`` is a cloud (default: defaults
+        with ``close_gaps=True``, since a solid needs closed contours).
 
     Returns
     -------
@@ -275,9 +280,10 @@ def build_part(source, *, layer_height: float | None = None, layers: int | None 
     t = time.perf_counter()
     frame: dict[str, Any] = {}
     if isinstance(source, Cloud):
-        from .core.slicer import Slicer
+        from .core.slicer import SliceParams, Slicer
 
-        source = Slicer(source, slice_params, progress)
+        # a solid needs closed contours: close the gaps an open scan leaves unless told otherwise
+        source = Slicer(source, slice_params or SliceParams(close_gaps=True), progress)
     if hasattr(source, "slice_at"):
         cloud = source.cloud
         frame = cloud.frame_dict() if hasattr(cloud, "frame_dict") else {}
@@ -305,18 +311,20 @@ def build_part(source, *, layer_height: float | None = None, layers: int | None 
     timings["slicing"] = time.perf_counter() - t
     t = time.perf_counter()
     report(progress, "planning", 0, 1)
-    plans = Planner(zs, planes, sides, vertical, params, sampler).plan()
+    planner = Planner(zs, planes, sides, vertical, params, sampler)
+    plans = planner.plan()
     timings["planning"] = time.perf_counter() - t
     t = time.perf_counter()
     built = build_slabs(plans, params, progress)
     timings["kernel"] = time.perf_counter() - t
-    t = time.perf_counter()
     import cadquery as cq
 
+    t = time.perf_counter()
     slabs = [Slab(b.plan.index, b.plan.z0, b.plan.z1, [cq.Solid(s) for s in b.shapes], b.volume,
                   b.plan.prismatoid, f"layer_{k:03d}", [s.kind for s in b.plan.specs],
-                  b.vertices, b.triangles) for k, b in enumerate(built)]
+                  b.vertices, b.triangles, b.plan) for k, b in enumerate(built)]
     body = union([(s.mesh_vertices, s.mesh_triangles) for s in slabs], [s.name for s in slabs],
-                 params.union_rel_tol)
+                 params.union_rel_tol, [(s.z0, s.z1) for s in slabs])
     timings["union"] = time.perf_counter() - t
-    return Part(slabs, body, zs, sides, vertical, params, timings, frame)
+    notes = planner.notes + [n for b in built for n in b.plan.notes]
+    return Part(slabs, body, zs, sides, vertical, params, timings, frame, notes)

@@ -20,7 +20,7 @@ import numpy as np
 from manifold3d import triangulate
 
 from ..errors import LoftError
-from .patches import PieceSpec, SidePatch
+from .patches import PieceSpec, SidePatch, SolidSpec, URows
 from .sections import evaluate
 
 MAX_EDGE_MM = 4.0
@@ -114,14 +114,21 @@ def _grid(patch: SidePatch, u: np.ndarray, tolerance: float):
     return v, np.vstack(tris), nu, nv
 
 
-def piece_mesh(piece: PieceSpec, samples: list[np.ndarray], tolerance: float):
-    """Closed outward mesh of a piece: (vertices (n, 3) float64 mm, triangles (m, 3) int64).
+def patch_u(patch: SidePatch, tolerance: float) -> np.ndarray:
+    """u parameters at which a side is sampled: shared by every patch of its chain."""
+    if patch.u_rows is None:
+        patch.u_rows = URows([patch.row(patch.z0), patch.row(patch.z1)], patch.u_degree)
+    rows = patch.u_rows
+    if tolerance not in rows.cache:
+        rows.cache[tolerance] = u_samples(rows.rows, tolerance, rows.u_degree)
+    return rows.cache[tolerance]
 
-    ``samples[i]`` are the u parameters of ``[piece.outer, *piece.holes][i]``.
-    """
+
+def piece_mesh(piece: PieceSpec, tolerance: float):
+    """Closed outward mesh of a piece: (vertices (n, 3) float64 mm, triangles (m, 3) int64)."""
     verts, tris, bottoms, tops, base = [], [], [], [], 0
-    for patch, u in zip([piece.outer, *piece.holes], samples):
-        v, f, nu, nv = _grid(patch, u, tolerance)
+    for patch in [piece.outer, *piece.holes]:
+        v, f, nu, nv = _grid(patch, patch_u(patch, tolerance), tolerance)
         verts.append(v)
         tris.append(f + base)
         bottoms.append(base + np.arange(nu))
@@ -138,3 +145,16 @@ def piece_mesh(piece: PieceSpec, samples: list[np.ndarray], tolerance: float):
         t = idx[t]
         tris.append(t if top else t[:, ::-1])
     return v, np.vstack(tris)
+
+
+def spec_mesh(spec: SolidSpec, tolerance: float) -> tuple[np.ndarray, np.ndarray]:
+    """Closed mesh of one solid of a slab: its piece directly, or the manifold3d union of its
+    pieces (which touch only on planes)."""
+    from .union import manifold_arrays, to_manifold
+
+    if len(spec.adds) == 1:
+        return piece_mesh(spec.adds[0], tolerance)
+    from manifold3d import Manifold, OpType
+
+    ms = [to_manifold(*piece_mesh(p, tolerance), p.label) for p in spec.adds]
+    return manifold_arrays(Manifold.batch_boolean(ms, OpType.Add))

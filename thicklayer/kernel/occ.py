@@ -12,7 +12,7 @@ import io
 
 import numpy as np
 from OCP.BRep import BRep_Tool
-from OCP.BRepAlgoAPI import BRepAlgoAPI_Cut, BRepAlgoAPI_Fuse
+from OCP.BRepAlgoAPI import BRepAlgoAPI_Fuse
 from OCP.BRepBuilderAPI import (
     BRepBuilderAPI_MakeEdge,
     BRepBuilderAPI_MakeFace,
@@ -201,6 +201,8 @@ def piece_solid(piece: PieceSpec, sew_tolerance: float, rel_tol: float, abs_tol:
     BRepLib.OrientClosedSolid_s(solid)
     v = check_solid(solid, piece.label, hint)
     expected = piece.volume()
+    if abs(v - expected) > rel_tol * abs(expected) + abs_tol:  # OCCT's quick rule may be off: integrate properly
+        v = volume(solid, precise=True)
     if abs(v - expected) > rel_tol * abs(expected) + abs_tol:
         raise LoftError(f"{piece.label}: kernel volume {v:.6g} mm^3 differs from the volume of its "
                         f"B-spline sides {expected:.6g} mm^3 by {100 * (v / expected - 1):+.2f} %", hint=hint)
@@ -226,40 +228,32 @@ def _boolean(op, shapes: list, tools: list, where: str):
     return unify.Shape()
 
 
-def spec_solid(spec: SolidSpec, sew_tolerance: float, rel_tol: float, abs_tol: float) -> list:
-    """The solid(s) of one SolidSpec, each with its volume (mm^3): pieces built and checked,
-    fused, holes cut.
+def spec_solid(spec: SolidSpec, sew_tolerance: float, rel_tol: float, abs_tol: float,
+               fuse: bool = False) -> list:
+    """The solid(s) of one SolidSpec, each with its volume (mm^3), every piece built and checked.
 
-    A union of lofts normally gives one solid; pieces that do not touch stay
-    separate and are returned as such, none dropped. A piece built directly
-    gets the exact volume of its specification; a boolean result OCCT's
-    adaptive integral.
+    The pieces only touch, on planes (where contours split or merge, where a
+    hole ends); with ``fuse=False`` they are returned as separate solids, each
+    with the exact volume of its specification (an OCCT fuse of B-spline
+    solids takes seconds per slab), else fused into one (volume by OCCT's
+    adaptive integral, checked against the pieces').
     """
-    adds = [piece_solid(p, sew_tolerance, rel_tol, abs_tol) for p in spec.adds]
-    cuts = [piece_solid(p, sew_tolerance, rel_tol, abs_tol) for p in spec.cuts]
-    if len(adds) == 1 and not cuts:
-        return [(adds[0], spec.adds[0].volume())]
-    shape = adds[0]
-    if len(adds) > 1:
-        shape = _boolean(BRepAlgoAPI_Fuse(), adds[:1], adds[1:], spec.label)
-    if cuts:
-        shape = _boolean(BRepAlgoAPI_Cut(), [shape], cuts, spec.label)
+    solids = [piece_solid(p, sew_tolerance, rel_tol, abs_tol) for p in spec.adds]
+    vols = [p.volume() for p in spec.adds]
+    if len(solids) == 1 or not fuse:
+        return list(zip(solids, vols))
+    shape = _boolean(BRepAlgoAPI_Fuse(), solids[:1], solids[1:], spec.label)
     out = solids_of(shape)
     if not out:
-        raise LoftError(f"{spec.label}: the union of lofts left nothing",
-                        hint="try another layer height")
-    va = [p.volume() for p in spec.adds]
-    lo = max(va) - sum(p.volume() for p in spec.cuts)
-    hi = sum(va)
-    vols = []
+        raise LoftError(f"{spec.label}: fusing its pieces left nothing", hint="use fuse_splits=False")
+    fused = []
     for s in out:
-        check_solid(s, spec.label, "try another layer height")
-        vols.append(volume(s, precise=True))
-    total = sum(vols)
-    if not (lo - abs_tol - rel_tol * hi <= total <= hi + abs_tol + rel_tol * hi):
-        raise LoftError(f"{spec.label}: the union of lofts has volume {total:.6g} mm^3, outside "
-                        f"[{lo:.6g}, {hi:.6g}] mm^3 spanned by its lofts", hint="try another layer height")
-    return list(zip(out, vols))
+        check_solid(s, spec.label, "use fuse_splits=False")
+        fused.append(volume(s, precise=True))
+    if abs(sum(fused) - sum(vols)) > rel_tol * sum(vols) + abs_tol:
+        raise LoftError(f"{spec.label}: fusing its pieces gave {sum(fused):.6g} mm^3, they hold "
+                        f"{sum(vols):.6g} mm^3", hint="use fuse_splits=False")
+    return list(zip(out, fused))
 
 
 # -- tessellation ----------------------------------------------------------------

@@ -45,6 +45,11 @@ class BuildParams:
         The same for slabs where contours split or merge (union of lofts,
         which follows the surface less closely there).
     volume_abs_tol : float, mm^3
+    side_tolerance : float, mm
+        The slab check also allows the sides to sit this far, on average,
+        from where the sections put them (h * perimeter / 2 * this, in mm^3):
+        what matters on slabs of small contours, where a relative bound is
+        too tight; a twisted loft misses by far more.
     twist_tolerance : float
         Sections handed to a loft must be aligned: the cyclic shift of the
         upper poles that best matches the lower ones must be within this
@@ -56,6 +61,12 @@ class BuildParams:
         union body, STL/3MF export and the deviation report.
     mesh_angular : float, rad
         Angular deflection of that tessellation.
+    fuse_splits : bool
+        Fuse the pieces of a slab where contours split or merge into one
+        solid in the kernel (exact, but an OCCT boolean on B-spline solids
+        takes seconds per slab). Off: they stay separate solids that touch
+        on the plane of the split, exported together under the slab's name
+        (the union body fuses them either way).
     kernel_timeout : float or None, s
         Wall-clock limit per slab for the CAD kernel, which runs in a child
         process. ``None`` runs the kernel in this process without a limit
@@ -66,8 +77,8 @@ class BuildParams:
         Turn on extra self-checks (the tests do).
     """
 
-    refit_tolerance: float = 2e-3
-    max_poles: int = 1024
+    refit_tolerance: float = 0.01
+    max_poles: int = 768
     curved_sections: int = 1
     cap_steps: int = 4
     outer_samples: int = 5
@@ -75,10 +86,12 @@ class BuildParams:
     volume_rel_tol: float = 0.05
     split_volume_rel_tol: float = 0.35
     volume_abs_tol: float = 1.0
+    side_tolerance: float = 0.5
     twist_tolerance: float = 0.05
     sew_tolerance: float = 1e-5
     mesh_tolerance: float = 0.01
     mesh_angular: float = 0.2
+    fuse_splits: bool = False
     kernel_timeout: float | None = 120.0
     union_rel_tol: float = 1e-6
     strict: bool = False

@@ -26,6 +26,15 @@ from ..errors import LoftError
 from .sections import Section, check_pair, curve_area, evaluate, polygon_area
 
 
+class URows:
+    """Section poles that the patches of one chain share: their tessellation samples u from
+    all of them, so two slabs stacked on a plane get the same points on it (see :mod:`.mesh`)."""
+
+    def __init__(self, rows: list[np.ndarray], u_degree: int = 3):
+        self.rows, self.u_degree = rows, u_degree
+        self.cache: dict[float, np.ndarray] = {}
+
+
 @dataclass
 class SidePatch:
     """One side surface of a slab piece.
@@ -52,7 +61,7 @@ class SidePatch:
     z1: float
     hole: bool
     u_degree: int = 3
-    u_samples: np.ndarray | None = None
+    u_rows: "URows | None" = None
 
     @property
     def n_u(self) -> int:
@@ -166,7 +175,7 @@ class Chain:
         rows = np.stack([s.poles for s in out])
         self._shape = rows.shape[1:]
         self.spline = make_interp_spline(self.z, rows.reshape(len(out), -1), k=self.degree)
-        self.u_samples: np.ndarray | None = None  # tessellation parameters shared by the chain's slabs
+        self.u_rows = URows([s.poles for s in out])  # so that all its slabs are tessellated alike
 
     @property
     def z0(self) -> float:
@@ -195,11 +204,12 @@ class Chain:
             x = np.linspace(za, zb, 4 * n_ctrl + 4)
             rows = make_lsq_spline(x, self.spline(x), knots, k).c
         rows = np.array(rows).reshape((n_ctrl,) + self._shape)
-        for end, z in ((0, za), (-1, zb)):  # exact section poles on the planes: stacked slabs share them bit for bit
+        # end rows: the section's own poles on a section height, else the chain's value there,
+        # so that two segments that meet at a height share their boundary bit for bit
+        for end, z in ((0, za), (-1, zb)):
             hit = np.flatnonzero(self.z == z)
-            if len(hit):
-                rows[end] = self.sections[hit[0]].poles
-        return SidePatch(rows, knots, k, float(za), float(zb), self.hole, u_samples=self.u_samples)
+            rows[end] = self.sections[hit[0]].poles if len(hit) else self.spline(z).reshape(self._shape)
+        return SidePatch(rows, knots, k, float(za), float(zb), self.hole, u_rows=self.u_rows)
 
 
 @dataclass
@@ -229,16 +239,15 @@ class PieceSpec:
 
 @dataclass
 class SolidSpec:
-    """One solid of one slab: the union of ``adds`` minus the union of ``cuts``.
+    """One solid of one slab: the union of ``adds``, pieces that touch only on planes.
 
-    ``kind`` says how it was made: ``"loft"`` (one contour to one contour,
-    built directly), ``"cap"`` (the contour vanishes inside the slab, flat cap
-    at the height where it does) or ``"split"`` (contours that split or merge:
-    union of one loft per overlapping pair). ``cuts`` are holes that do not
-    run through the whole piece (capped, split or merged holes).
+    ``kind`` says how it was made: ``"loft"`` (one contour to one contour),
+    ``"cap"`` (the contour vanishes inside the slab: flat cap where it does),
+    ``"split"`` (contours split or merge: pieces below and above the height
+    where they do) or ``"prism"`` (vertical sides). A hole that ends inside
+    a piece splits that piece at the hole's end.
     """
 
     adds: list[PieceSpec]
-    cuts: list[PieceSpec]
     label: str
     kind: str = "loft"

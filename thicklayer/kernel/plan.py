@@ -29,7 +29,7 @@ contour of the other plane if that one is closer than the slab thickness
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
@@ -39,9 +39,8 @@ from scipy.sparse.csgraph import connected_components
 
 from ..core.types import Contour
 from ..errors import InputError, LoftError
-from .mesh import u_samples
 from .params import BuildParams
-from .patches import Chain, PieceSpec, SidePatch, SolidSpec, prism, ruled
+from .patches import Chain, PieceSpec, SidePatch, SolidSpec, prism
 from .sections import Section, align
 
 Sampler = Callable[[np.ndarray], list[list[Contour]]]
@@ -106,12 +105,21 @@ class SlabPlan:
     specs: list[SolidSpec]
     prismatoid: float
     topology: bool = False  # has caps, splits or merges (wider volume tolerance)
+    perimeter: float = 0.0  # mm, of the sections on both planes (scales the volume check's allowance)
+    notes: list[str] = field(default_factory=list)
     encloses: bool = False  # an enclosing prism (vertical="outer"): only a lower volume bound holds
 
 
-def _sections(contours: list[Contour], z: float, n: int, label: str) -> tuple[list[Section], list[int | None]]:
-    """Sections of one height and, for each, the index (in the list) of its parent outer section."""
-    secs = [Section.from_contour(c, z, n, f"{label} contour {k}") for k, c in enumerate(contours)]
+def _sections(contours: list[Contour], z: float, n: int, label: str,
+              notes: list[str] | None = None) -> tuple[list[Section], list[int | None]]:
+    """Sections of one height and, for each, the index (in the list) of its parent outer section.
+
+    A contour that crosses itself (a noisy scan can give one) cannot bound a
+    face: it is replaced by the outline of the region it winds around once
+    (its largest part), and a note says so.
+    """
+    secs = [_untangled(Section.from_contour(c, z, n, f"{label} contour {k}"), c, n, notes)
+            for k, c in enumerate(contours)]
     parent: list[int | None] = []
     for k, c in enumerate(contours):
         p = c.parent
@@ -122,6 +130,39 @@ def _sections(contours: list[Contour], z: float, n: int, label: str) -> tuple[li
             p = _enclosing(secs, k)
         parent.append(p)
     return secs, parent
+
+
+def _crosses_itself(sec: Section) -> bool:
+    p = sec.polygon(4)
+    cs = CrossSection([p[::-1] if sec.hole else p])
+    a = abs(_signed(p))
+    return len(cs.decompose()) != 1 or abs(cs.area() - a) > 1e-7 * a + 1e-9
+
+
+def _untangled(sec: Section, contour: Contour, n: int, notes: list[str] | None) -> Section:  # noqa: ARG001
+    if not _crosses_itself(sec):
+        return sec
+    cs = region(sec)
+    if cs.is_empty():
+        raise LoftError(f"{sec.label}: the contour encloses no area", hint="check the slicer's contours here")
+    for delta in (0.0, 0.02, 0.1, 0.5):  # smooth the outline's corners until its refit is clean
+        big = max(cs.decompose(), key=lambda p: p.area())
+        if delta:
+            big = big.offset(delta, JoinType.Round, 2.0, 0).offset(-delta, JoinType.Round, 2.0, 0)
+        poly = max((np.asarray(p, float) for p in big.to_polygons()), key=lambda p: abs(_signed(p)))
+        if sec.hole:
+            poly = poly[::-1]
+        m = len(poly)
+        outline = Contour(1, np.arange(-1, m + 2, dtype=float), np.vstack([poly, poly[:1]]), True, sec.hole)
+        fixed = Section.from_contour(outline, sec.z, n, sec.label)
+        if not _crosses_itself(fixed):
+            break
+    else:
+        raise LoftError(f"{sec.label}: the contour crosses itself and could not be untangled",
+                        hint="check the slicer's contours here; try another layer height")
+    if notes is not None:
+        notes.append(f"{sec.label} crosses itself: replaced by its outline ({sec.area:.4g} -> {fixed.area:.4g} mm^2)")
+    return fixed
 
 
 def _enclosing(secs: list[Section], k: int) -> int | None:
@@ -194,15 +235,16 @@ class Planner:
         from .sections import pole_count
 
         self.n_poles = pole_count([c for c in all_c if c.closed], params.refit_tolerance, params.max_poles)
+        self.notes: list[str] = []
         self.secs, self.parent = [], []
         for i, cs in enumerate(planes):
-            s, p = _sections(cs, self.zs[i], self.n_poles, f"layer {i} (z = {self.zs[i]:g} mm)")
+            s, p = _sections(cs, self.zs[i], self.n_poles, f"layer {i} (z = {self.zs[i]:g} mm)", self.notes)
             self.secs.append(s)
             self.parent.append(p)
         self.mids: list[list[list[Section]]] = []
         self.mid_parent: list[list[list[int | None]]] = []
         for i in range(self.n):
-            got = [_sections(cs, z, self.n_poles, f"slab {i} at z = {z:g} mm")
+            got = [_sections(cs, z, self.n_poles, f"slab {i} at z = {z:g} mm", self.notes)
                    for z, cs in zip(self.mid_z[i], mids_c[i])]
             self.mids.append([g[0] for g in got])
             self.mid_parent.append([g[1] for g in got])
@@ -224,6 +266,10 @@ class Planner:
                 y = sum(self._region_area(i + 1, k) for k in up)
                 am += (0.5 * (np.sqrt(max(x, 0)) + np.sqrt(max(y, 0)))) ** 2
         return h / 6 * (a0 + 4 * am + a1)
+
+    def _perimeter(self, i: int) -> float:
+        pts = [s.polygon(2) for s in self.secs[i] + self.secs[i + 1]]
+        return float(sum(np.linalg.norm(np.diff(np.vstack([p, p[:1]]), axis=0), axis=1).sum() for p in pts))
 
     def _region_area(self, i: int, k: int) -> float:
         return self.secs[i][k].area - sum(s.area for s, p in zip(self.secs[i], self.parent[i]) if p == k)
@@ -266,13 +312,14 @@ class Planner:
                     break
                 last, lo = hit, self.mid_z[i][f]
                 members.append(hit)
-            state.append({"members": members, "last": last, "lo": lo, "hi": hi, "end": None})
+            state.append({"members": members, "last": last, "lo": lo, "hi": hi, "end": None, "label": sec.label})
         if self.sampler is not None and state:
             for _ in range(self.params.cap_steps):
                 zq = np.array([0.5 * (s["lo"] + s["hi"]) for s in state])
                 for s, z, cs in zip(state, zq, self.sampler(zq)):
                     last = s["last"]
-                    cand = [Section.from_contour(c, z, self.n_poles, f"{last.label} end at z = {z:g} mm")
+                    cand = [_untangled(Section.from_contour(c, z, self.n_poles, f"{s['label']}: end at z = {z:g} mm"),
+                                       c, self.n_poles, self.notes)
                             for c in cs if c.closed and bool(c.hole) == last.hole]
                     hit = _best_overlap(last, cand)
                     if hit is None:
@@ -288,8 +335,74 @@ class Planner:
             results.append(members)
         return results
 
+    def _find_splits(self, splits) -> dict:
+        """Where contours that split or merge inside a slab change topology.
+
+        For each component (``hole``, slab ``i``, lower indices, upper indices)
+        the height ``z_s`` is bracketed by bisection between the last height
+        whose sections match the lower contours one to one and the first whose
+        sections match the upper ones (intermediate sections first, then
+        ``cap_steps`` slices). Lower sides run up to ``z_s`` (the last lower-like
+        section is placed there), upper sides start at ``z_s``; flat faces at
+        ``z_s`` close the step between them and the kernel fuses the pieces.
+        Without a slicer ``z_s`` is mid-slab and the pieces are vertical there.
+
+        Returns ``{(hole, plane, k, direction): [sections beyond the plane]}``.
+        """
+        state = []
+        for hole, i, lo, up in splits:
+            low = [self.secs[i][k] for k in lo]
+            upp = [self.secs[i + 1][k] for k in up]
+            st = {"lo": self.zs[i], "hi": self.zs[i + 1], "below": [], "above": [], "low": low, "upp": upp}
+            for f, z in enumerate(self.mid_z[i]):
+                self._classify(st, [c for c in self.mids[i][f] if c.hole == hole], z)
+            state.append(st)
+        if self.sampler is not None and state:
+            for _ in range(self.params.cap_steps):
+                zq = np.array([0.5 * (st["lo"] + st["hi"]) for st in state])
+                for st, z, cs, (hole, *_r) in zip(state, zq, self.sampler(zq), splits):
+                    cand = [_untangled(Section.from_contour(c, z, self.n_poles, f"split at z = {z:g} mm"),
+                                       c, self.n_poles, self.notes)
+                            for c in cs if c.closed and bool(c.hole) == hole]
+                    if self._classify(st, cand, z) is None:
+                        st["hi"] = z  # neither (touching at the saddle): keep bracketing from below
+        out = {}
+        for (hole, i, lo, up), st in zip(splits, state):
+            zs_ = st["hi"] if self.sampler is not None else 0.5 * (self.zs[i] + self.zs[i + 1])
+            if not (self.zs[i] < zs_ < self.zs[i + 1]):
+                zs_ = 0.5 * (st["lo"] + self.zs[i + 1]) if zs_ >= self.zs[i + 1] else 0.5 * (self.zs[i] + st["hi"])
+            for j, k in enumerate(lo):
+                secs = [m[j] for m in st["below"] if m[0].z < zs_]
+                last = secs[-1] if secs else st["low"][j]
+                out[(hole, i, k, +1)] = secs[:-1] + [last.at(zs_)]
+            for j, k in enumerate(up):
+                secs = [m[j] for m in st["above"] if m[0].z >= zs_]
+                if not secs or secs[0].z > zs_:
+                    secs = [(secs[0] if secs else st["upp"][j]).at(zs_)] + secs[1:]
+                out[(hole, i + 1, k, -1)] = secs
+        return out
+
+    @staticmethod
+    def _classify(st, cand, z):
+        """Record ``cand`` (sections at ``z``) as lower-like or upper-like; None if neither."""
+        if not (st["lo"] < z < st["hi"]):
+            return None
+        rel = [c for c in cand if _best_overlap(c, st["low"] + st["upp"]) is not None]
+        m = _one_to_one(st["low"], rel)
+        if m is not None:
+            st["lo"] = z
+            st["below"].append(m)
+            return "below"
+        m = _one_to_one(st["upp"], rel)
+        if m is not None:
+            st["hi"] = z
+            st["above"].insert(0, m)
+            return "above"
+        return None
+
     # -- main -------------------------------------------------------------------------
     def plan(self) -> list[SlabPlan]:
+        """Plans of every slab, bottom to top (``self.notes`` says what was repaired or guessed)."""
         if self.sides == "vertical":
             return [self._vertical(i) for i in range(self.n)]
         deg = 3 if self.sides == "curved" else 1
@@ -305,6 +418,9 @@ class Planner:
                         reqs.extend((i, self.secs[i + 1][k], -1, (hole, i + 1, k, -1)) for k in up)
         ends = self._find_ends([(a, b, c) for a, b, c, _ in reqs])
         end_of = {key: e for (_, _, _, key), e in zip(reqs, ends)}
+        splits = [(hole, i, lo, up) for hole in (False, True) for i in range(self.n)
+                  for lo, up, _ in comps[hole][i] if lo and up and len(lo) + len(up) > 2]
+        end_of.update(self._find_splits(splits))
         chains, chain_of = self._chains(comps, end_of, deg)
         return [self._slab(i, comps, chains, chain_of) for i in range(self.n)]
 
@@ -333,14 +449,13 @@ class Planner:
                                     members[c].append(hit)
                         members[c].append(self.secs[i + 1][t])
                         chain_of[(hole, i + 1, t)] = c
-                    elif lo and not up:
+                    else:  # caps, splits, merges: lower sides run up to their end, upper ones start at theirs
                         for b in lo:
                             key = (hole, i, b)
                             if key not in chain_of:
                                 chain_of[key] = len(members)
                                 members.append([self.secs[i][b]])
                             members[chain_of[key]].extend(end_of[key + (+1,)])
-                    elif up and not lo:
                         for t in up:
                             key = (hole, i + 1, t)
                             if key not in chain_of:
@@ -352,9 +467,7 @@ class Planner:
             if len(m) < 2:
                 chains.append(None)
                 continue
-            ch = Chain(m, deg, self.params.twist_tolerance)
-            ch.u_samples = u_samples([s.poles for s in ch.sections], self.params.mesh_tolerance)
-            chains.append(ch)
+            chains.append(Chain(m, deg, self.params.twist_tolerance))
         return chains, chain_of
 
     def _slab(self, i, comps, chains, chain_of) -> SlabPlan:
@@ -362,53 +475,85 @@ class Planner:
         label = f"slab {i} (z {z0:g} to {z1:g} mm)"
         specs: list[SolidSpec] = []
         topology = False
-        # the holes of this slab, by the outer (plane, index) they sit in: a chain over a
-        # z range, or a lower/upper pair of a split or merge
+        # the hole chains of this slab, by the outer (plane, index) they sit in
         holes_in: dict = {}
-        for lo, up, pairs in comps[True][i]:
-            owner = (i, self.parent[i][lo[0]]) if lo else (i + 1, self.parent[i + 1][up[0]])
-            items = holes_in.setdefault(owner, [])
-            if len(lo) == 1 and len(up) == 1:
-                items.append(chains[chain_of[(True, i, lo[0])]])
-            elif lo and not up:
-                items.append(chains[chain_of[(True, i, lo[0])]])
-            elif up and not lo:
-                items.append(chains[chain_of[(True, i + 1, up[0])]])
-            else:
-                items.extend((self.secs[i][a], self.secs[i + 1][b]) for a, b in pairs)
-        for lo, up, pairs in comps[False][i]:
-            items = [it for o in [(i, k) for k in lo] + [(i + 1, k) for k in up] for it in holes_in.get(o, [])]
+        for lo, up, _ in comps[True][i]:
+            for plane, ks in ((i, lo), (i + 1, up)):
+                for k in ks:
+                    ch = chains[chain_of[(True, plane, k)]]
+                    got = holes_in.setdefault((plane, self.parent[plane][k]), [])
+                    if ch is not None and all(ch is not g for g in got):
+                        got.append(ch)
+        for lo, up, _ in comps[False][i]:
+            holes = []
+            for o in [(i, k) for k in lo] + [(i + 1, k) for k in up]:
+                holes += [h for h in holes_in.get(o, []) if all(h is not g for g in holes)]
             if len(lo) == 1 and len(up) == 1:
                 ch = chains[chain_of[(False, i, lo[0])]]
-                za, zb, kind = z0, z1, "loft"
+                sides, kind = [(ch, z0, z1, z0)], "loft"
+                if not _sound(ch.segment(z0, z1)):
+                    raise LoftError(f"{label}: the side from {ch.sections[0].label} crosses itself "
+                                    "between the planes (contours too different to loft)",
+                                    hint="try a smaller layer height or sides='vertical'")
             elif len(lo) + len(up) == 1:
                 ch = chains[chain_of[(False, i, lo[0])]] if lo else chains[chain_of[(False, i + 1, up[0])]]
-                (za, zb), kind = ((z0, ch.z1) if lo else (ch.z0, z1)), "cap"
+                sides, kind = [(ch, z0, ch.z1, z0) if lo else (ch, ch.z0, z1, z1)], "cap"
             else:
-                ch, za, zb, kind = None, z0, z1, "split"
+                sides = [(chains[chain_of[(False, i, k)]], z0, None, z0) for k in lo]
+                sides += [(chains[chain_of[(False, i + 1, k)]], None, z1, z1) for k in up]
+                sides = [(c, c.z0 if a is None else a, c.z1 if b is None else b, p) for c, a, b, p in sides]
+                kind = "split"
             topology |= kind != "loft"
-            faces, cuts = [], []
-            for it in items:
-                if isinstance(it, tuple):
-                    cuts.append(self._tool(ruled(it[0], align(it[0], it[1])), label))
-                    continue
-                a, b = max(za, it.z0), min(zb, it.z1)
-                if ch is not None and a <= za + 1e-9 and b >= zb - 1e-9:
-                    faces.append(it.segment(za, zb))
-                elif b - a > 1e-9:
-                    cuts.append(self._tool(it.segment(a, b), label))
-            if ch is not None:
-                adds = [PieceSpec(ch.segment(za, zb), faces, label)]
-            else:
-                adds = [PieceSpec(ruled(self.secs[i][a], align(self.secs[i][a], self.secs[i + 1][b])), [],
-                                  f"{label}: loft {self.secs[i][a].label} to {self.secs[i + 1][b].label}")
-                        for a, b in pairs]
-            specs.append(SolidSpec(adds, cuts, label, kind))
-        return SlabPlan(i, z0, z1, specs, self.prismatoid(i, comps[False][i]), topology)
+            adds = []
+            for ch, za, zb, plane in sides:
+                adds += self._pieces(ch, za, zb, plane, holes, label)
+            specs.append(SolidSpec(adds, label, kind))
+        return SlabPlan(i, z0, z1, specs, self.prismatoid(i, comps[False][i]), topology,
+                        perimeter=self._perimeter(i))
 
-    def _tool(self, patch: SidePatch, label: str) -> PieceSpec:
-        """A hole that does not run through its piece, as a solid to cut from it."""
-        return PieceSpec(patch.reversed(), [], f"{label}: hole")
+    def _pieces(self, ch: Chain, za: float, zb: float, plane: float, holes: list[Chain], label: str):
+        """The pieces of one outer side between ``za`` and ``zb``, with the holes inside it.
+
+        A hole that starts or ends between ``za`` and ``zb`` splits the piece
+        there: below and above, pieces with and without that hole touch on
+        the plane of its end (no boolean needed, nothing cut).
+        """
+        mine = []
+        for h in holes:
+            a, b = max(za, h.z0), min(zb, h.z1)
+            if b - a <= 1e-9:
+                continue
+            zm = 0.5 * (a + b)
+            inner = CrossSection([h.segment(a, b).curve_points(zm, 2)[::-1]])
+            outer = CrossSection([ch.segment(za, zb).curve_points(zm, 2)])
+            if (inner ^ outer).area() > 0.5 * inner.area():
+                mine.append((h, a, b))
+        levels = sorted({za, zb} | {z for _, a, b in mine for z in (a, b)})
+        pieces = []
+        for a, b in zip(levels[:-1], levels[1:]):
+            outer = self._robust(ch.segment(a, b), plane if a == za or b == zb else a, label)
+            faces = [h.segment(a, b) for h, ha, hb in mine if ha <= a + 1e-9 and hb >= b - 1e-9]
+            fit = _inside_faces(outer, faces)
+            for f, ok in zip(faces, fit):
+                if not ok:
+                    self.notes.append(f"{label}: a hole between z = {a:g} and {b:g} mm runs outside its "
+                                      "contour or into another hole; left out of that piece")
+            pieces.append(PieceSpec(outer, [f for f, ok in zip(faces, fit) if ok], label))
+        return pieces
+
+    def _robust(self, patch: SidePatch, plane: float, label: str) -> SidePatch:
+        """``patch``, or, if its sections cross themselves between its ends (a cap or split side
+        towards a contour too unlike the one on the plane), a vertical side on the plane's
+        contour over the same heights (with a note)."""
+        if _sound(patch):
+            return patch
+        self.notes.append(f"{label}: a side from z = {plane:g} mm to the "
+                          f"{'end' if plane == patch.z0 else 'start'} at "
+                          f"{patch.z1 if plane == patch.z0 else patch.z0:g} mm crossed itself; "
+                          "made vertical")
+        p = prism(patch.row(plane), patch.z0, patch.z1, patch.hole, patch.u_degree)
+        p.u_rows = patch.u_rows
+        return p
 
     # -- vertical -----------------------------------------------------------------------
     def _vertical(self, i: int) -> SlabPlan:
@@ -426,10 +571,8 @@ class Planner:
                 sides = [s] + [h for h, p in zip(secs, parent) if h.hole and p == k]
                 patches = []
                 for x in sides:
-                    pt = prism(x.poles, z0, z1, x.hole, 3)
-                    pt.u_samples = u_samples([x.poles], self.params.mesh_tolerance)
-                    patches.append(pt)
-                specs.append(SolidSpec([PieceSpec(patches[0], patches[1:], f"{label} prism {k}")], [],
+                    patches.append(prism(x.poles, z0, z1, x.hole, 3))
+                specs.append(SolidSpec([PieceSpec(patches[0], patches[1:], f"{label} prism {k}")],
                                        f"{label} prism {k}", "prism"))
         elif self.vertical == "outer":
             regs = [_material(self.secs[i]), _material(self.secs[i + 1])] + [_material(m) for m in self.mids[i]]
@@ -448,13 +591,41 @@ class Planner:
             cs = _union(parts) - _union([region(s) for s in self.secs[i] + self.secs[i + 1] if s.hole])
             specs = _prisms_of(cs, z0, z1, label)
         topo = any(not (len(lo) == 1 and len(up) == 1) for lo, up, _ in comps)
-        return SlabPlan(i, z0, z1, specs, self.prismatoid(i, comps), topology=topo,
+        return SlabPlan(i, z0, z1, specs, self.prismatoid(i, comps), topology=topo, perimeter=self._perimeter(i),
                         encloses=self.vertical == "outer")
 
 
 def _union(regs: list[CrossSection]) -> CrossSection:
     regs = [r for r in regs if not r.is_empty()]
     return CrossSection.batch_boolean(regs, OpType.Add) if regs else CrossSection()
+
+
+def _sound(patch: SidePatch) -> bool:
+    """True if the side's sections at 1/4, 1/2 and 3/4 of its height do not cross themselves."""
+    for f in (0.25, 0.5, 0.75):
+        z = patch.z0 + f * (patch.z1 - patch.z0)
+        p = patch.curve_points(z, 2)
+        cs = CrossSection([p[::-1] if patch.hole else p])
+        a = abs(_signed(p))
+        if len(cs.decompose()) != 1 or abs(cs.area() - a) > 1e-3 * a:
+            return False
+    return True
+
+
+def _inside_faces(outer: SidePatch, holes: list[SidePatch]) -> list[bool]:
+    """Which holes can be inner faces of the piece: inside the outer section and clear of each
+    other at both ends (else they are cut from it as solids, which the kernel can do)."""
+    ok = [True] * len(holes)
+    for z in (outer.z0, outer.z1):
+        o = CrossSection([outer.curve_points(z, 2)])
+        regs = [CrossSection([h.curve_points(z, 2)[::-1]]) for h in holes]
+        for k, r in enumerate(regs):
+            if (r - o).area() > 1e-9 * max(r.area(), 1e-9) + 1e-9:
+                ok[k] = False
+            for j in range(k):
+                if (r ^ regs[j]).area() > 0:
+                    ok[k] = ok[j] = False
+    return ok
 
 
 def _dedupe(members: list[Section]) -> list[Section]:
@@ -474,6 +645,16 @@ def _best_overlap(sec: Section, cands: list[Section]) -> Section | None:
     ov = overlap_matrix([sec], cands)[0]
     k = int(np.argmax(ov))
     return cands[k] if ov[k] > 1e-6 * min(sec.area, cands[k].area) else None
+
+
+def _one_to_one(group: list[Section], cands: list[Section]) -> list[Section] | None:
+    """``cands`` ordered as ``group`` if they overlap it one to one, else None."""
+    if len(group) != len(cands) or not cands:
+        return None
+    link = overlap_matrix(group, cands) > 1e-6 * min(min(s.area for s in group), min(c.area for c in cands))
+    if not (link.sum(axis=0) == 1).all() or not (link.sum(axis=1) == 1).all():
+        return None
+    return [cands[int(np.argmax(row))] for row in link]
 
 
 def _unique_overlap(sec: Section, cands: list[Section]) -> bool:
@@ -498,13 +679,8 @@ def _prisms_of(cs: CrossSection, z0: float, z1: float, label: str) -> list[Solid
             raise LoftError(f"{label}: a prism region has {len(outer)} outer boundaries",
                             hint="report this shape; try vertical='mid'")
         o = prism(outer[0], z0, z1, False, 1)
-        o.u_samples = np.arange(len(outer[0]), dtype=float)
-        hs = []
-        for h in holes:
-            p = prism(h, z0, z1, True, 1)
-            p.u_samples = np.arange(len(h), dtype=float)
-            hs.append(p)
-        specs.append(SolidSpec([PieceSpec(o, hs, f"{label} prism {k}")], [], f"{label} prism {k}", "prism"))
+        hs = [prism(h, z0, z1, True, 1) for h in holes]
+        specs.append(SolidSpec([PieceSpec(o, hs, f"{label} prism {k}")], f"{label} prism {k}", "prism"))
     return specs
 
 

@@ -104,7 +104,7 @@ def pole_count(contours: list[Contour], tolerance: float, max_poles: int) -> int
     """Smallest shared pole count (multiple of 16, doubled as needed) that refits every contour within ``tolerance``."""
     if not contours:
         return 16
-    n = 16 * int(np.ceil(2 * max(len(c.poles) for c in contours) / 16))
+    n = 16 * int(np.ceil(1.25 * max(len(c.poles) for c in contours) / 16))
     n = min(max(n, 32), max_poles)
     worst = sorted(contours, key=lambda c: -len(c.poles))[:8]
     while n < max_poles and any(refit(c, n)[1] > tolerance for c in worst):

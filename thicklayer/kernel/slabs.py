@@ -2,12 +2,11 @@
 
 For each slab the child process builds every solid of its plan
 (:func:`thicklayer.kernel.occ.spec_solid`), checks it, and sends back the
-solids as BRep bytes with their volumes (and, for solids made by booleans,
-their BRepMesh tessellation). Solids built directly are tessellated here from
-their B-spline sides (:mod:`thicklayer.kernel.mesh`). Then the slab's volume
-is compared with the prismatoid estimate ``h/6 (A0 + 4 Am + A1)`` of its
-sections: a twisted or inside-out loft can pass the kernel's validity check
-but not this.
+solids as BRep bytes with their volumes. The meshes are made here, from the
+same B-spline sides (:mod:`thicklayer.kernel.mesh`), and their volumes are
+checked against the kernel's. Then the slab's volume is compared with the
+prismatoid estimate ``h/6 (A0 + 4 Am + A1)`` of its sections: a twisted or
+wrongly matched loft can pass the kernel's validity check but not this.
 """
 
 from __future__ import annotations
@@ -18,7 +17,7 @@ import numpy as np
 
 from ..errors import LoftError
 from ..progress import ProgressFn, report
-from .mesh import piece_mesh
+from .mesh import spec_mesh
 from .params import BuildParams
 from .plan import SlabPlan
 from .timeout import KernelProcess
@@ -39,78 +38,84 @@ class BuiltSlab:
         return float(sum(self.volumes))
 
 
-def _direct(spec) -> bool:
-    return len(spec.adds) == 1 and not spec.cuts and all(
-        p.u_samples is not None for p in [spec.adds[0].outer, *spec.adds[0].holes])
-
-
-def kernel_job(plan: SlabPlan, params: BuildParams) -> list[tuple[bytes, float, tuple | None]]:
-    """Runs in the child: every solid of one slab, as (BRep bytes, volume, mesh or None)."""
+def kernel_job(plan: SlabPlan, params: BuildParams) -> list[list[tuple[bytes, float]]]:
+    """Runs in the child: per solid spec of one slab, its solids as (BRep bytes, volume)."""
     from . import occ
 
-    out = []
-    for spec in plan.specs:
-        solids = occ.spec_solid(spec, params.sew_tolerance, params.volume_rel_tol, params.volume_abs_tol)
-        for s, vol in solids:
-            mesh = None if _direct(spec) else occ.tessellate(s, params.mesh_tolerance, params.mesh_angular,
-                                                             spec.label)
-            out.append((occ.to_bytes(s), vol, mesh))
-    return out
+    return [[(occ.to_bytes(s), v) for s, v in occ.spec_solid(spec, params.sew_tolerance, params.volume_rel_tol,
+                                                               params.volume_abs_tol, params.fuse_splits)]
+            for spec in plan.specs]
 
 
-def _mesh_volume(v: np.ndarray, f: np.ndarray) -> float:
+def mesh_volume(v: np.ndarray, f: np.ndarray) -> float:
     a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
     return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
 
 
+def slab_mesh(plan: SlabPlan, tolerance: float) -> tuple[list, np.ndarray, np.ndarray]:
+    """Per-spec meshes of a slab and their concatenation (the specs' solids never overlap)."""
+    meshes = [spec_mesh(spec, tolerance) for spec in plan.specs]
+    verts, tris, base = [], [], 0
+    for v, f in meshes:
+        verts.append(v)
+        tris.append(f + base)
+        base += len(v)
+    return meshes, np.vstack(verts), np.vstack(tris)
+
+
 def build_slabs(plans: list[SlabPlan], params: BuildParams, progress: ProgressFn = None) -> list[BuiltSlab]:
-    """Kernel solids, meshes and checks for every planned slab (in order)."""
+    """Kernel solids, meshes and checks for every planned slab (in order); empty slabs are left out."""
     from . import occ
 
     built = []
     with KernelProcess(params.kernel_timeout) as kp:
         for n, plan in enumerate(plans):
+            if not plan.specs:
+                continue
             where = f"layer {plan.index} (z {plan.z0:g} to {plan.z1:g} mm)"
             answers = kp.call(kernel_job, plan, params, where=where)
-            shapes, vols, verts, tris, base = [], [], [], [], 0
-            direct = [spec for spec in plan.specs if _direct(spec)]
-            k = 0
-            for brep, vol, mesh in answers:
-                shapes.append(occ.from_bytes(brep))
-                vols.append(vol)
-                if mesh is None:
-                    spec = direct[k]
-                    k += 1
-                    piece = spec.adds[0]
-                    mesh = piece_mesh(piece, [p.u_samples for p in [piece.outer, *piece.holes]],
-                                      params.mesh_tolerance)
-                    _check_mesh_volume(mesh, vol, piece.label, params)
-                verts.append(mesh[0])
-                tris.append(mesh[1] + base)
-                base += len(mesh[0])
-            if not shapes:
-                raise LoftError(f"{where}: no solid was built", hint="check the contours of this layer")
-            slab = BuiltSlab(plan, shapes, vols, np.vstack(verts), np.vstack(tris))
-            check_slab_volume(slab, params, where)
+            meshes, verts, tris = slab_mesh(plan, params.mesh_tolerance)
+            shapes, vols = [], []
+            for spec, solids, mesh in zip(plan.specs, answers, meshes):
+                vs = [v for _, v in solids]
+                _check_mesh_volume(mesh, sum(vs), spec.label, params)
+                shapes += [occ.from_bytes(b) for b, _ in solids]
+                vols += vs
+            slab = BuiltSlab(plan, shapes, vols, verts, tris)
+            note = check_slab_volume(slab, params, where)
+            if note:
+                plan.notes.append(note)
             built.append(slab)
             report(progress, "slabs", n + 1, len(plans))
     return built
 
 
 def _check_mesh_volume(mesh, vol: float, where: str, params: BuildParams) -> None:
-    mv = _mesh_volume(*mesh)
+    mv = mesh_volume(*mesh)
     if abs(mv - vol) > 0.01 * abs(vol) + params.volume_abs_tol:
         raise LoftError(f"{where}: its tessellation encloses {mv:.6g} mm^3 but the solid {vol:.6g} mm^3",
                         hint="try another mesh tolerance")
 
 
-def check_slab_volume(slab: BuiltSlab, params: BuildParams, where: str) -> None:
-    """Slab volume against the prismatoid estimate of its sections (LoftError if off)."""
+def check_slab_volume(slab: BuiltSlab, params: BuildParams, where: str) -> str | None:
+    """Slab volume against the prismatoid estimate of its sections.
+
+    Raises LoftError on a slab of one-to-one lofts (where a twisted or
+    wrongly matched loft shows). Where contours split, merge or vanish the
+    sections do not bound the volume the same way (the estimate assumes an
+    area varying smoothly through the slab), so a mismatch there is returned
+    as a note; the pieces were each checked against their exact volume.
+    """
     v, p = slab.volume, slab.plan.prismatoid
     rel = params.split_volume_rel_tol if slab.plan.topology else params.volume_rel_tol
-    low = p - rel * abs(p) - params.volume_abs_tol
-    high = np.inf if slab.plan.encloses else p + rel * abs(p) + params.volume_abs_tol
+    allow = rel * abs(p) + params.volume_abs_tol + 0.5 * (slab.plan.z1 - slab.plan.z0) * slab.plan.perimeter \
+        * params.side_tolerance
+    low = p - allow
+    high = np.inf if slab.plan.encloses else p + allow
     if not (low <= v <= high):
+        if slab.plan.topology:
+            return (f"{where}: slab volume {v:.6g} mm^3 differs from the prismatoid estimate {p:.6g} mm^3 "
+                    f"by {100 * (v / p - 1):+.1f} % (contours split, merge or end in this slab)")
         raise LoftError(f"{where}: slab volume {v:.6g} mm^3 differs from the prismatoid estimate "
                         f"h/6 (A0 + 4 Am + A1) = {p:.6g} mm^3 of its sections by {100 * (v / p - 1):+.1f} % "
                         "(a twisted or wrongly matched loft)",

@@ -1,4 +1,15 @@
-"""Union of the slab meshes into one watertight body (manifold3d), with its checks."""
+"""Union of the slab meshes into one watertight body (manifold3d), with its checks.
+
+Stacked slabs touch on their planes, manifold3d's weakest case and its
+slowest (tens of milliseconds per pair of touching slabs). Where two slabs'
+faces on a shared plane are the same triangles (a chain runs through the
+plane: both were tessellated from the same section at the same u, see
+:mod:`.mesh`), the union is exact and cheap: those triangle pairs cancel and
+the two meshes are glued along the plane's boundary. Blocks of slabs glued
+this way are then unioned by manifold3d (splits, merges, vertical steps).
+The result is always rebuilt as a ``Manifold`` and checked: status, and
+volume equal to the sum of the slabs'.
+"""
 
 from __future__ import annotations
 
@@ -18,19 +29,63 @@ def to_manifold(vertices: np.ndarray, triangles: np.ndarray, where: str) -> Mani
     return m
 
 
-def union(meshes: list[tuple[np.ndarray, np.ndarray]], labels: list[str], rel_tol: float) -> Manifold:
-    """Union of closed meshes that touch along shared planes.
+def _cap_keys(v: np.ndarray, f: np.ndarray, z: float, up: bool) -> set:
+    on = (v[f, 2] == z).all(axis=1)
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    nz = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+    sel = on & ((nz > 0) if up else (nz < 0))
+    pts = v[f[sel]]  # (k, 3, 3)
+    return {tuple(sorted(map(tuple, t.round(12)))) for t in pts}
 
-    Checks: every input and the result have a clean status, and the result's
-    volume equals the sum of the inputs' (the slabs only touch; they never
-    overlap) within ``rel_tol``.
+
+def _glue(meshes: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+    """Concatenate closed meshes, merge equal vertices, drop triangle pairs that cancel."""
+    v = np.vstack([m[0] for m in meshes])
+    offs = np.cumsum([0] + [len(m[0]) for m in meshes])
+    f = np.vstack([m[1] + o for m, o in zip(meshes, offs[:-1])])
+    v, inv = np.unique(v, axis=0, return_inverse=True)
+    f = inv.ravel()[f]
+    key = np.sort(f, axis=1)
+    _, idx, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    idx = idx.ravel()
+    keep = cnt[idx] == 1
+    return v, f[keep]
+
+
+def union(meshes: list[tuple[np.ndarray, np.ndarray]], labels: list[str], rel_tol: float,
+          planes: list[tuple[float, float]] | None = None) -> Manifold:
+    """Union of closed meshes (slabs, bottom to top) that touch along shared planes.
+
+    ``planes[k] = (z0, z1)`` of mesh k; consecutive meshes whose faces on the
+    plane between them are the same triangles are glued directly, the rest
+    unioned by manifold3d. Checks: every input and the result have a clean
+    status, and the result's volume equals the sum of the inputs' within
+    ``rel_tol`` (the slabs only touch; they never overlap).
     """
     parts = [to_manifold(v, f, lab) for (v, f), lab in zip(meshes, labels)]
-    body = Manifold.batch_boolean(parts, OpType.Add) if len(parts) > 1 else parts[0]
+    total = sum(p.volume() for p in parts)
+    blocks: list[list[int]] = [[0]] if meshes else []
+    for k in range(1, len(meshes)):
+        clean = False
+        if planes is not None and planes[k - 1][1] == planes[k][0]:
+            z = planes[k][0]
+            top = _cap_keys(*meshes[k - 1], z, up=True)
+            bottom = _cap_keys(*meshes[k], z, up=False)
+            clean = bool(top) and top == bottom
+        if clean:
+            blocks[-1].append(k)
+        else:
+            blocks.append([k])
+    bodies = []
+    for b in blocks:
+        if len(b) == 1:
+            bodies.append(parts[b[0]])
+        else:
+            bodies.append(to_manifold(*_glue([meshes[k] for k in b]), f"{labels[b[0]]} to {labels[b[-1]]}"))
+    body = Manifold.batch_boolean(bodies, OpType.Add) if len(bodies) > 1 else bodies[0]
     if body.status() != Error.NoError:
         raise LoftError(f"the union of the slabs failed ({body.status().name})",
                         hint="try another layer height or z_start")
-    total = sum(p.volume() for p in parts)
     if abs(body.volume() - total) > rel_tol * abs(total) + 1e-6:
         raise LoftError(f"the union of the slabs has volume {body.volume():.9g} mm^3, but the slabs "
                         f"add up to {total:.9g} mm^3 (slabs overlap or a face went missing)",
