@@ -30,7 +30,7 @@ pytestmark = [
 
 #: Layer height per cloud (mm), chosen so that no plane grazes a tip of the part (a plane just
 #: below the top meets a few votes only, and build_part refuses the open contour they give).
-H = {"torus_z": 10.0, "torus_x": 12.0, "ellipsoid": 10.0}
+H = {"torus_z": 12.0, "torus_x": 12.0, "ellipsoid": 10.0}
 TORUS = (55.0, 25.0)  # R, r (mm): exact volume 2 pi^2 R r^2
 
 
@@ -95,14 +95,12 @@ def section_estimates(cloud_path: Path, h: float) -> tuple[float, float, int]:
     return prismatoid, sum(h * x for x in m), sum(1 for i in range(len(m)) if max(a[i], m[i], a[i + 1]) > 0)
 
 
-def build_part_reference(cloud_path: Path, h: float, sides: str) -> tuple[int, float]:
-    """Solid count and exact volume that ``build_part`` gives at the same settings."""
+def build_part_reference(cloud_path: Path, h: float, sides: str):
+    """``build_part`` at the same settings (the cloud is at the origin: build frame = input frame)."""
     from thicklayer.build import build_part
     from thicklayer.core.io import read_cloud
 
-    part = build_part(read_cloud(cloud_path), layer_height=h, sides=sides)
-    solids = [s for slab in part.slabs for s in slab.solids]
-    return len(solids), sum(exact_volume(s) for s in solids)
+    return build_part(read_cloud(cloud_path), layer_height=h, sides=sides)
 
 
 @pytest.fixture(scope="module")
@@ -168,11 +166,26 @@ def test_ellipsoid_vertical_is_exactly_the_mid_section_prisms(built, shapes):
 
 @pytest.mark.parametrize("shape, sides", [("torus_z", "slanted"), ("torus_z", "curved"), ("torus_x", "slanted")])
 def test_matches_build_part(built, shapes, shape, sides):
-    """Same planes, pairing and caps as build_part: same solid count, volume within 1.5 %."""
+    """Same planes and pairing as build_part: slab by slab, the same solids where contours loft one
+    to one; where they end inside a slab (caps) or split/merge, both are estimates (build_part
+    accepts 35 % off the prismatoid there), so only loosely."""
     solids, volume, _ = built(shape, sides)
-    n_ref, v_ref = build_part_reference(shapes[shape], H[shape], sides)
-    assert len(solids) == n_ref
-    assert volume == pytest.approx(v_ref, rel=0.015)
+    part = build_part_reference(shapes[shape], H[shape], sides)
+    count: dict = {}
+    vol: dict = {}
+    for s in solids:
+        k = int((s.BoundingBox().center.z - part.planes[0]) // H[shape])
+        count[k] = count.get(k, 0) + 1
+        vol[k] = vol.get(k, 0.0) + exact_volume(s)
+    assert set(count) == {slab.index for slab in part.slabs}
+    for slab in part.slabs:
+        ref = sum(exact_volume(s) for s in slab.solids)
+        if set(slab.kinds) <= {"loft", "prism"}:
+            assert count[slab.index] == len(slab.solids), slab.name
+            assert vol[slab.index] == pytest.approx(ref, rel=0.01), slab.name
+        else:
+            assert vol[slab.index] == pytest.approx(ref, rel=0.25), (slab.name, slab.kinds)
+    assert volume == pytest.approx(sum(exact_volume(s) for slab in part.slabs for s in slab.solids), rel=0.04)
 
 
 # -- failures: exit 1 and one clear line -----------------------------------------------------
@@ -229,3 +242,37 @@ def test_freecad_numpy_is_not_shadowed(tmp_path, installed_macro):
     (site / "thicklayer").symlink_to(ROOT / "thicklayer")
     code, line = run_macro({"THICKLAYER_PATH": site}, macro=installed_macro)
     assert code == 1 and "THICKLAYER_CLOUD is not set" in line, line
+
+
+# -- the sample ------------------------------------------------------------------------------
+def test_freecad_example_on_the_bunny(tmp_path):
+    """samples/freecad_example.sh: the real scan, slanted 20 mm slabs, checked against its sections."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("THICKLAYER_")}
+    p = subprocess.run(["bash", str(ROOT / "samples" / "freecad_example.sh"), str(tmp_path)], env=env,
+                       capture_output=True, text=True, timeout=300)
+    lines = [ln for ln in p.stdout.splitlines() if ln.startswith("ThickLayer:")]
+    assert p.returncode == 0, lines or p.stderr[-2000:]
+    assert lines[0].startswith("ThickLayer: wrote ")
+    solids, volume = read_step(tmp_path / "bunny_slabs.step")
+    assert solids and all(s.isValid() for s in solids)
+    assert (tmp_path / "bunny_slabs.FCStd").stat().st_size > 0
+
+    from thicklayer.build import _planes
+    from thicklayer.core.io import read_cloud
+    from thicklayer.core.slicer import SliceParams, Slicer
+
+    cloud = read_cloud(ROOT / "samples" / "bunny.ply", axis="y")
+    z = cloud.points[:, 2]
+    zs = _planes(float(z.min()), float(z.max()), 20.0, None, None)
+    slicer = Slicer(cloud, SliceParams(close_gaps=True))
+    a = [layer.area for layer in slicer.slice_at(zs)]
+    m = [layer.area for layer in slicer.slice_at(0.5 * (zs[:-1] + zs[1:]))]
+    prismatoid = sum(20.0 / 6 * (a[i] + 4 * m[i] + a[i + 1]) for i in range(len(m)))
+    assert volume == pytest.approx(prismatoid, rel=0.10)
+    # the scan's frame: up is +y, so the slabs stack along y over the cloud's y range
+    import cadquery as cq
+
+    bb = cq.Compound.makeCompound(solids).BoundingBox()
+    y = cloud.to_input_frame(cloud.points)[:, 1]
+    assert y.min() - 20.0 <= bb.ymin and bb.ymax <= y.max() + 20.0  # end slabs are capped inside
+    assert bb.ylen > 0.8 * (y.max() - y.min())

@@ -284,12 +284,20 @@ class Planner:
                 self._cache[v] = layer.contours
         if not probe:
             for v in heights:
-                if not all(c.closed for c in self._cache[v]):
-                    raise LoftError(f"the contour at z = {v:.2f} mm (build frame) is open (a gap in the scan); "
-                                    "a slab side cannot be built on it",
-                                    hint="close the gaps (leave THICKLAYER_CLOSE_GAPS unset or 1, or tick "
-                                         "the dialog's checkbox), or fill the scan's gap")
+                self._check(v, self._cache[v])
         return [[c for c in self._cache[v] if c.closed] for v in heights]
+
+    def _check(self, z: float, contours: list[Contour]) -> None:
+        """A slab needs these contours: each closed and not crossing itself."""
+        for k, c in enumerate(contours):
+            if not c.closed:
+                raise LoftError(f"contour {k} at z = {z:.2f} mm (build frame) is open (a gap in the scan); "
+                                "a slab side cannot be built on it",
+                                hint="close the gaps (leave THICKLAYER_CLOSE_GAPS unset or 1, or tick "
+                                     "the dialog's checkbox), or fill the scan's gap")
+            if not simple(c):
+                raise LoftError(f"contour {k} at z = {z:.2f} mm (build frame) crosses itself",
+                                hint="try another layer height, or a larger pole spacing to smooth the contours")
 
     def plan(self, progress=None) -> list[SlabPlan]:
         b = self.bounds
@@ -343,18 +351,20 @@ class Planner:
         return SlabPlan(i, z0, z1, solids, shown)
 
     def _cap(self, c: Contour, zp: float, zq: float) -> Loft:
-        """A contour at plane ``zp`` that ends before plane ``zq``: loft to where it ends, flat cap there."""
-        lo, hi, last, end = zp, zq, c, None
+        """A contour at plane ``zp`` that ends before plane ``zq``: ruled through the contours that
+        continue it (found by bisection) to the last one, flat cap there."""
+        lo, hi, last, found = zp, zq, c, []
         for _ in range(CAP_STEPS):
             z = 0.5 * (lo + hi)
             hit = best_match(last, [x for x in self.contours([z], probe=True)[0] if x.hole == c.hole and simple(x)])
             if hit is None:
                 hi = z
             else:
-                last, lo, end = hit, z, (z, hit)
-        if end is None:  # gone before the first probe: half-size contour half-way there
-            end = (zp + 0.5 * (hi - zp), shrunk(c, 0.5))
-        return Loft(sorted([(zp, c), end], key=lambda t: t[0]), True)
+                last, lo = hit, z
+                found.append((z, hit))
+        if not found:  # gone before the first probe: half-size contour half-way there
+            found = [(zp + 0.5 * (hi - zp), shrunk(c, 0.5))]
+        return Loft(sorted([(zp, c)] + found, key=lambda t: t[0]), True)
 
 
 def _attach_hole(solids: list[SolidPlan], hole: Contour, lofts: list[Loft]) -> None:
@@ -370,11 +380,8 @@ def _attach_hole(solids: list[SolidPlan], hole: Contour, lofts: list[Loft]) -> N
 # ---------------------------------------------------------------------------
 
 def loft_solid(loft: Loft, cloud: Cloud, where: str) -> Part.Shape:
-    wires = [contour_wire(c, z, cloud) for z, c in loft.sections]
-    for (z, _), w in zip(loft.sections, wires):
-        if not Part.Face(w).isValid():
-            raise LoftError(f"{where}: the contour at z = {z:.2f} mm (build frame) crosses itself",
-                            hint="try another layer height, or a larger pole spacing to smooth the contours")
+    """One valid solid through the sections; holes (clockwise) are lofted counter-clockwise, as tools."""
+    wires = [contour_wire(c.reversed() if c.hole else c, z, cloud) for z, c in loft.sections]
     try:
         shape = Part.makeLoft(wires, True, loft.ruled, False)
     except Exception as exc:  # Part.OCCError and friends
@@ -387,13 +394,23 @@ def loft_solid(loft: Loft, cloud: Cloud, where: str) -> Part.Shape:
     return solids[0]
 
 
+#: Fuzzy tolerance of the booleans, mm: lofts of a split share their end faces exactly, and
+#: without it OCCT's fuse leaves fragments there.
+FUZZY = 1e-3
+
+
 def plan_solids(plan: SolidPlan, cloud: Cloud, where: str) -> list[Part.Shape]:
-    """The solid(s) of one SolidPlan: lofts fused, holes cut."""
+    """The solid(s) of one SolidPlan: lofts fused (overlapping, so into one solid), holes cut."""
     adds = [loft_solid(lf, cloud, where) for lf in plan.adds]
-    shape = adds[0] if len(adds) == 1 else adds[0].fuse(adds[1:]).removeSplitter()
+    shape = adds[0]
+    if len(adds) > 1:
+        shape = adds[0].fuse(adds[1:], FUZZY).removeSplitter()
+        if len(shape.Solids) != 1:
+            raise LoftError(f"{where}: the union of the lofts of a split or merge is {len(shape.Solids)} "
+                            "pieces, not one", hint="try another layer height")
     if plan.cuts:
         cuts = [loft_solid(lf, cloud, where + " (hole)") for lf in plan.cuts]
-        shape = shape.cut(cuts).removeSplitter()
+        shape = shape.cut(cuts, FUZZY).removeSplitter()
     out = list(shape.Solids)
     if not out or not all(s.isValid() for s in out):
         raise LoftError(f"{where}: the union of lofts is empty or invalid", hint="try another layer height")
