@@ -20,6 +20,7 @@ Functions
 ``contour_wires(cloud, ...)``       every layer's contours as exact B-spline ``cq.Wire``
 ``assembly(slabs_or_cloud, ...)``   a ``cq.Assembly`` of named, coloured slabs (STEP export)
 ``contour_edge(contour, z, cloud)`` one contour as an exact ``cq.Edge``
+``volume(shape)``                   a shape's volume, integrated to a tolerance
 """
 
 from __future__ import annotations
@@ -246,6 +247,20 @@ def assembly(source, *, name: str = "thicklayer", layer_height: float | None = N
         label = getattr(solid, "label", "") or f"solid_{i:03d}"
         assy.add(solid, name=label, color=cq.Color(*COLOURS[_layer_of(label, i) % len(COLOURS)]))
     return assy
+
+
+def volume(shape, tolerance: float = 1e-6) -> float:
+    """Volume of a CadQuery shape, mm^3, integrated to ``tolerance`` (relative).
+
+    ``Shape.Volume()`` uses OCCT's fixed Gauss rule, which is several % off on
+    B-spline faces with many spans (a slab side); this refines until it holds.
+    """
+    from OCP.BRepGProp import BRepGProp
+    from OCP.GProp import GProp_GProps
+
+    g = GProp_GProps()
+    BRepGProp.VolumeProperties_s(shape.wrapped, g, float(tolerance))
+    return float(g.Mass())
 
 
 # ---------------------------------------------------------------------------

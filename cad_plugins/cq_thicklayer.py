@@ -35,6 +35,7 @@ from .cq_functions import (  # noqa: F401  re-exported
     slabs,
     thicklayer_contours,
     thicklayer_slabs,
+    volume,
 )
 
 

@@ -26,13 +26,15 @@ H = 15.0  # mm
 SHIFT = np.array([2.0e4, -3.0e4, 5.0e3])  # mm: far enough from the origin to be recentred
 
 
-def exact_volume(shape) -> float:
-    from OCP.BRepGProp import BRepGProp
-    from OCP.GProp import GProp_GProps
+exact_volume = plugin.volume
 
-    g = GProp_GProps()
-    BRepGProp.VolumeProperties_s(shape.wrapped, g, 1e-6)
-    return float(g.Mass())
+
+def prismatoid(cloud, planes) -> float:
+    """Independent estimate from the slicer alone: sum of h/6 (A0 + 4 Am + A1) over the slabs."""
+    slicer = Slicer(cloud, SliceParams(close_gaps=True))
+    a = [layer.area for layer in slicer.slice_at(planes)]
+    m = [layer.area for layer in slicer.slice_at(0.5 * (planes[:-1] + planes[1:]))]
+    return sum((planes[i + 1] - planes[i]) / 6 * (a[i] + 4 * m[i] + a[i + 1]) for i in range(len(m)))
 
 
 @pytest.fixture(scope="module")
@@ -60,12 +62,7 @@ def reference(cloud):
     from thicklayer.build import build_part
 
     part = build_part(cloud, layer_height=H, sides="slanted", slice_params=SliceParams(close_gaps=True))
-    slicer = Slicer(cloud, SliceParams(close_gaps=True))
-    zs = part.planes
-    a = [layer.area for layer in slicer.slice_at(zs)]
-    m = [layer.area for layer in slicer.slice_at(0.5 * (zs[:-1] + zs[1:]))]
-    prismatoid = sum((zs[i + 1] - zs[i]) / 6 * (a[i] + 4 * m[i] + a[i + 1]) for i in range(len(m)))
-    return part, prismatoid
+    return part, prismatoid(cloud, part.planes)
 
 
 # -- registration ------------------------------------------------------------------------------
@@ -177,13 +174,8 @@ def test_cadquery_example_on_the_bunny(tmp_path):
     assert summary["contours"] > 0
     cloud = read_cloud(ROOT / "samples" / "bunny.ply", axis="y")
     z = cloud.points[:, 2]
-    zs = _planes(float(z.min()), float(z.max()), 20.0, None, None)
-    slicer = Slicer(cloud, SliceParams(close_gaps=True))
-    a = [layer.area for layer in slicer.slice_at(zs)]
-    m = [layer.area for layer in slicer.slice_at(0.5 * (zs[:-1] + zs[1:]))]
-    prismatoid = sum(20.0 / 6 * (a[i] + 4 * m[i] + a[i + 1]) for i in range(len(m)))
-    volume = sum(exact_volume(s) for s in solids)
-    assert volume == pytest.approx(prismatoid, rel=0.10)
+    estimate = prismatoid(cloud, _planes(float(z.min()), float(z.max()), 20.0, None, None))
+    assert sum(exact_volume(s) for s in solids) == pytest.approx(estimate, rel=0.10)
     # in the scan's frame: up is +y, so the solids span the cloud's y range
     bb = cq.Compound.makeCompound(solids).BoundingBox()
     raw = cloud.to_input_frame(cloud.points)

@@ -60,12 +60,9 @@ def run_macro(env_vars: dict, macro: Path = MACRO, timeout: float = 120) -> tupl
 
 
 def exact_volume(shape) -> float:
-    from OCP.BRepGProp import BRepGProp
-    from OCP.GProp import GProp_GProps
+    from cad_plugins.cq_functions import volume
 
-    g = GProp_GProps()
-    BRepGProp.VolumeProperties_s(shape.wrapped, g, 1e-6)
-    return float(g.Mass())
+    return volume(shape)
 
 
 def read_step(path: Path):
@@ -75,7 +72,7 @@ def read_step(path: Path):
     return solids, sum(exact_volume(s) for s in solids)
 
 
-def section_estimates(cloud_path: Path, h: float) -> tuple[float, float, int]:
+def section_estimates(cloud_path: Path, h: float, axis: str = "z") -> tuple[float, float, int]:
     """Independent estimates from the slicer alone, at build_part's planes.
 
     Returns the prismatoid sum ``h/6 (A0 + 4 Am + A1)`` of the section areas, the
@@ -83,12 +80,12 @@ def section_estimates(cloud_path: Path, h: float) -> tuple[float, float, int]:
     """
     from thicklayer.build import _planes
     from thicklayer.core.io import read_cloud
-    from thicklayer.core.slicer import Slicer
+    from thicklayer.core.slicer import SliceParams, Slicer
 
-    cloud = read_cloud(cloud_path)
+    cloud = read_cloud(cloud_path, axis=axis)
     z = cloud.points[:, 2]
     zs = _planes(float(z.min()), float(z.max()), h, None, None)
-    slicer = Slicer(cloud)
+    slicer = Slicer(cloud, SliceParams(close_gaps=True))
     a = [layer.area for layer in slicer.slice_at(zs)]
     m = [layer.area for layer in slicer.slice_at(0.5 * (zs[:-1] + zs[1:]))]
     prismatoid = sum(h / 6 * (a[i] + 4 * m[i] + a[i + 1]) for i in range(len(m)))
@@ -257,18 +254,12 @@ def test_freecad_example_on_the_bunny(tmp_path):
     assert solids and all(s.isValid() for s in solids)
     assert (tmp_path / "bunny_slabs.FCStd").stat().st_size > 0
 
-    from thicklayer.build import _planes
     from thicklayer.core.io import read_cloud
-    from thicklayer.core.slicer import SliceParams, Slicer
 
-    cloud = read_cloud(ROOT / "samples" / "bunny.ply", axis="y")
-    z = cloud.points[:, 2]
-    zs = _planes(float(z.min()), float(z.max()), 20.0, None, None)
-    slicer = Slicer(cloud, SliceParams(close_gaps=True))
-    a = [layer.area for layer in slicer.slice_at(zs)]
-    m = [layer.area for layer in slicer.slice_at(0.5 * (zs[:-1] + zs[1:]))]
-    prismatoid = sum(20.0 / 6 * (a[i] + 4 * m[i] + a[i + 1]) for i in range(len(m)))
+    bunny = ROOT / "samples" / "bunny.ply"
+    prismatoid, _, _ = section_estimates(bunny, 20.0, axis="y")
     assert volume == pytest.approx(prismatoid, rel=0.10)
+    cloud = read_cloud(bunny, axis="y")
     # the scan's frame: up is +y, so the slabs stack along y over the cloud's y range
     import cadquery as cq
 
