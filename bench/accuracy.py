@@ -96,7 +96,7 @@ def row(case: str, method: str, s: dict, v: dict, seconds: float, back: str) -> 
             f"{_fmt(s['max'], c['max'])}{_fmt(s[back + '_median'], c.get(back + '_median'))}"
             f"{_fmt(s[back + '_p95'], c.get(back + '_p95'))}{_fmt(s[back + '_max'], c.get(back + '_max'))}"
             f"{s['missing_layers']:>5}{s.get('loop_count_mismatch', 0):>7}{s.get('open_contours', 0):>5}"
-            f"{seconds:>8.1f}  {'PASS' if v['pass'] else 'FAIL'}{' +gaps' if v.get('gaps') else ''}")
+            f"{seconds:>8.1f}  {'PASS' if v['pass'] else 'FAIL'}{' +gaps' if v['pass'] and v.get('gaps') else ''}")
 
 
 def supported_row(s: dict) -> str:
