@@ -88,62 +88,11 @@ def thicklayer_slice(points_or_cloud, z_values) -> tuple[list[Layer], float, dic
 
 
 # -- the bunny ----------------------------------------------------------------
-def _read_ply_vertices(path: Path) -> np.ndarray:
-    """x, y, z of an ASCII PLY's vertex element (the bunny range scans)."""
-    with open(path, "rb") as fh:
-        n, element, props = 0, None, []
-        for line in fh:
-            tok = line.decode("latin-1").split()
-            if tok[:1] == ["element"]:
-                element = tok[1]
-                if element == "vertex":
-                    n = int(tok[2])
-            elif tok[:1] == ["property"] and element == "vertex":
-                props.append(tok[-1])
-            elif tok[:1] == ["end_header"]:
-                break
-        rows = np.loadtxt(fh, max_rows=n, ndmin=2)
-    cols = [props.index(c) for c in ("x", "y", "z")]
-    return rows[:, cols]
-
-
-def _quaternion_matrix(q) -> np.ndarray:
-    x, y, z, w = np.asarray(q, float) / np.linalg.norm(q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
-
-
-def _merge_conf_fallback(conf: Path) -> Cloud:
-    """TEMPORARY FALLBACK (remove once ``thicklayer.core.io.read_cloud`` reads ``.conf``).
-
-    Each ``bmesh FILE tx ty tz qx qy qz qw`` line: ``p' = R(q)^-1 p + t``;
-    metres -> mm; build axis +y -> +z by the rotation (x, y, z) -> (x, -z, y);
-    no recentring (the bunny sits near the origin).
-    """
-    pts = []
-    for line in conf.read_text().splitlines():
-        tok = line.split()
-        if tok[:1] != ["bmesh"]:
-            continue
-        t, q = np.array(tok[2:5], float), np.array(tok[5:9], float)
-        pts.append(_read_ply_vertices(conf.parent / tok[1]) @ _quaternion_matrix(q) + t)
-    rot = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])
-    p = np.concatenate(pts) * 1000.0
-    return Cloud(points=p @ rot.T, rotation=rot, source=str(conf), units="m",
-                 notes=["bench fallback merge of the .conf"])
-
-
 def load_bunny() -> tuple[Cloud, str]:
     """The merged bunny scans in the build frame (mm, up = +y -> +z), and which reader was used."""
-    try:
-        from thicklayer.core.io import read_cloud
+    from thicklayer.core.io import read_cloud
 
-        return read_cloud(BUNNY_CONF, units="m", axis="y"), "thicklayer.core.io.read_cloud"
-    except Exception as exc:  # io.py is being written in parallel
-        return _merge_conf_fallback(BUNNY_CONF), f"bench fallback merge ({type(exc).__name__}: {exc})"
+    return read_cloud(BUNNY_CONF, units="m", axis="y"), "thicklayer.core.io.read_cloud"
 
 
 def read_obj(path: Path) -> tuple[np.ndarray, np.ndarray]:
