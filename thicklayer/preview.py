@@ -31,6 +31,9 @@ DPI = 100
 #: At most this many cloud points are drawn (an even, fixed-seed subsample).
 MAX_CLOUD_POINTS = 12_000
 
+#: About this many triangles are drawn for a part coloured from cloud points (mplot3d draws ~50k/s).
+MAX_DRAWN_FACES = 40_000
+
 
 def _figure(width: float, height: float):
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -207,7 +210,15 @@ def render_deviation(vertices: np.ndarray, faces: np.ndarray, deviation: np.ndar
 
         from .kernel.deviation import split_long
         diag = float(np.linalg.norm(np.ptp(vertices, axis=0)))
-        tri = split_long(tri, max(diag / 120.0, 1e-6))
+        area = 0.5 * float(np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum())
+        edge = max(diag / 120.0, np.sqrt(area / MAX_DRAWN_FACES), 1e-6)
+        pieces = split_long(tri, edge)
+        for _ in range(4):  # halving long edges makes slivers: widen the edge until the count is right
+            if len(pieces) <= 2 * MAX_DRAWN_FACES:
+                break
+            edge *= np.sqrt(len(pieces) / MAX_DRAWN_FACES)
+            pieces = split_long(tri, edge)
+        tri = pieces
         _, idx = cKDTree(np.asarray(points, float)).query(tri.mean(axis=1), k=min(4, len(dev)))
         per_face = dev[idx].reshape(len(tri), -1).mean(axis=1)
     elif len(dev) == len(vertices):
