@@ -1,0 +1,141 @@
+"""STEP for fabrication: one assembly with every slab named and placed at its height, or one file per slab.
+
+The assembly (AP214, mm) has one top product, ``assembly_name``, with one
+component per slab: the component and the product it instantiates are both
+named after the slab (``layer_000``, ...); the product's geometry is the
+slab's exact solids moved down to stand on z = 0 (its bottom face), and the
+component's placement lifts it back by ``z0``. So a CAD program shows the part
+stacked as built, and every slab is also a part of its own that sits on its
+bottom face.
+
+With ``split``, every slab goes to its own file (``<stem>_<name>.step``),
+standing on z = 0 as a CAM operator loads a plate (``in_place`` keeps the
+build-frame heights instead). Every file is written atomically.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..kernel.export import atomic_write, write_step
+
+
+def _slab_shape(slab):
+    from ..build import _slab_shape as shape
+
+    return shape(slab)
+
+
+def _moved(shape, dz: float):
+    """A copy of ``shape`` with its geometry moved by ``dz`` along z (no location left on it)."""
+    from OCP.BRepBuilderAPI import BRepBuilderAPI_Transform
+    from OCP.gp import gp_Trsf, gp_Vec
+
+    from ..errors import ExportError
+
+    t = gp_Trsf()
+    t.SetTranslation(gp_Vec(0.0, 0.0, float(dz)))
+    mk = BRepBuilderAPI_Transform(shape, t, True)
+    if not mk.IsDone():
+        raise ExportError(f"could not move a slab by {dz:g} mm for the STEP file")
+    return mk.Shape()
+
+
+def write_assembly(path, slabs, assembly_name: str = "part") -> Path:
+    """One STEP assembly: a component per slab, named and placed at its height (see the module docstring)."""
+    from OCP.gp import gp_Trsf, gp_Vec
+    from OCP.IFSelect import IFSelect_RetDone
+    from OCP.Interface import Interface_Static
+    from OCP.STEPCAFControl import STEPCAFControl_Writer
+    from OCP.STEPControl import STEPControl_AsIs
+    from OCP.TCollection import TCollection_ExtendedString
+    from OCP.TDataStd import TDataStd_Name
+    from OCP.TDocStd import TDocStd_Document
+    from OCP.TopLoc import TopLoc_Location
+    from OCP.XCAFDoc import XCAFDoc_DocumentTool
+
+    from ..errors import ExportError
+
+    doc = TDocStd_Document(TCollection_ExtendedString("XmlOcaf"))
+    tool = XCAFDoc_DocumentTool.ShapeTool_s(doc.Main())
+    top = tool.NewShape()
+    TDataStd_Name.Set_s(top, TCollection_ExtendedString(assembly_name))
+    for s in slabs:
+        local = _moved(_slab_shape(s), -s.z0)
+        label = tool.AddShape(local, False)
+        TDataStd_Name.Set_s(label, TCollection_ExtendedString(s.name))
+        t = gp_Trsf()
+        t.SetTranslation(gp_Vec(0.0, 0.0, float(s.z0)))
+        comp = tool.AddComponent(top, label, TopLoc_Location(t))
+        TDataStd_Name.Set_s(comp, TCollection_ExtendedString(s.name))
+    tool.UpdateAssemblies()
+
+    def write(tmp: str) -> None:
+        Interface_Static.SetCVal_s("write.step.schema", "AP214IS")
+        Interface_Static.SetCVal_s("write.step.unit", "MM")
+        writer = STEPCAFControl_Writer()
+        writer.SetNameMode(True)
+        if not writer.Transfer(doc, STEPControl_AsIs):
+            raise ExportError(f"{path}: the STEP translator refused the assembly")
+        if writer.Write(tmp) != IFSelect_RetDone:
+            raise ExportError(f"{path}: the STEP writer failed")
+
+    return atomic_write(path, write)
+
+
+def split_paths(path, slabs) -> list[Path]:
+    """Where :func:`write_split` puts each slab: ``<stem>_<name>.step`` beside ``path``."""
+    p = Path(path)
+    return [p.with_name(f"{p.stem}_{s.name}{p.suffix or '.step'}") for s in slabs]
+
+
+def write_split(path, slabs, in_place: bool = False) -> list[Path]:
+    """One STEP file per slab (product named after the slab), standing on z = 0 unless ``in_place``."""
+    out = []
+    for s, target in zip(slabs, split_paths(path, slabs)):
+        shape = _slab_shape(s)
+        out.append(write_step(target, [(s.name, shape if in_place else _moved(shape, -s.z0))]))
+    return out
+
+
+def read_assembly(path) -> list[dict]:
+    """Components of a STEP assembly: name, product name, z offset (mm), and the placed shape."""
+    from OCP.IFSelect import IFSelect_RetDone
+    from OCP.STEPCAFControl import STEPCAFControl_Reader
+    from OCP.TCollection import TCollection_ExtendedString
+    from OCP.TDataStd import TDataStd_Name
+    from OCP.TDF import TDF_Label, TDF_LabelSequence
+    from OCP.TDocStd import TDocStd_Document
+    from OCP.XCAFDoc import XCAFDoc_DocumentTool, XCAFDoc_ShapeTool
+
+    from ..errors import ExportError
+
+    reader = STEPCAFControl_Reader()
+    reader.SetNameMode(True)
+    if reader.ReadFile(str(path)) != IFSelect_RetDone:
+        raise ExportError(f"{path}: not a readable STEP file")
+    doc = TDocStd_Document(TCollection_ExtendedString("XmlOcaf"))
+    if not reader.Transfer(doc):
+        raise ExportError(f"{path}: could not translate the STEP file")
+    tool = XCAFDoc_DocumentTool.ShapeTool_s(doc.Main())
+
+    def name(lab) -> str:
+        n = TDataStd_Name()
+        return n.Get().ToExtString() if lab.FindAttribute(TDataStd_Name.GetID_s(), n) else ""
+
+    free = TDF_LabelSequence()
+    tool.GetFreeShapes(free)
+    out = []
+    for i in range(1, free.Length() + 1):
+        asm = free.Value(i)
+        comps = TDF_LabelSequence()
+        XCAFDoc_ShapeTool.GetComponents_s(asm, comps, False)
+        for j in range(1, comps.Length() + 1):
+            comp = comps.Value(j)
+            ref = TDF_Label()
+            XCAFDoc_ShapeTool.GetReferredShape_s(comp, ref)
+            loc = XCAFDoc_ShapeTool.GetLocation_s(comp)
+            dz = loc.Transformation().TranslationPart().Z()
+            out.append({"assembly": name(asm), "name": name(comp), "product": name(ref), "z": float(dz),
+                        "shape": XCAFDoc_ShapeTool.GetShape_s(comp)})
+    return out

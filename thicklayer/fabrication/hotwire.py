@@ -1,0 +1,706 @@
+"""4-axis hot-wire G-code for slabs with ruled (slanted or vertical) sides, and its read-back check.
+
+numpy/scipy only.
+
+The machine
+-----------
+Two towers carry the wire: the left one moves X (horizontal, across the
+wire) and Y (up), the right one U and V the same way; X/Y and U/V are
+measured in the two *tower planes*, ``span`` mm apart. ``W`` is the distance
+along the wire from the left tower plane. (X, Y, W) is taken right-handed, as
+on a machine seen from the front with X running away from you; if yours runs
+X towards you, set ``mirror_x`` (else every slab comes out mirrored).
+
+Placement
+---------
+The slab stands with its thickness along the wire: its top face (``z1``)
+towards the left tower, ``block_offset`` mm from it (default: the block
+centred on the wire), its bottom face ``h`` mm further. The foam block is the
+slab's outline box (both faces) grown by ``margin`` on every side; it stands
+with its near edge at ``X = block_x`` and its bottom at ``Y = block_y``. In
+slab (build-frame) coordinates, with ``(xmin, ymin, xmax, ymax)`` the
+outline box and ``m`` the margin::
+
+    X = block_x + (xmax + m - x)        (mirror_x: X = block_x + (x - xmin + m))
+    Y = block_y + (y - ymin + m)
+    W = block_offset + (z1 - z)
+
+a half turn about the vertical, so the cut slab is the slab, not its mirror
+image. ``block_x`` and ``block_y`` are chosen (when not given) as the
+smallest values keeping every tower coordinate at 0 or more; the program
+refuses coordinates beyond ``travel_x`` / ``travel_y``.
+
+The cut
+-------
+A ruled side is ``S(u, t) = (1 - t) C0(u) + t C1(u)``: the bottom and top
+face curves at *equal parameter u*, which is how the builder pairs them
+(both are sections of the shared arc-length parametrised space with their
+seams aligned, :mod:`thicklayer.kernel.sections`; a polygon's corners are
+its integer u). The wire follows those rulings: at each sample u the wire's
+line is the ruling at u moved ``kerf / 2`` along the side's normal, away from
+the material (the 3-D offset at both faces), extended to the two tower
+planes: the left tower gets the top end, the right tower the bottom end.
+Samples include every knot (corners and anchors) and are added until the
+wire's crossing of each face, linearly interpolated between samples as the
+machine moves, stays within ``tolerance`` of the ideal one.
+
+Each loop starts with a lead-in from outside the block (holes: from a start
+hole drilled through the block, the wire threaded through it during a pause)
+to the loop's start, and leaves along the same line. Feed is set at the foam:
+every cutting move takes ``distance / feed``, the distance being the longer of
+the wire's paths on the two block faces (inverse-time ``G93`` words, or with
+``feed_mode="xy"``, ``G94`` feeds for the left tower's XY path that take the
+same time). All moves are ``G1`` (the wire never sweeps through foam at an
+uncontrolled speed); travels go over the block at ``travel_feed``.
+
+The program assumes the wire starts at X0 Y0 U0 V0, clear of the block, and
+ends there.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass, field, replace
+from typing import Literal
+
+import numpy as np
+
+from ..errors import InputError, ThickLayerError
+from .faces import SlabFaces, WirePiece
+from .measure import RuledSide, inside, polyline_distance
+
+FeedMode = Literal["inverse-time", "xy"]
+
+
+class HotWireError(ThickLayerError, ValueError):
+    """A slab cannot be cut by the hot wire as asked (shape, machine size or placement)."""
+
+
+@dataclass(frozen=True)
+class Machine:
+    """A 4-axis hot-wire cutter and how to cut with it (mm, mm/min, s).
+
+    Attributes
+    ----------
+    span : float, mm
+        Distance between the tower planes, where X/Y and U/V are measured.
+    travel_x, travel_y : float, mm
+        Axis travel of each tower (from 0).
+    block_offset : float or None, mm
+        From the left tower plane to the block's top face; None centres the block.
+    block_x, block_y : float or None, mm
+        Where the block's near edge (lowest X) and bottom stand; None: as low as fits.
+    margin : float, mm
+        Foam around the slab's outline box on each side.
+    kerf : float, mm
+        Width of the wire's cut; the path is offset half of it away from the material.
+    feed : float, mm/min
+        Wire speed through the foam (on the faster of the two block faces).
+    travel_feed : float, mm/min
+        Speed of moves outside the foam (of the faster tower).
+    lead_in : float, mm
+        Straight run outside the block before the wire enters (and after it leaves).
+    tolerance : float, mm
+        Largest distance between the machine's interpolated path and the ideal
+        one on either block face.
+    feed_mode : "inverse-time" or "xy"
+        ``G93`` with F = 1 / minutes per move, or ``G94`` with F for the left tower's XY path.
+    preheat : float, s
+        Dwell after the wire is switched on.
+    power : float or None
+        S word of the M3 that switches the wire on (None: plain M3).
+    mirror_x : bool
+        The machine's (X, Y, left-to-right wire) frame is left-handed.
+    decimals : int
+        Digits after the point in coordinates.
+    """
+
+    span: float = 1000.0
+    travel_x: float = 1000.0
+    travel_y: float = 500.0
+    block_offset: float | None = None
+    block_x: float | None = None
+    block_y: float | None = None
+    margin: float = 5.0
+    kerf: float = 1.0
+    feed: float = 300.0
+    travel_feed: float = 1000.0
+    lead_in: float = 5.0
+    tolerance: float = 0.01
+    feed_mode: FeedMode = "inverse-time"
+    preheat: float = 2.0
+    power: float | None = None
+    mirror_x: bool = False
+    decimals: int = 4
+
+    def __post_init__(self):
+        positive = {"span": self.span, "travel_x": self.travel_x, "travel_y": self.travel_y,
+                    "feed": self.feed, "travel_feed": self.travel_feed, "tolerance": self.tolerance}
+        for name, v in positive.items():
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise InputError(f"hot wire: {name} must be a positive number, got {v!r}")
+        for name in ("margin", "kerf", "lead_in", "preheat"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise InputError(f"hot wire: {name} must be 0 or more, got {v!r}")
+        if self.feed_mode not in ("inverse-time", "xy"):
+            raise InputError(f"hot wire: feed_mode must be 'inverse-time' or 'xy', got {self.feed_mode!r}")
+        if self.tolerance > 0.04:
+            raise InputError(f"hot wire: tolerance {self.tolerance:g} mm is coarser than the 0.05 mm the cut must "
+                             "keep to", hint="use 0.01 mm")
+        if not 2 <= int(self.decimals) <= 6:
+            raise InputError(f"hot wire: decimals must be 2 to 6, got {self.decimals}")
+
+
+@dataclass(frozen=True)
+class Placement:
+    """Where one slab's block stands on the machine (see the module docstring), mm."""
+
+    xmin: float
+    ymin: float
+    xmax: float
+    ymax: float
+    margin: float
+    block_x: float
+    block_y: float
+    block_offset: float
+    z1: float
+    h: float
+    span: float
+    mirror_x: bool
+    lead_in: float = 5.0
+
+    def to_machine(self, xy: np.ndarray) -> np.ndarray:
+        """Slab x, y (m, 2) -> machine X, Y (m, 2) (the same in both tower planes)."""
+        xy = np.asarray(xy, float)
+        if self.mirror_x:
+            x = self.block_x + (xy[:, 0] - self.xmin + self.margin)
+        else:
+            x = self.block_x + (self.xmax + self.margin - xy[:, 0])
+        return np.c_[x, self.block_y + (xy[:, 1] - self.ymin + self.margin)]
+
+    def to_slab(self, XY: np.ndarray) -> np.ndarray:
+        """Inverse of :meth:`to_machine`."""
+        XY = np.asarray(XY, float)
+        if self.mirror_x:
+            x = XY[:, 0] - self.block_x + self.xmin - self.margin
+        else:
+            x = self.xmax + self.margin + self.block_x - XY[:, 0]
+        return np.c_[x, XY[:, 1] - self.block_y + self.ymin - self.margin]
+
+    @property
+    def z_left(self) -> float:
+        """Slab z of the left tower plane."""
+        return self.z1 + self.block_offset
+
+    @property
+    def z_right(self) -> float:
+        return self.z1 + self.block_offset - self.span
+
+    @property
+    def near(self) -> float:
+        """+1 if the block's near edge (low X) is at high slab x, else -1."""
+        return -1.0 if self.mirror_x else 1.0
+
+    def header(self) -> str:
+        sx = f"{self.block_x:.6g} + (x - {self.xmin - self.margin:.6g})" if self.mirror_x else \
+            f"{self.block_x:.6g} + ({self.xmax + self.margin:.6g} - x)"
+        return (f"placement: X = {sx}, Y = {self.block_y:.6g} + (y - {self.ymin - self.margin:.6g}), "
+                f"W = {self.block_offset:.6g} + ({self.z1:.6g} - z)")
+
+
+@dataclass
+class Line:
+    """A wire position: its crossings of the bottom (z0) and top (z1) face planes, slab x, y."""
+
+    bottom: np.ndarray
+    top: np.ndarray
+
+
+@dataclass
+class Loop:
+    """One closed cut: wire positions around a side (first = last) and its lead path."""
+
+    side: RuledSide
+    u: np.ndarray
+    lines: list[Line]
+    lead: list[Line]  # from the start point (outside, or in a start hole) to lines[0]
+    hole: bool
+    label: str
+
+
+@dataclass
+class Program:
+    """The G-code of one slab and what it was made from."""
+
+    faces: SlabFaces
+    machine: Machine
+    placement: Placement
+    loops: list[Loop]
+    text: str
+    notes: list[str] = field(default_factory=list)
+
+    def deviation(self) -> dict:
+        """Read the program back and measure its cut against the slab's ruled sides (mm).
+
+        Returns the largest ``|distance - kerf / 2|`` of the wire from the side
+        it cuts (``max_mm``), over every cutting move (4 steps per move, 5 heights
+        through the block), the points measured, and whether the wire stayed on
+        the air side of every side (``outside``).
+        """
+        return measure_program(self.text, [lp.side for lp in self.loops], self.placement, self.machine.kerf / 2)
+
+
+# -- sampling the sides --------------------------------------------------------------
+def _offset_lines(side: RuledSide, u: np.ndarray, r: float) -> tuple[np.ndarray, np.ndarray]:
+    """Face-plane crossings (len(u), 2) at z0 and z1 of the rulings at ``u`` moved ``r`` away from the material."""
+    u = np.asarray(u, float)
+    p0 = np.c_[side.bottom.points(u), np.full(len(u), side.z0)]
+    p1 = np.c_[side.top.points(u), np.full(len(u), side.z1)]
+    if r > 0:
+        if side.bottom.degree == 1:
+            n0, n1 = _miter(side, u, 0.0), _miter(side, u, 1.0)
+        else:
+            n0, n1 = side.normal(u, 0.0), side.normal(u, 1.0)
+        p0, p1 = p0 + r * n0, p1 + r * n1
+    return _cross(p0, p1, side.z0), _cross(p0, p1, side.z1)
+
+
+def _miter(side: RuledSide, u: np.ndarray, t: float) -> np.ndarray:
+    """Polygon sides: at a corner the offset that keeps both edges' offsets exact (a miter)."""
+    eps = 1e-7
+    a = side.normal(u - eps, t)
+    b = side.normal(u + eps, t)
+    m = a + b
+    return m / np.maximum(1.0 + np.einsum("ij,ij->i", a, b), 1e-3)[:, None]
+
+
+def _cross(p0: np.ndarray, p1: np.ndarray, z: float) -> np.ndarray:
+    """x, y where the lines p0 -> p1 (m, 3) cross the plane at height z."""
+    s = (z - p0[:, 2]) / (p1[:, 2] - p0[:, 2])
+    return p0[:, :2] + s[:, None] * (p1[:, :2] - p0[:, :2])
+
+
+def sample_side(side: RuledSide, r: float, tolerance: float, max_depth: int = 20) -> np.ndarray:
+    """Parameters u (closed: last = first + n) at which the wire's path keeps to ``tolerance``.
+
+    Starts from every knot; an interval is halved while, at 7 interior probes,
+    the face crossings the machine interpolates linearly between its ends are
+    farther than ``tolerance`` from the ideal crossings at the same fraction.
+    """
+    n = side.n
+    probes = np.linspace(0, 1, 9)[1:-1]
+    if side.bottom.degree == 1:
+        return np.arange(n + 1, dtype=float)  # straight edges: the rulings interpolate exactly
+    u = np.arange(0, n + 0.5, 0.5)
+    for _ in range(max_depth):
+        a, b = u[:-1], u[1:]
+        ends0, ends1 = _offset_lines(side, np.r_[a, b[-1:]], r)
+        uq = (a[:, None] + (b - a)[:, None] * probes[None, :]).ravel()
+        q0, q1 = _offset_lines(side, uq, r)
+        s = np.tile(probes, len(a))
+        k = np.repeat(np.arange(len(a)), len(probes))
+        m0 = ends0[k] + s[:, None] * (ends0[k + 1] - ends0[k])
+        m1 = ends1[k] + s[:, None] * (ends1[k + 1] - ends1[k])
+        err = np.maximum(np.linalg.norm(m0 - q0, axis=1), np.linalg.norm(m1 - q1, axis=1))
+        bad = np.zeros(len(a), bool)
+        np.maximum.at(bad, k, err > tolerance)
+        if not bad.any():
+            break
+        u = np.sort(np.r_[u, 0.5 * (a[bad] + b[bad])])
+    return u
+
+
+# -- leads ------------------------------------------------------------------------
+def _polygons(pieces: list[WirePiece], t: float) -> list[np.ndarray]:
+    """Dense polygons of every side of the slab's pieces at fraction t of the thickness."""
+    out = []
+    for p in pieces:
+        for side in [p.outer, *p.holes]:
+            per = 1 if side.bottom.degree == 1 else 8
+            u = np.arange(side.n * per) / per
+            xy = (1 - t) * side.bottom.points(u) + t * side.top.points(u)
+            out.append(np.vstack([xy, xy[:1]]))
+    return out
+
+
+def _crosses(a: np.ndarray, b: np.ndarray, poly: np.ndarray) -> bool:
+    """Does the segment a -> b cross the closed polyline ``poly`` (k + 1, 2)?"""
+    p, q = poly[:-1], poly[1:]
+    d = b - a
+    e = q - p
+    den = d[0] * e[:, 1] - d[1] * e[:, 0]
+    w = p - a
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = (w[:, 0] * e[:, 1] - w[:, 1] * e[:, 0]) / den
+        t = (w[:, 0] * d[1] - w[:, 1] * d[0]) / den
+    hit = (np.abs(den) > 1e-15) & (s >= 0) & (s <= 1) & (t >= 0) & (t <= 1)
+    return bool(hit.any())
+
+
+def _lead_ok(start: list[np.ndarray], end: list[np.ndarray], polys: list[list[np.ndarray]], r: float) -> bool:
+    """A lead from ``start`` to ``end`` (per level) crosses no side and keeps r from the material but at its end."""
+    for a, b, level in zip(start, end, polys):
+        L = float(np.hypot(*(b - a)))
+        if L < 1e-9:
+            continue
+        stop = b - (b - a) * min(1.0, (r + 0.05) / L)  # the lead meets its side at its end
+        for poly in level:
+            if _crosses(a, stop, poly):
+                return False
+        s = np.linspace(0, 1, max(int(L / 0.2), 8))[:-1]
+        pts = a + s[:, None] * (b - a)
+        keep = np.linalg.norm(pts - b, axis=1) > 2 * r + 0.05  # near its end the wire meets the side anyway
+        if keep.any():
+            d = min(float(polyline_distance(pts[keep], poly).min()) for poly in level)
+            if d < r * 0.999:
+                return False
+    return True
+
+
+def _levels(side: RuledSide, u: float, r: float) -> list[np.ndarray]:
+    """The wire's ideal position at u crossing the bottom, mid and top of the block (x, y each)."""
+    b, t = _offset_lines(side, np.array([u]), r)
+    return [b[0], 0.5 * (b[0] + t[0]), t[0]]
+
+
+def _outside_lead(side: RuledSide, usamp: np.ndarray, r: float, pl: Placement, polys) -> tuple[float, list] | None:
+    """Entry parameter and start point (per level) of a lead from outside the block, or None."""
+    u = usamp[:-1]
+    b, t = _offset_lines(side, u, r)
+    edge_near = pl.xmax + pl.margin + pl.lead_in if pl.near > 0 else pl.xmin - pl.margin - pl.lead_in
+    edge_far = pl.xmin - pl.margin - pl.lead_in if pl.near > 0 else pl.xmax + pl.margin + pl.lead_in
+    top_y = pl.ymax + pl.margin + pl.lead_in
+    for axis, sign, level in ((0, pl.near, edge_near), (1, 1.0, top_y), (0, -pl.near, edge_far)):
+        score = sign * (b[:, axis] + t[:, axis])
+        for k in np.argsort(-score)[:60]:
+            ends = _levels(side, u[k], r)
+            starts = []
+            for e in ends:
+                s = e.copy()
+                s[axis] = level
+                starts.append(s)
+            if _lead_ok(starts, ends, polys, r):
+                return float(u[k]), starts
+    return None
+
+
+def _hole_lead(side: RuledSide, usamp: np.ndarray, r: float, polys) -> tuple[float, list] | None:
+    """Entry parameter and start-hole point (per level) of a hole's lead, or None."""
+    u = usamp[:-1]
+    starts = []
+    for t in (0.0, 0.5, 1.0):
+        xy = (1 - t) * side.bottom.points(u) + t * side.top.points(u)
+        poly = np.vstack([xy, xy[:1]])
+        lo, hi = xy.min(axis=0), xy.max(axis=0)
+        g = np.stack(np.meshgrid(np.linspace(lo[0], hi[0], 41), np.linspace(lo[1], hi[1], 41)), -1).reshape(-1, 2)
+        g = g[inside(g, [xy])]
+        if not len(g):
+            return None
+        d = polyline_distance(g, poly)
+        starts.append(g[int(np.argmax(d))])
+    ends = [_levels(side, x, r) for x in u]
+    cost = np.array([max(np.linalg.norm(e[i] - starts[i]) for i in range(3)) for e in ends])
+    for k in np.argsort(cost)[:40]:
+        if _lead_ok(starts, ends[k], polys, r):
+            return float(u[k]), starts
+    return None
+
+
+# -- the program ----------------------------------------------------------------------
+class _Writer:
+    """Accumulates wire positions and writes G-code lines for them."""
+
+    def __init__(self, machine: Machine, pl: Placement, label: str):
+        self.m, self.pl, self.label = machine, pl, label
+        self.lines: list[str] = []
+        self.pos = np.zeros(4)  # X Y U V, the program starts homed
+        self.face_pos: np.ndarray | None = None
+        self.bounds = [np.inf, -np.inf, np.inf, -np.inf]  # X min/max, Y min/max over both towers
+        self.fmt = f"{{:.{machine.decimals}f}}"
+
+    def tower(self, line: Line) -> np.ndarray:
+        """X Y U V of a wire position (extended from the face crossings to the tower planes)."""
+        pl = self.pl
+        h = pl.h
+        z0 = pl.z1 - h
+        b, t = np.asarray(line.bottom, float), np.asarray(line.top, float)
+        left = b + (t - b) * (pl.z_left - z0) / h
+        right = b + (t - b) * (pl.z_right - z0) / h
+        L, R = pl.to_machine(np.vstack([left, right]))
+        return np.r_[L, R]
+
+    def move(self, line: Line, cutting: bool) -> None:
+        target = np.round(self.tower(line), self.m.decimals)
+        faces = self.pl.to_machine(np.vstack([line.bottom, line.top])).ravel()
+        if np.all(np.abs(target - self.pos) < 0.5 * 10 ** -self.m.decimals):
+            self.face_pos = faces
+            return
+        X, Y, U, V = target
+        for c in (X, U):
+            self.bounds[0], self.bounds[1] = min(self.bounds[0], c), max(self.bounds[1], c)
+        for c in (Y, V):
+            self.bounds[2], self.bounds[3] = min(self.bounds[2], c), max(self.bounds[3], c)
+        if cutting and self.face_pos is not None:
+            dist = max(np.hypot(*(faces[:2] - self.face_pos[:2])), np.hypot(*(faces[2:] - self.face_pos[2:])))
+            minutes = dist / self.m.feed
+        else:
+            dist = max(np.hypot(*(target[:2] - self.pos[:2])), np.hypot(*(target[2:] - self.pos[2:])))
+            minutes = dist / self.m.travel_feed
+        minutes = max(minutes, 1e-9)
+        if self.m.feed_mode == "inverse-time":
+            f = 1.0 / minutes
+        else:  # G94: the controller paces the move by the left tower's XY path (UV if XY stands still)
+            xy = np.hypot(*(target[:2] - self.pos[:2]))
+            f = (xy if xy > 10 ** -self.m.decimals else np.hypot(*(target[2:] - self.pos[2:]))) / minutes
+        w = self.fmt.format
+        self.lines.append(f"G1 X{w(X)} Y{w(Y)} U{w(U)} V{w(V)} F{f:.6g}")
+        self.pos, self.face_pos = target, faces
+
+    def text(self, s: str) -> None:
+        self.lines.append(s)
+
+    def comment(self, s: str) -> None:
+        self.lines.append(f"({_clean(s)})")
+
+
+def _clean(s: str) -> str:
+    return s.replace("(", "[").replace(")", "]")
+
+
+def _flat(xy: np.ndarray) -> Line:
+    """A wire position straight along W (both faces at the same x, y)."""
+    return Line(np.asarray(xy, float), np.asarray(xy, float))
+
+
+def _lead_line(starts: list[np.ndarray]) -> Line:
+    return Line(starts[0], starts[2])
+
+
+def plan_loops(faces: SlabFaces, machine: Machine, pl: Placement) -> list[Loop]:
+    """The closed cuts of one slab (holes first, then outers), with their samples and leads."""
+    r = machine.kerf / 2
+    polys = [_polygons(faces.wire, t) for t in (0.0, 0.5, 1.0)]
+    loops: list[Loop] = []
+    outers: list[Loop] = []
+    for k, piece in enumerate(faces.wire):
+        for j, side in enumerate([piece.outer, *piece.holes]):
+            hole = j > 0
+            us = sample_side(side, r, machine.tolerance)
+            what = f"{faces.label}: piece {k}" + (f" hole {j - 1}" if hole else "")
+            found = _hole_lead(side, us, r, polys) if hole else _outside_lead(side, us, r, pl, polys)
+            if found is None:
+                if hole:
+                    raise HotWireError(f"{what}: found no straight lead from a start hole to the side",
+                                       hint="cut this slab from its sheet with a CNC")
+                raise HotWireError(f"{what}: the wire cannot reach it from outside the block without cutting "
+                                   "another piece (it sits inside a hole or behind another piece)",
+                                   hint="cut this slab from its sheet with a CNC")
+            u0, starts = found
+            n = side.n
+            u = np.unique(np.r_[np.mod(us[:-1] - u0, n), 0.0]) + u0  # start at u0, keep every sample
+            u = np.r_[u, u0 + n]
+            b, t = _offset_lines(side, u, r)
+            b[-1], t[-1] = b[0], t[0]
+            lines = [Line(x, y) for x, y in zip(b, t)]
+            loop = Loop(side, u, lines, [_lead_line(starts), lines[0]], hole, what)
+            (loops if hole else outers).append(loop)
+    return loops + outers
+
+
+def placement(faces: SlabFaces, machine: Machine, block_x: float, block_y: float) -> Placement:
+    box = faces.bbox()
+    h = faces.thickness
+    a = (machine.span - h) / 2 if machine.block_offset is None else float(machine.block_offset)
+    if a < 0 or a + h > machine.span:
+        raise HotWireError(f"{faces.label}: a {h:g} mm block {a:g} mm from the left tower does not fit between "
+                           f"towers {machine.span:g} mm apart", hint="leave --block-offset unset to centre it")
+    return Placement(float(box[0]), float(box[1]), float(box[2]), float(box[3]), machine.margin, block_x,
+                     block_y, a, faces.z1, h, machine.span, machine.mirror_x, machine.lead_in)
+
+
+def hotwire_program(faces: SlabFaces, machine: Machine | None = None) -> Program:
+    """The G-code that cuts one slab with ruled sides on a 4-axis hot wire.
+
+    Raises
+    ------
+    HotWireError
+        The slab is not ruled face to face (capped, split or curved: the
+        message says why and to cut it from its sheet), a piece cannot be
+        reached by a straight lead, or the towers would leave their travel.
+    """
+    machine = machine or Machine()
+    if faces.wire_refusal is not None:
+        raise HotWireError(faces.wire_refusal)
+    if not faces.wire:
+        raise HotWireError(f"{faces.label}: nothing to cut")
+    pl = placement(faces, machine, machine.lead_in if machine.block_x is None else machine.block_x,
+                   0.0 if machine.block_y is None else machine.block_y)
+    loops = plan_loops(faces, machine, pl)
+    w = _write(faces, machine, pl, loops)
+    # shift into the travel when the block's place was left to us
+    dx = -w.bounds[0] if machine.block_x is None and w.bounds[0] < 0 else 0.0
+    dy = -w.bounds[2] if machine.block_y is None and w.bounds[2] < 0 else 0.0
+    if dx or dy:
+        pl = replace(pl, block_x=pl.block_x + dx, block_y=pl.block_y + dy)
+        w = _write(faces, machine, pl, loops)
+    _check_travel(faces, machine, w)
+    return Program(faces, machine, pl, loops, "\n".join(w.lines) + "\n")
+
+
+def _check_travel(faces: SlabFaces, machine: Machine, w: _Writer) -> None:
+    x0, x1, y0, y1 = w.bounds
+    hint = ("shorten the wire span (--span), give the block a place (--block-x, --block-y), "
+            "or cut the slab from its sheet")
+    if x0 < -1e-9 or y0 < -1e-9:
+        raise HotWireError(f"{faces.label}: a tower would go to X/U {x0:.1f}, Y/V {y0:.1f} mm, below 0", hint=hint)
+    if x1 > machine.travel_x + 1e-9:
+        raise HotWireError(f"{faces.label}: the towers need X/U up to {x1:.1f} mm, the machine has "
+                           f"{machine.travel_x:g} mm (a {faces.bevel_deg[1] if faces.bevel_deg else 0:.0f} deg "
+                           "bevel extended to the towers)", hint=hint)
+    if y1 > machine.travel_y + 1e-9:
+        raise HotWireError(f"{faces.label}: the towers need Y/V up to {y1:.1f} mm, the machine has "
+                           f"{machine.travel_y:g} mm", hint=hint)
+
+
+def _write(faces: SlabFaces, machine: Machine, pl: Placement, loops: list[Loop]) -> _Writer:
+    w = _Writer(machine, pl, faces.label)
+    bw = (pl.xmax - pl.xmin) + 2 * pl.margin
+    bh = (pl.ymax - pl.ymin) + 2 * pl.margin
+    lo = faces.bevel_deg or (0.0, 0.0)
+    w.comment(f"thicklayer hot-wire cut: {faces.label}, thickness {faces.thickness:.6g} mm, "
+              f"bevel {lo[0]:+.1f} to {lo[1]:+.1f} deg")
+    w.comment(f"machine: towers {machine.span:g} mm apart; left tower X/Y traces the top face z {faces.z1:g}, "
+              f"right tower U/V the bottom face z {faces.z0:g}")
+    w.comment(f"block: foam {bw:.1f} x {bh:.1f} x {faces.thickness:.6g} mm (outline + {pl.margin:g} mm), near edge at "
+              f"X {pl.block_x:.3f}, bottom at Y {pl.block_y:.3f}, top face {pl.block_offset:.3f} mm from the left "
+              f"tower, bottom face {pl.block_offset + pl.h:.3f} mm")
+    w.comment(pl.header())
+    w.comment(f"kerf {machine.kerf:g} mm [path {machine.kerf / 2:g} mm off the sides], feed {machine.feed:g} mm/min "
+              f"at the foam, path tolerance {machine.tolerance:g} mm")
+    w.comment("start with the wire homed at X0 Y0 U0 V0, clear of the block")
+    w.text("G21")
+    w.text("G90")
+    w.text("G93" if machine.feed_mode == "inverse-time" else "G94")
+    y_safe = pl.ymax + pl.margin + pl.lead_in
+    here = np.array(pl.to_slab(np.zeros((1, 2)))[0])  # home, in slab x, y
+    heated = False
+    for k, lp in enumerate(loops):
+        start = lp.lead[0]
+        if lp.hole:
+            b, t = start.bottom, start.top
+            tb, tt = pl.to_machine(np.vstack([b, t]))
+            if heated:
+                w.text("M5")
+                heated = False
+            w.comment(f"{lp.label}: drill a start hole through the block from X {tt[0]:.2f} Y {tt[1]:.2f} on the "
+                      f"top face to X {tb[0]:.2f} Y {tb[1]:.2f} on the bottom face")
+            w.text("M0 (unhook the wire: the towers move to the start hole)")
+            _travel(w, here, start, y_safe, direct=True)
+            w.text(f"M0 (thread the wire through the start hole of {_clean(lp.label)} and hook it again)")
+        else:
+            if k and loops[k - 1].hole:
+                w.text("M5")
+                heated = False
+                w.text("M0 (unhook the wire: the towers move outside the block)")
+                _travel(w, here, start, y_safe, direct=True)
+                w.text("M0 (hook the wire again, outside the block)")
+            else:
+                _travel(w, here, start, y_safe)
+        if not heated:
+            w.text("M3" + (f" S{machine.power:g}" if machine.power is not None else ""))
+            w.text(f"G4 P{machine.preheat:g}")
+            heated = True
+        w.comment(f"cut {k}: {lp.label} ({'hole' if lp.hole else 'outside'})")
+        w.move(lp.lead[1], cutting=True)
+        w.comment("loop")
+        for ln in lp.lines[1:]:
+            w.move(ln, cutting=True)
+        w.comment("end loop")
+        w.move(lp.lead[0], cutting=True)
+        here = start
+    if heated:
+        w.text("M5")
+    if loops[-1].hole:
+        w.text("M0 (unhook the wire: the towers go home)")
+        _travel(w, here, _flat(pl.to_slab(np.zeros((1, 2)))[0]), y_safe, direct=True)
+    else:
+        _travel(w, here, _flat(pl.to_slab(np.zeros((1, 2)))[0]), y_safe)
+    w.text("G94")
+    w.text("M2")
+    return w
+
+
+def _travel(w: _Writer, here, target: Line, y_safe: float, direct: bool = False) -> None:
+    """Move outside the foam: up over the block, across, down to ``target`` (``direct``: wire unhooked)."""
+    if not direct:
+        cur = here.bottom if isinstance(here, Line) else np.asarray(here, float)
+        w.move(_flat([cur[0], max(y_safe, cur[1])]), cutting=False)
+        w.move(_flat([target.bottom[0], max(y_safe, target.bottom[1], target.top[1])]), cutting=False)
+    w.move(target, cutting=False)
+
+
+# -- reading back -----------------------------------------------------------------------
+_WORD = re.compile(r"([A-Z])\s*([-+]?(?:\d+\.?\d*|\.\d+))")
+
+
+def parse_gcode(text: str) -> list[dict]:
+    """Moves of a program: per ``G0``/``G1`` line, ``{"X", "Y", "U", "V", "F", "line", "cut"}``.
+
+    ``cut`` is True between the ``(loop)`` and ``(end loop)`` comments (the
+    closed cut around one side, lead-in and lead-out excluded). Coordinates are
+    modal (a word left out keeps its value); everything in parentheses or after
+    ``;`` is a comment.
+    """
+    pos = {"X": 0.0, "Y": 0.0, "U": 0.0, "V": 0.0}
+    out = []
+    cut = False
+    loop = -1
+    for n, raw in enumerate(text.splitlines(), 1):
+        low = raw.strip().lower()
+        if low == "(loop)":
+            cut, loop = True, loop + 1
+            out.append({**pos, "F": 0.0, "line": n, "cut": True, "loop": loop, "first": True})
+            continue
+        if low == "(end loop)":
+            cut = False
+            continue
+        code = re.sub(r"\(.*?\)", "", raw.split(";")[0]).upper()
+        words = dict((k, float(v)) for k, v in _WORD.findall(code))
+        if words.get("G") in (0.0, 1.0) and any(a in words for a in "XYUV"):
+            for a in "XYUV":
+                if a in words:
+                    pos[a] = words[a]
+            out.append({**pos, "F": words.get("F", 0.0), "line": n, "cut": cut, "loop": loop if cut else -1,
+                        "first": False})
+    return out
+
+
+def measure_program(text: str, sides: list[RuledSide], pl: Placement, r: float) -> dict:
+    """Largest ``|d - r|`` (mm) of the wire's points inside the block from the side each loop cuts."""
+    moves = parse_gcode(text)
+    worst, count, outside = 0.0, 0, True
+    by_loop: dict[int, list[np.ndarray]] = {}
+    for m in moves:
+        if m["cut"]:
+            by_loop.setdefault(m["loop"], []).append(np.array([m["X"], m["Y"], m["U"], m["V"]]))
+    for k, side in enumerate(sides):
+        pos = np.array(by_loop.get(k, []))
+        if len(pos) < 2:
+            return {"max_mm": math.inf, "points": 0, "outside": False}
+        s = np.arange(4) / 4
+        a, b = pos[:-1], pos[1:]
+        p = (a[:, None, :] + s[None, :, None] * (b - a)[:, None, :]).reshape(-1, 4)
+        left = pl.to_slab(p[:, :2])
+        right = pl.to_slab(p[:, 2:])
+        zs = np.linspace(side.z0, side.z1, 5)
+        f = (zs - pl.z_right) / (pl.z_left - pl.z_right)
+        q = (right[:, None, :] + f[None, :, None] * (left - right)[:, None, :]).reshape(-1, 2)
+        q3 = np.c_[q, np.tile(zs, len(p))]
+        _, _, d = side.project(q3)
+        worst = max(worst, float(np.abs(d - r).max()))
+        outside &= bool((d > 0).all()) if r > 0 else True
+        count += len(q3)
+    return {"max_mm": worst, "points": count, "outside": outside}
+

@@ -1,0 +1,177 @@
+"""Distances to the exact geometry: points to a face curve, points to a ruled slab side (numpy/scipy).
+
+What the fabrication outputs are measured against: the face curves and the
+ruled sides exactly as the builder made them (:class:`~.curves.Curve` rows
+of the side patches), by Newton projection from the nearest point of a dense
+sampling. Used by the G-code self-check, the tests and ``bench/fabrication.py``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .curves import Curve
+
+
+def curve_distance(curve: Curve, points: np.ndarray, iterations: int = 8) -> np.ndarray:
+    """Distances (m,) mm from plane points (m, 2) to ``curve``, to ~1e-9 mm.
+
+    Nearest of 64 samples per span, then Newton steps on ``(C(u) - q) . C'(u) = 0``
+    (a polygon: the nearest point of the two edges at the nearest vertex span).
+    """
+    q = np.asarray(points, float).reshape(-1, 2)
+    per = 64
+    u0 = np.arange(curve.n * per) / per
+    _, k = cKDTree(curve.points(u0)).query(q)
+    u = u0[k]
+    if curve.degree == 1:
+        best = np.full(len(q), np.inf)
+        for shift in (-1, 0):  # the edges on both sides of the nearest sample's span
+            i = np.floor(u).astype(int) + shift
+            a, b = curve.points(i), curve.points(i + 1)
+            d = b - a
+            t = np.clip(np.einsum("ij,ij->i", q - a, d) / np.maximum(np.einsum("ij,ij->i", d, d), 1e-300), 0, 1)
+            best = np.minimum(best, np.linalg.norm(q - a - t[:, None] * d, axis=1))
+        return best
+    h = 1.0 / per
+    for _ in range(iterations):
+        r = curve.points(u) - q
+        d1, d2 = curve.points(u, 1), curve.points(u, 2)
+        f = np.einsum("ij,ij->i", r, d1)
+        fp = np.einsum("ij,ij->i", d1, d1) + np.einsum("ij,ij->i", r, d2)
+        step = np.where(fp > 0, -f / np.where(fp > 0, fp, 1.0), 0.0)
+        u = u + np.clip(step, -h, h)
+    return np.linalg.norm(curve.points(u) - q, axis=1)
+
+
+def hausdorff(curve: Curve, points: np.ndarray, closed_points: bool = True, per_span: int = 32) -> float:
+    """Two-way distance (mm) between ``curve`` and a dense polyline ``points`` (m, 2).
+
+    ``points`` must already be dense along the approximation (e.g. an arc or a
+    Bezier flattened to 1e-4 mm); the curve side is sampled ``per_span`` per span.
+    """
+    p = np.asarray(points, float)
+    a = float(curve_distance(curve, p).max())
+    keep = np.r_[True, np.linalg.norm(np.diff(p, axis=0), axis=1) > 1e-12]
+    p = p[keep]
+    if closed_points and len(p) > 1 and np.linalg.norm(p[-1] - p[0]) <= 1e-12:
+        p = p[:-1]  # the closing copy of the first point
+    poly = np.vstack([p, p[:1]]) if closed_points else p
+    c = curve.sample(per_span)
+    return max(a, float(polyline_distance(c, poly).max()))
+
+
+def polyline_distance(q: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """Distances (m,) from points ``q`` (m, 2) to the open polyline ``poly`` (k, 2)."""
+    tree = cKDTree(poly)
+    _, k = tree.query(q, min(4, len(poly)))
+    k = np.atleast_2d(k).reshape(len(q), -1)
+    best = np.full(len(q), np.inf)
+    for col in range(k.shape[1]):
+        for off in (-1, 0):
+            i = np.clip(k[:, col] + off, 0, len(poly) - 2)
+            a, b = poly[i], poly[i + 1]
+            d = b - a
+            t = np.clip(np.einsum("ij,ij->i", q - a, d) / np.maximum(np.einsum("ij,ij->i", d, d), 1e-300), 0, 1)
+            best = np.minimum(best, np.linalg.norm(q - a - t[:, None] * d, axis=1))
+    return best
+
+
+def inside(points: np.ndarray, polygons: list[np.ndarray]) -> np.ndarray:
+    """Even-odd containment (m,) bool of plane points (m, 2) in a set of closed polygons (k, 2) each."""
+    pts = np.asarray(points, float).reshape(-1, 2)
+    out = np.zeros(len(pts), bool)
+    x, y = pts[:, 0:1], pts[:, 1:2]
+    for p in polygons:
+        xs, ys = p[:, 0][None], p[:, 1][None]
+        xn, yn = np.roll(xs, -1, axis=1), np.roll(ys, -1, axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            c = ((ys > y) != (yn > y)) & (x < (xn - xs) * (y - ys) / np.where(yn != ys, yn - ys, 1e-300) + xs)
+        out ^= (c.sum(axis=1) % 2).astype(bool)
+    return out
+
+
+@dataclass(frozen=True)
+class RuledSide:
+    """The ruled side between two face curves: ``S(u, t) = (1 - t) C0(u) + t C1(u)``, ``z = z0 + t (z1 - z0)``.
+
+    The builder's slanted side (a side patch of two rows): ``bottom`` and
+    ``top`` share the parameter u (same pole count, seams aligned), so the
+    ruling at u joins the points of equal u.
+    """
+
+    bottom: Curve
+    top: Curve
+
+    @property
+    def z0(self) -> float:
+        return self.bottom.z
+
+    @property
+    def z1(self) -> float:
+        return self.top.z
+
+    @property
+    def n(self) -> int:
+        return self.bottom.n
+
+    def point(self, u, t) -> np.ndarray:
+        u, t = np.broadcast_arrays(np.asarray(u, float), np.asarray(t, float))
+        u, t = u.ravel(), t.ravel()
+        xy = (1 - t)[:, None] * self.bottom.points(u) + t[:, None] * self.top.points(u)
+        return np.c_[xy, self.z0 + t * (self.z1 - self.z0)]
+
+    def normal(self, u, t) -> np.ndarray:
+        """Unit normals (m, 3) pointing away from the material (outward for an outer side, into a hole)."""
+        u, t = np.broadcast_arrays(np.asarray(u, float), np.asarray(t, float))
+        u, t = u.ravel(), t.ravel()
+        su = (1 - t)[:, None] * self.bottom.points(u, 1) + t[:, None] * self.top.points(u, 1)
+        st = np.c_[self.top.points(u) - self.bottom.points(u), np.full(len(u), self.z1 - self.z0)]
+        su3 = np.c_[su, np.zeros(len(u))]
+        nrm = np.cross(su3, st)
+        return nrm / np.linalg.norm(nrm, axis=1)[:, None]
+
+    def project(self, points: np.ndarray, iterations: int = 12,
+                extend: float = 0.5) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Nearest points of the side to points (m, 3).
+
+        The side is taken extended along its rulings by ``extend`` times its
+        height beyond both faces (t in [-extend, 1 + extend]): a point near a
+        face of a leaning side is nearest to the surface just beyond the face,
+        and that is where a wire passing it cuts. Returns ``(u, t, signed
+        distance)``, the distance positive on the side the normal points to
+        (away from the material).
+        """
+        q = np.asarray(points, float).reshape(-1, 3)
+        per, nt = 16, 9
+        ug, tg = np.meshgrid(np.arange(self.n * per) / per, np.linspace(0, 1, nt), indexing="ij")
+        _, k = cKDTree(self.point(ug, tg)).query(q)
+        u, t = ug.ravel()[k], tg.ravel()[k]
+        h = self.z1 - self.z0
+        c0, c1 = self.bottom, self.top
+        for _ in range(iterations):
+            p0, p1 = c0.points(u), c1.points(u)
+            d0, d1 = c0.points(u, 1), c1.points(u, 1)
+            e0, e1 = c0.points(u, 2), c1.points(u, 2)
+            r = np.c_[(1 - t)[:, None] * p0 + t[:, None] * p1, self.z0 + t * h] - q
+            su = np.c_[(1 - t)[:, None] * d0 + t[:, None] * d1, np.zeros(len(u))]
+            st = np.c_[p1 - p0, np.full(len(u), h)]
+            suu = np.c_[(1 - t)[:, None] * e0 + t[:, None] * e1, np.zeros(len(u))]
+            sut = np.c_[d1 - d0, np.zeros(len(u))]
+            g = np.c_[np.einsum("ij,ij->i", r, su), np.einsum("ij,ij->i", r, st)]
+            a = np.einsum("ij,ij->i", su, su) + np.einsum("ij,ij->i", r, suu)
+            b = np.einsum("ij,ij->i", su, st) + np.einsum("ij,ij->i", r, sut)
+            c = np.einsum("ij,ij->i", st, st)
+            det = a * c - b * b
+            ok = det > 1e-18 * np.maximum(a * c, 1e-300)
+            du = np.where(ok, -(c * g[:, 0] - b * g[:, 1]) / np.where(ok, det, 1), -g[:, 0] / np.maximum(a, 1e-12))
+            dt = np.where(ok, -(a * g[:, 1] - b * g[:, 0]) / np.where(ok, det, 1), 0.0)
+            u = u + np.clip(du, -0.25, 0.25)
+            t = np.clip(t + np.clip(dt, -0.25, 0.25), -extend, 1.0 + extend)
+        s = self.point(u, t)
+        d = np.linalg.norm(q - s, axis=1)
+        sign = np.sign(np.einsum("ij,ij->i", q - s, self.normal(u, t)))
+        return np.mod(u, self.n), t, np.where(sign == 0, 1.0, sign) * d

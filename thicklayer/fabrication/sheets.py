@@ -1,0 +1,280 @@
+"""Cut sheets: per slab a DXF and an SVG of its bottom and top contours, and a sheet list (CSV, JSON).
+
+A sheet is the slab seen from above (+z), in the build frame's x, y, in mm,
+at full scale: the bottom face's contours (``z0``) and the top face's
+(``z1``) drawn over each other on their own layers, so that a laser or CNC
+with a tilting head (or an operator sanding a bevel) has both edges of every
+side. Layers (DXF layer names, SVG group ids, the same in both):
+
+=================  ======================================================
+``BOTTOM``         outer contours of the bottom face, counter-clockwise
+``BOTTOM_HOLES``   holes of the bottom face, clockwise
+``TOP``            outer contours of the top face
+``TOP_HOLES``      holes of the top face
+``INSIDE``         where a piece ends inside the slab (a cap, a split step),
+                   with its height in the label
+``DOWELS``         registration holes through the slab (circles)
+``LABEL``          the slab's name, index, planes, thickness and bevel range
+=================  ======================================================
+
+Curves are exact by default: DXF ``SPLINE`` entities (the clamped cubic,
+:meth:`~.curves.Curve.clamped`) and SVG cubic Beziers (one per knot span,
+:meth:`~.curves.Curve.bezier`), which trace the builder's B-splines to
+rounding. For CAM that refuses splines, ``dxf_approx`` (mm) writes closed
+``LWPOLYLINE`` s instead, of line segments or (``dxf_arcs``) circular arcs
+(bulges), within that distance of the exact curve both ways.
+
+The SVG's user unit is the millimetre (``width="...mm"`` matches the
+``viewBox``); SVG's y runs down, so page coordinates are ``x - ox``,
+``oy - y``, with ``ox``, ``oy`` written on the root as ``data-origin-x``,
+``data-origin-y`` (and in its ``<desc>``).
+
+Every file is written atomically (a temporary file, then ``os.replace``).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from xml.sax.saxutils import escape
+
+from ..errors import InputError
+from ..kernel.export import atomic_write
+from .curves import Curve
+from .faces import SlabFaces
+
+#: Layer name -> (DXF colour index, SVG stroke colour).
+LAYERS = {
+    "BOTTOM": (1, "#e00000"),
+    "BOTTOM_HOLES": (6, "#c000c0"),
+    "TOP": (5, "#0000e0"),
+    "TOP_HOLES": (4, "#008080"),
+    "INSIDE": (8, "#808080"),
+    "DOWELS": (3, "#00a000"),
+    "LABEL": (7, "#000000"),
+}
+
+
+@dataclass(frozen=True)
+class SheetOptions:
+    """How curves go into the sheets.
+
+    Attributes
+    ----------
+    dxf_approx : float or None, mm
+        None: exact SPLINEs in the DXF. A number: polylines (or arcs) within
+        that distance of the exact curves instead.
+    dxf_arcs : bool
+        With ``dxf_approx``: circular arcs (LWPOLYLINE bulges) instead of line segments.
+    padding : float, mm
+        Space around the drawing on the SVG page.
+    text_height : float, mm
+    """
+
+    dxf_approx: float | None = None
+    dxf_arcs: bool = False
+    padding: float = 10.0
+    text_height: float = 4.0
+
+    def __post_init__(self):
+        if self.dxf_approx is not None and not (math.isfinite(self.dxf_approx) and self.dxf_approx > 0):
+            raise InputError(f"the DXF chord tolerance must be a positive number of mm, got {self.dxf_approx!r}",
+                             hint="e.g. --dxf-approx 0.01")
+        if self.dxf_arcs and self.dxf_approx is None:
+            raise InputError("arcs are an approximation: give its tolerance too", hint="add --dxf-approx 0.01")
+
+
+def layered_curves(faces: SlabFaces) -> list[tuple[str, Curve]]:
+    """Every curve of the sheet with its layer, in drawing order."""
+    out = [("BOTTOM_HOLES" if c.hole else "BOTTOM", c) for c in faces.bottom]
+    out += [("TOP_HOLES" if c.hole else "TOP", c) for c in faces.top]
+    out += [("INSIDE", e.curve) for e in faces.inside]
+    return out
+
+
+def label_lines(faces: SlabFaces, dowels: list | None = None) -> list[str]:
+    """The text written on the sheet (the same in DXF and SVG)."""
+    lo, hi = faces.bevel_deg or (0.0, 0.0)
+    lines = [f"{faces.name}  slab {faces.index}  z {faces.z0:.6g} to {faces.z1:.6g} mm  "
+             f"thickness {faces.thickness:.6g} mm",
+             f"bevel {lo:+.1f} to {hi:+.1f} deg from vertical (+: top face overhangs)  "
+             "red: bottom face, blue: top face, seen from above"]
+    for z in sorted({round(e.curve.z, 6) for e in faces.inside}):
+        whys = sorted({e.why for e in faces.inside if round(e.curve.z, 6) == z})
+        lines.append(f"inside: {'/'.join(whys)} at z {z:.6g} mm ({z - faces.z0:.3g} mm above the bottom)")
+    if dowels:
+        d = dowels[0].diameter
+        lines.append(f"dowel holes: {len(dowels)} x {d:g} mm through")
+    return lines
+
+
+# -- DXF ------------------------------------------------------------------------------
+def dxf_document(faces: SlabFaces, options: SheetOptions = SheetOptions(), dowels: list | None = None):
+    """An ezdxf document of one slab's sheet (units mm)."""
+    import ezdxf
+    from ezdxf import units
+
+    doc = ezdxf.new("R2010", setup=True)
+    doc.units = units.MM
+    doc.header["$MEASUREMENT"] = 1
+    doc.header["$INSUNITS"] = 4
+    for name, (color, _) in LAYERS.items():
+        doc.layers.add(name, color=color)
+    msp = doc.modelspace()
+    for layer, c in layered_curves(faces):
+        attrs = {"layer": layer}
+        if options.dxf_approx is None:
+            if c.degree == 3:
+                ctrl, knots = c.clamped()
+                msp.add_open_spline([(float(x), float(y)) for x, y in ctrl], degree=3,
+                                    knots=[float(k) for k in knots], dxfattribs=attrs)
+            else:
+                msp.add_lwpolyline([(float(x), float(y)) for x, y in c.poles], format="xy", close=True,
+                                   dxfattribs=attrs)
+        elif options.dxf_arcs:
+            v, b = c.arcs(options.dxf_approx)
+            msp.add_lwpolyline([(float(x), float(y), 0.0, 0.0, float(g)) for (x, y), g in zip(v, b)],
+                               format="xyseb", close=True, dxfattribs=attrs)
+        else:
+            v = c.polyline(options.dxf_approx)
+            msp.add_lwpolyline([(float(x), float(y)) for x, y in v], format="xy", close=True, dxfattribs=attrs)
+    for d in dowels or []:
+        msp.add_circle((float(d.x), float(d.y)), d.diameter / 2, dxfattribs={"layer": "DOWELS"})
+    box = faces.bbox()
+    th = options.text_height
+    for k, text in enumerate(label_lines(faces, dowels)):
+        msp.add_text(text, height=th, dxfattribs={"layer": "LABEL"}).set_placement(
+            (float(box[0]), float(box[1]) - 2 * th - 1.6 * th * k))
+    return doc
+
+
+def write_dxf(path, faces: SlabFaces, options: SheetOptions = SheetOptions(), dowels: list | None = None) -> Path:
+    """Write one slab's DXF sheet atomically."""
+    doc = dxf_document(faces, options, dowels)
+    return atomic_write(path, lambda tmp: doc.saveas(tmp))
+
+
+# -- SVG ------------------------------------------------------------------------------
+def _fmt(v: float) -> str:
+    return f"{v:.6f}".rstrip("0").rstrip(".")
+
+
+def svg_path(c: Curve, ox: float, oy: float) -> str:
+    """SVG path data of a curve in page coordinates (exact cubic Beziers or the polygon)."""
+    def pt(p):
+        return f"{_fmt(p[0] - ox)},{_fmt(oy - p[1])}"
+    if c.degree == 1:
+        return "M" + " L".join(pt(p) for p in c.poles) + " Z"
+    b = c.bezier()
+    parts = [f"M{pt(b[0, 0])}"] + [f"C{pt(s[1])} {pt(s[2])} {pt(s[3])}" for s in b]
+    return " ".join(parts) + " Z"
+
+
+def svg_document(faces: SlabFaces, options: SheetOptions = SheetOptions(), dowels: list | None = None) -> str:
+    """One slab's SVG sheet (user unit = 1 mm)."""
+    box = faces.bbox()
+    pad, th = options.padding, options.text_height
+    lines = label_lines(faces, dowels)
+    ox, oy = box[0] - pad, box[3] + pad
+    width = box[2] - box[0] + 2 * pad
+    height = box[3] - box[1] + 2 * pad + 1.6 * th * len(lines)
+    out = ['<?xml version="1.0" encoding="UTF-8"?>',
+           f'<svg xmlns="http://www.w3.org/2000/svg" xmlns:inkscape="http://www.inkscape.org/namespaces/inkscape" '
+           f'width="{_fmt(width)}mm" height="{_fmt(height)}mm" viewBox="0 0 {_fmt(width)} {_fmt(height)}" '
+           f'data-origin-x="{ox!r}" data-origin-y="{oy!r}">',
+           f"<title>{escape(faces.name)}</title>",
+           f"<desc>thicklayer cut sheet, mm, seen from above: page x = x - {ox!r}, page y = {oy!r} - y</desc>"]
+    groups: dict[str, list[str]] = {}
+    counts: dict[str, int] = {}
+    for layer, c in layered_curves(faces):
+        k = counts.get(layer, 0)
+        counts[layer] = k + 1
+        groups.setdefault(layer, []).append(f'<path id="{layer}-{k}" class="{layer}" d="{svg_path(c, ox, oy)}"/>')
+    for k, d in enumerate(dowels or []):
+        groups.setdefault("DOWELS", []).append(
+            f'<circle id="DOWELS-{k}" class="DOWELS" cx="{_fmt(d.x - ox)}" cy="{_fmt(oy - d.y)}" r="{_fmt(d.diameter / 2)}"/>')
+    for layer, items in groups.items():
+        color = LAYERS[layer][1]
+        out.append(f'<g id="{layer}" inkscape:groupmode="layer" inkscape:label="{layer}" fill="none" '
+                   f'stroke="{color}" stroke-width="0.1">')
+        out += items
+        out.append("</g>")
+    out.append('<g id="LABEL" inkscape:groupmode="layer" inkscape:label="LABEL" fill="#000000" stroke="none" '
+               f'font-family="sans-serif" font-size="{_fmt(th)}">')
+    y0 = box[3] - box[1] + 2 * pad
+    for k, text in enumerate(lines):
+        out.append(f'<text x="{_fmt(pad)}" y="{_fmt(y0 + 1.6 * th * k + th * 0.2)}">{escape(text)}</text>')
+    out += ["</g>", "</svg>", ""]
+    return "\n".join(out)
+
+
+def write_svg(path, faces: SlabFaces, options: SheetOptions = SheetOptions(), dowels: list | None = None) -> Path:
+    """Write one slab's SVG sheet atomically."""
+    text = svg_document(faces, options, dowels)
+    return atomic_write(path, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
+
+
+# -- the sheet list ------------------------------------------------------------------------
+LIST_FIELDS = ["index", "name", "z0_mm", "z1_mm", "thickness_mm", "xmin_mm", "ymin_mm", "xmax_mm", "ymax_mm",
+               "width_mm", "depth_mm", "bottom_area_mm2", "top_area_mm2", "volume_mm3", "solids", "kinds",
+               "bevel_min_deg", "bevel_max_deg", "dowel_holes", "hot_wire"]
+
+
+def sheet_rows(faces_list: list[SlabFaces], volumes: list[float], dowels: dict | None = None) -> list[dict]:
+    """One row per slab (no nesting): thickness, outline box, face areas, volume, bevels, cut method."""
+    rows = []
+    for f, vol in zip(faces_list, volumes):
+        box = f.bbox()
+        lo, hi = f.bevel_deg or (0.0, 0.0)
+        rows.append({
+            "index": f.index, "name": f.name, "z0_mm": f.z0, "z1_mm": f.z1, "thickness_mm": f.thickness,
+            "xmin_mm": float(box[0]), "ymin_mm": float(box[1]), "xmax_mm": float(box[2]), "ymax_mm": float(box[3]),
+            "width_mm": float(box[2] - box[0]), "depth_mm": float(box[3] - box[1]),
+            "bottom_area_mm2": f.face_area(False), "top_area_mm2": f.face_area(True), "volume_mm3": float(vol),
+            "solids": len(f.kinds), "kinds": "+".join(f.kinds), "bevel_min_deg": lo, "bevel_max_deg": hi,
+            "dowel_holes": len((dowels or {}).get(f.index, [])),
+            "hot_wire": "yes" if f.wire_refusal is None else "no",
+        })
+    return rows
+
+
+def write_sheet_list(csv_path, json_path, rows: list[dict], extra: dict | None = None) -> list[Path]:
+    """The sheet list as CSV (one row per slab, mm) and JSON (the rows plus ``extra``), atomically."""
+    written = []
+    if csv_path is not None:
+        buf = io.StringIO()
+        wr = csv.DictWriter(buf, fieldnames=LIST_FIELDS, lineterminator="\n")
+        wr.writeheader()
+        for r in rows:
+            wr.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
+        text = buf.getvalue()
+        written.append(atomic_write(csv_path, lambda tmp: Path(tmp).write_text(text, encoding="utf-8")))
+    if json_path is not None:
+        doc = {"schema": "thicklayer.sheets", "version": 1, "units": "mm", **(extra or {}), "slabs": rows}
+        text = json.dumps(doc, indent=1, allow_nan=False) + "\n"
+        written.append(atomic_write(json_path, lambda tmp: Path(tmp).write_text(text, encoding="utf-8")))
+    return written
+
+
+def write_sheets(folder, faces_list: list[SlabFaces], volumes: list[float],
+                 options: SheetOptions = SheetOptions(), dowels: dict | None = None,
+                 extra: dict | None = None) -> dict[str, list[str]]:
+    """Every slab's ``<name>.dxf`` and ``<name>.svg``, and ``sheets.csv`` / ``sheets.json``, in ``folder``.
+
+    ``dowels`` maps a slab's index to the registration holes through it.
+    Returns the written paths by kind.
+    """
+    folder = Path(folder)
+    out: dict[str, list[str]] = {"dxf": [], "svg": [], "list": []}
+    for f in faces_list:
+        holes = (dowels or {}).get(f.index, [])
+        out["dxf"].append(str(write_dxf(folder / f"{f.name}.dxf", f, options, holes)))
+        out["svg"].append(str(write_svg(folder / f"{f.name}.svg", f, options, holes)))
+    rows = sheet_rows(faces_list, volumes, dowels)
+    out["list"] = [str(p) for p in write_sheet_list(folder / "sheets.csv", folder / "sheets.json", rows, extra)]
+    return out
+
