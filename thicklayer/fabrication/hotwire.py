@@ -152,6 +152,11 @@ class Machine:
         if not 2 <= int(self.decimals) <= 6:
             raise InputError(f"hot wire: decimals must be 2 to 6, got {self.decimals}")
 
+    def to_dict(self) -> dict:
+        from dataclasses import asdict
+
+        return asdict(self)
+
 
 @dataclass(frozen=True)
 class Placement:
@@ -241,15 +246,21 @@ class Program:
     text: str
     notes: list[str] = field(default_factory=list)
 
-    def deviation(self) -> dict:
-        """Read the program back and measure its cut against the slab's ruled sides (mm).
+    def deviation(self, text: str | None = None) -> dict:
+        """Read the program (or ``text``, e.g. the file as written) back and measure its cut (mm).
 
-        Returns the largest ``|distance - kerf / 2|`` of the wire from the side
-        it cuts (``max_mm``), over every cutting move (4 steps per move, 5 heights
-        through the block), the points measured, and whether the wire stayed on
-        the air side of every side (``outside``).
+        Returns the largest ``|distance - kerf / 2|`` of the wire from the ruled
+        side it cuts (``max_mm``), over every cutting move (4 steps per move, 5
+        heights through the block), the points measured, and whether the wire
+        stayed on the air side of every side (``outside``).
         """
-        return measure_program(self.text, [lp.side for lp in self.loops], self.placement, self.machine.kerf / 2)
+        return measure_program(self.text if text is None else text, [lp.side for lp in self.loops],
+                               self.placement, self.machine.kerf / 2)
+
+    def block_size(self) -> list[float]:
+        """Foam block width, height and thickness (mm)."""
+        pl = self.placement
+        return [pl.xmax - pl.xmin + 2 * pl.margin, pl.ymax - pl.ymin + 2 * pl.margin, pl.h]
 
 
 # -- sampling the sides --------------------------------------------------------------
@@ -520,8 +531,12 @@ def placement(faces: SlabFaces, machine: Machine, block_x: float, block_y: float
                      block_y, a, faces.z1, h, machine.span, machine.mirror_x, machine.lead_in)
 
 
-def hotwire_program(faces: SlabFaces, machine: Machine | None = None) -> Program:
+def hotwire_program(faces: SlabFaces, machine: Machine | None = None, holes: list | None = None) -> Program:
     """The G-code that cuts one slab with ruled sides on a 4-axis hot wire.
+
+    ``holes`` (registration holes through the slab, objects with ``x``, ``y``,
+    ``diameter``) are listed in the header with their place on the machine, to
+    drill along the wire after cutting.
 
     Raises
     ------
@@ -538,13 +553,13 @@ def hotwire_program(faces: SlabFaces, machine: Machine | None = None) -> Program
     pl = placement(faces, machine, machine.lead_in if machine.block_x is None else machine.block_x,
                    0.0 if machine.block_y is None else machine.block_y)
     loops = plan_loops(faces, machine, pl)
-    w = _write(faces, machine, pl, loops)
+    w = _write(faces, machine, pl, loops, holes)
     # shift into the travel when the block's place was left to us
     dx = -w.bounds[0] if machine.block_x is None and w.bounds[0] < 0 else 0.0
     dy = -w.bounds[2] if machine.block_y is None and w.bounds[2] < 0 else 0.0
     if dx or dy:
         pl = replace(pl, block_x=pl.block_x + dx, block_y=pl.block_y + dy)
-        w = _write(faces, machine, pl, loops)
+        w = _write(faces, machine, pl, loops, holes)
     _check_travel(faces, machine, w)
     return Program(faces, machine, pl, loops, "\n".join(w.lines) + "\n")
 
@@ -564,7 +579,7 @@ def _check_travel(faces: SlabFaces, machine: Machine, w: _Writer) -> None:
                            f"{machine.travel_y:g} mm", hint=hint)
 
 
-def _write(faces: SlabFaces, machine: Machine, pl: Placement, loops: list[Loop]) -> _Writer:
+def _write(faces: SlabFaces, machine: Machine, pl: Placement, loops: list[Loop], holes=None) -> _Writer:
     w = _Writer(machine, pl, faces.label)
     bw = (pl.xmax - pl.xmin) + 2 * pl.margin
     bh = (pl.ymax - pl.ymin) + 2 * pl.margin
@@ -579,6 +594,10 @@ def _write(faces: SlabFaces, machine: Machine, pl: Placement, loops: list[Loop])
     w.comment(pl.header())
     w.comment(f"kerf {machine.kerf:g} mm [path {machine.kerf / 2:g} mm off the sides], feed {machine.feed:g} mm/min "
               f"at the foam, path tolerance {machine.tolerance:g} mm")
+    for k, hole in enumerate(holes or []):
+        X, Y = pl.to_machine(np.array([[hole.x, hole.y]]))[0]
+        w.comment(f"dowel hole {k}: {hole.diameter:g} mm through the block along the wire at X {X:.2f} Y {Y:.2f} "
+                  f"[slab x {hole.x:.2f} y {hole.y:.2f}]: drill it after cutting")
     w.comment("start with the wire homed at X0 Y0 U0 V0, clear of the block")
     w.text("G21")
     w.text("G90")

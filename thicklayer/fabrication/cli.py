@@ -1,0 +1,341 @@
+"""Fabrication commands: ``sheets``, ``gcode``, ``assembly`` (registered into ``thicklayer`` by :func:`register`).
+
+Light at import (typer and the standard library only), as the main command
+line requires; each command loads the core and the kernel when it runs. They
+build the part as ``thicklayer build`` does (same slicer options, gaps closed
+unless ``--no-close-gaps``), optionally drill registration holes
+(``--dowels``), and write their files atomically.
+
+(No ``from __future__ import annotations`` here: the commands' annotations
+name the main CLI's option types, which only exist inside :func:`register`.)
+"""
+
+
+import math
+import time
+from enum import Enum
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+
+class FeedMode(str, Enum):
+    inverse_time = "inverse-time"
+    xy = "xy"
+
+
+def _o(*decls: str, panel: str, **kw) -> Any:
+    return typer.Option(*decls, rich_help_panel=panel, show_default=False, **kw)
+
+
+#: Registration options, shared by the three commands: (name, annotation, default).
+DOWELS = [
+    ("dowels", Annotated[int, _o("--dowels", panel="Registration", metavar="N", min=0,
+                                 help="Dowel pins per joint between slabs (2 fixes position and turn), in holes "
+                                      "through the slabs where both have material. Default: 0 (none).")], 0),
+    ("dowel_diameter", Annotated[float, _o("--dowel-diameter", panel="Registration", metavar="MM",
+                                           help="Diameter of the dowel holes, mm. Default: 8.")], 8.0),
+    ("dowel_wall", Annotated[float | None, _o("--dowel-wall", panel="Registration", metavar="MM",
+                                              help="Least material around a dowel hole, mm (keeps holes out of "
+                                                   "thin walls). Default: the diameter.")], None),
+]
+
+OutDir = Annotated[Path, typer.Option("--output", "-o", metavar="DIR", show_default=False,
+                                      help="Folder for the files (created if missing).")]
+
+
+def _positive(value: float | None, flag: str, zero_ok: bool = False) -> None:
+    from ..errors import InputError
+
+    if value is None:
+        return
+    ok = math.isfinite(value) and (value >= 0 if zero_ok else value > 0)
+    if not ok:
+        raise InputError(f"{flag} must be {'0 or more' if zero_ok else 'a positive number'}, got {value:g}")
+
+
+def _folder(path: Path, base, names: list[str]) -> Path:
+    """Check an output folder before any heavy work (created if missing, writable)."""
+    from ..errors import InputError
+
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise InputError(f"-o {p}: exists and is not a folder", hint="give a new or existing folder")
+    for name in names:
+        base.preflight(p / name, (Path(name).suffix,), "-o")
+    return p
+
+
+def _part(cloud: Path, opts, sides, vertical, bars, base):
+    """Read, slice, build (and drill): (cloud, part, registration or None)."""
+    opts.slicer.setdefault("close_gaps", True)
+    cloud_ = base._read(cloud, opts, bars)
+    h = base._layer_height(cloud_, opts)
+    from ..core.slicer import Slicer
+
+    slicer = Slicer(cloud_, opts.slice_params(), bars)
+    part = base._build(slicer, h, opts, sides, vertical, bars)
+    reg = None
+    if opts.dowels:
+        from .registration import drill, place_dowels
+
+        with bars.stage("dowels"):
+            reg = place_dowels(part, opts.dowels, opts.dowel_diameter, opts.dowel_wall)
+            part = drill(part, reg)
+    return cloud_, part, reg
+
+
+def _check_dowels(opts) -> None:
+    _positive(opts.dowel_diameter, "--dowel-diameter")
+    _positive(opts.dowel_wall, "--dowel-wall", zero_ok=True)
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``sheets``, ``gcode`` and ``assembly`` to the ``thicklayer`` app."""
+    from .. import cli as base
+
+    @app.command("sheets")
+    @base.with_options(base.LAYERS, base.READING, base.SLICER, DOWELS, base.OUTPUT)
+    def sheets_command(
+        cloud: base.CloudArg,
+        output: OutDir,
+        opts: base.Options,
+        sides: base.SidesOpt = base.Sides.slanted,
+        vertical: base.VerticalOpt = base.Vertical.mid,
+        dxf_approx: Annotated[float | None, typer.Option(
+            "--dxf-approx", metavar="MM", show_default=False,
+            help="Write the DXF contours as polylines within this chord tolerance (mm) of the exact B-splines, "
+                 "for CAM that rejects splines. Default: exact SPLINE entities.")] = None,
+        dxf_arcs: Annotated[bool, typer.Option(
+            "--dxf-arcs", help="With --dxf-approx: circular arcs (polyline bulges) instead of line segments.")] = False,
+    ):
+        """Write cut sheets: per slab a DXF and an SVG with its bottom and top contours (and holes) on named
+        layers, in mm, labelled with the slab's index, thickness and bevel range; and the sheet list
+        (sheets.csv, sheets.json): index, thickness, outline box, face areas, volume.
+
+        Layers: BOTTOM, BOTTOM_HOLES, TOP, TOP_HOLES, INSIDE (where a piece ends inside the slab), DOWELS,
+        LABEL. Drawings are seen from above in the build frame (z along --axis). Contours are exact
+        B-splines (DXF SPLINE, SVG cubic Beziers) unless --dxf-approx asks for polylines or arcs.
+
+        [bold]Example[/bold] (the bundled bunny, up = +y, 12 mm plywood, two dowels per joint):
+
+        \b
+          thicklayer sheets samples/bunny.ply --axis y --layer-height 12 --dowels 2 -o out/sheets
+        """
+        from .sheets import SheetOptions, write_sheets
+
+        t0 = time.perf_counter()
+        sheet_opts = SheetOptions(dxf_approx, dxf_arcs)
+        _check_dowels(opts)
+        folder = _folder(output, base, ["sheets.csv", "sheets.json"])
+        with base.progress_bars(opts) as bars:
+            cloud_, part, reg = _part(cloud, opts, sides, vertical, bars, base)
+            from .faces import part_faces
+
+            faces = part_faces(part)
+            with bars.stage("export"):
+                extra = {"source": str(cloud), "sides": part.sides, "layer_height_mm": part.layer_height,
+                         "frame": part.frame, "dxf": "spline" if dxf_approx is None else
+                         {"approx_mm": dxf_approx, "arcs": dxf_arcs}}
+                if reg is not None:
+                    extra["registration"] = reg.to_dict()
+                files = write_sheets(folder, faces, [s.volume for s in part.slabs], sheet_opts,
+                                     reg.by_slab() if reg else None, extra)
+        summary = {"command": "sheets", "source": str(cloud), "output": str(folder), "slabs": len(faces),
+                   "files": files, "registration": reg.to_dict() if reg else None,
+                   "timings_s": {**part.timings, "wall": time.perf_counter() - t0}}
+        lines = [base._cloud_line(cloud_),
+                 f"built {len(part.slabs)} slabs of {part.layer_height:.3g} mm with {part.sides} sides",
+                 f"wrote {len(files['dxf'])} DXF and {len(files['svg'])} SVG sheets and {', '.join(files['list'])} "
+                 f"to {folder}"]
+        lines += _dowel_lines(reg)
+        lines.append(f"done in {time.perf_counter() - t0:.1f} s")
+        base.emit(opts, summary, lines)
+
+    @app.command("gcode")
+    @base.with_options(base.LAYERS, base.READING, base.SLICER, DOWELS, base.OUTPUT)
+    def gcode_command(
+        cloud: base.CloudArg,
+        output: OutDir,
+        opts: base.Options,
+        sides: base.SidesOpt = base.Sides.slanted,
+        kerf: Annotated[float, _o("--kerf", panel="Cut", metavar="MM",
+                                  help="Width the hot wire melts away, mm; the path runs half of it off the "
+                                       "slab's sides. Default: 1.")] = 1.0,
+        feed: Annotated[float, _o("--feed", panel="Cut", metavar="MM/MIN",
+                                  help="Wire speed through the foam (on the faster block face), mm/min. "
+                                       "Default: 300.")] = 300.0,
+        travel_feed: Annotated[float, _o("--travel-feed", panel="Cut", metavar="MM/MIN",
+                                         help="Speed of moves outside the foam, mm/min. Default: 1000.")] = 1000.0,
+        lead_in: Annotated[float, _o("--lead-in", panel="Cut", metavar="MM",
+                                     help="Straight run before the wire enters the block (and after it leaves), "
+                                          "mm. Default: 5.")] = 5.0,
+        margin: Annotated[float, _o("--margin", panel="Cut", metavar="MM",
+                                    help="Foam around the slab's outline on each side of the block, mm. "
+                                         "Default: 5.")] = 5.0,
+        tolerance: Annotated[float, _o("--tolerance", panel="Cut", metavar="MM",
+                                       help="Largest distance of the machine's interpolated path from the ideal "
+                                            "one on the block faces, mm. Default: 0.01.")] = 0.01,
+        feed_mode: Annotated[FeedMode, _o("--feed-mode", panel="Cut",
+                                          help="inverse-time: G93, F = 1 / minutes per move; xy: G94 with F "
+                                               "for the left tower's XY path. Default: inverse-time.")]
+        = FeedMode.inverse_time,
+        preheat: Annotated[float, _o("--preheat", panel="Cut", metavar="S",
+                                     help="Dwell after the wire is switched on (M3), s. Default: 2.")] = 2.0,
+        power: Annotated[float | None, _o("--power", panel="Cut", metavar="S",
+                                          help="S word of the M3 that heats the wire. Default: none.")] = None,
+        span: Annotated[float, _o("--span", panel="Machine", metavar="MM",
+                                  help="Distance between the tower planes where X/Y and U/V are measured, mm. "
+                                       "Default: 1000.")] = 1000.0,
+        travel_x: Annotated[float, _o("--travel-x", panel="Machine", metavar="MM",
+                                      help="X (and U) travel of the towers, mm. Default: 1000.")] = 1000.0,
+        travel_y: Annotated[float, _o("--travel-y", panel="Machine", metavar="MM",
+                                      help="Y (and V) travel of the towers, mm. Default: 500.")] = 500.0,
+        block_offset: Annotated[float | None, _o("--block-offset", panel="Machine", metavar="MM",
+                                                 help="From the left tower plane to the block's top face, mm. "
+                                                      "Default: the block centred between the towers.")] = None,
+        block_x: Annotated[float | None, _o("--block-x", panel="Machine", metavar="MM",
+                                            help="X of the block's near edge, mm. Default: as near as fits.")]
+        = None,
+        block_y: Annotated[float | None, _o("--block-y", panel="Machine", metavar="MM",
+                                            help="Y of the block's bottom, mm. Default: 0, or higher if the "
+                                                 "towers need it.")] = None,
+        mirror_x: Annotated[bool, _o("--mirror-x", panel="Machine",
+                                     help="Your machine's X runs towards you (X, Y, left-to-right wire "
+                                          "left-handed): place the slab so that it is not cut mirrored.")] = False,
+    ):
+        """Write 4-axis hot-wire G-code, one file per slab with ruled sides (--sides slanted or vertical).
+
+        The slab stands with its thickness along the wire: the left tower (X/Y) traces its top contour, the
+        right tower (U/V) its bottom contour, at matching points of the builder's own ruling (equal
+        arc-length parameter, corners and knots kept), the wire's line offset half the kerf off the sides
+        and extended from the block faces to the tower planes. Each loop has a straight lead-in and
+        lead-out; holes are cut first from a drilled start hole (the program pauses with M0 to thread the
+        wire). Feed is set at the foam. Every file is read back and its cut measured against the slab's
+        ruled sides; the summary gives the largest deviation. Slabs a wire cannot cut in one pass (a
+        contour ending or splitting inside the slab) are listed and skipped: cut them from their sheets.
+
+        [bold]Example[/bold] (the bundled bunny, 25 mm foam, 1 mm kerf, towers 600 mm apart):
+
+        \b
+          thicklayer gcode samples/bunny.ply --axis y --layer-height 25 --kerf 1 --span 600 -o out/gcode
+        """
+        from ..errors import InputError
+        from .faces import part_faces
+        from .hotwire import HotWireError, Machine, hotwire_program
+
+        t0 = time.perf_counter()
+        if sides == base.Sides.curved:
+            raise InputError("a hot wire cuts ruled sides: --sides curved cannot be cut by it",
+                             hint="use --sides slanted")
+        _check_dowels(opts)
+        machine = Machine(span=span, travel_x=travel_x, travel_y=travel_y, block_offset=block_offset,
+                          block_x=block_x, block_y=block_y, margin=margin, kerf=kerf, feed=feed,
+                          travel_feed=travel_feed, lead_in=lead_in, tolerance=tolerance,
+                          feed_mode=feed_mode.value, preheat=preheat, power=power, mirror_x=mirror_x)
+        folder = _folder(output, base, [])
+        with base.progress_bars(opts) as bars:
+            cloud_, part, reg = _part(cloud, opts, sides, base.Vertical.mid, bars, base)
+            holes = reg.by_slab() if reg else {}
+            programs, skipped = [], []
+            with bars.stage("gcode"):
+                for f in part_faces(part):
+                    if f.wire_refusal is not None:
+                        skipped.append({"slab": f.index, "name": f.name, "why": f.wire_refusal})
+                        continue
+                    programs.append(hotwire_program(f, machine, holes.get(f.index, [])))
+            if not programs:
+                raise HotWireError(f"{cloud}: no slab has sides a hot wire cuts in one pass",
+                                   hint="cut the slabs from their sheets (thicklayer sheets)")
+            written = []
+            with bars.stage("export"):
+                for p in programs:
+                    target = base.preflight(folder / f"{p.faces.name}.nc", (".nc",), "-o")
+                    base.write_atomic(target, lambda tmp, p=p: tmp.write_text(p.text, encoding="ascii"))
+                    back = target.read_text(encoding="ascii")
+                    dev = p.deviation(back)
+                    written.append({"slab": p.faces.index, "name": p.faces.name, "file": str(target),
+                                    "moves": sum(1 for ln in back.splitlines() if ln.startswith("G1")),
+                                    "deviation_mm": dev["max_mm"], "outside": dev["outside"],
+                                    "block_mm": p.block_size(), "bevel_deg": list(p.faces.bevel_deg or (0, 0))})
+        worst = max(w["deviation_mm"] for w in written)
+        summary = {"command": "gcode", "source": str(cloud), "output": str(folder), "machine": machine.to_dict(),
+                   "programs": written, "skipped": skipped, "deviation_max_mm": worst,
+                   "registration": reg.to_dict() if reg else None,
+                   "timings_s": {**part.timings, "wall": time.perf_counter() - t0}}
+        lines = [base._cloud_line(cloud_),
+                 f"built {len(part.slabs)} slabs of {part.layer_height:.3g} mm with {part.sides} sides",
+                 f"wrote {len(written)} G-code files to {folder}; read back, the cut is within {worst:.4f} mm of "
+                 f"the ruled sides (kerf {kerf:g} mm aside)"]
+        lines += [f"  skipped {s['name']}: {s['why'].split(': ', 1)[-1]}" for s in skipped]
+        lines += _dowel_lines(reg)
+        lines.append(f"done in {time.perf_counter() - t0:.1f} s")
+        base.emit(opts, summary, lines)
+
+    @app.command("assembly")
+    @base.with_options(base.LAYERS, base.READING, base.SLICER, DOWELS, base.OUTPUT)
+    def assembly_command(
+        cloud: base.CloudArg,
+        output: Annotated[Path, typer.Option("--output", "-o", metavar="PART.step", show_default=False,
+                                             help="STEP assembly to write (AP214, mm).")],
+        opts: base.Options,
+        sides: base.SidesOpt = base.Sides.slanted,
+        vertical: base.VerticalOpt = base.Vertical.mid,
+        split: Annotated[bool, typer.Option("--split", help="Also write one STEP file per slab, "
+                                            "PART_layer_000.step, ..., each standing on z = 0.")] = False,
+        in_place: Annotated[bool, typer.Option("--in-place", help="With --split: keep each slab at its "
+                                               "height instead of standing it on z = 0.")] = False,
+        stl: Annotated[Path | None, typer.Option("--stl", metavar="PART.stl", show_default=False,
+                                                 help="Also write a binary STL of the united part (with its "
+                                                      "dowel holes).")] = None,
+    ):
+        """Write the STEP assembly: one component per slab, named layer_000, ..., placed at its height,
+        each slab's product standing on its bottom face; with --split also one STEP file per slab, the
+        form a CAM operator loads one at a time. With --dowels the holes are cut from the slabs first.
+
+        [bold]Example[/bold]:
+
+        \b
+          thicklayer assembly samples/bunny.ply --axis y --layer-height 12 --dowels 2 --split -o out/bunny.step
+        """
+        from .assembly import split_paths, write_assembly, write_split
+
+        t0 = time.perf_counter()
+        _check_dowels(opts)
+        target = base.preflight(output, (".step", ".stp"), "-o")
+        stl_target = base.preflight(stl, (".stl",), "--stl") if stl is not None else None
+        with base.progress_bars(opts) as bars:
+            cloud_, part, reg = _part(cloud, opts, sides, vertical, bars, base)
+            with bars.stage("step"):
+                files = [str(write_assembly(target, part.slabs, target.stem))]
+                if split:
+                    for p in split_paths(target, part.slabs):
+                        base.preflight(p, (p.suffix,), "-o")
+                    files += [str(p) for p in write_split(target, part.slabs, in_place)]
+            if stl_target is not None:
+                with bars.stage("stl"):
+                    base.write_atomic(stl_target, part.export_stl)
+                    files.append(str(stl_target))
+        summary = {"command": "assembly", "source": str(cloud), "files": files,
+                   "slabs": [{"index": s.index, "name": s.name, "z0": s.z0, "z1": s.z1, "volume_mm3": s.volume}
+                             for s in part.slabs],
+                   "registration": reg.to_dict() if reg else None,
+                   "timings_s": {**part.timings, "wall": time.perf_counter() - t0}}
+        lines = [base._cloud_line(cloud_),
+                 f"built {len(part.slabs)} slabs of {part.layer_height:.3g} mm with {part.sides} sides",
+                 f"wrote {files[0]} ({len(part.slabs)} named slabs at their heights)"]
+        if split:
+            lines.append(f"wrote {len(part.slabs)} slab files {Path(files[1]).name} ... {Path(files[len(part.slabs)]).name}")
+        if stl_target is not None:
+            lines.append(f"wrote {stl_target}")
+        lines += _dowel_lines(reg)
+        lines.append(f"done in {time.perf_counter() - t0:.1f} s")
+        base.emit(opts, summary, lines)
+
+
+def _dowel_lines(reg) -> list[str]:
+    if reg is None:
+        return []
+    out = [f"dowels: {len(reg.dowels)} pins of {reg.diameter:g} mm in {len(reg.holes)} through holes"]
+    return out + [f"  {n}" for n in reg.notes]
