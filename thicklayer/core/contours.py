@@ -150,7 +150,10 @@ def order_loops(chain: np.ndarray, tang: np.ndarray, weight: np.ndarray, reach: 
                 used[lst] = True
         if len(path) >= 2:
             loops.append((path, closed))
+    # walks break where the band of votes is ragged: join ends at the
+    # tolerance first, then (nearest first) at three tolerances
     loops = join_fragments(chain, loops, close_gap)
+    loops = join_fragments(chain, loops, 3 * close_gap)
     loops = bridge_covered_gaps(chain, tree, loops, reach)
     return [(p, c) for p, c in loops if len(p) >= min_points]
 
@@ -180,13 +183,25 @@ def bridge_covered_gaps(chain: np.ndarray, tree: cKDTree, loops: list, reach: fl
             m = max(2, int(np.ceil(gap / (0.4 * reach))))
             chord = p[0] + np.linspace(0, 1, m)[:, None] * (p[-1] - p[0])
             d, _ = tree.query(chord)
-            closed = bool(d.max() <= 3 * reach)
+            closed = bool(d.max() <= 1.5 * reach)
         if closed:
+            # the votes covering the gap must be a band beside this walk (all
+            # of it near the walk), not a contour going on elsewhere
             ptree = cKDTree(p)
-            for j in range(i + 1, len(open_)):
-                if not absorbed[j]:
-                    dj, _ = ptree.query(chain[open_[j][0]])
-                    absorbed[j] = dj.max() <= 3 * reach
+            ctree = cKDTree(chord)
+            take = []
+            for j in range(len(open_)):
+                if j == i or absorbed[j]:
+                    continue
+                q = chain[open_[j][0]]
+                if ctree.query(q)[0].min() > 1.5 * reach:
+                    continue
+                if ptree.query(q)[0].max() > 3 * reach:
+                    closed = False
+                    break
+                take.append(j)
+            if closed:
+                absorbed[take] = True
         out.append((path, closed))
     # an open fragment hugging a closed loop is the loop's doubled band
     closed_pts = [chain[p] for p, c in out if c]
@@ -317,6 +332,19 @@ def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight
         g = np.flatnonzero(in_group[vote_cell])
         pos, w, tan = votes.positions[g], votes.weights[g], votes.tangents[g]
         loops = order_loops(chain, ctan, cw, reach=separation, close_gap=separation)
+        n_open = sum(not c for _, c in loops)
+        for scale in (2.0, 3.0):
+            # a multi-view scan can show one surface as two parallel bands of
+            # votes (registration error); walks then follow both and break.
+            # A coarser chain averages the bands into one: try it when the
+            # fine walks leave open pieces, keep it if it leaves fewer.
+            if n_open == 0 or not loops:
+                break
+            c2, t2, w2 = thin(pos, tan, w, scale * cell)
+            alt = order_loops(c2, t2, w2, reach=scale * separation, close_gap=scale * separation)
+            alt_open = sum(not c for _, c in alt)
+            if alt and alt_open < n_open:
+                chain, ctan, cw, loops, n_open = c2, t2, w2, alt, alt_open
         if not loops:
             continue
         # assign every vote of the group to its nearest loop
@@ -369,5 +397,10 @@ def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight
                 continue
             c.residuals = curve_distance(c, pos[sel])
             c.weights = w[sel].copy()
+            if c.closed:
+                # a loop narrower than the tolerance (mean width 2A/L) is a
+                # sliver between doubled bands of votes, not a section
+                if 2 * abs(c.signed_area()) / max(c.length(), 1e-12) < separation:
+                    continue
             contours.append(c)
     return nest(contours)
