@@ -119,3 +119,23 @@ def test_noisy_votes_are_averaged():
     e = radial_error(cs[0], 0, 0, 40)
     # 6000 votes over 84 control spans: ~70 per span -> ~0.1 / sqrt(70) ~ 0.012 mm
     assert np.median(e) < 0.03 and e.max() < 0.1
+
+
+def test_self_crossings_counts_figure_eight_but_not_circle():
+    from thicklayer.core.contours import self_crossings
+    t = np.linspace(0, 2 * np.pi, 400, endpoint=False)
+    assert self_crossings(np.c_[np.cos(t), np.sin(t)]) == 0
+    assert self_crossings(np.c_[np.sin(t), np.sin(t) * np.cos(t)]) == 1  # lemniscate-like 8
+
+
+def test_fitted_contours_never_cross_themselves():
+    from thicklayer.core.contours import self_crossings
+    rng = np.random.default_rng(7)
+    # ragged votes: a wavy outline with heavy scatter, where a loose fit could loop
+    t = rng.uniform(0, 2 * np.pi, 5000)
+    r = 30 + 3 * np.sin(9 * t)
+    pos = np.c_[r * np.cos(t), r * np.sin(t)] + rng.normal(scale=0.4, size=(5000, 2))
+    tan = np.c_[-np.sin(t), np.cos(t)]
+    cs = fit_layer(Votes(pos, tan, np.ones(5000), np.arange(5000)), **FIT)
+    assert len(cs) == 1 and cs[0].closed
+    assert self_crossings(cs[0].sample(8000)) == 0

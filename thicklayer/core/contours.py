@@ -278,6 +278,30 @@ def _polyline_params(poly: np.ndarray, closed: bool, pts: np.ndarray):
     return s_dense[j] / total, dist, total
 
 
+def self_crossings(poly: np.ndarray, closed: bool = True) -> int:
+    """Number of crossings between non-adjacent edges of a polygon (k, 2)."""
+    P = np.vstack([poly, poly[:1]]) if closed else poly
+    a, b = P[:-1], P[1:]
+    m = len(a)
+    if m < 4:
+        return 0
+    mid = 0.5 * (a + b)
+    half = 0.5 * np.linalg.norm(b - a, axis=1).max()
+    pairs = cKDTree(mid).query_pairs(2 * half + 1e-12, output_type="ndarray")
+    if len(pairs) == 0:
+        return 0
+    i, j = pairs[:, 0], pairs[:, 1]
+    adjacent = (np.abs(i - j) == 1) | (closed & (np.abs(i - j) == m - 1))
+    i, j = i[~adjacent], j[~adjacent]
+
+    def orient(p, q, r):
+        return np.sign((q[:, 0] - p[:, 0]) * (r[:, 1] - p[:, 1]) - (q[:, 1] - p[:, 1]) * (r[:, 0] - p[:, 0]))
+
+    hit = (orient(a[i], b[i], a[j]) * orient(a[i], b[i], b[j]) < 0) & \
+          (orient(a[j], b[j], a[i]) * orient(a[j], b[j], b[i]) < 0)
+    return int(hit.sum())
+
+
 def point_in_polygon(pts: np.ndarray, poly: np.ndarray) -> np.ndarray:
     """Even-odd containment of points (m, 2) in a closed polygon (k, 2)."""
     x, y = pts[:, 0][:, None], pts[:, 1][:, None]
@@ -390,8 +414,12 @@ def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight
                                 closed=is_closed, smooth=sm, iterations=1, with_residuals=False)
                 # the curve must stay with its votes: where data are thin an
                 # under-constrained span can swing away; refit stiffer if so
-                swing, _ = cKDTree(cpos).query(c.sample(max(64, 4 * n_poles)))
-                if swing.max() <= separation or (is_closed and not closed):
+                dense = c.sample(max(64, 8 * n_poles))
+                swing, _ = cKDTree(cpos).query(dense)
+                # and a section boundary never crosses itself: a small loop
+                # where the votes are ragged is fitted stiffer
+                if (swing.max() <= separation or (is_closed and not closed)) and \
+                        self_crossings(dense, c.closed) == 0:
                     break  # (a gap closed on request has no votes to stay with)
             else:
                 continue
