@@ -125,7 +125,8 @@ def test_self_crossings_counts_figure_eight_but_not_circle():
     from thicklayer.core.contours import self_crossings
     t = np.linspace(0, 2 * np.pi, 400, endpoint=False)
     assert self_crossings(np.c_[np.cos(t), np.sin(t)]) == 0
-    assert self_crossings(np.c_[np.sin(t), np.sin(t) * np.cos(t)]) == 1  # lemniscate-like 8
+    u = t + 0.0123  # keep the crossing off the vertices
+    assert self_crossings(np.c_[np.sin(u), np.sin(u) * np.cos(u)]) == 1  # a figure eight
 
 
 def test_fitted_contours_never_cross_themselves():
