@@ -422,6 +422,8 @@ _STAGE_LABELS = {
     "stl": "writing STL",
     "3mf": "writing 3MF",
     "deviation": "measuring the deviation",
+    "drawing": "drawing pictures",
+    "statistics": "spacing and noise",
 }
 
 
