@@ -67,7 +67,7 @@ def write_ply_xyz(path: Path, points: np.ndarray, comments: list[str]) -> None:
 def main(argv: list[str]) -> None:
     data = Path(argv[1]) if len(argv) > 1 else ROOT.parent / "shared" / "data"
     out = Path(argv[2]) if len(argv) > 2 else ROOT / "samples" / "bunny.ply"
-    cloud = read_cloud(data / "bunny-scans" / "bun.conf", units="m", axis="z", recenter=False)
+    cloud = read_cloud(data / "bunny-scans" / "bun.conf", units="m", axis="z", recenter=False, outliers=False)
     keep = voxel_subsample(cloud.points, VOXEL_MM)
     pts = cloud.points[keep]
     write_ply_xyz(out, pts, [

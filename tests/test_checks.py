@@ -331,3 +331,31 @@ def test_truncated_las(tmp_path):
     path = tmp_path / "cut.las"
     path.write_bytes(src.read_bytes()[:20000])
     expect_error(lambda: read_cloud(path), path, "laspy cannot read it")
+
+
+def test_isolated_points_are_removed_and_noted():
+    from thicklayer.core.analytic import Sphere
+    from thicklayer.core.io import cloud_from_array
+
+    pts = Sphere(40.0).sample(5000, seed=3)
+    stray = np.array([[0.0, 0.0, -60.0], [70.0, 0.0, 0.0]])  # 20-30 mm off the surface
+    cloud = cloud_from_array(np.vstack([pts, stray]))
+    assert len(cloud) == 5000
+    assert cloud.points[:, 2].min() > -40.01  # the lowest plane is the sphere's again
+    assert any("removed 2 isolated" in n for n in cloud.notes)
+    kept = cloud_from_array(np.vstack([pts, stray]), outliers=False)
+    assert len(kept) == 5002
+
+
+def test_real_bunny_stray_point_below_the_base_is_removed():
+    from pathlib import Path
+
+    from thicklayer.core.io import read_cloud
+
+    conf = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "bunny-scans" / "bun.conf"
+    if not conf.exists():
+        pytest.skip(f"{conf} not found (the shared test data)")
+    raw = read_cloud(conf, units="m", axis="y", outliers=False)
+    clean = read_cloud(conf, units="m", axis="y")
+    assert raw.points[:, 2].min() < 24.0  # one return 10 mm below the base
+    assert clean.points[:, 2].min() > 32.5 and len(raw) - len(clean) < 50

@@ -269,7 +269,7 @@ def _header_count(path):
 def test_bunny_scans_read_fast_and_whole(name):
     path = SCANS / f"{name}.ply"
     t = time.perf_counter()
-    cloud = read_cloud(path, units="m")
+    cloud = read_cloud(path, units="m", outliers=False)
     elapsed = time.perf_counter() - t
     assert len(cloud) == _header_count(path)
     assert elapsed < 1.0
@@ -323,7 +323,7 @@ def _exact_distances(points, vertices, faces, k=16):
 def test_conf_merge_lands_on_the_reference_surface():
     import trimesh
 
-    cloud = read_cloud(SCANS / "bun.conf", units="m")
+    cloud = read_cloud(SCANS / "bun.conf", units="m", outliers=False)
     assert len(cloud) == sum(_header_count(p) for p in SCANS.glob("*.ply")) == 362272
     assert cloud.notes[0].startswith("merged 10 scans")
     mesh = trimesh.load(DATA / "meshes" / "stanford-bunny.obj", process=False)
@@ -348,12 +348,12 @@ def test_sample_bunny():
     head = path.read_bytes()[:1000]
     assert b"format binary_little_endian 1.0" in head and b"property float x" in head
     assert b"property float nx" not in head
-    cloud = read_cloud(path)
+    cloud = read_cloud(path, outliers=False)
     assert 38000 <= len(cloud) <= 42000
     assert path.stat().st_size < 600_000
     ext = np.ptp(cloud.points, axis=0)
     assert np.allclose(ext, [175.6, 164.7, 128.4], atol=1.0)   # mm, up = +y
-    up = read_cloud(path, axis="y")
+    up = read_cloud(path, axis="y", outliers=False)
     assert np.isclose(np.ptp(up.points[:, 2]), ext[1])
 
 

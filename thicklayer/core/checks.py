@@ -307,3 +307,36 @@ def _positive_int(value, name: str, source: str) -> int:
         raise InputError(f"{source}: {name} must be an integer >= 1, got {value!r}",
                          hint=f"give a whole number, e.g. {name}=10")
     return n
+
+
+#: A point is isolated when the mean distance to its nearest neighbours is
+#: more than this many times the cloud's median of that mean.
+OUTLIER_FACTOR = 5.0
+
+
+def isolated_points(pts: np.ndarray, k: int = 6, factor: float = OUTLIER_FACTOR) -> np.ndarray:
+    """Mask of isolated points (stray scanner returns far from the surface).
+
+    Parameters
+    ----------
+    pts : (n, 3) float64, mm
+    k : int
+        Neighbours the mean distance is taken over.
+    factor : float
+        Threshold relative to the median of the mean distances.
+
+    Such points carry no surface, but one of them below the part moves the
+    part's lowest plane (the Stanford bunny's merged scans have one 10 mm
+    below the base).
+    """
+    from scipy.spatial import cKDTree
+
+    n = len(pts)
+    if n <= 4 * k:
+        return np.zeros(n, bool)
+    d, _ = cKDTree(pts).query(pts, k=k + 1, workers=-1)
+    m = d[:, 1:].mean(axis=1)
+    med = float(np.median(m))
+    if not med > 0:
+        return np.zeros(n, bool)
+    return m > factor * med

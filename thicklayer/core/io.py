@@ -37,7 +37,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from ..errors import InputError
-from .checks import MIN_POINTS, as_points, check_points, malformed, truncated
+from .checks import MIN_POINTS, OUTLIER_FACTOR, as_points, check_points, isolated_points, malformed, truncated
 from .types import Cloud
 
 #: Millimetres per declared unit.
@@ -71,7 +71,8 @@ class _Raw(NamedTuple):
 # public API
 # ---------------------------------------------------------------------------
 
-def read_cloud(path, units: str = "mm", axis="z", recenter="auto", min_points: int = MIN_POINTS) -> Cloud:
+def read_cloud(path, units: str = "mm", axis="z", recenter="auto", min_points: int = MIN_POINTS,
+               outliers: bool = True) -> Cloud:
     """Read a scan file into a :class:`~thicklayer.core.types.Cloud`.
 
     Parameters
@@ -88,6 +89,9 @@ def read_cloud(path, units: str = "mm", axis="z", recenter="auto", min_points: i
         centre is farther than ``RECENTER_DISTANCE`` (10 m) from the origin.
     min_points : int
         Fewest points acceptable after cleaning.
+    outliers : bool
+        Remove isolated points (stray returns; see
+        :func:`~thicklayer.core.checks.isolated_points`), noted in ``notes``.
 
     Returns
     -------
@@ -108,11 +112,12 @@ def read_cloud(path, units: str = "mm", axis="z", recenter="auto", min_points: i
     rotation = build_rotation(axis, source)
     recenter = _recenter_mode(recenter, source)
     raw = _read_any(Path(path), source)
-    return _finish(raw.points, raw.normals, scale, units, rotation, recenter, source, min_points, raw.notes)
+    return _finish(raw.points, raw.normals, scale, units, rotation, recenter, source, min_points, raw.notes,
+                   outliers)
 
 
 def cloud_from_array(points, units: str = "mm", axis="z", recenter="auto", source: str = "<array>",
-                     normals=None, min_points: int = 4) -> Cloud:
+                     normals=None, min_points: int = 4, outliers: bool = True) -> Cloud:
     """Wrap an array of points as a :class:`~thicklayer.core.types.Cloud`.
 
     Same cleaning, scaling, recentring and rotation as :func:`read_cloud`.
@@ -130,6 +135,8 @@ def cloud_from_array(points, units: str = "mm", axis="z", recenter="auto", sourc
     min_points : int
         Fewest points acceptable after cleaning (arrays are often small
         synthetic clouds, so the default is 4, not ``MIN_POINTS``).
+    outliers : bool
+        As for :func:`read_cloud`.
 
     Returns
     -------
@@ -145,7 +152,7 @@ def cloud_from_array(points, units: str = "mm", axis="z", recenter="auto", sourc
         if len(nrm) != len(pts):
             raise InputError(f"{source}: {len(nrm):,} normals for {len(pts):,} points",
                              hint="give one normal per point, or none")
-    return _finish(pts, nrm, scale, units, rotation, recenter, source, min_points, [])
+    return _finish(pts, nrm, scale, units, rotation, recenter, source, min_points, [], outliers)
 
 
 def build_rotation(axis, source: str | None = None) -> np.ndarray:
@@ -242,15 +249,22 @@ def describe_cloud(cloud: Cloud) -> dict[str, Any]:
 # frame, units, cleaning
 # ---------------------------------------------------------------------------
 
-def _finish(pts, nrm, scale, units, rotation, recenter, source, min_points, notes) -> Cloud:
+def _finish(pts, nrm, scale, units, rotation, recenter, source, min_points, notes, outliers=True) -> Cloud:
     pts = np.asarray(pts, dtype=np.float64)
     if scale != 1.0:
         pts = pts * scale
     checked = check_points(pts, source, min_points)
     notes = list(notes) + checked.notes
     p = checked.points
+    keep = checked.index
+    if outliers:
+        stray = isolated_points(p)
+        if stray.any() and (~stray).sum() >= min_points:
+            notes.append(f"removed {int(stray.sum()):,} isolated point(s): mean distance to their 6 nearest "
+                         f"neighbours over {OUTLIER_FACTOR:g}x the cloud's median")
+            p, keep = p[~stray], keep[~stray]
     if nrm is not None:
-        nrm = np.asarray(nrm, dtype=np.float64)[checked.index]
+        nrm = np.asarray(nrm, dtype=np.float64)[keep]
         length = np.linalg.norm(nrm, axis=1)
         bad = int(np.count_nonzero(~(np.isfinite(length) & (length > 0))))
         if bad:
