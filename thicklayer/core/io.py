@@ -37,7 +37,15 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from ..errors import InputError
-from .checks import MIN_POINTS, OUTLIER_FACTOR, as_points, check_points, isolated_points, malformed, truncated
+from .checks import (
+    MIN_POINTS,
+    OUTLIER_FACTOR,
+    as_points,
+    check_points,
+    isolated_points,
+    malformed,
+    truncated,
+)
 from .types import Cloud
 
 #: Millimetres per declared unit.
