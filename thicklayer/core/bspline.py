@@ -67,7 +67,8 @@ def _cubic_basis(u: np.ndarray, n: int, der: int = 0):
 
 def _cubic_eval(poles: np.ndarray, u: np.ndarray, der: int = 0) -> np.ndarray:
     idx, v = _cubic_basis(u, len(poles), der)
-    return np.einsum("mc,mcd->md", v, poles[idx])
+    px, py = poles[:, 0][idx], poles[:, 1][idx]
+    return np.stack([(v * px).sum(1), (v * py).sum(1)], axis=1)
 
 
 def _solve_periodic_cubic(u, pts, w, n, smooth):
@@ -94,12 +95,12 @@ def _solve_periodic_cubic(u, pts, w, n, smooth):
         return np.linalg.lstsq(lhs.toarray(), rhs, rcond=None)[0]
 
 
-def _closest_periodic_cubic(poles, pts, samples_per_span=6):
+def _closest_periodic_cubic(poles, pts, samples_per_span=6, newton=2):
     n = len(poles)
     us = np.arange(n * samples_per_span) / samples_per_span
     _, j = cKDTree(_cubic_eval(poles, us)).query(pts)
     u = us[j]
-    for _ in range(2):
+    for _ in range(newton):
         u = np.mod(u, n)
         r = _cubic_eval(poles, u) - pts
         t1, t2 = _cubic_eval(poles, u, 1), _cubic_eval(poles, u, 2)
