@@ -179,7 +179,7 @@ def svg_document(faces: SlabFaces, options: SheetOptions = SheetOptions(), dowel
     box = faces.bbox()
     pad, th = options.padding, options.text_height
     lines = label_lines(faces, dowels)
-    ox, oy = box[0] - pad, box[3] + pad
+    ox, oy = float(box[0] - pad), float(box[3] + pad)
     width = box[2] - box[0] + 2 * pad
     height = box[3] - box[1] + 2 * pad + 1.6 * th * len(lines)
     out = ['<?xml version="1.0" encoding="UTF-8"?>',
