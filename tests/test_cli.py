@@ -514,8 +514,14 @@ def test_build_report_matches_the_summary_and_the_files(built):
                                 (("step", "p.step"), ("stl", "p.stl"), ("3mf", "p.3mf"), ("report", "r.json"))}
     assert len(summary["slabs"]) == 8 and summary["planes_mm"] == pytest.approx(np.arange(-40, 41, 10), abs=0.05)
     assert summary["deviation"]["overall"]["count"] == 6000
+    assert summary["bodies"] == 1 and summary["genus"] == 0  # one sphere-like body
     assert summary["slicer_params"]["close_gaps"] is True  # build closes gaps by default
     assert leftovers(d) == []
+
+
+def test_build_summary_says_when_the_part_falls_apart():
+    assert cli._topology({"bodies": 1, "genus": 0}) == ", genus 0"
+    assert "in 2 separate bodies" in cli._topology({"bodies": 2, "genus": -1})
 
 
 @needs_builder

@@ -740,10 +740,13 @@ def build_command(
     o = deviation.overall
     lines = [_cloud_line(cloud_),
              f"built {len(part.slabs)} slabs of {part.layer_height:.3g} mm with {sides.value} sides: "
-             f"volume {part.volume / 1e3:,.1f} cm^3, genus {summary['genus']}"]
+             f"volume {part.volume / 1e3:,.1f} cm^3" + _topology(summary)]
     lines += [f"wrote {files[k]} ({_size(targets[k])})" for k in ("step", "stl", "3mf") if k in targets]
     lines += [f"distance from the cloud's {o['count']:,} points to the part: median {o['median']:.3f} mm, "
-              f"p95 {o['p95']:.3f} mm, max {o['max']:.3f} mm", "", deviation.table(), ""]
+              f"p95 {o['p95']:.3f} mm, max {o['max']:.3f} mm"]
+    if o.get("outside_planes"):
+        lines.append(f"  {o['outside_planes']:,} of them lie beyond the first or last plane (not in any slab)")
+    lines += ["", deviation.table(), ""]
     if "report" in targets:
         lines.append(f"wrote {files['report']}")
     lines.append(f"done in {time.perf_counter() - t0:.1f} s")
@@ -756,12 +759,23 @@ def _build(slicer, h: float, opts: Options, sides: Sides, vertical: Vertical, ba
                       sides=sides.value, vertical=vertical.value, progress=bars)
 
 
+def _topology(summary: dict[str, Any]) -> str:
+    bodies, genus = summary.get("bodies"), summary.get("genus")
+    if bodies and bodies > 1:
+        return f", in {bodies} separate bodies (a neck thinner than a slab, or a missing contour, parts them)"
+    return f", genus {genus}" if genus is not None else ""
+
+
 def build_summary(part, deviation, slicer, cloud, files: dict[str, str], wall: float) -> dict[str, Any]:
     """What ``build --report`` writes and ``build --json`` prints."""
     try:
         genus = part.genus
     except Exception:  # the union body may not offer it; the figure is informative only
         genus = None
+    try:
+        bodies = len(part.manifold.decompose())
+    except Exception:
+        bodies = None
     return {
         "command": "build",
         "source": cloud.source,
@@ -773,6 +787,7 @@ def build_summary(part, deviation, slicer, cloud, files: dict[str, str], wall: f
         "planes_mm": [float(z) for z in part.planes],
         "frame": part.frame or cloud.frame_dict(),
         "volume_mm3": part.volume,
+        "bodies": bodies,
         "genus": genus,
         "slabs": [{"index": s.index, "name": s.name, "z0": s.z0, "z1": s.z1, "volume_mm3": s.volume,
                    "prismatoid_volume_mm3": s.prismatoid_volume, "kinds": list(s.kinds)} for s in part.slabs],
