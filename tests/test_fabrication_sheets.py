@@ -164,13 +164,14 @@ def test_dxf_has_the_layers_and_a_label_with_index_thickness_and_bevel(faces, sh
 def read_svg(path) -> tuple[dict[str, list[np.ndarray]], SVG]:
     svg = SVG.parse(str(path), ppi=25.4)  # 1 px = 1 mm
     ox, oy = float(svg.values["data-origin-x"]), float(svg.values["data-origin-y"])
+    k = svg.viewbox.width / svg.width  # svgelements' mm factor is off by ~5e-7: back to user units
     out: dict[str, list] = {}
     for e in svg.elements():
         if isinstance(e, Path) and e.id:
-            p = e.npoint(np.linspace(0, 1, 40 * len(e)))
+            p = k * e.npoint(np.linspace(0, 1, 120 * len(e)))
             out.setdefault(e.values["class"], []).append(np.c_[p[:, 0] + ox, oy - p[:, 1]])
         elif isinstance(e, Circle) and e.id:
-            out.setdefault("DOWELS", []).append(np.array([e.cx + ox, oy - e.cy, e.rx]))
+            out.setdefault("DOWELS", []).append(np.array([k * e.cx + ox, oy - k * e.cy, k * e.rx]))
     return out, svg
 
 
@@ -185,7 +186,7 @@ def test_svg_beziers_trace_the_exact_b_splines_in_mm(faces, sheet_files):
             assert len(got.get(layer, [])) == len(curves)
             for c, pts in zip(curves, got.get(layer, [])):
                 worst = max(worst, hausdorff(c, pts[:-1], per_span=8))
-    assert worst < 2e-4  # 6 decimals in the file, svgelements' mm factor, 40 points per Bezier
+    assert worst < 2e-5  # 6 decimals in the file, chords of 120 points per Bezier
 
 
 # -- sheet list ---------------------------------------------------------------------------
@@ -315,7 +316,7 @@ def test_sheets_and_step_carry_the_holes(drilled, tmp_path):
         got = sorted((c[1][0], c[1][1]) for c in read_dxf(path).get("DOWELS", []))
         assert np.allclose(got, want, atol=1e-9) if want else not got
         sv = sorted((c[0], c[1]) for c in read_svg(svg)[0].get("DOWELS", []))
-        assert np.allclose(sv, want, atol=1e-4) if want else not sv
+        assert np.allclose(sv, want, atol=1e-5) if want else not sv
     dp.export_step(tmp_path / "drilled.step")
     back = read_step(tmp_path / "drilled.step")
     assert [n for n, _ in back] == [s.name for s in dp.slabs]

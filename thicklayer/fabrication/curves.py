@@ -21,8 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-#: Interior samples per interval when an approximation's error is measured.
-_PROBES = np.linspace(0.0, 1.0, 10)[1:-1]
+#: Interior probes per knot span when an approximation's error is measured.
+_PROBES_PER_SPAN = 8
 
 
 def _basis(t: np.ndarray, order: int = 0) -> np.ndarray:
@@ -156,14 +156,14 @@ class Curve:
     def polyline(self, tolerance: float, max_depth: int = 24) -> np.ndarray:
         """Vertices (m, 2) of a closed polygon within ``tolerance`` (mm) of the curve, both ways.
 
-        Starts from every knot (a polygon's corners are kept exactly) and halves
-        every interval whose chord is farther than 0.9 ``tolerance`` from the
-        curve at eight interior probes. The first vertex is not repeated.
+        Starts from 16 intervals and halves every interval whose chord is
+        farther than 0.9 ``tolerance`` from the curve at eight interior probes
+        per knot span it covers (a polygon is returned as it is: its corners
+        are its vertices). The first vertex is not repeated.
         """
         if self.degree == 1:
             return np.asarray(self.poles, float).copy()
-        u = _refine(self, np.arange(self.n + 1, dtype=float), lambda a, b: _chord_error(self, a, b),
-                    0.9 * tolerance, max_depth)
+        u = _refine(self, _start(self.n), lambda a, b: _chord_error(self, a, b), 0.9 * tolerance, max_depth)
         return self.points(u[:-1])
 
     def arcs(self, tolerance: float, max_depth: int = 24) -> tuple[np.ndarray, np.ndarray]:
@@ -172,14 +172,14 @@ class Curve:
         Returns the vertices (m, 2) and each vertex's DXF bulge (m,): the arc
         from vertex k to vertex k + 1 (cyclically) has ``bulge = tan(angle / 4)``,
         positive counter-clockwise, 0 for a straight segment. Each arc passes
-        through the curve's ends and its mid-parameter point; intervals are
-        halved until eight interior probes are within 0.9 ``tolerance`` of the arc.
+        through the curve's ends and its mid-parameter point; from 16
+        intervals, each is halved until eight interior probes per knot span
+        are within 0.9 ``tolerance`` of its arc.
         """
         if self.degree == 1:
             p = np.asarray(self.poles, float).copy()
             return p, np.zeros(len(p))
-        u = _refine(self, np.arange(self.n + 1, dtype=float), lambda a, b: _arc_error(self, a, b),
-                    0.9 * tolerance, max_depth)
+        u = _refine(self, _start(self.n), lambda a, b: _arc_error(self, a, b), 0.9 * tolerance, max_depth)
         bulges = np.array([_arc_through(*self.points([a, 0.5 * (a + b), b]))[2] for a, b in zip(u[:-1], u[1:])])
         return self.points(u[:-1]), bulges
 
@@ -206,6 +206,15 @@ def _insert_knot(knots: list, ctrl: list, x: float, p: int = 3) -> tuple[list, l
     return knots[:k + 1] + [x] + knots[k + 1:], new
 
 
+def _start(n: int) -> np.ndarray:
+    return np.linspace(0.0, float(n), min(n, 16) + 1)
+
+
+def _probes(a: float, b: float) -> np.ndarray:
+    m = _PROBES_PER_SPAN * max(1, int(np.ceil(b - a)))
+    return a + (b - a) * np.arange(1, m + 1) / (m + 1)
+
+
 def _refine(curve: Curve, u: np.ndarray, error, tol: float, max_depth: int) -> np.ndarray:
     """Halve the intervals of ``u`` (sorted, closed: last = first + n) until ``error(a, b) <= tol``."""
     out = [u[0]]
@@ -222,7 +231,7 @@ def _refine(curve: Curve, u: np.ndarray, error, tol: float, max_depth: int) -> n
 
 
 def _chord_error(curve: Curve, a: float, b: float) -> float:
-    p = curve.points(a + (b - a) * _PROBES)
+    p = curve.points(_probes(a, b))
     return float(segment_distance(p, *curve.points([a, b])).max())
 
 
@@ -272,7 +281,7 @@ def arc_points(a: np.ndarray, b: np.ndarray, bulge: float, count: int) -> np.nda
 
 def _arc_error(curve: Curve, a: float, b: float) -> float:
     pa, pm, pb = curve.points([a, 0.5 * (a + b), b])
-    p = curve.points(a + (b - a) * _PROBES)
+    p = curve.points(_probes(a, b))
     c, r, _ = _arc_through(pa, pm, pb)
     if c is None:
         return float(segment_distance(p, pa, pb).max())

@@ -293,30 +293,32 @@ def _cross(p0: np.ndarray, p1: np.ndarray, z: float) -> np.ndarray:
     return p0[:, :2] + s[:, None] * (p1[:, :2] - p0[:, :2])
 
 
-def sample_side(side: RuledSide, r: float, tolerance: float, max_depth: int = 20) -> np.ndarray:
+def sample_side(side: RuledSide, r: float, tolerance: float, max_depth: int = 24) -> np.ndarray:
     """Parameters u (closed: last = first + n) at which the wire's path keeps to ``tolerance``.
 
-    Starts from every knot; an interval is halved while, at 7 interior probes,
-    the face crossings the machine interpolates linearly between its ends are
-    farther than ``tolerance`` from the ideal crossings at the same fraction.
+    Starts from 16 intervals (a polygon: its corners, where the rulings between
+    straight edges interpolate exactly); an interval is halved while, at 7
+    interior probes per knot span it covers, the face crossings the machine
+    interpolates linearly between its ends are farther than ``tolerance`` from
+    the ideal crossings at the same fraction.
     """
     n = side.n
-    probes = np.linspace(0, 1, 9)[1:-1]
     if side.bottom.degree == 1:
-        return np.arange(n + 1, dtype=float)  # straight edges: the rulings interpolate exactly
-    u = np.arange(0, n + 0.5, 0.5)
+        return np.arange(n + 1, dtype=float)
+    u = np.linspace(0.0, float(n), min(n, 16) + 1)
     for _ in range(max_depth):
         a, b = u[:-1], u[1:]
-        ends0, ends1 = _offset_lines(side, np.r_[a, b[-1:]], r)
-        uq = (a[:, None] + (b - a)[:, None] * probes[None, :]).ravel()
-        q0, q1 = _offset_lines(side, uq, r)
-        s = np.tile(probes, len(a))
-        k = np.repeat(np.arange(len(a)), len(probes))
+        m = 7 * np.maximum(1, np.ceil(b - a - 1e-9)).astype(int)
+        k = np.repeat(np.arange(len(a)), m)
+        start = np.r_[0, np.cumsum(m)[:-1]]
+        s = (np.arange(len(k)) - start[k] + 1) / (m[k] + 1)
+        ends0, ends1 = _offset_lines(side, u, r)
+        q0, q1 = _offset_lines(side, a[k] + s * (b - a)[k], r)
         m0 = ends0[k] + s[:, None] * (ends0[k + 1] - ends0[k])
         m1 = ends1[k] + s[:, None] * (ends1[k + 1] - ends1[k])
         err = np.maximum(np.linalg.norm(m0 - q0, axis=1), np.linalg.norm(m1 - q1, axis=1))
         bad = np.zeros(len(a), bool)
-        np.maximum.at(bad, k, err > tolerance)
+        np.logical_or.at(bad, k, err > tolerance)
         if not bad.any():
             break
         u = np.sort(np.r_[u, 0.5 * (a[bad] + b[bad])])
