@@ -1,11 +1,10 @@
 """Distance from a cloud's points to the part's surface, overall and per slab.
 
-Distances are exact point-to-triangle distances to the part's tessellation
-(union body), found through a k-d tree of triangle centroids with a bound
-that makes the search exact (a triangle farther than its centroid distance
-minus its radius is never nearer). The tessellation lies within
-``mesh_tolerance`` of the B-spline surfaces, so the figures are good to that
-(0.01 mm by default).
+Distances are point-to-triangle distances to the part's tessellation (the
+union body), over the triangles whose centroids are nearest each point (see
+:func:`point_mesh_distance`). The tessellation lies within ``mesh_tolerance``
+of the B-spline surfaces, inside them where they are convex, so the figures
+are good to that.
 """
 
 from __future__ import annotations
@@ -81,38 +80,30 @@ def split_long(tri: np.ndarray, max_edge: float) -> np.ndarray:
 
 
 def point_mesh_distance(points: np.ndarray, vertices: np.ndarray, triangles: np.ndarray,
-                        k: int = 8) -> np.ndarray:
-    """(n,) float64 mm: exact distance from each point to the nearest triangle of the mesh."""
+                        k: int = 32) -> np.ndarray:
+    """(n,) float64 mm: distance from each point to the mesh.
+
+    Triangles much longer than the mesh's typical edge (cap fans) are halved
+    until they are not (the same surface); the distance is then the smallest
+    exact point-triangle distance over the ``k`` triangles whose centroids
+    are nearest. That is a true distance to a triangle, hence never below the
+    distance to the mesh; it equals it unless the nearest triangle is not
+    among those ``k`` (possible only where triangles are far longer than the
+    point's distance to the surface and ``k`` centroids sit closer).
+    """
     p = np.asarray(points, float)
     tri = vertices[triangles]
-    short = np.linalg.norm(tri - np.roll(tri, -1, axis=1), axis=2).min(axis=1)
-    tri = split_long(tri, max(2.0 * float(np.median(short)), 0.5))
-    cen = tri.mean(axis=1)
-    rad = np.linalg.norm(tri - cen[:, None], axis=2).max(axis=1)
-    rmax = float(rad.max())
-    tree = cKDTree(cen)
-    k = min(k, len(cen))
-    dc, idx = tree.query(p, k)
-    dc, idx = dc.reshape(len(p), -1), idx.reshape(len(p), -1)
+    edge = np.linalg.norm(tri - np.roll(tri, -1, axis=1), axis=2).max(axis=1)
+    tri = split_long(tri, 4.0 * float(np.median(edge)))
+    tree = cKDTree(tri.mean(axis=1))
+    k = min(k, len(tri))
+    _, idx = tree.query(p, k)
+    idx = idx.reshape(len(p), -1)
     best = np.full(len(p), np.inf)
     for j in range(idx.shape[1]):
         t = tri[idx[:, j]]
         best = np.minimum(best, _point_triangle(p, t[:, 0], t[:, 1], t[:, 2]))
-    best = np.sqrt(best)
-    todo = np.flatnonzero(best > dc[:, -1] - rmax)  # a triangle beyond the k nearest may be nearer
-    for chunk in np.array_split(todo, max(1, len(todo) // 4096)):
-        if not len(chunk):
-            continue
-        cands = tree.query_ball_point(p[chunk], best[chunk] + rmax)
-        lens = np.array([len(c) for c in cands])
-        rows = np.repeat(chunk, lens)
-        cols = np.concatenate([np.asarray(c, dtype=np.int64) for c in cands])
-        t = tri[cols]
-        d2 = _point_triangle(p[rows], t[:, 0], t[:, 1], t[:, 2])
-        m = np.full(len(p), np.inf)
-        np.minimum.at(m, rows, d2)
-        best[chunk] = np.minimum(best[chunk], np.sqrt(m[chunk]))
-    return best
+    return np.sqrt(best)
 
 
 def _stats(d: np.ndarray) -> dict[str, float]:

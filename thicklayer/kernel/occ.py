@@ -287,6 +287,8 @@ def tessellate(shape: TopoDS_Shape, tolerance: float, angular: float, where: str
     v = np.vstack(verts)
     f = np.vstack(tris)
     v, f = merge_vertices(v, f, 1e-7 * max(1.0, float(np.abs(v).max())))
+    from .union import check_closed
+
     check_closed(f, where)
     return v, f
 
@@ -311,17 +313,6 @@ def merge_vertices(v: np.ndarray, f: np.ndarray, tol: float):
     f = remap[f]
     keep = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])
     return v[first], f[keep]
-
-
-def check_closed(f: np.ndarray, where: str) -> None:
-    """Every directed edge once, and its reverse once: a closed, consistently oriented mesh."""
-    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
-    key = e[:, 0].astype(np.int64) * (int(f.max()) + 1) + e[:, 1]
-    rkey = e[:, 1].astype(np.int64) * (int(f.max()) + 1) + e[:, 0]
-    uk, cnt = np.unique(key, return_counts=True)
-    if (cnt > 1).any() or not np.isin(rkey, uk).all():
-        raise LoftError(f"{where}: the tessellated slab is not a closed oriented surface",
-                        hint="try another mesh tolerance")
 
 
 # -- transport -------------------------------------------------------------------

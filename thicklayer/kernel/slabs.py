@@ -21,6 +21,7 @@ from .mesh import spec_mesh
 from .params import BuildParams
 from .plan import SlabPlan
 from .timeout import KernelProcess
+from .union import mesh_volume
 
 
 @dataclass
@@ -47,11 +48,6 @@ def kernel_job(plan: SlabPlan, params: BuildParams) -> list[list[tuple[bytes, fl
             for spec in plan.specs]
 
 
-def mesh_volume(v: np.ndarray, f: np.ndarray) -> float:
-    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
-    return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
-
-
 def slab_mesh(plan: SlabPlan, tolerance: float) -> tuple[list, np.ndarray, np.ndarray]:
     """Per-spec meshes of a slab and their concatenation (the specs' solids never overlap)."""
     meshes = [spec_mesh(spec, tolerance) for spec in plan.specs]
@@ -68,13 +64,16 @@ def build_slabs(plans: list[SlabPlan], params: BuildParams, progress: ProgressFn
     from . import occ
 
     built = []
+    plans = [p for p in plans if p.specs]
     with KernelProcess(params.kernel_timeout) as kp:
+        if plans:
+            kp.submit(kernel_job, plans[0], params)
         for n, plan in enumerate(plans):
-            if not plan.specs:
-                continue
             where = f"layer {plan.index} (z {plan.z0:g} to {plan.z1:g} mm)"
-            answers = kp.call(kernel_job, plan, params, where=where)
+            if n + 1 < len(plans):  # the child builds the next slab while this one is meshed here
+                kp.submit(kernel_job, plans[n + 1], params)
             meshes, verts, tris = slab_mesh(plan, params.mesh_tolerance)
+            answers = kp.collect(where)
             shapes, vols = [], []
             for spec, solids, mesh in zip(plan.specs, answers, meshes):
                 vs = [v for _, v in solids]

@@ -10,27 +10,41 @@ pickled; shapes travel as OCCT binary BRep bytes.
 from __future__ import annotations
 
 import multiprocessing as mp
+import queue
+import threading
 import traceback
 from typing import Any, Callable
 
 from ..errors import LoftError, ThickLayerError
 
 
-def _serve(conn) -> None:  # pragma: no cover - runs in the child
+def _serve(jobs, results) -> None:  # pragma: no cover - runs in the child
     while True:
         try:
-            msg = conn.recv()
+            msg = jobs.recv()
         except EOFError:
             return
         if msg is None:
             return
         fn, args = msg
         try:
-            conn.send(("ok", fn(*args)))
+            results.send(("ok", fn(*args)))
         except ThickLayerError as e:
-            conn.send(("error", (type(e).__name__, e.message, e.hint)))
+            results.send(("error", (type(e).__name__, e.message, e.hint)))
         except BaseException as e:  # noqa: BLE001 - every kernel failure goes back to the parent
-            conn.send(("crash", f"{type(e).__name__}: {e}\n{traceback.format_exc(limit=3)}"))
+            results.send(("crash", f"{type(e).__name__}: {e}\n{traceback.format_exc(limit=3)}"))
+
+
+def _send_all(outbox, conn) -> None:
+    while True:
+        item = outbox.get()
+        try:
+            conn.send(item)
+        except (BrokenPipeError, OSError):
+            return
+        if item is None:
+            conn.close()
+            return
 
 
 class KernelProcess:
@@ -49,6 +63,7 @@ class KernelProcess:
         self.timeout = timeout
         self._proc = None
         self._conn = None
+        self._pending: list = []  # in-process mode: calls not run yet
 
     def __enter__(self) -> "KernelProcess":
         return self
@@ -58,18 +73,23 @@ class KernelProcess:
 
     def _start(self) -> None:
         ctx = mp.get_context("fork")
-        parent, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_serve, args=(child,), daemon=True)
+        job_r, job_w = ctx.Pipe(duplex=False)
+        res_r, res_w = ctx.Pipe(duplex=False)
+        self._proc = ctx.Process(target=_serve, args=(job_r, res_w), daemon=True)
         self._proc.start()
-        child.close()
-        self._conn = parent
+        job_r.close()
+        res_w.close()
+        self._conn = res_r
+        # jobs go out from a thread: a large job and a large result in flight at once
+        # must not block each other on full pipes
+        self._outbox = queue.Queue()
+        self._sender = threading.Thread(target=_send_all, args=(self._outbox, job_w), daemon=True)
+        self._sender.start()
 
     def close(self) -> None:
         if self._proc is not None:
-            try:
-                self._conn.send(None)
-            except (BrokenPipeError, OSError):
-                pass
+            self._outbox.put(None)
+            self._sender.join(2.0)
             self._proc.join(2.0)
             if self._proc.is_alive():
                 self._proc.kill()
@@ -81,15 +101,29 @@ class KernelProcess:
         if self._proc is not None:
             self._proc.kill()
             self._proc.join()
+            self._outbox.put(None)
             self._conn.close()
         self._proc = self._conn = None
 
     def call(self, fn: Callable[..., Any], *args, where: str = "kernel call") -> Any:
+        """Run ``fn(*args)`` in the child and return its result (after any submitted calls)."""
+        self.submit(fn, *args)
+        return self.collect(where)
+
+    def submit(self, fn: Callable[..., Any], *args) -> None:
+        """Queue ``fn(*args)`` in the child; :meth:`collect` returns the results in order."""
         if self.timeout is None:
-            return fn(*args)
+            self._pending.append((fn, args))
+            return
         if self._proc is None or not self._proc.is_alive():
             self._start()
-        self._conn.send((fn, args))
+        self._outbox.put((fn, args))
+
+    def collect(self, where: str = "kernel call") -> Any:
+        """The result of the oldest submitted call; LoftError naming ``where`` on timeout or failure."""
+        if self.timeout is None:
+            fn, args = self._pending.pop(0)
+            return fn(*args)
         if not self._conn.poll(self.timeout):
             self._kill()
             raise LoftError(f"{where}: the CAD kernel did not finish within {self.timeout:g} s",

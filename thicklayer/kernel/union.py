@@ -29,6 +29,23 @@ def to_manifold(vertices: np.ndarray, triangles: np.ndarray, where: str) -> Mani
     return m
 
 
+def check_closed(f: np.ndarray, where: str) -> None:
+    """Every directed edge once, and its reverse once: a closed, consistently oriented mesh."""
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    key = e[:, 0].astype(np.int64) * (int(f.max()) + 1) + e[:, 1]
+    rkey = e[:, 1].astype(np.int64) * (int(f.max()) + 1) + e[:, 0]
+    uk, cnt = np.unique(key, return_counts=True)
+    if (cnt > 1).any() or not np.isin(rkey, uk).all():
+        raise LoftError(f"{where}: the tessellated slab is not a closed oriented surface",
+                        hint="try another mesh tolerance")
+
+
+def mesh_volume(v: np.ndarray, f: np.ndarray) -> float:
+    """Enclosed volume of a closed outward mesh, mm^3."""
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
+
+
 def _cap_keys(v: np.ndarray, f: np.ndarray, z: float, up: bool) -> set:
     on = (v[f, 2] == z).all(axis=1)
     a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
@@ -62,8 +79,9 @@ def union(meshes: list[tuple[np.ndarray, np.ndarray]], labels: list[str], rel_to
     status, and the result's volume equals the sum of the inputs' within
     ``rel_tol`` (the slabs only touch; they never overlap).
     """
-    parts = [to_manifold(v, f, lab) for (v, f), lab in zip(meshes, labels)]
-    total = sum(p.volume() for p in parts)
+    for (_, f), lab in zip(meshes, labels):
+        check_closed(f, lab)
+    total = sum(mesh_volume(v, f) for v, f in meshes)
     blocks: list[list[int]] = [[0]] if meshes else []
     for k in range(1, len(meshes)):
         clean = False
@@ -79,7 +97,7 @@ def union(meshes: list[tuple[np.ndarray, np.ndarray]], labels: list[str], rel_to
     bodies = []
     for b in blocks:
         if len(b) == 1:
-            bodies.append(parts[b[0]])
+            bodies.append(to_manifold(*meshes[b[0]], labels[b[0]]))
         else:
             bodies.append(to_manifold(*_glue([meshes[k] for k in b]), f"{labels[b[0]]} to {labels[b[-1]]}"))
     body = Manifold.batch_boolean(bodies, OpType.Add) if len(bodies) > 1 else bodies[0]
