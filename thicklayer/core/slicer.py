@@ -45,7 +45,8 @@ class SliceParams:
         Damping of the quadric's normal-direction terms (default grows with noise).
     band : float, mm
         Points within this distance of a plane vote on it. Default: the
-        median surfel radius (the surfels are models of that neighbourhood).
+        median surfel radius (the surfels are models of that neighbourhood),
+        0.7 of it when the neighbourhood was enlarged for noise.
     reach : float
         Votes farther than ``reach`` surfel radii from their point are dropped (2).
     max_normal_z : float
@@ -209,7 +210,11 @@ class Slicer:
     def band(self) -> float:
         if self.params.band is not None:
             return float(self.params.band)
-        return float(np.median(self.surfels.radius))
+        # large neighbourhoods (noisy clouds) are there to average the noise;
+        # the votes need not come from that far: farther votes extrapolate
+        # the surfel more (measured on the bunny scans: p95 0.224 -> 0.213 mm)
+        scale = 1.0 if self.params.neighbours <= 24 else 0.7
+        return scale * float(np.median(self.surfels.radius))
 
     # -- slicing ------------------------------------------------------------
     def votes_at(self, z: float) -> Votes:
