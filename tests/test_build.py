@@ -1,0 +1,178 @@
+"""build_part end to end: real slicer, exports read back, deviation report, errors."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from thicklayer.build import build_part
+from thicklayer.core.analytic import Sphere
+from thicklayer.core.io import cloud_from_array, read_cloud
+from thicklayer.errors import ExportError, InputError
+from thicklayer.kernel.export import read_3mf, read_step
+from thicklayer.kernel.params import BuildParams
+
+ROOT = Path(__file__).resolve().parents[1]
+BUNNY = ROOT.parent / "shared" / "data" / "bunny-scans" / "bun.conf"
+
+
+@pytest.fixture(scope="module")
+def sphere_part():
+    """A sphere of 40 mm from 6000 points through the real slicer, 8 mm slanted slabs."""
+    pts = Sphere(40.0).sample(6000, seed=3)
+    cloud = cloud_from_array(pts, recenter=False)
+    return build_part(cloud, layer_height=8.0, sides="slanted"), cloud
+
+
+def test_real_slicer_sphere_is_closed_with_genus_zero(sphere_part):
+    part, cloud = sphere_part
+    assert len(part.slabs) == 10
+    assert [s.name for s in part.slabs] == [f"layer_{i:03d}" for i in range(10)]
+    assert part.genus == 0
+    assert part.mesh().is_watertight
+    assert part.volume == pytest.approx(4 / 3 * np.pi * 40.0 ** 3, rel=0.03)
+    rep = part.deviation(cloud)
+    assert rep.overall["count"] == len(cloud)
+    assert rep.subset(range(2, 8))["max"] < 0.6
+
+
+def test_planes_come_from_their_integer_index(sphere_part):
+    part, _ = sphere_part
+    z0, h = part.planes[0], part.layer_height
+    assert all(z == z0 + i * h for i, z in enumerate(part.planes))
+    for a, b in zip(part.slabs, part.slabs[1:]):
+        assert a.z1 == b.z0  # bit for bit
+
+
+def test_step_round_trip_names_count_validity_volume(sphere_part, tmp_path):
+    import cadquery as cq
+
+    part, _ = sphere_part
+    path = tmp_path / "part.step"
+    part.export_step(path)
+    text = path.read_text(errors="replace")
+    assert "AP214" in text.upper() or "AUTOMOTIVE_DESIGN" in text.upper()
+    assert "B_SPLINE_SURFACE" in text.upper()  # exact geometry, not facets
+    named = read_step(path)
+    assert [n for n, _ in named] == [s.name for s in part.slabs]
+    vols = [cq.Shape.cast(s).Volume() for _, s in named]
+    assert sum(vols) == pytest.approx(part.volume, rel=1e-3)
+    wp = cq.importers.importStep(str(path))
+    solids = wp.solids().vals()
+    assert len(solids) == sum(len(s.solids) for s in part.slabs)
+    assert all(s.isValid() for s in solids)
+    assert sum(s.Volume() for s in solids) == pytest.approx(part.volume, rel=1e-3)
+
+
+def test_stl_and_3mf_round_trip(sphere_part, tmp_path):
+    part, _ = sphere_part
+    stl = tmp_path / "part.stl"
+    part.export_stl(stl)
+    m = trimesh.load(stl, file_type="stl", process=True)  # STL stores each triangle's corners: merge them
+    assert m.is_watertight and m.is_winding_consistent
+    assert m.volume == pytest.approx(part.manifold.volume(), rel=1e-5)
+    tmf = tmp_path / "part.3mf"
+    part.export_3mf(tmf)
+    v, f = read_3mf(tmf)
+    m3 = trimesh.Trimesh(v, f, process=False)
+    assert m3.is_watertight
+    assert m3.volume == pytest.approx(part.manifold.volume(), rel=1e-6)
+
+
+def test_export_tolerance_option(sphere_part, tmp_path):
+    part, _ = sphere_part
+    fine, coarse = tmp_path / "fine.stl", tmp_path / "coarse.stl"
+    part.export_stl(fine)
+    part.export_stl(coarse, tolerance=0.2)
+    mf = trimesh.load(fine, file_type="stl", process=True)
+    mc = trimesh.load(coarse, file_type="stl", process=True)
+    assert len(mc.faces) < len(mf.faces)
+    assert mc.is_watertight
+    assert mc.volume == pytest.approx(mf.volume, rel=5e-3)
+
+
+def test_exports_are_atomic(sphere_part, tmp_path, monkeypatch):
+    part, _ = sphere_part
+    with pytest.raises(ExportError, match="does not exist"):
+        part.export_stl(tmp_path / "missing" / "part.stl")
+    target = tmp_path / "keep.stl"
+    target.write_bytes(b"old")
+    from thicklayer.kernel import export
+
+    def broken(path, v, f):
+        return export.atomic_write(path, lambda tmp: (_ for _ in ()).throw(OSError("disk full")))
+
+    monkeypatch.setattr(export, "write_stl", broken)
+    with pytest.raises(ExportError, match="disk full"):
+        part.export_stl(target)
+    assert target.read_bytes() == b"old"
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".keep")] == []
+
+
+def test_deviation_report_table_and_json(sphere_part, tmp_path):
+    part, cloud = sphere_part
+    rep = part.deviation(cloud)
+    d = json.loads(rep.to_json())
+    assert d["units"] == "mm" and len(d["per_slab"]) == len(part.slabs)
+    assert set(d["overall"]) >= {"median", "p95", "max", "count"}
+    assert d["volume_mm3"] == pytest.approx(part.volume)
+    lines = rep.table().splitlines()
+    assert len(lines) == len(part.slabs) + 3 and lines[-1].startswith("volume")
+    out = tmp_path / "report.json"
+    rep.write_json(out)
+    assert json.loads(out.read_text()) == d
+
+
+def test_vertical_outer_encloses_and_mid_does_not():
+    from test_kernel_shapes import AnalyticSlicer
+
+    shape = Sphere(40.0)
+    slicer = AnalyticSlicer(shape)
+    outer = build_part(slicer, layer_height=8.0, sides="vertical", vertical="outer")
+    mid = build_part(slicer, layer_height=8.0, sides="vertical", vertical="mid")
+    truth = 4 / 3 * np.pi * 40.0 ** 3
+    assert outer.volume > truth > mid.volume * 0.98
+    for slab in outer.slabs:
+        v = slab.mesh_vertices
+        zc = np.clip(0.0, slab.z0, slab.z1)  # the widest true section in the slab
+        assert np.hypot(v[:, 0], v[:, 1]).max() >= np.sqrt(40.0 ** 2 - zc ** 2) - 1e-6
+
+
+def test_plane_contours_as_source():
+    from test_kernel_shapes import AnalyticSlicer
+
+    slicer = AnalyticSlicer(Sphere(40.0))
+    layers = slicer.slice_at(np.arange(-36.0, 37.0, 8.0))
+    part = build_part(layers, sides="slanted")
+    assert len(part.slabs) == len(layers) - 1 and part.genus == 0
+    vert = build_part(layers, sides="vertical")
+    assert vert.genus == 0
+    with pytest.raises(InputError, match="curved"):
+        build_part(layers, sides="curved")
+    with pytest.raises(InputError):
+        build_part(layers, layer_height=5.0)
+
+
+@pytest.mark.parametrize("kwargs", [dict(layer_height=5.0, layers=3), dict(), dict(layer_height=-1.0),
+                                    dict(layer_height=5.0, sides="wavy"),
+                                    dict(layer_height=5.0, vertical="inner")])
+def test_bad_parameters(sphere_part, kwargs):
+    _, cloud = sphere_part
+    with pytest.raises(InputError):
+        build_part(cloud, **kwargs)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not BUNNY.exists(), reason="the bunny scans are not there")
+def test_bunny_scans_curved_5mm():
+    cloud = read_cloud(BUNNY, units="m", axis="y")
+    part = build_part(cloud, layer_height=5.0, sides="curved", params=BuildParams())
+    assert part.mesh().is_watertight
+    assert part.genus == 0
+    assert all(s.isValid() for slab in part.slabs for s in slab.solids)
+    rep = part.deviation(cloud)
+    assert rep.overall["p95"] <= 0.5, rep.table()
