@@ -1,8 +1,9 @@
 """Make the README's pictures (docs/img/*.png) from real runs on the bundled sample.
 
-    .venv/bin/python docs/make_images.py [CLOUD] [--axis y] [--layer-height 10] [--sides-layer-height 20]
+    .venv/bin/python docs/make_images.py [CLOUD] [--axis y] [--layer-height 10] [--sides curved]
+                                         [--sides-layer-height 20]
 
-1. ``thicklayer preview`` on the cloud: ``contours.png``, ``votes.png``, ``deviation.png`` (curved sides).
+1. ``thicklayer preview`` on the cloud: ``contours.png``, ``votes.png``, ``deviation.png`` (``--sides``).
 2. ``sides.png``: the cloud built with vertical, slanted and curved sides, cut by one vertical plane
    through its middle, against the cloud's points within 1 mm of that plane.
 
@@ -70,11 +71,12 @@ def main(argv=None) -> int:
     ap.add_argument("cloud", nargs="?", default=str(ROOT / "samples" / "bunny.ply"))
     ap.add_argument("--axis", default="y")
     ap.add_argument("--layer-height", type=float, default=10.0)
+    ap.add_argument("--sides", default="curved", help="sides of the part in deviation.png")
     ap.add_argument("--sides-layer-height", type=float, default=20.0)
     a = ap.parse_args(argv)
     IMG.mkdir(parents=True, exist_ok=True)
     rc = cli.main(["preview", a.cloud, "--axis", a.axis, "--layer-height", str(a.layer_height),
-                   "--sides", "curved", "-o", str(IMG)])
+                   "--sides", a.sides, "-o", str(IMG)])
     if rc:
         return rc
     figures = sides_picture(a.cloud, a.axis, a.sides_layer_height, IMG / "sides.png")
