@@ -6,7 +6,11 @@ Figures, not tests. For each case the part is built from its cloud
 * every slab a hot wire can cut gets its G-code, written, read back from the
   file (``thicklayer.fabrication.hotwire.parse_gcode``) and measured against
   the slab's exact ruled sides: the largest ``|distance - kerf / 2|`` of the
-  wire inside the block (4 steps per move, 5 heights), target 0.05 mm;
+  wire inside the block (4 steps per move, 5 heights), target 0.05 mm; with
+  kerf 0 (the path itself) and 1 mm. Where a side twists (its normal turns
+  along a ruling), the side moved by the kerf is not ruled and no straight
+  wire follows it exactly: each slab's twist and the bound it sets,
+  ``kerf/2 (1 - cos(twist / 2)) / 2``, are printed beside its figure;
 * every slab's DXF is written three ways (exact SPLINE, polylines and arcs
   within ``--chord`` mm) and its SVG once (exact Beziers), read back with
   ezdxf and svgelements, and each curve's two-way distance to the exact face
@@ -127,14 +131,17 @@ def gcode_errors(faces_list, folder: Path, kerf: float, span: float) -> dict:
         path.write_text(prog.text)
         dev = prog.deviation(path.read_text())
         P = np.array([[float(w[1:]) for w in ln.split()[1:5]] for ln in prog.text.splitlines() if ln.startswith("G1")])
+        twist = prog.twist_deg()
+        bound = kerf / 2 * (1 - np.cos(np.radians(twist) / 2)) / 2
         rows.append({"slab": f.name, "deviation_mm": dev["max_mm"], "outside": dev["outside"], "points": dev["points"],
+                     "twist_deg": twist, "twist_bound_mm": bound,
                      "moves": len(P), "bevel_deg": list(f.bevel_deg), "tower_x_max_mm": float(P[:, [0, 2]].max()),
                      "tower_y_max_mm": float(P[:, [1, 3]].max()), "seconds": time.perf_counter() - t})
     worst = max((r["deviation_mm"] for r in rows), default=float("nan"))
     return {"kerf_mm": kerf, "span_mm": span, "programs": rows, "skipped": skipped, "max_mm": worst}
 
 
-def run_case(name: str, chord: float, kerf: float, span: float) -> dict:
+def run_case(name: str, chord: float, kerfs: list[float], span: float) -> dict:
     from thicklayer.build import build_part
     from thicklayer.core.slicer import SliceParams, Slicer
     from thicklayer.fabrication.faces import part_faces
@@ -147,7 +154,7 @@ def run_case(name: str, chord: float, kerf: float, span: float) -> dict:
     faces_list = part_faces(part)
     with tempfile.TemporaryDirectory(prefix="fab-bench-") as tmp:
         t = time.perf_counter()
-        g = gcode_errors(faces_list, Path(tmp), kerf, span)
+        g = [gcode_errors(faces_list, Path(tmp), k, span) for k in kerfs]
         tg = time.perf_counter() - t
         t = time.perf_counter()
         s = sheet_errors(faces_list, Path(tmp), chord)
@@ -158,16 +165,19 @@ def run_case(name: str, chord: float, kerf: float, span: float) -> dict:
 
 
 def report(r: dict) -> list[str]:
-    g, s, c = r["gcode"], r["sheets"], r["chord_mm"]
-    ok = "PASS" if g["max_mm"] <= GCODE_TARGET_MM else "FAIL"
+    s, c = r["sheets"], r["chord_mm"]
     lines = [f"{r['case']}: {r['points']:,} points, {r['slabs']} slabs of {r['layer_height_mm']:g} mm "
-             f"(built in {r['seconds']['build']:.0f} s)",
-             f"  G-code: {len(g['programs'])} slabs cut by the wire (kerf {g['kerf_mm']:g} mm, towers {g['span_mm']:g} mm "
-             f"apart), {len(g['skipped'])} from sheets; cut vs ruled side: max |d - kerf/2| = {g['max_mm']:.4f} mm "
-             f"[target {GCODE_TARGET_MM} mm: {ok}]"]
-    for p in g["programs"]:
-        lines.append(f"    {p['slab']}: {p['deviation_mm']:.4f} mm, {p['moves']} moves, bevel {p['bevel_deg'][0]:+.0f}.."
-                     f"{p['bevel_deg'][1]:+.0f} deg, towers to X {p['tower_x_max_mm']:.0f} Y {p['tower_y_max_mm']:.0f} mm")
+             f"(built in {r['seconds']['build']:.0f} s)"]
+    for g in r["gcode"]:
+        ok = "PASS" if g["max_mm"] <= GCODE_TARGET_MM else "FAIL"
+        lines.append(f"  G-code, kerf {g['kerf_mm']:g} mm: {len(g['programs'])} slabs cut by the wire (towers "
+                     f"{g['span_mm']:g} mm apart), {len(g['skipped'])} from sheets; cut vs ruled side: "
+                     f"max |d - kerf/2| = {g['max_mm']:.4f} mm [target {GCODE_TARGET_MM} mm: {ok}]")
+        for p in g["programs"]:
+            lines.append(f"    {p['slab']}: {p['deviation_mm']:.4f} mm (twist {p['twist_deg']:.0f} deg along a ruling: "
+                         f"kerf bound {p['twist_bound_mm']:.3f} mm), {p['moves']} moves, bevel "
+                         f"{p['bevel_deg'][0]:+.0f}..{p['bevel_deg'][1]:+.0f} deg, towers to X "
+                         f"{p['tower_x_max_mm']:.0f} Y {p['tower_y_max_mm']:.0f} mm")
     for key, v in s.items():
         tol = 1e-4 if key in ("dxf_spline", "svg_bezier") else c
         extra = f", {v['vertices_or_poles']} vertices/poles" if "vertices_or_poles" in v else ""
@@ -180,12 +190,12 @@ def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--cases", default="sphere,bunny")
     ap.add_argument("--chord", type=float, default=0.01, help="DXF polyline/arc tolerance, mm")
-    ap.add_argument("--kerf", type=float, default=1.0)
+    ap.add_argument("--kerfs", default="0,1", help="kerf widths to cut with, mm (0: the path itself)")
     ap.add_argument("--span", type=float, default=250.0, help="wire span between the tower planes, mm")
     a = ap.parse_args(argv)
     out = {"cases": []}
     for name in a.cases.split(","):
-        r = run_case(name.strip(), a.chord, a.kerf, a.span)
+        r = run_case(name.strip(), a.chord, [float(k) for k in a.kerfs.split(",")], a.span)
         out["cases"].append(r)
         print("\n".join(report(r)), flush=True)
     try:

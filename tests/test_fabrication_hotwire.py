@@ -336,3 +336,18 @@ def test_automatic_placement_keeps_every_axis_in_its_travel():
     P = np.array([[mv["X"], mv["Y"], mv["U"], mv["V"]] for mv in read_gcode(prog.text)])
     assert P.min() >= 0 and P[:, [0, 2]].min() < 1.0  # as near as fits
     assert prog.deviation()["max_mm"] <= 0.05
+
+
+def test_twist_sets_what_a_kerf_can_keep_to(programs):
+    """Where the normal turns along a ruling, the side moved by the kerf is not ruled: the fitted wire
+    splits the bow, r (1 - cos(twist / 2)) / 2, and the read-back deviation stays within it (+ tolerance)."""
+    faces, m, progs = programs
+    (flat,) = part_faces(polygon_part())
+    assert flat.wire[0].outer.twist_deg() < 1e-6  # a prism is developable
+    r = m.kerf / 2
+    for prog in progs:
+        twist = prog.twist_deg()
+        assert twist > 1.0  # the skewed slabs do twist
+        bound = r * (1 - np.cos(np.radians(twist) / 2)) / 2
+        assert prog.deviation()["max_mm"] <= bound + m.tolerance + 0.005
+        assert f"turns up to {twist:.0f} deg along a ruling" in prog.text

@@ -41,6 +41,9 @@ DOWELS = [
                                                    "thin walls). Default: the diameter.")], None),
 ]
 
+#: What a G-code cut must keep to (mm, beyond the kerf); slabs read back farther off are named.
+CUT_TOLERANCE_MM = 0.05
+
 OutDir = Annotated[Path, typer.Option("--output", "-o", metavar="DIR", show_default=False,
                                       help="Folder for the files (created if missing).")]
 
@@ -214,7 +217,8 @@ def register(app: typer.Typer) -> None:
         lead-out; holes are cut first from a drilled start hole (the program pauses with M0 to thread the
         wire). Feed is set at the foam. Every file is read back and its cut measured against the slab's
         ruled sides; the summary gives the largest deviation. Slabs a wire cannot cut in one pass (a
-        contour ending or splitting inside the slab) are listed and skipped: cut them from their sheets.
+        contour ending or splitting inside the slab) or not within the machine's travel are listed with
+        the reason and skipped: cut them from their sheets, or change --span / --block-offset.
 
         [bold]Example[/bold] (the bundled bunny, 25 mm foam, 1 mm kerf, towers 600 mm apart):
 
@@ -244,9 +248,13 @@ def register(app: typer.Typer) -> None:
                     if f.wire_refusal is not None:
                         skipped.append({"slab": f.index, "name": f.name, "why": f.wire_refusal})
                         continue
-                    programs.append(hotwire_program(f, machine, holes.get(f.index, [])))
+                    try:
+                        programs.append(hotwire_program(f, machine, holes.get(f.index, [])))
+                    except HotWireError as e:  # beyond the machine, or no lead: say so, cut the others
+                        skipped.append({"slab": f.index, "name": f.name, "why": str(e)})
             if not programs:
-                raise HotWireError(f"{cloud}: no slab has sides a hot wire cuts in one pass",
+                why = skipped[0]["why"] if skipped else f"{cloud}: no slab"
+                raise HotWireError(f"no slab can be cut by this hot wire; first: {why}",
                                    hint="cut the slabs from their sheets (thicklayer sheets)")
             written = []
             with bars.stage("export"):
@@ -258,6 +266,7 @@ def register(app: typer.Typer) -> None:
                     written.append({"slab": p.faces.index, "name": p.faces.name, "file": str(target),
                                     "moves": sum(1 for ln in back.splitlines() if ln.startswith("G1")),
                                     "deviation_mm": dev["max_mm"], "outside": dev["outside"],
+                                    "twist_deg": p.twist_deg(),
                                     "block_mm": p.block_size(), "bevel_deg": list(p.faces.bevel_deg or (0, 0))})
         worst = max(w["deviation_mm"] for w in written)
         summary = {"command": "gcode", "source": str(cloud), "output": str(folder), "machine": machine.to_dict(),
@@ -268,7 +277,11 @@ def register(app: typer.Typer) -> None:
                  f"built {len(part.slabs)} slabs of {part.layer_height:.3g} mm with {part.sides} sides",
                  f"wrote {len(written)} G-code files to {folder}; read back, the cut is within {worst:.4f} mm of "
                  f"the ruled sides (kerf {kerf:g} mm aside)"]
-        lines += [f"  skipped {s['name']}: {s['why'].split(': ', 1)[-1]}" for s in skipped]
+        lines += [f"  {w['name']}: the cut is {w['deviation_mm']:.3f} mm off its ruled sides: they twist (the normal "
+                  f"turns {w['twist_deg']:.0f} deg along a ruling), which a {kerf:g} mm kerf cannot follow exactly; "
+                  "a thinner wire (--kerf) or thinner slabs follow it closer"
+                  for w in written if w["deviation_mm"] > CUT_TOLERANCE_MM]
+        lines += [f"  skipped {s['name']}: {s['why'].split('): ', 1)[-1]}" for s in skipped]
         lines += _dowel_lines(reg)
         lines.append(f"done in {time.perf_counter() - t0:.1f} s")
         base.emit(opts, summary, lines)

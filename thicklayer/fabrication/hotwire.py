@@ -257,6 +257,10 @@ class Program:
         return measure_program(self.text if text is None else text, [lp.side for lp in self.loops],
                                self.placement, self.machine.kerf / 2)
 
+    def twist_deg(self) -> float:
+        """Largest turn of a side's normal along a ruling over the cut sides (see RuledSide.twist_deg)."""
+        return max(lp.side.twist_deg() for lp in self.loops)
+
     def block_size(self) -> list[float]:
         """Foam block width, height and thickness (mm)."""
         pl = self.placement
@@ -264,33 +268,43 @@ class Program:
 
 
 # -- sampling the sides --------------------------------------------------------------
+#: Fractions of the thickness where the wire's line is fitted to the offset side.
+_FIT_T = np.linspace(0.0, 1.0, 5)
+
+
 def _offset_lines(side: RuledSide, u: np.ndarray, r: float) -> tuple[np.ndarray, np.ndarray]:
-    """Face-plane crossings (len(u), 2) at z0 and z1 of the rulings at ``u`` moved ``r`` away from the material."""
+    """Face-plane crossings (len(u), 2) at z0 and z1 of the wire's line for the rulings at ``u``.
+
+    The line is fitted (least squares in x, y against z) to the ruling's points
+    moved ``r`` along the side's normal, away from the material, at five
+    heights through the block. On a developable side the normal is constant
+    along a ruling and the fit is exact; where the side twists, the offset
+    points bow away from any line and the fit splits that bow evenly between
+    the middle and the faces (half of what a line through the face offsets
+    would leave).
+    """
     u = np.asarray(u, float)
-    p0 = np.c_[side.bottom.points(u), np.full(len(u), side.z0)]
-    p1 = np.c_[side.top.points(u), np.full(len(u), side.z1)]
-    if r > 0:
-        if side.bottom.degree == 1:
-            n0, n1 = _miter(side, u, 0.0), _miter(side, u, 1.0)
-        else:
-            n0, n1 = side.normal(u, 0.0), side.normal(u, 1.0)
-        p0, p1 = p0 + r * n0, p1 + r * n1
-    return _cross(p0, p1, side.z0), _cross(p0, p1, side.z1)
+    if r <= 0:
+        return side.bottom.points(u), side.top.points(u)
+    t = _FIT_T
+    uu, tt = np.repeat(u, len(t)), np.tile(t, len(u))
+    nrm = _miter(side, uu, tt) if side.bottom.degree == 1 else side.normal(uu, tt)
+    q = (side.point(uu, tt) + r * nrm).reshape(len(u), len(t), 3)
+    z = q[:, :, 2]
+    zc = z - z.mean(axis=1, keepdims=True)
+    slope = np.einsum("ij,ijk->ik", zc, q[:, :, :2]) / np.einsum("ij,ij->i", zc, zc)[:, None]
+    mean = q[:, :, :2].mean(axis=1)
+    zm = z.mean(axis=1)[:, None]
+    return mean + slope * (side.z0 - zm), mean + slope * (side.z1 - zm)
 
 
-def _miter(side: RuledSide, u: np.ndarray, t: float) -> np.ndarray:
+def _miter(side: RuledSide, u: np.ndarray, t) -> np.ndarray:
     """Polygon sides: at a corner the offset that keeps both edges' offsets exact (a miter)."""
     eps = 1e-7
     a = side.normal(u - eps, t)
     b = side.normal(u + eps, t)
     m = a + b
     return m / np.maximum(1.0 + np.einsum("ij,ij->i", a, b), 1e-3)[:, None]
-
-
-def _cross(p0: np.ndarray, p1: np.ndarray, z: float) -> np.ndarray:
-    """x, y where the lines p0 -> p1 (m, 3) cross the plane at height z."""
-    s = (z - p0[:, 2]) / (p1[:, 2] - p0[:, 2])
-    return p0[:, :2] + s[:, None] * (p1[:, :2] - p0[:, :2])
 
 
 def sample_side(side: RuledSide, r: float, tolerance: float, max_depth: int = 24) -> np.ndarray:
@@ -596,6 +610,11 @@ def _write(faces: SlabFaces, machine: Machine, pl: Placement, loops: list[Loop],
     w.comment(pl.header())
     w.comment(f"kerf {machine.kerf:g} mm [path {machine.kerf / 2:g} mm off the sides], feed {machine.feed:g} mm/min "
               f"at the foam, path tolerance {machine.tolerance:g} mm")
+    twist = max(lp.side.twist_deg() for lp in loops)
+    if machine.kerf > 0 and twist > 1.0:
+        r = machine.kerf / 2
+        w.comment(f"the sides twist: their normal turns up to {twist:.0f} deg along a ruling, so the kerf offset "
+                  f"is exact only to about {r * (1 - math.cos(math.radians(twist) / 2)) / 2:.3f} mm there")
     for k, hole in enumerate(holes or []):
         X, Y = pl.to_machine(np.array([[hole.x, hole.y]]))[0]
         w.comment(f"dowel hole {k}: {hole.diameter:g} mm through the block along the wire at X {X:.2f} Y {Y:.2f} "

@@ -134,6 +134,18 @@ class RuledSide:
         nrm = np.cross(su3, st)
         return nrm / np.linalg.norm(nrm, axis=1)[:, None]
 
+    def twist_deg(self, per_span: int = 8) -> float:
+        """Largest turn (degrees) of the side's normal along one ruling, from the bottom to the top face.
+
+        0 on a developable side (a cone, a cylinder, a prism): there a wire's
+        kerf offset is exact. Where the side twists, the side moved by the kerf
+        is no longer ruled, and a straight wire of radius r stays within about
+        ``r (1 - cos(twist / 2)) / 2`` of it at best.
+        """
+        u = np.arange(self.n * per_span) / per_span
+        n0, n1 = self.normal(u, 0.0), self.normal(u, 1.0)
+        return float(np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", n0, n1), -1.0, 1.0))).max())
+
     def project(self, points: np.ndarray, iterations: int = 12,
                 extend: float = 0.5) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Nearest points of the side to points (m, 3).
@@ -146,10 +158,40 @@ class RuledSide:
         (away from the material).
         """
         q = np.asarray(points, float).reshape(-1, 3)
-        per, nt = 16, 9
-        ug, tg = np.meshgrid(np.arange(self.n * per) / per, np.linspace(0, 1, nt), indexing="ij")
-        _, k = cKDTree(self.point(ug, tg)).query(q)
-        u, t = ug.ravel()[k], tg.ravel()[k]
+        # starts: the 3 rulings (of 8 per knot span) nearest to each point, and the foot on each;
+        # a leaning, twisting side has local minima of the distance (a narrow spike of a contour
+        # puts two sheets of the side close together), so the nearest foot found is kept
+        uu = np.arange(self.n * 8) / 8
+        p0 = np.c_[self.bottom.points(uu), np.full(len(uu), self.z0)]
+        d = np.c_[self.top.points(uu), np.full(len(uu), self.z1)] - p0
+        dd = np.einsum("ij,ij->i", d, d)
+        starts = []
+        for lo in range(0, len(q), 512):
+            w = q[lo:lo + 512, None, :] - p0[None]
+            t = np.clip(np.einsum("mij,ij->mi", w, d) / dd, -extend, 1 + extend)
+            dist = np.linalg.norm(w - t[:, :, None] * d[None], axis=2)
+            j = np.argpartition(dist, 3, axis=1)[:, :3]
+            starts.append((uu[j], np.take_along_axis(t, j, axis=1)))
+        us = np.vstack([a for a, _ in starts])
+        ts = np.vstack([b for _, b in starts])
+        starts = [(us[:, j], ts[:, j]) for j in range(3)]
+        best = None
+        for u0, t0 in starts:
+            u, t = self._newton(q, u0.copy(), t0.copy(), iterations, extend)
+            d = np.linalg.norm(q - self.point(u, t), axis=1)
+            if best is None:
+                best = [u, t, d]
+            else:
+                better = d < best[2]
+                for b, v in zip(best, (u, t, d)):
+                    b[better] = v[better]
+        u, t, d = best
+        s = self.point(u, t)
+        sign = np.sign(np.einsum("ij,ij->i", q - s, self.normal(u, t)))
+        return np.mod(u, self.n), t, np.where(sign == 0, 1.0, sign) * d
+
+    def _newton(self, q, u, t, iterations: int, extend: float):
+        """Newton steps on the squared distance from (u, t) (second derivatives included)."""
         h = self.z1 - self.z0
         c0, c1 = self.bottom, self.top
         for _ in range(iterations):
@@ -171,7 +213,4 @@ class RuledSide:
             dt = np.where(ok, -(a * g[:, 1] - b * g[:, 0]) / np.where(ok, det, 1), 0.0)
             u = u + np.clip(du, -0.25, 0.25)
             t = np.clip(t + np.clip(dt, -0.25, 0.25), -extend, 1.0 + extend)
-        s = self.point(u, t)
-        d = np.linalg.norm(q - s, axis=1)
-        sign = np.sign(np.einsum("ij,ij->i", q - s, self.normal(u, t)))
-        return np.mod(u, self.n), t, np.where(sign == 0, 1.0, sign) * d
+        return u, t
