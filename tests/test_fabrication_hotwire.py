@@ -343,7 +343,7 @@ def test_twist_sets_what_a_kerf_can_keep_to(programs):
     splits the bow, r (1 - cos(twist / 2)) / 2, and the read-back deviation stays within it (+ tolerance)."""
     faces, m, progs = programs
     (flat,) = part_faces(polygon_part())
-    assert flat.wire[0].outer.twist_deg() < 1e-6  # a prism is developable
+    assert flat.wire[0].outer.twist_deg() < 1e-4  # a prism is developable (arccos near 1: ~1e-6 deg)
     r = m.kerf / 2
     for prog in progs:
         twist = prog.twist_deg()
