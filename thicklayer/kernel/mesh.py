@@ -21,7 +21,7 @@ from manifold3d import triangulate
 
 from ..errors import LoftError
 from .patches import PieceSpec, SidePatch, SolidSpec, URows
-from .sections import evaluate
+from .sections import evaluate, periodic_design
 
 MAX_EDGE_MM = 4.0
 
@@ -39,29 +39,30 @@ def u_samples(rows: list[np.ndarray], tolerance: float, u_degree: int = 3,
               max_edge: float = MAX_EDGE_MM) -> np.ndarray:
     """Parameters in [0, n) at which to sample section curves with these poles.
 
-    Samples are placed by equidistributing ``sqrt(kappa / (4 tol))`` ds (so that
-    each chord sags at most ``tol / 2``) over the worst of the given rows, with
-    edges no longer than ``max_edge`` mm.
+    Starting from one sample per pole, every interval whose chord is farther
+    than ``tolerance / 2`` from the curve at its middle (on any of the rows)
+    or longer than ``max_edge`` mm is halved, until none is.
     """
     n = len(rows[0])
     if u_degree == 1:
         return np.arange(n, dtype=float)
-    per = 16
-    u = np.arange(n * per) / per
-    dens = np.zeros(len(u))
-    for poles in rows:
-        p = evaluate(poles, u)
-        d = np.roll(p, -1, axis=0) - p
-        ds = np.linalg.norm(d, axis=1)
-        t = d / np.maximum(ds, 1e-300)[:, None]
-        ang = np.arccos(np.clip(np.einsum("ij,ij->i", t, np.roll(t, 1, axis=0)), -1.0, 1.0))
-        kappa = ang / np.maximum(0.5 * (ds + np.roll(ds, 1)), 1e-300)
-        need = np.maximum(np.sqrt(kappa / (4.0 * tolerance)), 1.0 / max_edge) * ds
-        dens = np.maximum(dens, need)
-    cum = np.concatenate([[0.0], np.cumsum(dens)])
-    m = max(int(np.ceil(cum[-1])), 8)
-    targets = np.arange(m) * (cum[-1] / m)
-    return np.interp(targets, cum, np.append(u, float(n)))
+    flat = np.concatenate([np.asarray(r, float) for r in rows], axis=1)  # (n, 2 m)
+    u = np.arange(n, dtype=float)
+    for _ in range(16):
+        nxt = np.append(u[1:], u[0] + n)
+        mid = 0.5 * (u + nxt)
+        p = (periodic_design(u, n) @ flat).reshape(len(u), -1, 2)
+        q = np.roll(p, -1, axis=0)
+        c = (periodic_design(mid, n) @ flat).reshape(len(u), -1, 2)
+        d = q - p
+        length = np.linalg.norm(d, axis=2)
+        cross = np.abs(d[..., 0] * (c - p)[..., 1] - d[..., 1] * (c - p)[..., 0])
+        dev = cross / np.maximum(length, 1e-300)
+        split = ((dev > 0.5 * tolerance) | (length > max_edge)).any(axis=1)
+        if not split.any():
+            break
+        u = np.sort(np.concatenate([u, mid[split]]))
+    return u
 
 
 def v_rows(patch: SidePatch, u: np.ndarray, tolerance: float) -> np.ndarray:

@@ -24,10 +24,16 @@ class BuildParams:
         is doubled until it holds.
     max_poles : int
         Upper bound of that shared pole count.
-    curved_sections : int
+    curved_sections : int or None
         Intermediate sections sliced inside each slab for ``sides="curved"``
         (evenly spaced; 1 = the mid-height contour). More follow the surface
-        more closely between the planes and cost slicing time.
+        more closely between the planes and cost slicing time. ``None``: where
+        the stack needs them, judged from how the section areas vary (see
+        ``Planner._fractions``): none on a gently curved part with thin slabs,
+        one or three where the surface turns fast.
+    curved_tolerance : float, mm
+        The error allowed to a cubic through the plane sections alone before
+        intermediate sections are added.
     cap_steps : int
         Bisection steps used to find where a contour vanishes inside a slab
         (the end cap's height is known to ``h / 2**cap_steps``). Needs a slicer.
@@ -79,7 +85,8 @@ class BuildParams:
 
     refit_tolerance: float = 0.01
     max_poles: int = 768
-    curved_sections: int = 1
+    curved_sections: int | None = None
+    curved_tolerance: float = 0.002
     cap_steps: int = 4
     outer_samples: int = 5
     outer_margin: float = 0.05

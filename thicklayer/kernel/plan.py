@@ -214,23 +214,15 @@ class Planner:
             raise InputError("curved sides need contours between the planes: pass the cloud or a Slicer, "
                              "not plane contours", hint="or use sides='slanted'")
         self.planes_c = planes
-        # intermediate heights (fractions of each slab); 0.5 always when a slicer is there
-        fr = {0.5} if sampler is not None else set()
-        if sides == "curved":
-            m = params.curved_sections
-            fr |= {k / (m + 1) for k in range(1, m + 1)}
-        if sides == "vertical" and vertical == "outer" and sampler is not None:
-            m = params.outer_samples - 2
-            fr |= {k / (m + 1) for k in range(1, m + 1)}
-        self.fractions = sorted(fr)
+        # intermediate heights (fractions of each slab): for curved sides the sections between
+        # the planes; otherwise mid-height (prismatoid estimate, vertical prisms) when a slicer is there
+        self.fracs = self._fractions(planes)
+        self.mid_z = [[self.zs[i] + f * (self.zs[i + 1] - self.zs[i]) for f in self.fracs[i]] for i in range(self.n)]
         mids_c: list[list[list[Contour]]] = [[] for _ in range(self.n)]
-        if self.fractions and self.n:
-            hz = np.array([[self.zs[i] + f * (self.zs[i + 1] - self.zs[i]) for f in self.fractions]
-                           for i in range(self.n)])
-            got = sampler(hz.ravel())
-            for i in range(self.n):
-                mids_c[i] = got[i * len(self.fractions):(i + 1) * len(self.fractions)]
-        self.mid_z = [[self.zs[i] + f * (self.zs[i + 1] - self.zs[i]) for f in self.fractions] for i in range(self.n)]
+        flat = [z for zz in self.mid_z for z in zz]
+        if flat:
+            got = iter(sampler(np.array(flat)))
+            mids_c = [[next(got) for _ in zz] for zz in self.mid_z]
         all_c = [c for cs in planes for c in cs] + [c for m in mids_c for cs in m for c in cs]
         from .sections import pole_count
 
@@ -249,11 +241,46 @@ class Planner:
             self.mids.append([g[0] for g in got])
             self.mid_parent.append([g[1] for g in got])
 
+    def _fractions(self, planes) -> list[list[float]]:
+        """Heights, as fractions of each slab, of the sections sliced between its planes.
+
+        Curved sides: ``curved_sections`` per slab, or (``None``) as many as the
+        stack needs there: the fourth difference of the sections' equivalent
+        radii sqrt(A / pi) over the planes around the slab estimates how far a
+        cubic through the planes alone strays ((3/128) |d4|); where that is
+        above ``curved_tolerance``, one section (error / 16) or three are added.
+        Otherwise the mid-height section (prismatoid estimate, vertical prisms)
+        when a slicer is there; ``vertical="outer"`` samples ``outer_samples``.
+        """
+        p, n = self.params, self.n
+        if self.sampler is None:
+            return [[] for _ in range(n)]
+        if self.sides == "vertical" and self.vertical == "outer":
+            m = p.outer_samples - 2
+            return [[k / (m + 1) for k in range(1, m + 1)] for _ in range(n)]
+        if self.sides != "curved":
+            return [[0.5] for _ in range(n)]
+        if p.curved_sections is not None:
+            m = p.curved_sections
+            return [[k / (m + 1) for k in range(1, m + 1)] for _ in range(n)]
+        area = np.array([sum(-c.area if c.hole else c.area for c in cs if c.closed) for cs in planes])
+        r = np.sqrt(np.maximum(area, 0.0) / np.pi)
+        d4 = np.full(n + 1, np.inf)
+        if len(r) >= 5:
+            d4[2:-2] = np.abs(r[:-4] - 4 * r[1:-3] + 6 * r[2:-2] - 4 * r[3:-1] + r[4:])
+        out = []
+        for i in range(n):
+            near = d4[max(0, i - 1):i + 3]
+            err = 3.0 / 128.0 * (near.max() if len(near) else np.inf)
+            m = 0 if err <= p.curved_tolerance else (1 if err <= 16 * p.curved_tolerance else 3)
+            out.append([k / (m + 1) for k in range(1, m + 1)])
+        return out
+
     # -- helpers ------------------------------------------------------------------
     def _mid_area(self, i: int) -> float | None:
-        if 0.5 not in self.fractions:
+        if 0.5 not in self.fracs[i]:
             return None
-        return material_area(self.mids[i][self.fractions.index(0.5)])
+        return material_area(self.mids[i][self.fracs[i].index(0.5)])
 
     def prismatoid(self, i: int, comps_outer) -> float:
         h = self.zs[i + 1] - self.zs[i]
@@ -304,7 +331,7 @@ class Planner:
             zp = self.zs[i] if d > 0 else self.zs[i + 1]
             zq = self.zs[i + 1] if d > 0 else self.zs[i]
             members, last, lo, hi = [], sec, zp, zq
-            order = range(len(self.fractions)) if d > 0 else range(len(self.fractions) - 1, -1, -1)
+            order = range(len(self.fracs[i])) if d > 0 else range(len(self.fracs[i]) - 1, -1, -1)
             for f in order:
                 hit = _best_overlap(last, [s for s in self.mids[i][f] if s.hole == sec.hole])
                 if hit is None:
@@ -440,7 +467,7 @@ class Planner:
                             members.append([self.secs[i][b]])
                         c = chain_of[key]
                         if use_mids:
-                            for f in range(len(self.fractions)):
+                            for f in range(len(self.fracs[i])):
                                 cand = [s for s in self.mids[i][f] if s.hole == hole]
                                 hit = _best_overlap(self.secs[i][b], cand)
                                 if hit is not None and _best_overlap(self.secs[i + 1][t], cand) is hit \
@@ -561,8 +588,8 @@ class Planner:
         z0, z1 = self.zs[i], self.zs[i + 1]
         label = f"slab {i} (z {z0:g} to {z1:g} mm)"
         comps = self._match(i, False)
-        if self.vertical == "mid" and 0.5 in self.fractions:
-            f = self.fractions.index(0.5)
+        if self.vertical == "mid" and 0.5 in self.fracs[i]:
+            f = self.fracs[i].index(0.5)
             secs, parent = self.mids[i][f], self.mid_parent[i][f]
             specs = []
             for k, s in enumerate(secs):

@@ -46,13 +46,16 @@ def mesh_volume(v: np.ndarray, f: np.ndarray) -> float:
     return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
 
 
-def _cap_keys(v: np.ndarray, f: np.ndarray, z: float, up: bool) -> set:
+def _cap_keys(v: np.ndarray, f: np.ndarray, z: float, up: bool) -> np.ndarray:
+    """The mesh's triangles lying on the plane ``z`` and facing up (or down), as a sorted array
+    of their corners' (x, y), each triangle's corners in lexicographic order."""
     on = (v[f, 2] == z).all(axis=1)
     a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
     nz = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
-    sel = on & ((nz > 0) if up else (nz < 0))
-    pts = v[f[sel]]  # (k, 3, 3)
-    return {tuple(sorted(map(tuple, t.round(12)))) for t in pts}
+    t = v[f[on & ((nz > 0) if up else (nz < 0))]][:, :, :2]  # (k, 3, 2)
+    order = np.lexsort((t[:, :, 1], t[:, :, 0]), axis=1)
+    t = np.take_along_axis(t, order[:, :, None], axis=1).reshape(len(t), 6)
+    return t[np.lexsort(t.T[::-1])] if len(t) else t
 
 
 def _glue(meshes: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
@@ -89,7 +92,7 @@ def union(meshes: list[tuple[np.ndarray, np.ndarray]], labels: list[str], rel_to
             z = planes[k][0]
             top = _cap_keys(*meshes[k - 1], z, up=True)
             bottom = _cap_keys(*meshes[k], z, up=False)
-            clean = bool(top) and top == bottom
+            clean = len(top) > 0 and top.shape == bottom.shape and bool((top == bottom).all())
         if clean:
             blocks[-1].append(k)
         else:
