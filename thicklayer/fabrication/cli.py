@@ -148,13 +148,10 @@ def register(app: typer.Typer) -> None:
         summary = {"command": "sheets", "source": str(cloud), "output": str(folder), "slabs": len(faces),
                    "files": files, "registration": reg.to_dict() if reg else None,
                    "timings_s": {**part.timings, "wall": time.perf_counter() - t0}}
-        lines = [base._cloud_line(cloud_),
-                 f"built {len(part.slabs)} slabs of {part.layer_height:.3g} mm with {part.sides} sides",
+        lines = _built_lines(base, cloud_, part) + [
                  f"wrote {len(files['dxf'])} DXF and {len(files['svg'])} SVG sheets and {', '.join(files['list'])} "
                  f"to {folder}"]
-        lines += _dowel_lines(reg)
-        lines.append(f"done in {time.perf_counter() - t0:.1f} s")
-        base.emit(opts, summary, lines)
+        _finish(base, opts, summary, lines, reg, t0)
 
     @app.command("gcode")
     @base.with_options(base.LAYERS, base.READING, base.SLICER, DOWELS, base.OUTPUT)
@@ -273,8 +270,7 @@ def register(app: typer.Typer) -> None:
                    "programs": written, "skipped": skipped, "deviation_max_mm": worst,
                    "registration": reg.to_dict() if reg else None,
                    "timings_s": {**part.timings, "wall": time.perf_counter() - t0}}
-        lines = [base._cloud_line(cloud_),
-                 f"built {len(part.slabs)} slabs of {part.layer_height:.3g} mm with {part.sides} sides",
+        lines = _built_lines(base, cloud_, part) + [
                  f"wrote {len(written)} G-code files to {folder}; read back, the cut is within {worst:.4f} mm of "
                  f"the ruled sides (kerf {kerf:g} mm aside)"]
         lines += [f"  {w['name']}: the cut is {w['deviation_mm']:.3f} mm off its ruled sides: they twist (the normal "
@@ -282,9 +278,7 @@ def register(app: typer.Typer) -> None:
                   "a thinner wire (--kerf) or thinner slabs follow it closer"
                   for w in written if w["deviation_mm"] > CUT_TOLERANCE_MM]
         lines += [f"  skipped {s['name']}: {s['why'].split('): ', 1)[-1]}" for s in skipped]
-        lines += _dowel_lines(reg)
-        lines.append(f"done in {time.perf_counter() - t0:.1f} s")
-        base.emit(opts, summary, lines)
+        _finish(base, opts, summary, lines, reg, t0)
 
     @app.command("assembly")
     @base.with_options(base.LAYERS, base.READING, base.SLICER, DOWELS, base.OUTPUT)
@@ -335,20 +329,24 @@ def register(app: typer.Typer) -> None:
                              for s in part.slabs],
                    "registration": reg.to_dict() if reg else None,
                    "timings_s": {**part.timings, "wall": time.perf_counter() - t0}}
-        lines = [base._cloud_line(cloud_),
-                 f"built {len(part.slabs)} slabs of {part.layer_height:.3g} mm with {part.sides} sides",
+        lines = _built_lines(base, cloud_, part) + [
                  f"wrote {files[0]} ({len(part.slabs)} named slabs at their heights)"]
         if split:
             lines.append(f"wrote {len(part.slabs)} slab files {Path(files[1]).name} ... {Path(files[len(part.slabs)]).name}")
         if stl_target is not None:
             lines.append(f"wrote {stl_target}")
-        lines += _dowel_lines(reg)
-        lines.append(f"done in {time.perf_counter() - t0:.1f} s")
-        base.emit(opts, summary, lines)
+        _finish(base, opts, summary, lines, reg, t0)
 
 
-def _dowel_lines(reg) -> list[str]:
-    if reg is None:
-        return []
-    out = [f"dowels: {len(reg.dowels)} pins of {reg.diameter:g} mm in {len(reg.holes)} through holes"]
-    return out + [f"  {n}" for n in reg.notes]
+def _built_lines(base, cloud, part) -> list[str]:
+    return [base._cloud_line(cloud),
+            f"built {len(part.slabs)} slabs of {part.layer_height:.3g} mm with {part.sides} sides"]
+
+
+def _finish(base, opts, summary: dict, lines: list[str], reg, t0: float) -> None:
+    """Add the dowel lines and the time, and print (human lines, or the summary with --json)."""
+    if reg is not None:
+        lines.append(f"dowels: {len(reg.dowels)} pins of {reg.diameter:g} mm in {len(reg.holes)} through holes")
+        lines += [f"  {n}" for n in reg.notes]
+    lines.append(f"done in {time.perf_counter() - t0:.1f} s")
+    base.emit(opts, summary, lines)
