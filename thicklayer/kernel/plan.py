@@ -294,6 +294,12 @@ class Planner:
                 am += (0.5 * (np.sqrt(max(x, 0)) + np.sqrt(max(y, 0)))) ** 2
         return h / 6 * (a0 + 4 * am + a1)
 
+    def _covers(self, secs: list[Section], i: int) -> bool:
+        """Every outer contour of both planes of slab ``i`` overlaps an outer one of ``secs``."""
+        outs = [s for s in secs if not s.hole]
+        return all(_best_overlap(p, outs) is not None
+                   for p in self.secs[i] + self.secs[i + 1] if not p.hole)
+
     def _perimeter(self, i: int) -> float:
         pts = [s.polygon(2) for s in self.secs[i] + self.secs[i + 1]]
         return float(sum(np.linalg.norm(np.diff(np.vstack([p, p[:1]]), axis=0), axis=1).sum() for p in pts))
@@ -415,13 +421,15 @@ class Planner:
         if not (st["lo"] < z < st["hi"]):
             return None
         rel = [c for c in cand if _best_overlap(c, st["low"] + st["upp"]) is not None]
+        # like one side: one to one with its contours, and covering every contour of the other
+        # side (a section at the saddle that sees only one of two touching loops is neither)
         m = _one_to_one(st["low"], rel)
-        if m is not None:
+        if m is not None and all(_best_overlap(u, rel) is not None for u in st["upp"]):
             st["lo"] = z
             st["below"].append(m)
             return "below"
         m = _one_to_one(st["upp"], rel)
-        if m is not None:
+        if m is not None and all(_best_overlap(u, rel) is not None for u in st["low"]):
             st["hi"] = z
             st["above"].insert(0, m)
             return "above"
@@ -524,7 +532,16 @@ class Planner:
                                     hint="try a smaller layer height or sides='vertical'")
             elif len(lo) + len(up) == 1:
                 ch = chains[chain_of[(False, i, lo[0])]] if lo else chains[chain_of[(False, i + 1, up[0])]]
-                sides, kind = [(ch, z0, ch.z1, z0) if lo else (ch, ch.z0, z1, z1)], "cap"
+                za, zb = (z0, ch.z1) if lo else (ch.z0, z1)
+                # holes that vanish in this slab too end the piece with them: the top of a ring
+                # closes outer and hole together (a slicer that loses the thin hole first would
+                # otherwise cap it with a disc and change the genus)
+                for h in holes:
+                    if lo and z0 + 1e-9 < h.z1 < zb and h.z0 <= z0 + 1e-9:
+                        zb = h.z1
+                    elif up and za < h.z0 < z1 - 1e-9 and h.z1 >= z1 - 1e-9:
+                        za = h.z0
+                sides, kind = [(ch, za, zb, z0 if lo else z1)], "cap"
             else:
                 sides = [(chains[chain_of[(False, i, k)]], z0, None, z0) for k in lo]
                 sides += [(chains[chain_of[(False, i + 1, k)]], None, z1, z1) for k in up]
@@ -591,6 +608,23 @@ class Planner:
         if self.vertical == "mid" and 0.5 in self.fracs[i]:
             f = self.fracs[i].index(0.5)
             secs, parent = self.mids[i][f], self.mid_parent[i][f]
+            if not self._covers(secs, i):
+                # a mid-height slice that misses a contour both planes see (a saddle exactly there):
+                # slice a little higher instead
+                z = z0 + 0.6 * (z1 - z0)
+                secs, parent = _sections(self.sampler(np.array([z]))[0], z, self.n_poles,
+                                         f"slab {i} at z = {z:g} mm", self.notes)
+                self.notes.append(f"{label}: the mid-height contours miss part of the slab; "
+                                  f"prisms of the contours at z = {z:g} mm instead")
+            if not self._covers(secs, i):
+                # still not: add the plane contours nothing covers (a piece ending inside the slab)
+                outs = [s for s in secs if not s.hole]
+                extra = [region(p) for p in self.secs[i] + self.secs[i + 1]
+                         if not p.hole and _best_overlap(p, outs) is None]
+                self.notes.append(f"{label}: {len(extra)} contour(s) on its planes have none between them; "
+                                  "their prisms are added")
+                return SlabPlan(i, z0, z1, _prisms_of(_union([_material(secs)] + extra), z0, z1, label),
+                                self.prismatoid(i, comps), topology=True, perimeter=self._perimeter(i))
             specs = []
             for k, s in enumerate(secs):
                 if s.hole:
