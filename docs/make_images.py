@@ -36,7 +36,7 @@ def shrink(path: Path) -> None:
     from PIL import Image
 
     with Image.open(path) as im:
-        small = im.convert("RGB").quantize(colors=256, method=Image.Quantize.MEDIANCUT)
+        small = im.convert("RGB").quantize(colors=256, method=Image.Quantize.FASTOCTREE)
     small.save(path, optimize=True)
 
 
@@ -73,13 +73,24 @@ def main(argv=None) -> int:
     ap.add_argument("--layer-height", type=float, default=10.0)
     ap.add_argument("--sides", default="curved", help="sides of the part in deviation.png")
     ap.add_argument("--sides-layer-height", type=float, default=20.0)
+    ap.add_argument("--sides-cloud", default=None,
+                    help="cloud of sides.png (default: CLOUD); 'ellipsoid' makes a 120 x 90 x 100 mm "
+                         "ellipsoid of 8000 points with 0.1 mm noise")
     a = ap.parse_args(argv)
     IMG.mkdir(parents=True, exist_ok=True)
     rc = cli.main(["preview", a.cloud, "--axis", a.axis, "--layer-height", str(a.layer_height),
                    "--sides", a.sides, "-o", str(IMG)])
     if rc:
         return rc
-    figures = sides_picture(a.cloud, a.axis, a.sides_layer_height, IMG / "sides.png")
+    sides_cloud, sides_axis = a.sides_cloud or a.cloud, a.axis
+    if sides_cloud == "ellipsoid":
+        import tempfile
+
+        from thicklayer.core.analytic import Ellipsoid
+        sides_cloud = str(Path(tempfile.mkdtemp()) / "ellipsoid.xyz")
+        np.savetxt(sides_cloud, Ellipsoid(60.0, 45.0, 50.0).sample(8000, noise=0.1, seed=1))
+        sides_axis = "z"
+    figures = sides_picture(sides_cloud, sides_axis, a.sides_layer_height, IMG / "sides.png")
     for name in ("contours", "votes", "deviation", "sides"):
         shrink(IMG / f"{name}.png")
         print(f"{IMG / name}.png: {(IMG / f'{name}.png').stat().st_size / 1e3:.0f} kB")

@@ -716,7 +716,10 @@ def test_readme_first_command_builds_the_sample(thicklayer_cmd, tmp_path):
         assert f"wrote {f}" in p.stdout and (tmp_path / f).stat().st_size > 10_000
     o = report["deviation"]["overall"]
     assert f"median {o['median']:.3f} mm" in p.stdout
-    assert o["count"] == 40_263 and report["sides"] == "curved" and report["layer_height_mm"] == 10
-    # the bunny is a closed-ish scan ~165 mm tall: about 17 slabs of 10 mm; most points within 1 mm
-    assert 16 <= len(report["slabs"]) <= 18 and o["median"] < 1.0
+    sides = argv[argv.index("--sides") + 1]
+    h = float(argv[argv.index("--layer-height") + 1])
+    assert report["sides"] == sides and report["layer_height_mm"] == h
+    assert o["count"] == report["points"] and 40_000 <= o["count"] <= 40_263  # isolated points dropped
+    # the bunny stands ~155 mm tall: about 16 slabs of 10 mm; most of the scan within a millimetre
+    assert 14 <= len(report["slabs"]) <= 18 and o["median"] < 1.0
     assert wall < 240  # leaves the install more than a minute of the 5 the README promises

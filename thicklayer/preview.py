@@ -153,7 +153,7 @@ def render_votes(layers: Sequence, path, *, count: int = 4, title: str | None = 
                              linewidths=0)
         for c in layer.contours:
             p = c.sample(600, endpoint=True)
-            ax.plot(p[:, 0], p[:, 1], color="crimson", lw=0.6, alpha=0.9, ls="--" if c.hole else "-")
+            ax.plot(p[:, 0], p[:, 1], color="crimson", lw=0.9, ls="--" if c.hole else "-")
         ax.set_aspect("equal")
         ax.set_title(f"layer {layer.index}, z = {layer.z:.1f} mm: {len(v):,} votes, "
                      f"{len(layer.contours)} contour(s)", fontsize=8)
