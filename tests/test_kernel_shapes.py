@@ -73,7 +73,7 @@ def parts():
         slicer = AnalyticSlicer(shape)
         for sides in ("vertical", "slanted", "curved"):
             built[name, sides] = build_part(slicer, layer_height=h, sides=sides,
-                                            params=BuildParams(strict=True))
+                                            params=BuildParams())
     return built
 
 

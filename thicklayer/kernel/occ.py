@@ -1,4 +1,4 @@
-"""OCCT calls: B-spline side faces, planar caps, sewing, booleans, checks, tessellation.
+"""OCCT calls: B-spline side faces, planar caps, sewing, the optional fuse, checks, BRep transport.
 
 Every call is checked (``IsDone``, ``BRepCheck_Analyzer``, the count and type
 of what came out, the volume against the estimate of the sections) and a
@@ -23,19 +23,16 @@ from OCP.BRepBuilderAPI import (
 from OCP.BRepCheck import BRepCheck_Analyzer
 from OCP.BRepGProp import BRepGProp
 from OCP.BRepLib import BRepLib
-from OCP.BRepMesh import BRepMesh_IncrementalMesh
 from OCP.Geom import Geom_BSplineCurve, Geom_BSplineSurface
 from OCP.gp import gp_Dir, gp_Pln, gp_Pnt
 from OCP.GProp import GProp_GProps
 from OCP.ShapeUpgrade import ShapeUpgrade_UnifySameDomain
 from OCP.TColgp import TColgp_Array1OfPnt, TColgp_Array2OfPnt
 from OCP.TColStd import TColStd_Array1OfInteger, TColStd_Array1OfReal
-from OCP.TopAbs import TopAbs_FACE, TopAbs_REVERSED, TopAbs_SHELL, TopAbs_SOLID
+from OCP.TopAbs import TopAbs_SHELL, TopAbs_SOLID
 from OCP.TopExp import TopExp_Explorer
-from OCP.TopLoc import TopLoc_Location
 from OCP.TopoDS import TopoDS, TopoDS_Shape
 from OCP.TopTools import TopTools_ListOfShape
-from scipy.spatial import cKDTree
 
 from ..errors import LoftError
 from .patches import PieceSpec, SidePatch, SolidSpec
@@ -198,7 +195,10 @@ def piece_solid(piece: PieceSpec, sew_tolerance: float, rel_tol: float, abs_tol:
     if not mk.IsDone():
         raise LoftError(f"{piece.label}: could not close the sewn shell into a solid", hint=hint)
     solid = mk.Solid()
-    BRepLib.OrientClosedSolid_s(solid)
+    if not BRepLib.OrientClosedSolid_s(solid) or volume(solid) < 0:
+        # OrientClosedSolid can leave a closed shell inward (its classification point fell on
+        # the wrong side); a closed shell whose volume is negative is simply reversed
+        solid = TopoDS.Solid_s(solid.Reversed())
     v = check_solid(solid, piece.label, hint)
     expected = piece.volume()
     if abs(v - expected) > rel_tol * abs(expected) + abs_tol:  # OCCT's quick rule may be off: integrate properly
@@ -254,65 +254,6 @@ def spec_solid(spec: SolidSpec, sew_tolerance: float, rel_tol: float, abs_tol: f
         raise LoftError(f"{spec.label}: fusing its pieces gave {sum(fused):.6g} mm^3, they hold "
                         f"{sum(vols):.6g} mm^3", hint="use fuse_splits=False")
     return list(zip(out, fused))
-
-
-# -- tessellation ----------------------------------------------------------------
-def tessellate(shape: TopoDS_Shape, tolerance: float, angular: float, where: str = "slab"):
-    """Triangle mesh of a solid: (vertices (n, 3) float64 mm, triangles (m, 3) int64), outward.
-
-    Every face must have been triangulated (CadQuery's ``tessellate`` skips
-    faces silently; this raises instead); vertices shared by faces are
-    merged; the mesh must be closed (every edge used twice, once each way).
-    """
-    mesher = BRepMesh_IncrementalMesh(shape, float(tolerance), False, float(angular), False)
-    if not mesher.IsDone():
-        raise LoftError(f"{where}: tessellation failed", hint="try a coarser mesh tolerance")
-    verts, tris, base = [], [], 0
-    ex = TopExp_Explorer(shape, TopAbs_FACE)
-    while ex.More():
-        face = TopoDS.Face_s(ex.Current())
-        loc = TopLoc_Location()
-        tri = BRep_Tool.Triangulation_s(face, loc)
-        if tri is None or tri.NbTriangles() == 0:
-            raise LoftError(f"{where}: a face could not be triangulated", hint="try another mesh tolerance")
-        trsf = loc.Transformation()
-        nodes = np.array([_xyz(tri.Node(i).Transformed(trsf)) for i in range(1, tri.NbNodes() + 1)])
-        t = np.array([tri.Triangle(i).Get() for i in range(1, tri.NbTriangles() + 1)], dtype=np.int64) - 1
-        if face.Orientation() == TopAbs_REVERSED:
-            t = t[:, ::-1]
-        verts.append(nodes)
-        tris.append(t + base)
-        base += len(nodes)
-        ex.Next()
-    v = np.vstack(verts)
-    f = np.vstack(tris)
-    v, f = merge_vertices(v, f, 1e-7 * max(1.0, float(np.abs(v).max())))
-    from .union import check_closed
-
-    check_closed(f, where)
-    return v, f
-
-
-def _xyz(p):
-    return (p.X(), p.Y(), p.Z())
-
-
-def merge_vertices(v: np.ndarray, f: np.ndarray, tol: float):
-    """Merge vertices closer than ``tol`` and drop triangles that collapse."""
-    tree = cKDTree(v)
-    pairs = tree.query_pairs(tol, output_type="ndarray")
-    parent = np.arange(len(v))
-    if len(pairs):
-        from scipy.sparse import coo_matrix
-        from scipy.sparse.csgraph import connected_components
-
-        g = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(v), len(v)))
-        _, parent = connected_components(g, directed=False)
-    uniq, first = np.unique(parent, return_index=True)
-    remap = np.searchsorted(uniq, parent)
-    f = remap[f]
-    keep = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])
-    return v[first], f[keep]
 
 
 # -- transport -------------------------------------------------------------------

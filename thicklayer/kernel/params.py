@@ -1,7 +1,6 @@
 """Every tolerance and knob of the building step, in one place, with its unit.
 
 ``BuildParams`` is what :func:`thicklayer.build.build_part` takes as ``params``.
-The tests turn on ``strict`` (tighter volume checks, no fallbacks).
 """
 
 from __future__ import annotations
@@ -65,8 +64,6 @@ class BuildParams:
     mesh_tolerance : float, mm
         Linear deflection of the slab tessellation (chord error) used for the
         union body, STL/3MF export and the deviation report.
-    mesh_angular : float, rad
-        Angular deflection of that tessellation.
     fuse_splits : bool
         Fuse the pieces of a slab where contours split or merge into one
         solid in the kernel (exact, but an OCCT boolean on B-spline solids
@@ -79,8 +76,6 @@ class BuildParams:
         (debugging only).
     union_rel_tol : float
         Union volume must match the sum of the slab mesh volumes this closely.
-    strict : bool
-        Turn on extra self-checks (the tests do).
     """
 
     refit_tolerance: float = 0.01
@@ -97,11 +92,9 @@ class BuildParams:
     twist_tolerance: float = 0.05
     sew_tolerance: float = 1e-5
     mesh_tolerance: float = 0.01
-    mesh_angular: float = 0.2
     fuse_splits: bool = False
     kernel_timeout: float | None = 120.0
     union_rel_tol: float = 1e-6
-    strict: bool = False
 
     def to_dict(self) -> dict[str, Any]:
         from dataclasses import asdict

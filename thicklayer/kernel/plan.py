@@ -6,25 +6,35 @@ Between two consecutive planes, outer contours are matched by the overlap of
 the regions they enclose (manifold3d's polygon clipper), holes likewise among
 holes. A contour that overlaps nothing is paired with the nearest unmatched
 contour of the other plane if that one is closer than the slab thickness
-(a steep side). The overlap graph's connected components decide each piece:
+(a steep side). The overlap graph's connected components decide each piece,
+and every contour of both planes is in exactly one component: nothing is
+left out.
 
 * **one to one** (``kind="loft"``): a side from one contour to the other;
   consecutive one-to-one matches form a *chain*, one surface through the
   whole run of slabs (ruled per slab, or C2 through all its sections for
-  ``sides="curved"``), cut at the planes;
+  ``sides="curved"``), cut at the planes, so curved sides are tangent
+  continuous across the planes along a chain;
 * **one to none** (``kind="cap"``): the contour vanishes inside the slab.
   With a slicer, the height where it does is found by bisection
   (``cap_steps`` steps, to h / 2**steps) and the side runs to the last
   contour found there, closed by a flat cap; without one, the side runs to
-  the contour shrunk by half at mid-slab. Holes that close inside a slab are
-  capped the same way and cut from the piece;
+  the contour shrunk by half at mid-slab. A hole that vanishes in the same
+  slab ends the piece with it (the top of a ring closes as a ring);
 * **split or merge** (``kind="split"``): one contour meets two or more (the
-  bunny's ears joining the head, a torus on its side). The piece is the
-  union of one ruled loft per overlapping pair (each from the whole lower to
-  the whole upper contour), fused by the kernel; holes in it are cut. No
-  contour is left out: every contour of both planes is in exactly one
-  component. Tangent continuity across planes holds on chains; it is lost
-  (only position is continuous) at the slabs where contours split or merge.
+  bunny's ears joining the head, a torus on its side). The slab is split at
+  the height ``z_s`` where the topology changes, bracketed by bisection
+  between sections that match the lower contours one to one and sections
+  that match the upper ones: below ``z_s`` the lower contours' sides run up
+  to it, above it the upper contours' sides start there, and flat faces at
+  ``z_s`` close the step between them. The pieces touch on that plane; the
+  union body fuses them (and ``fuse_splits`` fuses the exact solids too).
+  Tangent continuity is lost (only position is continuous) at ``z_s``.
+
+A hole that starts or ends inside a piece splits the piece at that height,
+so no solid ever needs a boolean cut. Contours that cross themselves are
+replaced by their outline, and sides that would cross themselves near a cap
+or a split are made vertical; both leave a note (``Planner.notes``).
 """
 
 from __future__ import annotations
@@ -591,10 +601,16 @@ class Planner:
         contour over the same heights (with a note)."""
         if _sound(patch):
             return patch
-        self.notes.append(f"{label}: a side from z = {plane:g} mm to the "
-                          f"{'end' if plane == patch.z0 else 'start'} at "
-                          f"{patch.z1 if plane == patch.z0 else patch.z0:g} mm crossed itself; "
-                          "made vertical")
+        where = (f"{label}: a side from z = {plane:g} mm to the {'end' if plane == patch.z0 else 'start'} "
+                 f"at {patch.z1 if plane == patch.z0 else patch.z0:g} mm")
+        a, b = patch.row(patch.z0), patch.row(patch.z1)
+        if patch.v_degree > 1:
+            p = SidePatch(np.stack([a, b]), np.array([patch.z0, patch.z0, patch.z1, patch.z1]), 1,
+                          patch.z0, patch.z1, patch.hole, patch.u_degree, patch.u_rows)
+            if _sound(p):
+                self.notes.append(f"{where} overshot; made ruled")
+                return p
+        self.notes.append(f"{where} crossed itself; made vertical")
         p = prism(patch.row(plane), patch.z0, patch.z1, patch.hole, patch.u_degree)
         p.u_rows = patch.u_rows
         return p
@@ -662,8 +678,9 @@ def _union(regs: list[CrossSection]) -> CrossSection:
 
 
 def _sound(patch: SidePatch) -> bool:
-    """True if the side's sections at 1/4, 1/2 and 3/4 of its height do not cross themselves."""
-    for f in (0.25, 0.5, 0.75):
+    """True if the side's sections at ten heights between its ends neither cross themselves nor
+    turn over (a smooth side can overshoot next to a cap or a split)."""
+    for f in np.linspace(0.05, 0.95, 10):
         z = patch.z0 + f * (patch.z1 - patch.z0)
         p = patch.curve_points(z, 2)
         cs = CrossSection([p[::-1] if patch.hole else p])
