@@ -646,9 +646,12 @@ class Planner:
                 if s.hole:
                     continue
                 sides = [s] + [h for h, p in zip(secs, parent) if h.hole and p == k]
-                patches = []
-                for x in sides:
-                    patches.append(prism(x.poles, z0, z1, x.hole, 3))
+                patches = [prism(x.poles, z0, z1, x.hole, 3) for x in sides]
+                fit = _inside_faces(patches[0], patches[1:])
+                if not all(fit):
+                    self.notes.append(f"{label}: {fit.count(False)} hole(s) of contour {k} run outside it "
+                                      "or into each other; left out of its prism")
+                patches = patches[:1] + [h for h, ok in zip(patches[1:], fit) if ok]
                 specs.append(SolidSpec([PieceSpec(patches[0], patches[1:], f"{label} prism {k}")],
                                        f"{label} prism {k}", "prism"))
         elif self.vertical == "outer":
