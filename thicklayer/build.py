@@ -20,8 +20,25 @@ extrudes the mid-height contour, ``vertical="outer"`` a contour enclosing the
 slab's sections (cut oversize, sand to finish). ``"slanted"``: the ruled
 surface between the bottom and top contours (what a 4-axis hot wire or a
 tilted laser cuts). ``"curved"``: a C2 surface through the plane contours and
-``curved_sections`` intermediate contours per slab, cut at the planes, so the
-sides are tangent-continuous across slabs (except where contours split or merge).
+intermediate contours where the surface turns fast (``BuildParams.curved_sections``),
+cut at the planes, so the sides are tangent-continuous across slabs (except
+where contours split or merge).
+
+Topology
+--------
+Holes run through every slab; contours that split or merge between two
+planes are matched by overlap and built as pieces below and above the height
+where they change; contours that end inside a slab are capped flat where they
+vanish. See :mod:`thicklayer.kernel.plan` for the details, and
+``Part.notes`` for what a build repaired or estimated.
+
+Outputs
+-------
+``export_step`` writes the exact B-spline solids (AP214, mm), one product per
+slab named ``layer_000``...; a slab of several pieces (two bars of a torus on
+its side, the pieces below and above a split) is one product holding those
+solids. ``export_stl``/``export_3mf`` write the manifold3d union body.
+Every file is written atomically.
 """
 
 from __future__ import annotations

@@ -96,7 +96,7 @@ def _span_rows(patch: SidePatch, u: np.ndarray, z0: float, z1: float, tolerance:
     nrm /= np.maximum(np.linalg.norm(nrm, axis=1), 1e-300)[:, None]
     twist = np.abs(np.einsum("ij,ij->i", np.column_stack([db - da, np.zeros(len(da))]), nrm)).max() / 4
     m = max(m, int(np.ceil(twist / (0.5 * tolerance))))
-    return min(m, 400)
+    return min(m, 120)
 
 
 def _grid(patch: SidePatch, u: np.ndarray, tolerance: float):
@@ -157,5 +157,44 @@ def spec_mesh(spec: SolidSpec, tolerance: float) -> tuple[np.ndarray, np.ndarray
         return piece_mesh(spec.adds[0], tolerance)
     from manifold3d import Manifold, OpType
 
-    ms = [to_manifold(*piece_mesh(p, tolerance), p.label) for p in spec.adds]
-    return manifold_arrays(Manifold.batch_boolean(ms, OpType.Add))
+    meshes = [piece_mesh(p, tolerance) for p in spec.adds]
+    ms = [to_manifold(v, f, p.label) for (v, f), p in zip(meshes, spec.adds)]
+    v, f = manifold_arrays(Manifold.batch_boolean(ms, OpType.Add))
+    restored = _restore_caps(v, f, meshes, min(p.z0 for p in spec.adds), max(p.z1 for p in spec.adds))
+    return (v, f) if restored is None else (v, restored)
+
+
+def _on_plane(v: np.ndarray, f: np.ndarray, z: float, up: bool) -> np.ndarray:
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    nz = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+    return (v[f, 2] == z).all(axis=1) & ((nz > 0) if up else (nz < 0))
+
+
+def _restore_caps(v, f, meshes, z0: float, z1: float):
+    """The union's faces on its outer planes, put back as the pieces had them.
+
+    manifold3d re-triangulates coplanar faces; the pieces' own caps on the
+    slab's planes are the triangles the neighbouring slabs share, and with them
+    back the stack glues without a boolean (:mod:`.union`). None if the
+    pieces' cap corners are not all vertices of the union (then the union's
+    faces stay).
+    """
+    from .union import check_closed
+
+    index = {tuple(p): i for i, p in enumerate(v)}
+    keep = ~(_on_plane(v, f, z0, False) | _on_plane(v, f, z1, True))
+    caps = []
+    for pv, pf in meshes:
+        for z, up in ((z0, False), (z1, True)):
+            t = pf[_on_plane(pv, pf, z, up)]
+            try:
+                caps.append(np.array([[index[tuple(pv[k])] for k in tri] for tri in t], dtype=np.int64)
+                            .reshape(-1, 3))
+            except KeyError:
+                return None
+    out = np.vstack([f[keep]] + caps)
+    try:
+        check_closed(out, "")
+    except LoftError:
+        return None
+    return out
