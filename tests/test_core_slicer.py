@@ -144,3 +144,23 @@ def test_workers_do_not_change_results(torus_z):
         assert len(la.contours) == len(lb.contours)
         for ca, cb in zip(la.contours, lb.contours):
             assert np.array_equal(ca.control_points, cb.control_points)
+
+
+def test_open_scan_gives_open_contours_and_closes_on_request():
+    # a sphere scanned with a 24 mm strip missing: wider than the separation tolerance
+    R = 40.0
+    pts = Sphere(R).sample(6000, seed=4)
+    pts = pts[~((np.abs(pts[:, 1]) < 12) & (pts[:, 0] > 0))]
+    z = [-20.0, 0.0, 20.0]
+    opened = Slicer(cloud_from_array(pts)).slice_at(z)
+    closed = Slicer(cloud_from_array(pts), SliceParams(close_gaps=True)).slice_at(z)
+    for lo, lc in zip(opened, closed):
+        r = np.sqrt(R * R - lo.z ** 2)
+        assert len(lo.contours) == 1 and not lo.contours[0].closed
+        s = lo.contours[0].sample(500)
+        assert np.abs(np.hypot(s[:, 0], s[:, 1]) - r).max() < 0.05
+        # the open arc stops at the strip: its ends are about the gap apart
+        assert 20.0 < np.linalg.norm(s[0] - s[-1]) < 30.0
+        assert len(lc.contours) == 1 and lc.contours[0].closed
+        # bridging 24 mm across a circle of radius >= 34 mm: the area is within 1 % of the circle's
+        assert lc.contours[0].area == pytest.approx(np.pi * r * r, rel=0.01)

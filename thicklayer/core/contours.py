@@ -119,8 +119,14 @@ def _walk(chain, tang, nbrs, start, direction, used, reach):
 
 
 def order_loops(chain: np.ndarray, tang: np.ndarray, weight: np.ndarray, reach: float,
-                close_gap: float, min_points: int = 6) -> list[tuple[np.ndarray, bool]]:
-    """Order chain points into loops: list of (indices in order, closed)."""
+                close_gap: float, min_points: int = 6,
+                bridge_tol: float | None = None) -> list[tuple[np.ndarray, bool]]:
+    """Order chain points into loops: list of (indices in order, closed).
+
+    ``bridge_tol`` (default ``reach``) is the separation tolerance that
+    :func:`bridge_covered_gaps` measures the cover of a gap with; a coarser
+    retry keeps the fine tolerance, so a real gap in the scan stays open.
+    """
     n = len(chain)
     if n < 3:
         return []
@@ -154,7 +160,7 @@ def order_loops(chain: np.ndarray, tang: np.ndarray, weight: np.ndarray, reach: 
     # tolerance first, then (nearest first) at three tolerances
     loops = join_fragments(chain, loops, close_gap)
     loops = join_fragments(chain, loops, 3 * close_gap)
-    loops = bridge_covered_gaps(chain, tree, loops, reach)
+    loops = bridge_covered_gaps(chain, tree, loops, reach if bridge_tol is None else bridge_tol)
     return [(p, c) for p, c in loops if len(p) >= min_points]
 
 
@@ -365,7 +371,8 @@ def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight
             if n_open == 0 or not loops:
                 break
             c2, t2, w2 = thin(pos, tan, w, scale * cell)
-            alt = order_loops(c2, t2, w2, reach=scale * separation, close_gap=scale * separation)
+            alt = order_loops(c2, t2, w2, reach=scale * separation, close_gap=separation,
+                              bridge_tol=separation)
             alt_open = sum(not c for _, c in alt)
             if alt and alt_open < n_open:
                 chain, ctan, cw, loops, n_open = c2, t2, w2, alt, alt_open
