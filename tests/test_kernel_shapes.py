@@ -165,3 +165,12 @@ def test_ends_are_capped_flat_near_the_poles(parts):
     # the cap sits inside the end slab, close to the pole
     bb = first.solids[0].BoundingBox()
     assert first.z0 - 1e-9 <= bb.zmin < first.z0 + 0.5 * (first.z1 - first.z0)
+
+
+def test_split_pieces_can_be_fused_into_one_exact_solid():
+    shape, h, _ = SHAPES["torus_side"]
+    part = build_part(AnalyticSlicer(shape), layer_height=h, sides="slanted",
+                      params=BuildParams(fuse_splits=True))
+    split = [s for s in part.slabs if "split" in s.kinds]
+    assert split and all(len(s.solids) == 1 and s.solids[0].isValid() for s in split)
+    assert part.genus == 1

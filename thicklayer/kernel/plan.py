@@ -317,12 +317,6 @@ class Planner:
     def _region_area(self, i: int, k: int) -> float:
         return self.secs[i][k].area - sum(s.area for s, p in zip(self.secs[i], self.parent[i]) if p == k)
 
-    def _split(self, i: int):
-        """Outer and hole indices of plane i."""
-        outer = [k for k, s in enumerate(self.secs[i]) if not s.hole]
-        holes = [k for k, s in enumerate(self.secs[i]) if s.hole]
-        return outer, holes
-
     def _match(self, i: int, hole: bool):
         lo_idx = [k for k, s in enumerate(self.secs[i]) if s.hole == hole]
         up_idx = [k for k, s in enumerate(self.secs[i + 1]) if s.hole == hole]
