@@ -156,10 +156,11 @@ def order_loops(chain: np.ndarray, tang: np.ndarray, weight: np.ndarray, reach: 
                 used[lst] = True
         if len(path) >= 2:
             loops.append((path, closed))
-    # walks break where the band of votes is ragged: join ends at the
-    # tolerance first, then (nearest first) at three tolerances
+    # walks break where the band of votes is ragged: join ends (nearest
+    # first) within the tolerance; wider breaks are left to the coarser
+    # retry in fit_layer (joining at 3 tolerances put fragments of a noisy
+    # near-pole section in the wrong order: 1 mm errors)
     loops = join_fragments(chain, loops, close_gap)
-    loops = join_fragments(chain, loops, 3 * close_gap)
     loops = bridge_covered_gaps(chain, tree, loops, reach if bridge_tol is None else bridge_tol)
     return [(p, c) for p, c in loops if len(p) >= min_points]
 
