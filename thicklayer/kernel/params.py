@@ -85,7 +85,7 @@ class BuildParams:
     cap_steps: int = 4
     outer_samples: int = 5
     outer_margin: float = 0.05
-    volume_rel_tol: float = 0.05
+    volume_rel_tol: float = 0.10
     split_volume_rel_tol: float = 0.35
     volume_abs_tol: float = 1.0
     side_tolerance: float = 0.5

@@ -293,8 +293,19 @@ class Planner:
         return material_area(self.mids[i][self.fracs[i].index(0.5)])
 
     def prismatoid(self, i: int, comps_outer) -> float:
+        """``h/6 (A0 + 4 Am + A1)`` of slab ``i``'s sections (material areas), mm^3.
+
+        With sections at a quarter, half and three quarters of the slab, the
+        same rule on each half (composite Simpson); without a mid-height
+        section, Am is the frustum estimate of each matched region.
+        """
         h = self.zs[i + 1] - self.zs[i]
         a0, a1 = material_area(self.secs[i]), material_area(self.secs[i + 1])
+        fr = self.fracs[i]
+        if all(any(abs(f - q) < 1e-9 for f in fr) for q in (0.25, 0.5, 0.75)):
+            a = [material_area(self.mids[i][[abs(f - q) < 1e-9 for f in fr].index(True)])
+                 for q in (0.25, 0.5, 0.75)]
+            return h / 12 * (a0 + 4 * a[0] + 2 * a[1] + 4 * a[2] + a1)
         am = self._mid_area(i)
         if am is None:
             am = 0.0  # frustum estimate per matched region
