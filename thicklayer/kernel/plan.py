@@ -567,6 +567,9 @@ class Planner:
             for ch, za, zb, plane in sides:
                 adds += self._pieces(ch, za, zb, plane, holes, label)
             specs.append(SolidSpec(adds, label, kind))
+        # the end slabs hold the part's ends: their outer plane cuts the scan at its extreme,
+        # where the section says little about the volume (checked as a note, not an error)
+        topology |= i in (0, self.n - 1)
         return SlabPlan(i, z0, z1, specs, self.prismatoid(i, comps[False][i]), topology,
                         perimeter=self._perimeter(i))
 
@@ -675,7 +678,7 @@ class Planner:
                     parts += [region(self.secs[i][k]) for k in lo] + [region(self.secs[i + 1][k]) for k in up]
             cs = _union(parts) - _union([region(s) for s in self.secs[i] + self.secs[i + 1] if s.hole])
             specs = _prisms_of(cs, z0, z1, label)
-        topo = any(not (len(lo) == 1 and len(up) == 1) for lo, up, _ in comps)
+        topo = any(not (len(lo) == 1 and len(up) == 1) for lo, up, _ in comps) or i in (0, self.n - 1)
         return SlabPlan(i, z0, z1, specs, self.prismatoid(i, comps), topology=topo, perimeter=self._perimeter(i),
                         encloses=self.vertical == "outer")
 
