@@ -1,10 +1,9 @@
 """Distance from a cloud's points to the part's surface, overall and per slab.
 
-Distances are point-to-triangle distances to the part's tessellation (the
-union body), over the triangles whose centroids are nearest each point (see
-:func:`point_mesh_distance`). The tessellation lies within ``mesh_tolerance``
-of the B-spline surfaces, inside them where they are convex, so the figures
-are good to that.
+Distances are exact point-to-triangle distances to the part's tessellation
+(the union body, see :func:`point_mesh_distance`). The tessellation lies
+within ``mesh_tolerance`` of the B-spline surfaces, inside them where they
+are convex, so the figures are good to that (0.01 mm by default).
 """
 
 from __future__ import annotations
@@ -81,29 +80,46 @@ def split_long(tri: np.ndarray, max_edge: float) -> np.ndarray:
 
 def point_mesh_distance(points: np.ndarray, vertices: np.ndarray, triangles: np.ndarray,
                         k: int = 32) -> np.ndarray:
-    """(n,) float64 mm: distance from each point to the mesh.
+    """(n,) float64 mm: exact distance from each point to the nearest triangle of the mesh.
 
-    Triangles much longer than the mesh's typical edge (cap fans) are halved
-    until they are not (the same surface); the distance is then the smallest
-    exact point-triangle distance over the ``k`` triangles whose centroids
-    are nearest. That is a true distance to a triangle, hence never below the
-    distance to the mesh; it equals it unless the nearest triangle is not
-    among those ``k`` (possible only where triangles are far longer than the
-    point's distance to the surface and ``k`` centroids sit closer).
+    Triangles with an edge longer than twice the median edge are halved until
+    none is (the same surface). A k-d tree of centroids gives each point its
+    ``k`` nearest triangles; a triangle left out is at least its centroid
+    distance minus the largest triangle radius away, so the points where
+    that bound does not clear the best distance found are searched again
+    over every triangle within it.
     """
     p = np.asarray(points, float)
     tri = vertices[triangles]
     edge = np.linalg.norm(tri - np.roll(tri, -1, axis=1), axis=2).max(axis=1)
-    tri = split_long(tri, 4.0 * float(np.median(edge)))
-    tree = cKDTree(tri.mean(axis=1))
+    tri = split_long(tri, 2.0 * float(np.median(edge)))
+    cen = tri.mean(axis=1)
+    rmax = float(np.linalg.norm(tri - cen[:, None], axis=2).max())
+    tree = cKDTree(cen)
     k = min(k, len(tri))
-    _, idx = tree.query(p, k)
-    idx = idx.reshape(len(p), -1)
+    dc, idx = tree.query(p, k)
+    dc, idx = dc.reshape(len(p), -1), idx.reshape(len(p), -1)
     best = np.full(len(p), np.inf)
     for j in range(idx.shape[1]):
         t = tri[idx[:, j]]
         best = np.minimum(best, _point_triangle(p, t[:, 0], t[:, 1], t[:, 2]))
-    return np.sqrt(best)
+    best = np.sqrt(best)
+    todo = np.flatnonzero(best > dc[:, -1] - rmax)
+    for chunk in np.array_split(todo, max(1, len(todo) // 2048)):
+        if not len(chunk):
+            continue
+        cands = tree.query_ball_point(p[chunk], best[chunk] + rmax)
+        lens = np.array([len(c) for c in cands])
+        if not lens.sum():
+            continue
+        rows = np.repeat(chunk, lens)
+        cols = np.concatenate([np.asarray(c, dtype=np.int64) for c in cands])
+        t = tri[cols]
+        d2 = _point_triangle(p[rows], t[:, 0], t[:, 1], t[:, 2])
+        m = np.full(len(p), np.inf)
+        np.minimum.at(m, rows, d2)
+        best[chunk] = np.minimum(best[chunk], np.sqrt(m[chunk]))
+    return best
 
 
 def _stats(d: np.ndarray) -> dict[str, float]:
