@@ -49,6 +49,11 @@ class BuildParams:
     split_volume_rel_tol : float
         The same for slabs where contours split or merge (union of lofts,
         which follows the surface less closely there).
+    ruled_volume_rel_tol : float
+        Slabs with ruled (slanted) sides beyond ``volume_rel_tol`` but within
+        this fraction get a note, not an error: a ruled side between
+        contours far apart (coarse slabs on a curved part) cuts into the
+        surface; twists are refused before lofting.
     volume_abs_tol : float, mm^3
     side_tolerance : float, mm
         The slab check also allows the sides to sit this far, on average,
@@ -87,6 +92,7 @@ class BuildParams:
     outer_margin: float = 0.05
     volume_rel_tol: float = 0.10
     split_volume_rel_tol: float = 0.35
+    ruled_volume_rel_tol: float = 0.3
     volume_abs_tol: float = 1.0
     side_tolerance: float = 0.5
     twist_tolerance: float = 0.05

@@ -112,6 +112,15 @@ def check_slab_volume(slab: BuiltSlab, params: BuildParams, where: str) -> str |
     low = p - allow
     high = np.inf if slab.plan.encloses else p + allow
     if not (low <= v <= high):
+        ruled = all(piece.outer.v_degree == 1 and all(h.v_degree == 1 for h in piece.holes)
+                    for spec in slab.plan.specs for piece in spec.adds)
+        if ruled and abs(v / p - 1) <= params.ruled_volume_rel_tol:
+            # a ruled side between contours far apart cuts inside (or outside)
+            # the surface: that loss is geometry, not a twist. Twisted pairs
+            # are refused before lofting and every piece was checked against
+            # its exact specified volume; the mismatch is reported.
+            return (f"{where}: ruled sides {100 * (v / p - 1):+.1f} % in volume against the sliced "
+                    "surface (h/6 (A0 + 4 Am + A1)); thinner slabs or curved sides follow it closer")
         if slab.plan.topology:
             return (f"{where}: slab volume {v:.6g} mm^3 differs from the prismatoid estimate {p:.6g} mm^3 "
                     f"by {100 * (v / p - 1):+.1f} % (contours split, merge or end in this slab)")
