@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..kernel.export import atomic_write, write_step
+from ..kernel.export import label_name, read_xcaf_step, write_step, write_xcaf_step
 
 
 def _slab_shape(slab):
@@ -44,17 +44,11 @@ def _moved(shape, dz: float):
 def write_assembly(path, slabs, assembly_name: str = "part") -> Path:
     """One STEP assembly: a component per slab, named and placed at its height (see the module docstring)."""
     from OCP.gp import gp_Trsf, gp_Vec
-    from OCP.IFSelect import IFSelect_RetDone
-    from OCP.Interface import Interface_Static
-    from OCP.STEPCAFControl import STEPCAFControl_Writer
-    from OCP.STEPControl import STEPControl_AsIs
     from OCP.TCollection import TCollection_ExtendedString
     from OCP.TDataStd import TDataStd_Name
     from OCP.TDocStd import TDocStd_Document
     from OCP.TopLoc import TopLoc_Location
     from OCP.XCAFDoc import XCAFDoc_DocumentTool
-
-    from ..errors import ExportError
 
     doc = TDocStd_Document(TCollection_ExtendedString("XmlOcaf"))
     tool = XCAFDoc_DocumentTool.ShapeTool_s(doc.Main())
@@ -70,17 +64,7 @@ def write_assembly(path, slabs, assembly_name: str = "part") -> Path:
         TDataStd_Name.Set_s(comp, TCollection_ExtendedString(s.name))
     tool.UpdateAssemblies()
 
-    def write(tmp: str) -> None:
-        Interface_Static.SetCVal_s("write.step.schema", "AP214IS")
-        Interface_Static.SetCVal_s("write.step.unit", "MM")
-        writer = STEPCAFControl_Writer()
-        writer.SetNameMode(True)
-        if not writer.Transfer(doc, STEPControl_AsIs):
-            raise ExportError(f"{path}: the STEP translator refused the assembly")
-        if writer.Write(tmp) != IFSelect_RetDone:
-            raise ExportError(f"{path}: the STEP writer failed")
-
-    return atomic_write(path, write)
+    return write_xcaf_step(path, doc, "the assembly")
 
 
 def split_paths(path, slabs) -> list[Path]:
@@ -100,28 +84,11 @@ def write_split(path, slabs, in_place: bool = False) -> list[Path]:
 
 def read_assembly(path) -> list[dict]:
     """Components of a STEP assembly: name, product name, z offset (mm), and the placed shape."""
-    from OCP.IFSelect import IFSelect_RetDone
-    from OCP.STEPCAFControl import STEPCAFControl_Reader
-    from OCP.TCollection import TCollection_ExtendedString
-    from OCP.TDataStd import TDataStd_Name
     from OCP.TDF import TDF_Label, TDF_LabelSequence
-    from OCP.TDocStd import TDocStd_Document
-    from OCP.XCAFDoc import XCAFDoc_DocumentTool, XCAFDoc_ShapeTool
+    from OCP.XCAFDoc import XCAFDoc_ShapeTool
 
-    from ..errors import ExportError
-
-    reader = STEPCAFControl_Reader()
-    reader.SetNameMode(True)
-    if reader.ReadFile(str(path)) != IFSelect_RetDone:
-        raise ExportError(f"{path}: not a readable STEP file")
-    doc = TDocStd_Document(TCollection_ExtendedString("XmlOcaf"))
-    if not reader.Transfer(doc):
-        raise ExportError(f"{path}: could not translate the STEP file")
-    tool = XCAFDoc_DocumentTool.ShapeTool_s(doc.Main())
-
-    def name(lab) -> str:
-        n = TDataStd_Name()
-        return n.Get().ToExtString() if lab.FindAttribute(TDataStd_Name.GetID_s(), n) else ""
+    _doc, tool = read_xcaf_step(path)
+    name = label_name
 
     free = TDF_LabelSequence()
     tool.GetFreeShapes(free)

@@ -52,10 +52,6 @@ def _remove(p: str) -> None:
 # -- STEP -----------------------------------------------------------------------
 def write_step(path, named_shapes: list[tuple[str, object]]) -> Path:
     """STEP AP214 in mm: one product per (name, TopoDS shape), exact geometry as built."""
-    from OCP.IFSelect import IFSelect_RetDone
-    from OCP.Interface import Interface_Static
-    from OCP.STEPCAFControl import STEPCAFControl_Writer
-    from OCP.STEPControl import STEPControl_AsIs
     from OCP.TCollection import TCollection_ExtendedString
     from OCP.TDataStd import TDataStd_Name
     from OCP.TDocStd import TDocStd_Document
@@ -67,6 +63,16 @@ def write_step(path, named_shapes: list[tuple[str, object]]) -> Path:
         label = tool.AddShape(shape, False)
         TDataStd_Name.Set_s(label, TCollection_ExtendedString(name))
 
+    return write_xcaf_step(path, doc, "the slabs")
+
+
+def write_xcaf_step(path, doc, what: str) -> Path:
+    """Write an XCAF document as STEP AP214 in mm, names kept, atomically; ``what`` names it in errors."""
+    from OCP.IFSelect import IFSelect_RetDone
+    from OCP.Interface import Interface_Static
+    from OCP.STEPCAFControl import STEPCAFControl_Writer
+    from OCP.STEPControl import STEPControl_AsIs
+
     def write(tmp: str) -> None:
         Interface_Static.SetCVal_s("write.step.schema", "AP214IS")
         Interface_Static.SetCVal_s("write.step.unit", "MM")
@@ -74,20 +80,18 @@ def write_step(path, named_shapes: list[tuple[str, object]]) -> Path:
         writer = STEPCAFControl_Writer()
         writer.SetNameMode(True)
         if not writer.Transfer(doc, STEPControl_AsIs):
-            raise ExportError(f"{path}: the STEP translator refused the slabs")
+            raise ExportError(f"{path}: the STEP translator refused {what}")
         if writer.Write(tmp) != IFSelect_RetDone:
             raise ExportError(f"{path}: the STEP writer failed")
 
     return atomic_write(path, write)
 
 
-def read_step(path) -> list[tuple[str, object]]:
-    """(name, TopoDS shape) of every top-level product of a STEP file."""
+def read_xcaf_step(path):
+    """Read a STEP file into an XCAF document, names kept; returns (document, shape tool)."""
     from OCP.IFSelect import IFSelect_RetDone
     from OCP.STEPCAFControl import STEPCAFControl_Reader
     from OCP.TCollection import TCollection_ExtendedString
-    from OCP.TDataStd import TDataStd_Name
-    from OCP.TDF import TDF_LabelSequence
     from OCP.TDocStd import TDocStd_Document
     from OCP.XCAFDoc import XCAFDoc_DocumentTool
 
@@ -98,16 +102,26 @@ def read_step(path) -> list[tuple[str, object]]:
     doc = TDocStd_Document(TCollection_ExtendedString("XmlOcaf"))
     if not reader.Transfer(doc):
         raise ExportError(f"{path}: could not translate the STEP file")
-    tool = XCAFDoc_DocumentTool.ShapeTool_s(doc.Main())
+    return doc, XCAFDoc_DocumentTool.ShapeTool_s(doc.Main())
+
+
+def label_name(label) -> str:
+    """The TDataStd_Name of an XCAF label ("" if it has none)."""
+    from OCP.TDataStd import TDataStd_Name
+
+    name = TDataStd_Name()
+    return name.Get().ToExtString() if label.FindAttribute(TDataStd_Name.GetID_s(), name) else ""
+
+
+def read_step(path) -> list[tuple[str, object]]:
+    """(name, TopoDS shape) of every top-level product of a STEP file."""
+    from OCP.TDF import TDF_LabelSequence
+
+    _doc, tool = read_xcaf_step(path)
     labels = TDF_LabelSequence()
     tool.GetFreeShapes(labels)
-    out = []
-    for i in range(1, labels.Length() + 1):
-        lab = labels.Value(i)
-        name = TDataStd_Name()
-        text = name.Get().ToExtString() if lab.FindAttribute(TDataStd_Name.GetID_s(), name) else ""
-        out.append((text, tool.GetShape_s(lab)))
-    return out
+    return [(label_name(labels.Value(i)), tool.GetShape_s(labels.Value(i)))
+            for i in range(1, labels.Length() + 1)]
 
 
 # -- meshes ---------------------------------------------------------------------
