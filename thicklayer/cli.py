@@ -155,19 +155,19 @@ SLICER_OPTIONS = [
     SlicerOption("ridge", float, "", "Damping of the quadric's normal-direction terms.",
                  "derived: grows with noise / spacing"),
     SlicerOption("band", float, "mm", "Points within this distance (mm) of a slicing plane vote on it.",
-                 "derived: the median surfel radius"),
+                 "derived: the median surfel radius, 0.7 of it on noisy scans"),
     SlicerOption("reach", float, "surfel radii", "Votes farther than this many surfel radii from their "
                  "point are dropped.", "2.0"),
     SlicerOption("max_normal_z", float, "", "Near-horizontal surfels, |n_z| above this, do not vote.",
                  "0.995"),
     SlicerOption("separation", float, "mm", "Votes farther apart than this (mm) belong to different "
-                 "contours.", "derived: 4 x the 90th-percentile point spacing"),
+                 "contours.", "derived: 4 x the 90th-percentile point spacing, at least 1.5 mm"),
     SlicerOption("min_feature", float, "mm", "Contours smaller than this (mm) are dropped.",
                  "derived: the separation"),
     SlicerOption("min_weight", float, "", "Contours whose votes weigh less than this in total are dropped.",
                  "3.0"),
     SlicerOption("pole_spacing", float, "mm", "Arc length (mm) per B-spline control point.",
-                 "derived: 2.5 x the point spacing, at least 0.5 mm, times 1 + 4 noise/spacing"),
+                 "derived: 2.5 x the point spacing, at least 1 mm, times 1 + 4 noise/spacing"),
     SlicerOption("smooth", float, "", "Fairness weight of the B-spline fit.", "0.0001"),
     SlicerOption("close_gaps", bool, "", "Close contours left open by gaps in the scan (an open base, "
                  "a shadow) across the gap; --no-close-gaps reports them open. build closes them unless "
