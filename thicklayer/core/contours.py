@@ -52,8 +52,12 @@ def cell_index(pos: np.ndarray, cell: float) -> np.ndarray:
     return inv.ravel()
 
 
-def thin(pos: np.ndarray, tan: np.ndarray, w: np.ndarray, cell: float):
-    """Weighted averages of votes per grid cell: a denoised chain ~``cell`` apart."""
+def thin(pos: np.ndarray, tan: np.ndarray, w: np.ndarray, cell: float, mean_weight: bool = False):
+    """Weighted averages of votes per grid cell: a denoised chain ~``cell`` apart.
+
+    Returns positions, unit tangents and the cell weights: summed, or with
+    ``mean_weight`` the mean vote weight of the cell.
+    """
     inv = cell_index(pos, cell)
     m = inv.max() + 1
     ws = np.bincount(inv, w, m)
@@ -65,6 +69,8 @@ def thin(pos: np.ndarray, tan: np.ndarray, w: np.ndarray, cell: float):
     sx = np.bincount(inv, w * np.cos(ang2), m)
     sy = np.bincount(inv, w * np.sin(ang2), m)
     a = 0.5 * np.arctan2(sy, sx)
+    if mean_weight:
+        ws = ws / np.bincount(inv, minlength=m)
     return np.stack([cx, cy], 1), np.stack([np.cos(a), np.sin(a)], 1), ws
 
 
@@ -403,11 +409,10 @@ def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight
             # fit to cell averages of the votes (a few per control span): same
             # least-squares solution to second order, a fraction of the cost
             cell_w = pole_spacing / 6
-            cpos, _, cwt = thin(pos[sel], tan[sel], w[sel], cell_w)
+            # mean (not summed) vote weight per cell: evenly spread data
+            cpos, _, cwt = thin(pos[sel], tan[sel], w[sel], cell_w, mean_weight=True)
             if len(cpos) < 8:
                 continue
-            # mean (not summed) vote weight per cell: evenly spread data
-            cwt = cwt / np.bincount(cell_index(pos[sel], cell_w))
             cu, _, _ = _polyline_params(poly, closed, cpos)
             n_poles = int(np.clip(round(length / pole_spacing), 8, max(8, len(cpos) // 3)))
             # coarse-to-fine: the chain polygon zig-zags at the cell scale, and

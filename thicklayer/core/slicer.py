@@ -156,6 +156,7 @@ class Slicer:
         self.timings["stats"] = time.perf_counter() - t
         self.params = self._resolve(self._given)
         self._surfels: Surfels | None = None
+        self._band: float | None = None
         self.voters = voxel_subsample(pts, self.params.voter_spacing)
         order = np.argsort(pts[self.voters, 2], kind="stable")
         self._order = order
@@ -210,11 +211,13 @@ class Slicer:
     def band(self) -> float:
         if self.params.band is not None:
             return float(self.params.band)
-        # large neighbourhoods (noisy clouds) are there to average the noise;
-        # the votes need not come from that far: farther votes extrapolate
-        # the surfel more (measured on the bunny scans: p95 0.224 -> 0.213 mm)
-        scale = 1.0 if self.params.neighbours <= 24 else 0.7
-        return scale * float(np.median(self.surfels.radius))
+        if self._band is None:  # once: every plane's votes_at asks for it
+            # large neighbourhoods (noisy clouds) are there to average the noise;
+            # the votes need not come from that far: farther votes extrapolate
+            # the surfel more (measured on the bunny scans: p95 0.224 -> 0.213 mm)
+            scale = 1.0 if self.params.neighbours <= 24 else 0.7
+            self._band = scale * float(np.median(self.surfels.radius))
+        return self._band
 
     # -- slicing ------------------------------------------------------------
     def votes_at(self, z: float) -> Votes:
