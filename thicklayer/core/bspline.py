@@ -11,11 +11,13 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.interpolate import BSpline
+from scipy.linalg import lapack
 from scipy.sparse import coo_matrix, csr_matrix
 from scipy.sparse.linalg import splu
 from scipy.spatial import cKDTree
 
 from ..errors import ContourError
+from . import cubic
 from .types import Contour
 
 
@@ -65,13 +67,75 @@ def _cubic_basis(u: np.ndarray, n: int, der: int = 0):
     return idx, v
 
 
-def _cubic_eval(poles: np.ndarray, u: np.ndarray, der: int = 0) -> np.ndarray:
-    idx, v = _cubic_basis(u, len(poles), der)
-    px, py = poles[:, 0][idx], poles[:, 1][idx]
-    return np.stack([(v * px).sum(1), (v * py).sum(1)], axis=1)
+def _band_entry(band: np.ndarray, n: int, r: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Entries A[r, c] of the symmetric periodic band matrix held as ``band[k, j] = A[j, j + k mod n]``."""
+    k, kk = np.mod(c - r, n), np.mod(r - c, n)
+    return np.where(k <= 3, band[np.minimum(k, 3), r], np.where(kk <= 3, band[np.minimum(kk, 3), c], 0.0))
+
+
+def _solve_periodic_band(band: np.ndarray, rhs: np.ndarray) -> np.ndarray | None:
+    """Solve the SPD periodic band system (bandwidth 3, n >= 7); None if it is not positive definite.
+
+    The periodic corners couple only the last three unknowns with the first
+    ones, so those three are the border of a Schur complement: one banded
+    Cholesky (LAPACK ``dpbsv``) of the interior block for the right-hand
+    sides and the three border columns, then a 3 x 3 solve.
+    """
+    n = band.shape[1]
+    m = n - 3
+    ab = np.zeros((4, m))
+    for k in range(4):
+        ab[k, : m - k] = band[k, : m - k]  # lower band storage: ab[k, j] = A[j + k, j]
+    inner, border = np.arange(m), np.arange(m, n)
+    a_ib = _band_entry(band, n, inner[:, None], border[None, :])
+    a_bb = _band_entry(band, n, border[:, None], border[None, :])
+    _, x, info = lapack.dpbsv(ab, np.hstack([rhs[:m], a_ib]), lower=1)
+    if info != 0:
+        return None
+    y, z = x[:, :2], x[:, 2:]
+    try:
+        xb = np.linalg.solve(a_bb - a_ib.T @ z, rhs[m:] - a_ib.T @ y)
+    except np.linalg.LinAlgError:
+        return None
+    return np.vstack([y - z @ xb, xb])
 
 
 def _solve_periodic_cubic(u, pts, w, n, smooth):
+    """Control points of the weighted least-squares periodic cubic with a fairness term.
+
+    The normal matrix is assembled straight into its four band arrays
+    ``band[k, j] = A[j, j + k mod n]`` (one bincount per pair of basis
+    functions) and solved by :func:`_solve_periodic_band`.
+    """
+    if n < 7:
+        return _solve_periodic_cubic_coo(u, pts, w, n, smooth)
+    i = np.floor(u).astype(np.int64)
+    t = u - i
+    i = np.mod(i, n)
+    t2 = t * t
+    t3 = t2 * t
+    v = ((1 - t) ** 3 / 6, (3 * t3 - 6 * t2 + 4) / 6, (-3 * t3 + 3 * t2 + 3 * t + 1) / 6, t3 / 6)
+    wv = [w * b for b in v]
+    rhs = np.zeros((n, 2))
+    for a in range(4):
+        ia = np.mod(i + a, n)
+        rhs[:, 0] += np.bincount(ia, wv[a] * pts[:, 0], n)
+        rhs[:, 1] += np.bincount(ia, wv[a] * pts[:, 1], n)
+    band = np.zeros((4, n))
+    for a in range(4):
+        ia = np.mod(i + a, n)
+        for b in range(a, 4):
+            band[b - a] += np.bincount(ia, wv[a] * v[b], n)
+    scale = band[0].sum() / n
+    # periodic second-difference fairness D^T D: stencil 1 -4 6 -4 1
+    band[:3] += (smooth * scale) * np.array([6.0, -4.0, 1.0])[:, None]
+    poles = _solve_periodic_band(band, rhs)
+    if poles is None:  # not positive definite (degenerate data): the general sparse path
+        return _solve_periodic_cubic_coo(u, pts, w, n, smooth)
+    return poles
+
+
+def _solve_periodic_cubic_coo(u, pts, w, n, smooth):
     idx, v = _cubic_basis(u, n)
     wv = v * w[:, None]
     rows = np.repeat(idx, 4, axis=1).ravel()
@@ -95,21 +159,28 @@ def _solve_periodic_cubic(u, pts, w, n, smooth):
         return np.linalg.lstsq(lhs.toarray(), rhs, rcond=None)[0]
 
 
-def _closest_periodic_cubic(poles, pts, samples_per_span=6, newton=2):
-    n = len(poles)
-    us = np.arange(n * samples_per_span) / samples_per_span
-    _, j = cKDTree(_cubic_eval(poles, us)).query(pts)
-    u = us[j]
-    for _ in range(newton):
-        u = np.mod(u, n)
-        r = _cubic_eval(poles, u) - pts
-        t1, t2 = _cubic_eval(poles, u, 1), _cubic_eval(poles, u, 2)
-        f = np.einsum("ij,ij->i", r, t1)
-        fp = np.einsum("ij,ij->i", t1, t1) + np.einsum("ij,ij->i", r, t2)
+def _newton_periodic_cubic(coeffs, pts, u, steps=2):
+    """Foot-point iteration of ``pts`` on the periodic cubic from the seeds ``u``; (u, distance)."""
+    n = len(coeffs)
+    for _ in range(steps):
+        p, t1, t2 = cubic.evaluate_all(coeffs, u)
+        r = p - pts
+        f = (r * t1).sum(axis=1)
+        fp = (t1 * t1).sum(axis=1) + (r * t2).sum(axis=1)
         ok = np.abs(fp) > 1e-12
-        u = u - np.clip(np.where(ok, f / np.where(ok, fp, 1.0), 0.0), -0.5, 0.5)
-    u = np.mod(u, n)
-    return u, np.linalg.norm(_cubic_eval(poles, u) - pts, axis=1)
+        u = np.mod(u - np.clip(np.where(ok, f / np.where(ok, fp, 1.0), 0.0), -0.5, 0.5), n)
+    return u, np.linalg.norm(cubic.evaluate(coeffs, u) - pts, axis=1)
+
+
+def _closest_periodic_cubic(poles, pts, samples_per_span=6, newton=2, seeds=None):
+    """Closest-point parameters on the periodic cubic: dense-sample seeds (or ``seeds``), then Newton."""
+    n = len(poles)
+    coeffs = cubic.span_coefficients(poles)
+    if seeds is None:
+        us = np.arange(n * samples_per_span) / samples_per_span
+        _, j = cKDTree(cubic.evaluate(coeffs, us)).query(pts)
+        seeds = us[j]
+    return _newton_periodic_cubic(coeffs, pts, np.mod(np.asarray(seeds, float), n), newton)
 
 
 def _solve(u, pts, w, degree, n_poles, periodic, smooth):
@@ -131,10 +202,15 @@ def _solve(u, pts, w, degree, n_poles, periodic, smooth):
     return knots, poles
 
 
-def _closest_params(knots, poles_full, degree, pts, domain, periodic, samples_per_span=6):
-    """Closest-point parameters of ``pts`` on the curve (dense seed + 2 Newton steps)."""
+def _closest_params(knots, poles_full, degree, pts, domain, periodic, samples_per_span=6, seeds=None):
+    """Closest-point parameters of ``pts`` on the curve (dense seed + 2 Newton steps).
+
+    ``seeds`` (parameters near the answer, e.g. those of the previous fit)
+    replace the dense seed on the uniform periodic cubic, where Newton from
+    a close seed converges to the same foot point.
+    """
     if periodic and degree == 3:
-        return _closest_periodic_cubic(np.asarray(poles_full)[:-3], pts, samples_per_span)
+        return _closest_periodic_cubic(np.asarray(poles_full)[:-3], pts, samples_per_span, seeds=seeds)
     a, b = domain
     spl = BSpline(knots, poles_full, degree)
     ns = max(64, int((b - a) * samples_per_span))
@@ -157,7 +233,8 @@ def _closest_params(knots, poles_full, degree, pts, domain, periodic, samples_pe
 
 def fit_bspline(points: np.ndarray, params: np.ndarray | None = None, weights: np.ndarray | None = None,
                 n_poles: int | None = None, closed: bool = True, degree: int = 3,
-                smooth: float = 1e-4, iterations: int = 2, with_residuals: bool = True) -> Contour:
+                smooth: float = 1e-4, iterations: int = 2, with_residuals: bool = True,
+                seeded: bool = False, return_params: bool = False):
     """Weighted least-squares B-spline through planar data.
 
     Parameters
@@ -181,10 +258,17 @@ def fit_bspline(points: np.ndarray, params: np.ndarray | None = None, weights: n
         Parameter-correction rounds (project data onto the curve, refit).
     with_residuals : bool
         Compute the final orthogonal residuals (one more projection).
+    seeded : bool
+        Project the data in each correction round by Newton from their
+        current parameters instead of from a dense sampling of the curve:
+        right when ``params`` are already close to the feet (a refit), not
+        when they come from a polygon far from the curve.
+    return_params : bool
+        Also return the data's last parameters (normalised to [0, 1)).
 
     Returns
     -------
-    Contour
+    Contour, or (Contour, params) with ``return_params``
         With ``residuals`` = orthogonal distances of the data to the curve.
     """
     pts = np.asarray(points, float)
@@ -212,9 +296,13 @@ def fit_bspline(points: np.ndarray, params: np.ndarray | None = None, weights: n
         knots, poles = _solve(u, pts, w, degree, n_poles, closed, smooth)
         full = np.vstack([poles, poles[:degree]]) if closed else poles
         if it < iterations or with_residuals:
-            u, dist = _closest_params(knots, full, degree, pts, domain, closed)
-    return Contour(degree=degree, knots=knots, control_points=full, closed=closed,
-                   residuals=dist if with_residuals else np.zeros(0), weights=w.copy())
+            # the data's feet moved little with the last solve: Newton from
+            # their current parameters (closed cubics) finds them again
+            u, dist = _closest_params(knots, full, degree, pts, domain, closed,
+                                      seeds=u if seeded else None)
+    c = Contour(degree=degree, knots=knots, control_points=full, closed=closed,
+                residuals=dist if with_residuals else np.zeros(0), weights=w.copy())
+    return (c, u / span) if return_params else c
 
 
 def fit_closed_bspline(points: np.ndarray, weights: np.ndarray | None = None,
@@ -225,22 +313,31 @@ def fit_closed_bspline(points: np.ndarray, weights: np.ndarray | None = None,
                        degree=degree, smooth=smooth)
 
 
-def curve_distance(contour: Contour, pts: np.ndarray) -> np.ndarray:
-    """Orthogonal distances (mm) from points (m, 2) to a contour's B-spline."""
+def curve_distance(contour: Contour, pts: np.ndarray, seeds: np.ndarray | None = None) -> np.ndarray:
+    """Orthogonal distances (mm) from points (m, 2) to a contour's B-spline.
+
+    ``seeds``: parameters near the feet (normalised to the domain, [0, 1]),
+    for closed cubics only; without them the curve is densely sampled.
+    """
+    a, b = contour.domain
+    s = None if seeds is None else a + np.asarray(seeds, float) * (b - a)
     _, d = _closest_params(np.asarray(contour.knots, float), np.asarray(contour.control_points, float),
-                           contour.degree, np.asarray(pts, float), contour.domain, contour.closed)
+                           contour.degree, np.asarray(pts, float), contour.domain, contour.closed, seeds=s)
     return d
 
 
-def arc_length_params(contour: Contour, pts: np.ndarray, samples: int = 4000) -> np.ndarray:
-    """Normalised arc-length parameters (in [0, 1]) of the closest curve points to ``pts``."""
+def arc_length_params(contour: Contour, pts: np.ndarray, samples: int = 4000,
+                      seeds: np.ndarray | None = None) -> np.ndarray:
+    """Normalised arc-length parameters (in [0, 1]) of the closest curve points to ``pts``.
+
+    ``seeds``: see :func:`curve_distance`.
+    """
     a, b = contour.domain
     us = np.linspace(a, b, samples)
-    knots = np.asarray(contour.knots, float)
-    cps = np.asarray(contour.control_points, float)
-    spl = BSpline(knots, cps, contour.degree)
-    seg = np.linalg.norm(np.diff(spl(us), axis=0), axis=1)
+    seg = np.linalg.norm(np.diff(contour.evaluate(us), axis=0), axis=1)
     s = np.concatenate([[0.0], np.cumsum(seg)])
-    u, _ = _closest_params(knots, cps, contour.degree, np.asarray(pts, float), contour.domain, contour.closed)
+    s0 = None if seeds is None else a + np.asarray(seeds, float) * (b - a)
+    u, _ = _closest_params(np.asarray(contour.knots, float), np.asarray(contour.control_points, float),
+                           contour.degree, np.asarray(pts, float), contour.domain, contour.closed, seeds=s0)
     out = np.interp(u, us, s) / s[-1]
     return np.mod(out, 1.0) if contour.closed else out

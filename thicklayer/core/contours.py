@@ -12,14 +12,19 @@
    to its start is a closed loop; one that dead-ends is walked the other way
    from its start and gives an open contour. A group that holds several loops
    (two sections that nearly touch) is walked once per loop.
-3. **Fit.** Every vote of the group is given the parameter of its nearest
-   point on its loop's polygon, and a weighted least-squares B-spline is
-   fitted (closed: periodic, C2 at the seam) with parameter correction.
+3. **Fit.** The votes of the group are averaged in small cells (a few per
+   control span); every cell goes to its nearest loop with the parameter of
+   its nearest point on that loop's polygon, and a weighted least-squares
+   B-spline is fitted to the cells (closed: periodic, C2 at the seam), coarse
+   then fine, with parameter correction. The residuals are those of the
+   votes themselves.
 4. **Nesting.** Closed contours are nested by containment: odd depth is a
    hole. Outer contours are made counter-clockwise, holes clockwise.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 from scipy.sparse import coo_matrix
@@ -58,7 +63,11 @@ def thin(pos: np.ndarray, tan: np.ndarray, w: np.ndarray, cell: float, mean_weig
     Returns positions, unit tangents and the cell weights: summed, or with
     ``mean_weight`` the mean vote weight of the cell.
     """
-    inv = cell_index(pos, cell)
+    return cell_means(cell_index(pos, cell), pos, tan, w, mean_weight)
+
+
+def cell_means(inv: np.ndarray, pos: np.ndarray, tan: np.ndarray, w: np.ndarray, mean_weight: bool = False):
+    """:func:`thin` with the cell of every vote given (``inv``, dense indices 0..m-1)."""
     m = inv.max() + 1
     ws = np.bincount(inv, w, m)
     ws = np.where(ws > 0, ws, 1e-300)
@@ -82,26 +91,34 @@ def _walk(chain, tang, nbrs, start, direction, used, reach):
     the current point are retired as the walk passes them, so a noisy band
     is walked once, not zig-zagged. The walk closes when its start is ahead
     and within reach after at least ``3 reach`` of travel.
+
+    ``chain`` and ``tang`` are lists of (x, y) tuples and ``used`` a list of
+    bools: the loop is scalar Python, where numpy scalars cost ten times more.
     """
     path = [start]
     used[start] = True
-    cur, d = start, direction
-    p0 = chain[start]
+    cur = start
+    dx, dy = direction
+    x0, y0 = chain[start]
     travelled = 0.0
+    beside, retire_from_start = 0.45 * reach, reach * reach
+    min_travel = 3 * reach
+    hypot = math.hypot
     while True:
-        p = chain[cur]
-        best, best_d, can_close = -1, np.inf, False
+        px, py = chain[cur]
+        best, best_d, can_close = -1, math.inf, False
         for j in nbrs[cur]:
-            e = chain[j] - p
-            dist = np.hypot(e[0], e[1])
-            ahead = (e[0] * d[0] + e[1] * d[1]) >= 0.5 * dist
+            qx, qy = chain[j]
+            ex, ey = qx - px, qy - py
+            dist = hypot(ex, ey)
+            ahead = (ex * dx + ey * dy) >= 0.5 * dist
             if j == start:
-                can_close = ahead and travelled > 3 * reach
+                can_close = ahead and travelled > min_travel
                 continue
             if used[j]:
                 continue
             if dist == 0 or not ahead:
-                if dist < 0.45 * reach and np.hypot(*(chain[j] - p0)) > reach:
+                if dist < beside and (qx - x0) ** 2 + (qy - y0) ** 2 > retire_from_start:
                     used[j] = True  # beside or behind: part of the band just walked
                 continue  # (but the points around the start are kept to close on)
             if dist < best_d:
@@ -110,14 +127,19 @@ def _walk(chain, tang, nbrs, start, direction, used, reach):
             return path, True
         if best < 0:
             return path, False
-        e = (chain[best] - p) / best_d
-        t = tang[best]
-        te = t[0] * e[0] + t[1] * e[1]
-        t = t if te >= 0 else -t
+        bx, by = chain[best]
+        ex, ey = (bx - px) / best_d, (by - py) / best_d
+        tx, ty = tang[best]
+        te = tx * ex + ty * ey
+        if te < 0:
+            tx, ty = -tx, -ty
         # trust the vote tangent only where it agrees with the step (noisy
         # near-horizontal surfels give poor tangents); keep some momentum
-        d = e + d * 0.5 + (t if abs(te) > 0.7 else 0.0)
-        d = d / max(np.hypot(d[0], d[1]), 1e-300)
+        dx, dy = ex + 0.5 * dx, ey + 0.5 * dy
+        if abs(te) > 0.7:
+            dx, dy = dx + tx, dy + ty
+        dn = max(hypot(dx, dy), 1e-300)
+        dx, dy = dx / dn, dy / dn
         used[best] = True
         path.append(best)
         travelled += best_d
@@ -140,27 +162,26 @@ def order_loops(chain: np.ndarray, tang: np.ndarray, weight: np.ndarray, reach: 
     # candidates a little beyond the separation: the group is connected at
     # the tolerance, but not always by a step that is also ahead
     nbrs = tree.query_ball_point(chain, 1.3 * reach)
-    used = np.zeros(n, bool)
+    pts, tans = list(map(tuple, chain.tolist())), list(map(tuple, tang.tolist()))
+    used = [False] * n
     loops = []
-    order = np.argsort(-weight)
-    for start in order:
+    for start in np.argsort(-weight).tolist():
         if used[start]:
             continue
-        fwd, closed = _walk(chain, tang, nbrs, start, tang[start], used, reach)
+        tx, ty = tans[start]
+        fwd, closed = _walk(pts, tans, nbrs, start, (tx, ty), used, reach)
         path = fwd
         if not closed:
             path, closed = _trim_to_closure(chain, fwd, close_gap, reach)
         if not closed:
-            back, _ = _walk(chain, tang, nbrs, start, -tang[start], used, reach)
+            back, _ = _walk(pts, tans, nbrs, start, (-tx, -ty), used, reach)
             path = back[::-1] + fwd[1:]
             path, closed = _trim_to_closure(chain, path, close_gap, reach)
         path = np.asarray(path)
-        # chain points beside the walked path belong to it
         if len(path) >= 2:
-            near = tree.query_ball_point(chain[path], 0.45 * reach)
-            for lst in near:
-                used[lst] = True
-        if len(path) >= 2:
+            # chain points beside the walked path belong to it
+            for i in np.unique(np.concatenate(tree.query_ball_point(chain[path], 0.45 * reach))).tolist():
+                used[i] = True
             loops.append((path, closed))
     # walks break where the band of votes is ragged: join ends (nearest
     # first) within the tolerance; wider breaks are left to the coarser
@@ -273,22 +294,38 @@ def join_fragments(chain: np.ndarray, loops: list, gap: float) -> list:
     return closed + [(p, False) for p in open_]
 
 
-def _polyline_params(poly: np.ndarray, closed: bool, pts: np.ndarray):
-    """Normalised arc-length parameter of the nearest polygon point for each of ``pts``, and distance."""
+def _polyline_params(poly: np.ndarray, closed: bool, pts: np.ndarray, k: int = 3):
+    """Normalised arc-length parameter of the nearest polygon point for each of ``pts``, and distance.
+
+    Each point is projected onto the edges at its ``k`` nearest vertices (the
+    nearest point of a polygon whose edges are about evenly long lies on one
+    of them) and the closest foot is kept.
+    """
     P = np.vstack([poly, poly[:1]]) if closed else poly
     seg = np.diff(P, axis=0)
     L = np.linalg.norm(seg, axis=1)
     cum = np.concatenate([[0.0], np.cumsum(L)])
     total = cum[-1]
-    # dense resampling then nearest
-    step = max(total / (8 * len(seg)), 1e-9)
-    nsub = np.maximum(1, np.ceil(L / step).astype(int))
-    rep = np.repeat(np.arange(len(seg)), nsub)
-    frac = np.concatenate([np.arange(k) / k for k in nsub])
-    dense = P[rep] + seg[rep] * frac[:, None]
-    s_dense = cum[rep] + L[rep] * frac
-    dist, j = cKDTree(dense).query(pts)
-    return s_dense[j] / total, dist, total
+    m = len(seg)
+    k = min(k, len(poly))
+    _, v = cKDTree(poly).query(pts, k=k)
+    v = v.reshape(len(pts), k)
+    # edges at each vertex: the one ending there and the one starting there
+    e = np.concatenate([v - 1, v], axis=1)
+    if closed:
+        e = np.mod(e, m)
+    else:
+        e = np.clip(e, 0, m - 1)
+    a = P[e]  # (n, 2k, 2)
+    d = seg[e]
+    L2 = np.maximum(L[e] ** 2, 1e-300)
+    t = np.clip(np.einsum("nkd,nkd->nk", pts[:, None, :] - a, d) / L2, 0.0, 1.0)
+    foot = a + t[..., None] * d
+    dist2 = ((foot - pts[:, None, :]) ** 2).sum(axis=2)
+    best = np.argmin(dist2, axis=1)
+    r = np.arange(len(pts))
+    s = cum[e[r, best]] + t[r, best] * L[e[r, best]]
+    return s / total, np.sqrt(dist2[r, best]), total
 
 
 def self_crossings(poly: np.ndarray, closed: bool = True) -> int:
@@ -385,20 +422,27 @@ def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight
                 chain, ctan, cw, loops, n_open = c2, t2, w2, alt, alt_open
         if not loops:
             continue
-        # assign every vote of the group to its nearest loop
-        best_d = np.full(len(pos), np.inf)
-        best_l = np.full(len(pos), -1)
+        # the fit runs on cell averages of the votes (a few per control span):
+        # same least-squares solution to second order, a fraction of the cost;
+        # mean (not summed) vote weight per cell: evenly spread data
+        vinv = cell_index(pos, pole_spacing / 6)
+        cpos_all, _, cwt_all = cell_means(vinv, pos, tan, w, mean_weight=True)
+        cvotes = np.bincount(vinv)
+        # assign every cell (and with it its votes) to its nearest loop
+        best_d = np.full(len(cpos_all), np.inf)
+        best_l = np.full(len(cpos_all), -1)
+        best_u = np.zeros(len(cpos_all))
         for li, (path, closed) in enumerate(loops):
-            u, d, _ = _polyline_params(chain[path], closed, pos)
+            u, d, _ = _polyline_params(chain[path], closed, cpos_all)
             if not closed:
                 # votes past the ends of an open path would all get the end
                 # parameter and drag the clamped end of the spline
                 d = np.where((u <= 1e-9) | (u >= 1 - 1e-9), np.inf, d)
             better = d < best_d
-            best_d[better], best_l[better] = d[better], li
+            best_d[better], best_l[better], best_u[better] = d[better], li, u[better]
         for li, (path, closed) in enumerate(loops):
-            sel = (best_l == li) & (best_d <= separation)
-            if sel.sum() < 8:
+            csel = (best_l == li) & (best_d <= separation)
+            if cvotes[csel].sum() < 8:
                 continue
             poly = chain[path]
             seg = np.linalg.norm(np.diff(np.vstack([poly, poly[:1]]) if closed else poly, axis=0), axis=1)
@@ -406,25 +450,23 @@ def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight
             if length < min_feature:
                 continue
             is_closed = closed or close_gaps
-            # fit to cell averages of the votes (a few per control span): same
-            # least-squares solution to second order, a fraction of the cost
-            cell_w = pole_spacing / 6
-            # mean (not summed) vote weight per cell: evenly spread data
-            cpos, _, cwt = thin(pos[sel], tan[sel], w[sel], cell_w, mean_weight=True)
+            cpos, cwt, cu = cpos_all[csel], cwt_all[csel], best_u[csel]
             if len(cpos) < 8:
                 continue
-            cu, _, _ = _polyline_params(poly, closed, cpos)
+            sel = csel[vinv]
+            in_sel = np.cumsum(csel) - 1  # cell index among the selected cells
             n_poles = int(np.clip(round(length / pole_spacing), 8, max(8, len(cpos) // 3)))
             # coarse-to-fine: the chain polygon zig-zags at the cell scale, and
             # its arc length would give the fine spline an uneven speed that
             # costs accuracy; a coarse fit's arc length is an even parameter
             coarse = fit_bspline(cpos, params=cu, weights=cwt, n_poles=max(8, n_poles // 4),
                                  closed=is_closed, smooth=smooth, iterations=0, with_residuals=False)
-            cu = arc_length_params(coarse, cpos)
+            cu = arc_length_params(coarse, cpos, seeds=cu if is_closed else None)
             c = None
             for sm in (smooth, smooth * 100, smooth * 1e4):
-                c = fit_bspline(cpos, params=cu, weights=cwt, n_poles=n_poles,
-                                closed=is_closed, smooth=sm, iterations=1, with_residuals=False)
+                c, cu_fit = fit_bspline(cpos, params=cu, weights=cwt, n_poles=n_poles, closed=is_closed,
+                                        smooth=sm, iterations=1, with_residuals=False, seeded=is_closed,
+                                        return_params=True)
                 # the curve must stay with its votes: where data are thin an
                 # under-constrained span can swing away; refit stiffer if so
                 dense = c.sample(max(64, 8 * n_poles))
@@ -436,7 +478,8 @@ def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight
                     break  # (a gap closed on request has no votes to stay with)
             else:
                 continue
-            c.residuals = curve_distance(c, pos[sel])
+            # every vote's foot is near its cell's: Newton from there
+            c.residuals = curve_distance(c, pos[sel], seeds=cu_fit[in_sel[vinv[sel]]] if is_closed else None)
             c.weights = w[sel].copy()
             if c.closed:
                 # a loop narrower than the tolerance (mean width 2A/L) is a

@@ -17,6 +17,8 @@ from typing import Any
 import numpy as np
 from scipy.interpolate import BSpline
 
+from . import cubic
+
 SCHEMA_VERSION = 1
 
 
@@ -151,6 +153,9 @@ class Contour:
         """Points (len(u), 2) at parameters ``u`` (clipped to the domain)."""
         a, b = self.domain
         u = np.clip(np.asarray(u, float), a, b)
+        cp = np.asarray(self.control_points, float)
+        if cubic.is_uniform_periodic(self.degree, self.knots, self.closed, len(cp)):
+            return cubic.evaluate(cubic.span_coefficients(cp[:-3]), u)
         return self.bspline()(u)
 
     def sample(self, n: int = 400, endpoint: bool | None = None) -> np.ndarray:
