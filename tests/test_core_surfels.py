@@ -99,3 +99,22 @@ def test_near_horizontal_surfels_do_not_vote():
     v = cast_votes(surf, idx, 49.5, max_normal_z=0.995)
     n = surf.normals()[v.source]
     assert np.all(np.abs(n[:, 2]) <= 0.995)
+
+
+def test_threaded_surfel_fit_gives_the_same_surfels(monkeypatch):
+    pts = Sphere(40.0).sample(12000, noise=0.05, seed=4)
+    one = fit_surfels(pts, k=30, ridge=1e-3, chunk=1000, workers=1)
+    two = fit_surfels(pts, k=30, ridge=1e-3, chunk=1000, workers=3)
+    for f in ("A", "b", "c", "radius", "residual"):
+        assert np.array_equal(getattr(one, f), getattr(two, f)), f
+    # and the fit is a real one: every normal radial within 3 degrees (0.05 mm noise over a ~1.5 mm support)
+    cosang = np.abs((one.normals() * pts).sum(1)) / np.linalg.norm(pts, axis=1)
+    assert cosang.min() > np.cos(np.radians(3.0))
+
+
+def test_bad_worker_count_in_the_environment_is_a_clear_error(monkeypatch):
+    from thicklayer.errors import InputError
+
+    monkeypatch.setenv("THICKLAYER_WORKERS", "two")
+    with pytest.raises(InputError, match="THICKLAYER_WORKERS='two'"):
+        fit_surfels(Sphere(10.0).sample(500, seed=1), k=12)

@@ -20,12 +20,13 @@ The quadric is stored in the build frame, relative to its point p:
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..progress import ProgressFn, report
+from ..progress import ProgressFn, default_workers, report
 from .stats import local_frames
 
 
@@ -74,8 +75,8 @@ class Surfels:
 
 
 def fit_surfels(points: np.ndarray, k: int = 20, attenuation: float = 0.7, ridge: float = 1e-6,
-                tree: cKDTree | None = None, chunk: int = 8_192, progress: ProgressFn = None,
-                centres: np.ndarray | None = None) -> Surfels:
+                tree: cKDTree | None = None, chunk: int = 4_096, progress: ProgressFn = None,
+                centres: np.ndarray | None = None, workers: int | None = None) -> Surfels:
     """Fit a quadric surfel to every point.
 
     Parameters
@@ -93,6 +94,10 @@ def fit_surfels(points: np.ndarray, k: int = 20, attenuation: float = 0.7, ridge
     centres : (m,) int, optional
         Fit surfels only at these points (their neighbours still come from
         all points); every point if omitted.
+    workers : int, optional
+        Threads fitting chunks of ``chunk`` surfels at once (default:
+        ``THICKLAYER_WORKERS`` or the CPU count, at most 4); results do not
+        depend on it.
     """
     allpts = np.asarray(points, float)
     tree = tree if tree is not None else cKDTree(allpts)
@@ -106,23 +111,32 @@ def fit_surfels(points: np.ndarray, k: int = 20, attenuation: float = 0.7, ridge
     reg = np.zeros((9, 9))
     reg[[3, 4, 5], [3, 4, 5]] = ridge
     reg[np.arange(9), np.arange(9)] += 1e-10
-    for s in range(0, n, chunk):
-        e = min(n, s + chunk)
-        dist, nb = tree.query(pts[s:e], k=k, workers=-1)
+
+    def fit_chunk(s: int, e: int, kd_workers: int) -> None:
+        dist, nb = tree.query(pts[s:e], k=k, workers=kd_workers)
         r = np.maximum(dist[:, -1], 1e-12)
         neigh = allpts[nb] - pts[s:e, None, :]
         wts = np.exp(-(dist / (attenuation * r[:, None])) ** 2)
         frames = local_frames(neigh, wts)
-        loc = np.matmul(neigh, frames) / r[:, None, None]
+        loc = np.matmul(neigh, frames / r[:, None, None])
         u, v, w = loc[..., 0], loc[..., 1], loc[..., 2]
-        one = np.ones_like(u)
+        # design rows as (m, 9, k): every monomial contiguous over the
+        # neighbours (stacking on the last axis interleaves: 3x slower)
         # columns: a b c | g h i | d e f
-        M = np.stack([u * u, u * v, v * v, u * w, v * w, w * w, u, v, one], axis=-1)
-        MtW = (M * wts[..., None]).transpose(0, 2, 1)
-        lhs = np.matmul(MtW, M) + reg
-        rhs = np.matmul(MtW, w[..., None])
-        coef = np.linalg.solve(lhs, rhs)[..., 0]
-        res = w - np.matmul(M, coef[..., None])[..., 0]
+        M = np.empty((e - s, 9, k))
+        np.multiply(u, u, out=M[:, 0])
+        np.multiply(u, v, out=M[:, 1])
+        np.multiply(v, v, out=M[:, 2])
+        np.multiply(u, w, out=M[:, 3])
+        np.multiply(v, w, out=M[:, 4])
+        np.multiply(w, w, out=M[:, 5])
+        M[:, 6], M[:, 7], M[:, 8] = u, v, 1.0
+        MW = M * wts[:, None, :]
+        lhs = np.matmul(MW, M.transpose(0, 2, 1)) + reg
+        rhs = np.matmul(MW, w[..., None])
+        coef = np.linalg.solve(lhs, rhs)
+        res = w - np.matmul(coef.transpose(0, 2, 1), M)[:, 0]
+        coef = coef[..., 0]
         resid[s:e] = np.sqrt((wts * res ** 2).sum(1) / wts.sum(1)) * r
         a, bb, cc, g, h, ii, d, ee, f = coef.T
         # F in scaled local coords; multiply by r to get F in mm with y_loc in mm
@@ -132,9 +146,25 @@ def fit_surfels(points: np.ndarray, k: int = 20, attenuation: float = 0.7, ridge
             np.stack([g / 2, h / 2, ii], -1),
         ], -2) / r[:, None, None]
         b_loc = 0.5 * np.stack([-d, -ee, np.ones_like(d)], -1)
-        A[s:e] = np.einsum("nij,njk,nlk->nil", frames, A_loc, frames)
-        B[s:e] = np.einsum("nij,nj->ni", frames, b_loc)
+        A[s:e] = np.matmul(np.matmul(frames, A_loc), frames.transpose(0, 2, 1))
+        B[s:e] = np.matmul(frames, b_loc[..., None])[..., 0]
         C[s:e] = -f * r
         rad[s:e] = r
-        report(progress, "surfels", e, n)
+
+    starts = list(range(0, n, chunk))
+    if workers is None:
+        workers = default_workers()
+    threads = max(1, min(int(workers), len(starts)))
+    if threads == 1:
+        for s in starts:
+            fit_chunk(s, min(n, s + chunk), -1)
+            report(progress, "surfels", min(n, s + chunk), n)
+    else:
+        # numpy, LAPACK and the KD-tree release the GIL: chunks in threads
+        # use every core without copying the cloud into processes
+        with ThreadPoolExecutor(threads) as pool:
+            jobs = [pool.submit(fit_chunk, s, min(n, s + chunk), 1) for s in starts]
+            for done, job in enumerate(jobs):
+                job.result()
+                report(progress, "surfels", min(n, starts[done] + chunk), n)
     return Surfels(pts, A, B, C, rad, resid)
