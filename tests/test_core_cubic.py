@@ -103,3 +103,17 @@ def test_polyline_params_are_exact_feet_on_the_polygon():
     assert np.abs(d[near] - best[near]).max() < 1e-9
     assert np.all(d >= best - 1e-9) and 0 < total
     assert np.all((u >= 0) & (u <= 1))
+
+
+def test_exact_area_matches_a_dense_shoelace_and_flips_with_direction():
+    rng = np.random.default_rng(7)
+    t = np.linspace(0, 2 * np.pi, 25, endpoint=False)
+    poles = np.c_[(30 + rng.uniform(-3, 3, 25)) * np.cos(t), (20 + rng.uniform(-3, 3, 25)) * np.sin(t)]
+    knots, full = _periodic(poles)
+    p = BSpline(knots, full, 3)(np.linspace(0, 25, 200_000, endpoint=False))
+    shoelace = 0.5 * (p[:, 0] @ np.roll(p[:, 1], -1) - p[:, 1] @ np.roll(p[:, 0], -1))
+    exact = cubic.signed_area(cubic.span_coefficients(poles))
+    assert abs(exact - shoelace) < 1e-6 * abs(shoelace) and exact > 0
+    assert abs(cubic.signed_area(cubic.span_coefficients(poles[::-1])) + exact) < 1e-9 * exact
+    c = Contour(3, knots, full, closed=True)
+    assert abs(c.signed_area() - exact) < 1e-9 * exact

@@ -367,14 +367,15 @@ def nest(contours: list[Contour]) -> list[Contour]:
     """Set hole flags, parents and orientation (outer CCW, holes CW) of closed contours."""
     closed = [i for i, c in enumerate(contours) if c.closed]
     polys = {i: contours[i].sample(256) for i in closed}
-    areas = {i: abs(contours[i].signed_area()) for i in closed}
+    signed = {i: contours[i].signed_area() for i in closed}
+    areas = {i: abs(a) for i, a in signed.items()}
     for i in closed:
         probe = polys[i][:1]
         inside = [j for j in closed if j != i and areas[j] > areas[i] and point_in_polygon(probe, polys[j])[0]]
         c = contours[i]
         c.hole = len(inside) % 2 == 1
         c.parent = min(inside, key=lambda j: areas[j]) if inside else None
-        ccw = c.signed_area() > 0
+        ccw = signed[i] > 0
         if ccw == c.hole:
             flipped = c.reversed()
             contours[i] = flipped

@@ -65,3 +65,17 @@ def is_uniform_periodic(degree: int, knots: np.ndarray, closed: bool, n_control:
     n = n_control - 3
     k = np.asarray(knots, float)
     return n >= 4 and len(k) == n + 7 and bool(np.all(k == np.arange(-3, n + 4, dtype=float)))
+
+
+# integral over one span of t^k * d(t^l)/dt = l / (k + l)   (k + l > 0)
+_AREA_W = np.array([[0.0 if k + l == 0 else l / (k + l) for l in range(4)] for k in range(4)])
+
+
+def signed_area(coeffs: np.ndarray) -> float:
+    """Exact signed area (mm^2, positive counter-clockwise) enclosed by the closed curve.
+
+    Green's theorem span by span: ``1/2 sum of the integral of (x y' - y x') dt``,
+    with ``x = sum a_k t^k`` and ``y = sum b_l t^l`` on every span.
+    """
+    a, b = coeffs[:, :, 0], coeffs[:, :, 1]
+    return 0.5 * float(np.einsum("nk,kl,nl->", a, _AREA_W, b) - np.einsum("nk,kl,nl->", b, _AREA_W, a))

@@ -172,7 +172,14 @@ class Contour:
         return cp[: -self.degree] if self.closed else cp
 
     def signed_area(self, n: int = 2000) -> float:
-        """Shoelace area of a dense sampling, mm^2 (positive when counter-clockwise)."""
+        """Enclosed area, mm^2 (positive when counter-clockwise).
+
+        Exact for the uniform periodic cubics the slicer makes; otherwise the
+        shoelace area of ``n`` samples.
+        """
+        cp = np.asarray(self.control_points, float)
+        if cubic.is_uniform_periodic(self.degree, self.knots, self.closed, len(cp)):
+            return cubic.signed_area(cubic.span_coefficients(cp[:-3]))
         p = self.sample(n, endpoint=False)
         x, y = p[:, 0], p[:, 1]
         return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
