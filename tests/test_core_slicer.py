@@ -164,3 +164,9 @@ def test_open_scan_gives_open_contours_and_closes_on_request():
         assert len(lc.contours) == 1 and lc.contours[0].closed
         # bridging 24 mm across a circle of radius >= 34 mm: the area is within 1 % of the circle's
         assert lc.contours[0].area == pytest.approx(np.pi * r * r, rel=0.01)
+        # and closing the gap does not pull the curve off its votes: where
+        # there are data it stays within 0.08 mm of the circle (the open arc's
+        # 0.05 mm, plus the bridge's pull near the gap ends)
+        c = lc.contours[0].sample(2000)
+        data = (np.abs(c[:, 1]) > 14) | (c[:, 0] < 0)
+        assert np.abs(np.hypot(c[data, 0], c[data, 1]) - r).max() < 0.08

@@ -462,11 +462,15 @@ def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight
             # costs accuracy; a coarse fit's arc length is an even parameter
             coarse = fit_bspline(cpos, params=cu, weights=cwt, n_poles=max(8, n_poles // 4),
                                  closed=is_closed, smooth=smooth, iterations=0, with_residuals=False)
-            cu = arc_length_params(coarse, cpos, seeds=cu if is_closed else None)
+            # the polygon parameters are close seeds for the feet on the coarse
+            # curve when the walk closed by itself; across a gap closed on
+            # request they are not (the gap has no parameter length): search
+            seeded = bool(closed)
+            cu = arc_length_params(coarse, cpos, seeds=cu if seeded else None)
             c = None
             for sm in (smooth, smooth * 100, smooth * 1e4):
                 c, cu_fit = fit_bspline(cpos, params=cu, weights=cwt, n_poles=n_poles, closed=is_closed,
-                                        smooth=sm, iterations=1, with_residuals=False, seeded=is_closed,
+                                        smooth=sm, iterations=1, with_residuals=False, seeded=seeded,
                                         return_params=True)
                 # the curve must stay with its votes: where data are thin an
                 # under-constrained span can swing away; refit stiffer if so
@@ -480,7 +484,7 @@ def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight
             else:
                 continue
             # every vote's foot is near its cell's: Newton from there
-            c.residuals = curve_distance(c, pos[sel], seeds=cu_fit[in_sel[vinv[sel]]] if is_closed else None)
+            c.residuals = curve_distance(c, pos[sel], seeds=cu_fit[in_sel[vinv[sel]]] if seeded else None)
             c.weights = w[sel].copy()
             if c.closed:
                 # a loop narrower than the tolerance (mean width 2A/L) is a
