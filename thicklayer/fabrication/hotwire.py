@@ -34,15 +34,21 @@ The cut
 -------
 A ruled side is ``S(u, t) = (1 - t) C0(u) + t C1(u)``: the bottom and top
 face curves at *equal parameter u*, which is how the builder pairs them
-(both are sections of the shared arc-length parametrised space with their
-seams aligned, :mod:`thicklayer.kernel.sections`; a polygon's corners are
-its integer u). The wire follows those rulings: at each sample u the wire's
+(both are sections of the shared uniform B-spline space with their seams
+aligned, :mod:`thicklayer.kernel.sections`, reparametrised per slab so that
+the rulings twist as little as they can, :mod:`thicklayer.kernel.pairing`;
+a polygon's corners are its integer u). The wire follows those rulings, the
+builder's, ruling by ruling: at each sample u the wire's
 line is the ruling at u moved ``kerf / 2`` along the side's normal, away from
 the material (the 3-D offset at both faces), extended to the two tower
 planes: the left tower gets the top end, the right tower the bottom end.
-Samples include every knot (corners and anchors) and are added until the
-wire's crossing of each face, linearly interpolated between samples as the
-machine moves, stays within ``tolerance`` of the ideal one.
+Where the side twists (its normal turns along a ruling) the side moved by
+the kerf is not ruled, and each wire line is then moved a little, crossing
+the rulings slantwise, until it keeps ``kerf / 2`` from the side at nine
+heights through the block (:func:`_held_lines`). Samples include every
+knot (corners and anchors) and are added until the wire's crossing of each
+face, linearly interpolated between samples as the machine moves, stays
+within ``tolerance`` of the ideal one.
 
 Each loop starts with a lead-in from outside the block (holes: from a start
 hole drilled through the block, the wire threaded through it during a pause)
@@ -233,6 +239,7 @@ class Loop:
     lead: list[Line]  # from the start point (outside, or in a start hole) to lines[0]
     hole: bool
     label: str
+    held_mm: float | None = None  # largest |distance - r| of its wire lines from the side (_held_lines)
 
 
 @dataclass
@@ -296,6 +303,58 @@ def _offset_lines(side: RuledSide, u: np.ndarray, r: float) -> tuple[np.ndarray,
     mean = q[:, :, :2].mean(axis=1)
     zm = z.mean(axis=1)[:, None]
     return mean + slope * (side.z0 - zm), mean + slope * (side.z1 - zm)
+
+
+#: Fractions of the thickness where a wire line is held ``r`` from the side (:func:`_held_lines`).
+_HOLD_T = np.linspace(0.0, 1.0, 9)
+
+
+def _held_lines(side: RuledSide, b: np.ndarray, t: np.ndarray, r: float,
+                iterations: int = 4) -> tuple[np.ndarray, np.ndarray, float]:
+    """Wire lines (face crossings ``b``, ``t`` (k, 2)) moved until they keep ``r`` from the side, and
+    the largest ``|distance - r|`` (mm) left at the nine heights.
+
+    Where the side twists, the side moved by ``r`` is not ruled, and the line
+    fitted to one ruling's offset points bows away from it; but near that
+    ruling a line crossing the rulings a little slantwise keeps much closer
+    to ``r`` (the offset surface curves least along it). Damped Gauss-Newton
+    steps on ``distance - r`` at nine heights through the block (the
+    distance's gradient is the side's unit normal at the foot): the damping
+    keeps each line where it was along the side, where the distance does not
+    change. Lines it does not bring closer are left as they were.
+    """
+    f = _HOLD_T
+    z = side.z0 + f * (side.z1 - side.z0)
+    x = np.c_[b, t].astype(float)
+
+    feet = None
+
+    def residual(x):
+        nonlocal feet
+        q = (1 - f)[None, :, None] * x[:, None, :2] + f[None, :, None] * x[:, None, 2:]
+        q3 = np.c_[q.reshape(-1, 2), np.tile(z, len(x))]
+        if feet is None:  # the nearest foot once; then Newton steps from the last feet (the lines move little)
+            uu, tt, _ = side.project(q3)
+        else:
+            uu, tt = side._newton(q3, feet[0].copy(), feet[1].copy(), 6, 0.5)
+        feet = (uu, tt)
+        foot = side.point(uu, tt)
+        n3 = side.normal(uu, tt)
+        d = np.einsum("ij,ij->i", q3 - foot, n3)
+        return d.reshape(len(x), len(f)) - r, n3[:, :2].reshape(len(x), len(f), 2)
+
+    e, nrm = residual(x)
+    best, score = x.copy(), np.abs(e).max(axis=1)
+    for _ in range(iterations):
+        jac = np.concatenate([(1 - f)[None, :, None] * nrm, f[None, :, None] * nrm], axis=2)  # (k, 9, 4)
+        a = np.einsum("kji,kjl->kil", jac, jac) + 1e-3 * np.eye(4)[None]
+        g = np.einsum("kji,kj->ki", jac, e)
+        x = x - np.linalg.solve(a, g[:, :, None])[:, :, 0]
+        e, nrm = residual(x)
+        worst = np.abs(e).max(axis=1)
+        better = worst < score
+        best[better], score[better] = x[better], worst[better]
+    return best[:, :2], best[:, 2:], float(score.max())
 
 
 def _miter(side: RuledSide, u: np.ndarray, t) -> np.ndarray:
@@ -529,9 +588,12 @@ def plan_loops(faces: SlabFaces, machine: Machine, pl: Placement) -> list[Loop]:
             u = np.unique(np.r_[np.mod(us[:-1] - u0, n), 0.0]) + u0  # start at u0, keep every sample
             u = np.r_[u, u0 + n]
             b, t = _offset_lines(side, u, r)
+            held = None
+            if r > 0 and side.bottom.degree != 1:
+                b, t, held = _held_lines(side, b, t, r)
             b[-1], t[-1] = b[0], t[0]
             lines = [Line(x, y) for x, y in zip(b, t)]
-            loop = Loop(side, u, lines, [_lead_line(starts), lines[0]], hole, what)
+            loop = Loop(side, u, lines, [_lead_line(starts), lines[0]], hole, what, held)
             (loops if hole else outers).append(loop)
     return loops + outers
 
@@ -613,8 +675,12 @@ def _write(faces: SlabFaces, machine: Machine, pl: Placement, loops: list[Loop],
     twist = max(lp.side.twist_deg() for lp in loops)
     if machine.kerf > 0 and twist > 1.0:
         r = machine.kerf / 2
-        w.comment(f"the sides twist: their normal turns up to {twist:.0f} deg along a ruling, so the kerf offset "
-                  f"is exact only to about {r * (1 - math.cos(math.radians(twist) / 2)) / 2:.3f} mm there")
+        held = max((lp.held_mm for lp in loops if lp.held_mm is not None), default=None)
+        w.comment(f"the sides twist: their normal turns up to {twist:.0f} deg along a ruling, so the side moved by "
+                  f"the kerf is not ruled (a wire on one ruling's offset would miss it by up to "
+                  f"{r * (1 - math.cos(math.radians(twist) / 2)) / 2:.3f} mm)"
+                  + ("" if held is None else f"; each wire line is held {r:g} mm from the side to within "
+                     f"{held:.4f} mm at nine heights"))
     for k, hole in enumerate(holes or []):
         X, Y = pl.to_machine(np.array([[hole.x, hole.y]]))[0]
         w.comment(f"dowel hole {k}: {hole.diameter:g} mm through the block along the wire at X {X:.2f} Y {Y:.2f} "

@@ -99,8 +99,9 @@ class RuledSide:
     """The ruled side between two face curves: ``S(u, t) = (1 - t) C0(u) + t C1(u)``, ``z = z0 + t (z1 - z0)``.
 
     The builder's slanted side (a side patch of two rows): ``bottom`` and
-    ``top`` share the parameter u (same pole count, seams aligned), so the
-    ruling at u joins the points of equal u.
+    ``top`` share the parameter u (same pole count, seams aligned, paired by
+    :mod:`thicklayer.kernel.pairing`), so the ruling at u joins the points of
+    equal u.
     """
 
     bottom: Curve
@@ -139,8 +140,9 @@ class RuledSide:
 
         0 on a developable side (a cone, a cylinder, a prism): there a wire's
         kerf offset is exact. Where the side twists, the side moved by the kerf
-        is no longer ruled, and a straight wire of radius r stays within about
-        ``r (1 - cos(twist / 2)) / 2`` of it at best.
+        is no longer ruled: a straight wire on one ruling's offset stays within
+        about ``r (1 - cos(twist / 2)) / 2`` of it (the hot wire's lines are
+        then held at ``r`` by :func:`thicklayer.fabrication.hotwire._held_lines`).
         """
         u = np.arange(self.n * per_span) / per_span
         n0, n1 = self.normal(u, 0.0), self.normal(u, 1.0)

@@ -17,7 +17,7 @@ slab's planes: :meth:`Chain.segment`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.interpolate import BSpline, make_interp_spline, make_lsq_spline
@@ -152,10 +152,27 @@ class Chain:
     align : bool
         Line the seams up (the normal case). ``False`` takes the sections as
         given, so that a twisted input is refused rather than repaired.
+    refit_tolerance : float or None, mm
+        Ruled chains (degree 1): the side between two consecutive sections
+        that both lie on one of ``planes`` is paired for low twist
+        (:func:`thicklayer.kernel.pairing.pair`), both refitted within this
+        tolerance; ``None`` keeps the arc-length pairing.
+    planes : array of float or None, mm
+        The slab planes (a segment never crosses one).
+    simple : callable or None
+        ``simple(patch) -> bool``, whether a ruled side's sections between its
+        ends stay simple; a pairing whose rulings cross is not taken.
+
+    Attributes
+    ----------
+    pairings : dict
+        Span index k (sections k, k + 1) -> :class:`~thicklayer.kernel.pairing.Pairing`
+        of the spans that were paired (twist before and after, degrees).
     """
 
     def __init__(self, sections: list[Section], degree: int, twist_tolerance: float = 0.05,
-                 align: bool = True):
+                 align: bool = True, refit_tolerance: float | None = None, planes=None, simple=None):
+        from .pairing import pair
         from .sections import align as align_pair
 
         if len(sections) < 2:
@@ -168,10 +185,25 @@ class Chain:
             s = align_pair(out[-1], s) if align else s
             check_pair(out[-1], s, twist_tolerance, where=s.label)
             out.append(s)
+        self.degree = int(min(degree, len(out) - 1))
+        # ruled spans between two slab planes: their own low-twist rows (lower, upper)
+        self.pairings: dict = {}
+        self._paired: dict[int, tuple[np.ndarray, np.ndarray, URows]] = {}
+        if self.degree == 1 and refit_tolerance is not None and planes is not None:
+            on_plane = [bool(np.any(np.asarray(planes, float) == s.z)) for s in out]
+            for k in range(len(out) - 1):
+                if not (on_plane[k] and on_plane[k + 1]):
+                    continue
+                lo, up = out[k], out[k + 1]
+                ok = None if simple is None else \
+                    (lambda p0, p1, lo=lo, up=up: simple(ruled(replace(lo, poles=p0), replace(up, poles=p1))))
+                a, b, how = pair(lo, up, refit_tolerance, ok)
+                self.pairings[k] = how
+                if a is not lo:  # its own rows (maybe more poles), tessellated on their own
+                    self._paired[k] = (a.poles, b.poles, URows([a.poles, b.poles]))
         self.sections = out
         self.hole = out[0].hole
         self.z = np.array([s.z for s in out])
-        self.degree = int(min(degree, len(out) - 1))
         rows = np.stack([s.poles for s in out])
         self._shape = rows.shape[1:]
         self.spline = make_interp_spline(self.z, rows.reshape(len(out), -1), k=self.degree)
@@ -193,6 +225,9 @@ class Chain:
         if not self.covers(za, zb):
             raise LoftError(f"{self.sections[0].label}: side asked for [{za:g}, {zb:g}] mm, "
                             f"outside its sections [{self.z0:g}, {self.z1:g}] mm")
+        span = self._paired_span(za, zb)
+        if span is not None:
+            return self._paired_segment(span, za, zb)
         k = self.degree
         t = self.spline.t
         inner = t[(t > za + 1e-9) & (t < zb - 1e-9)]
@@ -210,6 +245,37 @@ class Chain:
             hit = np.flatnonzero(self.z == z)
             rows[end] = self.sections[hit[0]].poles if len(hit) else self.spline(z).reshape(self._shape)
         return SidePatch(rows, knots, k, float(za), float(zb), self.hole, u_rows=self.u_rows)
+
+    def pairing(self, za: float, zb: float):
+        """The :class:`~thicklayer.kernel.pairing.Pairing` of the span from ``za`` to ``zb`` (two
+        consecutive sections on slab planes), or None where it was not paired."""
+        hit = np.flatnonzero(self.z == za)
+        if len(hit) and hit[0] + 1 < len(self.z) and self.z[hit[0] + 1] == zb:
+            return self.pairings.get(int(hit[0]))
+        return None
+
+    def _paired_span(self, za: float, zb: float) -> int | None:
+        """The paired span holding [za, zb], if any."""
+        for k in self._paired:
+            if self.z[k] <= za + 1e-9 and zb <= self.z[k + 1] + 1e-9:
+                return k
+        return None
+
+    def _paired_segment(self, k: int, za: float, zb: float) -> SidePatch:
+        """Part of a paired ruled span: its own rows, exact at the span's ends, linear between."""
+        lo, up, u_rows = self._paired[k]
+        z0, z1 = self.z[k], self.z[k + 1]
+
+        def row(z):
+            if z == z0:
+                return lo
+            if z == z1:
+                return up
+            f = (z - z0) / (z1 - z0)
+            return (1 - f) * lo + f * up
+
+        return SidePatch(np.stack([row(za), row(zb)]), np.array([za, za, zb, zb], float), 1, float(za), float(zb),
+                         self.hole, u_rows=u_rows)
 
 
 @dataclass

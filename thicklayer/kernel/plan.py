@@ -118,6 +118,7 @@ class SlabPlan:
     perimeter: float = 0.0  # mm, of the sections on both planes (scales the volume check's allowance)
     notes: list[str] = field(default_factory=list)
     encloses: bool = False  # an enclosing prism (vertical="outer"): only a lower volume bound holds
+    pairings: list = field(default_factory=list)  # Pairing of each low-twist ruled side (kernel.pairing)
 
 
 def _sections(contours: list[Contour], z: float, n: int, label: str,
@@ -517,7 +518,8 @@ class Planner:
             if len(m) < 2:
                 chains.append(None)
                 continue
-            chains.append(Chain(m, deg, self.params.twist_tolerance))
+            chains.append(Chain(m, deg, self.params.twist_tolerance, refit_tolerance=self.params.refit_tolerance,
+                                planes=self.zs, simple=_sound))
         return chains, chain_of
 
     def _slab(self, i, comps, chains, chain_of) -> SlabPlan:
@@ -570,8 +572,11 @@ class Planner:
         # the end slabs hold the part's ends: their outer plane cuts the scan at its extreme,
         # where the section says little about the volume (checked as a note, not an error)
         topology |= i in (0, self.n - 1)
+        used = [chains[c] for (_, plane, _), c in chain_of.items() if plane in (i, i + 1)]
+        pairings = [p for c in {id(c): c for c in used if c is not None}.values()
+                    if (p := c.pairing(z0, z1)) is not None]
         return SlabPlan(i, z0, z1, specs, self.prismatoid(i, comps[False][i]), topology,
-                        perimeter=self._perimeter(i))
+                        perimeter=self._perimeter(i), pairings=pairings)
 
     def _pieces(self, ch: Chain, za: float, zb: float, plane: float, holes: list[Chain], label: str):
         """The pieces of one outer side between ``za`` and ``zb``, with the holes inside it.

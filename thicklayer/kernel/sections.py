@@ -19,7 +19,7 @@ Compatibility, as the loft needs it:
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.interpolate import BSpline
@@ -136,6 +136,9 @@ class Section:
     area: float
     label: str = ""
     refit_error: float = 0.0
+    #: the contour it was refitted from and where its u sits on it: the contour's arc-length
+    #: fraction at u is ``(sign u + shift) / n`` (mod 1); None once the curve is no longer a refit of it
+    source: tuple[Contour, int, float] | None = field(default=None, repr=False, compare=False)
 
     @classmethod
     def from_contour(cls, contour: Contour, z: float, n: int, label: str = "") -> "Section":
@@ -144,22 +147,42 @@ class Section:
                             hint="slice with close_gaps=True, or fill the scan's gap")
         poles, err = refit(contour, n)
         area = curve_area(poles)
+        source = (contour, 1, 0.0)
         if (area < 0) != bool(contour.hole):
+            # reversed poles: C'(u) = sum P[n-1-k] N(u - k) = C(n - 3 - u), the cubic basis being symmetric
             poles = poles[::-1].copy()
-        return cls(float(z), poles, bool(contour.hole), abs(area), label, err)
+            source = (contour, -1, float(n - DEGREE))
+        return cls(float(z), poles, bool(contour.hole), abs(area), label, err, source)
+
+    def source_points(self, u: np.ndarray) -> np.ndarray | None:
+        """Points (len(u), 2) of the contour this section was refitted from, where the section has
+        its parameters ``u`` (by the refit's arc-length parametrisation); None without one."""
+        if self.source is None:
+            return None
+        contour, sign, shift = self.source
+        n = len(self.poles)
+        frac = np.mod((sign * np.asarray(u, float) + shift) / n, 1.0)
+        count = max(8 * n, 2000)
+        a, b = contour.domain
+        t = np.linspace(a, b, count, endpoint=False)
+        _, s = _arc_samples(contour, count)
+        return contour.evaluate(np.interp(frac, np.r_[s, 1.0], np.r_[t, b]))
 
     def polygon(self, per_pole: int = 4) -> np.ndarray:
         return sample(self.poles, per_pole)
 
     def rolled(self, k: int) -> "Section":
         """The same curve with its seam moved ``k`` poles on (exact)."""
-        return replace(self, poles=np.roll(self.poles, -int(k), axis=0))
+        src = self.source
+        if src is not None:
+            src = (src[0], src[1], src[2] + src[1] * int(k))
+        return replace(self, poles=np.roll(self.poles, -int(k), axis=0), source=src)
 
     def scaled(self, factor: float, z: float) -> "Section":
         """The section shrunk about its pole centroid to ``factor``, moved to height ``z``."""
         c = self.poles.mean(axis=0)
         return replace(self, z=float(z), poles=c + factor * (self.poles - c),
-                       area=self.area * factor * factor, label=self.label + " (shrunk)")
+                       area=self.area * factor * factor, label=self.label + " (shrunk)", source=None)
 
     def at(self, z: float) -> "Section":
         return replace(self, z=float(z))
