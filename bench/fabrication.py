@@ -8,9 +8,12 @@ Figures, not tests. For each case the part is built from its cloud
   the slab's exact ruled sides: the largest ``|distance - kerf / 2|`` of the
   wire inside the block (4 steps per move, 5 heights), target 0.05 mm; with
   kerf 0 (the path itself) and 1 mm. Where a side twists (its normal turns
-  along a ruling), the side moved by the kerf is not ruled and no straight
-  wire follows it exactly: each slab's twist and the bound it sets,
-  ``kerf/2 (1 - cos(twist / 2)) / 2``, are printed beside its figure;
+  along a ruling), the side moved by the kerf is not ruled: a wire on one
+  ruling's offset would miss it by up to ``kerf/2 (1 - cos(twist / 2)) / 2``
+  (printed beside each slab's figure, the "unheld bound"); the builder pairs
+  its sections for low twist (``thicklayer.kernel.pairing``: each slab's
+  twist with the arc-length pairing it replaced is printed too) and the
+  G-code holds each wire line at the kerf (``hotwire._held_lines``);
 * every slab's DXF is written three ways (exact SPLINE, polylines and arcs
   within ``--chord`` mm) and its SVG once (exact Beziers), read back with
   ezdxf and svgelements, and each curve's two-way distance to the exact face
@@ -152,6 +155,9 @@ def run_case(name: str, chord: float, kerfs: list[float], span: float) -> dict:
     part = build_part(Slicer(cloud, SliceParams(close_gaps=True)), layer_height=h, sides="slanted")
     built = time.perf_counter() - t
     faces_list = part_faces(part)
+    pairings = {s_.name: [{"twist_before_deg": p.twist_before, "twist_after_deg": p.twist_after,
+                           "bow_before": p.bow_before, "bow_after": p.bow_after, "refit_error_mm": p.refit_error}
+                          for p in s_.plan.pairings] for s_ in part.slabs}
     with tempfile.TemporaryDirectory(prefix="fab-bench-") as tmp:
         t = time.perf_counter()
         g = [gcode_errors(faces_list, Path(tmp), k, span) for k in kerfs]
@@ -160,7 +166,7 @@ def run_case(name: str, chord: float, kerfs: list[float], span: float) -> dict:
         s = sheet_errors(faces_list, Path(tmp), chord)
         ts = time.perf_counter() - t
     return {"case": name, "points": len(cloud), "layer_height_mm": h, "slabs": len(part.slabs),
-            "kinds": [s_.kinds for s_ in part.slabs], "gcode": g, "sheets": s, "chord_mm": chord,
+            "kinds": [s_.kinds for s_ in part.slabs], "pairings": pairings, "gcode": g, "sheets": s, "chord_mm": chord,
             "seconds": {"build": built, "gcode": tg, "sheets": ts}}
 
 
@@ -174,8 +180,10 @@ def report(r: dict) -> list[str]:
                      f"{g['span_mm']:g} mm apart), {len(g['skipped'])} from sheets; cut vs ruled side: "
                      f"max |d - kerf/2| = {g['max_mm']:.4f} mm [target {GCODE_TARGET_MM} mm: {ok}]")
         for p in g["programs"]:
-            lines.append(f"    {p['slab']}: {p['deviation_mm']:.4f} mm (twist {p['twist_deg']:.0f} deg along a ruling: "
-                         f"kerf bound {p['twist_bound_mm']:.3f} mm), {p['moves']} moves, bevel "
+            before = max((q["twist_before_deg"] for q in r["pairings"].get(p["slab"], [])), default=float("nan"))
+            lines.append(f"    {p['slab']}: {p['deviation_mm']:.4f} mm (twist {p['twist_deg']:.0f} deg along a ruling, "
+                         f"{before:.0f} deg paired by arc length; unheld bound {p['twist_bound_mm']:.3f} mm), "
+                         f"{p['moves']} moves, bevel "
                          f"{p['bevel_deg'][0]:+.0f}..{p['bevel_deg'][1]:+.0f} deg, towers to X "
                          f"{p['tower_x_max_mm']:.0f} Y {p['tower_y_max_mm']:.0f} mm")
     for key, v in s.items():
