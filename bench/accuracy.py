@@ -19,6 +19,7 @@ Prints a table with PASS/FAIL beside the targets and writes every figure to
 ``bench/results/accuracy.json``::
 
     python bench/accuracy.py [--no-peer] [--no-bunny] [--cases torus-z,ellipsoid]
+    python bench/accuracy.py --no-peer --cases none      # the bunny alone
 """
 
 from __future__ import annotations
@@ -99,12 +100,27 @@ def row(case: str, method: str, s: dict, v: dict, seconds: float, back: str) -> 
             f"{seconds:>8.1f}  {'PASS' if v['pass'] else 'FAIL'}{' +gaps' if v['pass'] and v.get('gaps') else ''}")
 
 
+def per_layer_rows(s: dict, worst: int = 8) -> list[str]:
+    """The planes that carry most of the distances over 0.2 mm (where the p95 comes from)."""
+    rows = sorted(s["per_layer"], key=lambda r: -(r["contour_samples_over_0.2"] + r["ref_samples_over_0.2"]))
+    out = [f"{'':<18}{'worst planes: z mm':<22}{'c→r p95':>9}{'c→r max':>9}{'r→c p95':>9}{'r→c max':>9}"
+           f"{'c→r>0.2':>9}{'r→c>0.2':>9}  contours (open)"]
+    for r in rows[:worst]:
+        a, b = r["contour_to_ref"], r["ref_to_contour"]
+        out.append(f"{'':<18}{r['z']:<22.2f}{a['p95']:>9.3f}{a['max']:>9.3f}{b['p95']:>9.3f}{b['max']:>9.3f}"
+                   f"{r['contour_samples_over_0.2']:>9}{r['ref_samples_over_0.2']:>9}  {r['contours']} ({r['open']})")
+    return out
+
+
 def supported_row(s: dict) -> str:
     return (f"{'':<18}{'':<11}{'(reference -> contour where the scans have data:)':<32}"
             f"{_fmt(s['ref_to_contour_supported_median'])}{_fmt(s['ref_to_contour_supported_p95'])}"
             f"{_fmt(s['ref_to_contour_supported_max'])}  ({s['unsupported_ref_samples']:,} of "
             f"{s['ref_samples']:,} reference samples unsupported; {s['unscored_over_holes']:,} contour "
-            "samples over mesh holes unscored)")
+            "samples over mesh holes unscored)\n"
+            f"{'':<18}{'':<11}{'(contour -> reference by arc length, not judged:)':<32}"
+            f"{_fmt(s['by_length_median'])}{_fmt(s['by_length_p95'])}{_fmt(s['by_length_max'])}  "
+            "(each contour is sampled at 2000 points whatever its length)")
 
 
 def run_synthetic(cases, peer: bool, out: dict, have_tl: bool) -> None:
@@ -154,6 +170,7 @@ def run_bunny(peer: bool, out: dict, have_tl: bool) -> None:
         entry["thicklayer"] = {**s, **v, "seconds": sec, "params": params}
         print(row(case, "thicklayer", s, v, sec, "ref_to_contour"), flush=True)
         print(supported_row(s), flush=True)
+        print("\n".join(per_layer_rows(s)), flush=True)
     if peer:
         from peer_poisson import poisson_slice
 
@@ -170,7 +187,8 @@ def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--no-peer", action="store_true", help="skip the Open3D Screened Poisson peer")
     ap.add_argument("--no-bunny", action="store_true", help="skip the real bunny scans")
-    ap.add_argument("--cases", default=",".join(SHAPES), help="synthetic shapes, comma-separated")
+    ap.add_argument("--cases", default=",".join(SHAPES),
+                    help="synthetic shapes, comma-separated; 'none' for the bunny alone")
     ap.add_argument("--out", default=str(RESULTS / "accuracy.json"))
     args = ap.parse_args(argv)
     why = thicklayer_available()
@@ -185,7 +203,11 @@ def main(argv=None) -> dict:
           "t→c p95 and no missing plane; +gaps: passes that still have open contours, a wrong loop count "
           "or a t→c max over the max target (a missing piece of contour)")
     print(HEADER)
-    run_synthetic([c for c in args.cases.split(",") if c], not args.no_peer, out, why is None)
+    cases = [c for c in args.cases.split(",") if c and c != "none"]
+    unknown = [c for c in cases if c not in SHAPES]
+    if unknown:
+        ap.error(f"unknown case(s) {', '.join(unknown)}: choose from {', '.join(SHAPES)} or 'none'")
+    run_synthetic(cases, not args.no_peer, out, why is None)
     if not args.no_bunny:
         run_bunny(not args.no_peer, out, why is None)
     out["wall_seconds"] = time.perf_counter() - t0

@@ -181,6 +181,16 @@ class MeshBorder:
         return d < self.tol
 
 
+def weighted_distance_stats(d: np.ndarray, w: np.ndarray) -> tuple[float, float, float]:
+    """(median, p95, max) of distances ``d`` with weights ``w`` (weighted quantiles); NaNs when empty."""
+    if d.size == 0 or not w.sum() > 0:
+        return (float("nan"),) * 3
+    o = np.argsort(d)
+    cum = np.cumsum(w[o]) / w.sum()
+    med, p95 = d[o][np.minimum(np.searchsorted(cum, [0.5, 0.95]), len(d) - 1)]
+    return float(med), float(p95), float(d.max())
+
+
 def score_against_reference(layers, ref_sections, samples: int = 2000, ref_spacing: float = 0.1,
                             margin: float = SCORE_MARGIN_MM, z_range=None, border: MeshBorder | None = None,
                             scans=None, support_radius: float = 1.0) -> dict:
@@ -202,7 +212,7 @@ def score_against_reference(layers, ref_sections, samples: int = 2000, ref_spaci
     where the reconstruction filled in surface the scanner never saw (inside
     the bunny's hollow base), no slicer of the scans can be expected to follow.
     """
-    c2r, r2c, r2c_sup, missing = [], [], [], []
+    c2r, c2r_len, r2c, r2c_sup, missing, per_layer = [], [], [], [], [], []
     unscored = scored = 0
     for layer, ref in zip(layers, ref_sections):
         z = float(layer.z)
@@ -213,12 +223,14 @@ def score_against_reference(layers, ref_sections, samples: int = 2000, ref_spaci
         if not contours:
             missing.append(z)
             continue
+        n_c2r, n_r2c = len(c2r), len(r2c)
         for c in contours:
             p = c.sample(samples)
             d, _, free = polyline_distance(p, ref)
             if border is not None:
                 free |= border(np.column_stack([p, np.full(len(p), z)]))
             c2r.append(d[~free])
+            c2r_len.append(np.full(int((~free).sum()), c.length() / samples))  # arc length per sample
             unscored += int(free.sum())
         dense = [densify(c) for c in contours]
         for p, closed in ref:
@@ -229,15 +241,28 @@ def score_against_reference(layers, ref_sections, samples: int = 2000, ref_spaci
             if scans is not None:
                 gap, _ = scans.query(np.column_stack([q, np.full(len(q), z)]), distance_upper_bound=support_radius)
                 r2c_sup.append(r2c[-1][np.isfinite(gap)])
+        lc = np.concatenate(c2r[n_c2r:]) if len(c2r) > n_c2r else np.zeros(0)
+        lr = np.concatenate(r2c[n_r2c:])
+        per_layer.append({"z": z, "contours": len(contours), "open": sum(not c.closed for c in contours),
+                          "contour_to_ref": dict(zip(("median", "p95", "max"), distance_stats(lc))),
+                          "ref_to_contour": dict(zip(("median", "p95", "max"), distance_stats(lr))),
+                          "contour_samples_over_0.2": int((lc > 0.2).sum()),
+                          "ref_samples_over_0.2": int((lr > 0.2).sum())})
     cm, cp, cx = distance_stats(np.concatenate(c2r) if c2r else np.zeros(0))
     rm, rp, rx = distance_stats(np.concatenate(r2c) if r2c else np.zeros(0))
     sm, sp, sx = distance_stats(np.concatenate(r2c_sup) if r2c_sup else np.zeros(0))
     n_ref = int(sum(len(d) for d in r2c))
+    # the same contour samples weighted by the arc length each stands for:
+    # every contour gets `samples` points whatever its length, so the plain
+    # figures weigh a 25 mm fragment as much as a 330 mm loop (not judged)
+    lm, lp, lx = weighted_distance_stats(np.concatenate(c2r) if c2r else np.zeros(0),
+                                         np.concatenate(c2r_len) if c2r_len else np.zeros(0))
     return {"median": cm, "p95": cp, "max": cx,
+            "by_length_median": lm, "by_length_p95": lp, "by_length_max": lx,
             "ref_to_contour_median": rm, "ref_to_contour_p95": rp, "ref_to_contour_max": rx,
             "ref_to_contour_supported_median": sm, "ref_to_contour_supported_p95": sp,
             "ref_to_contour_supported_max": sx,
             "unsupported_ref_samples": n_ref - int(sum(len(d) for d in r2c_sup)) if scans is not None else None,
             "ref_samples": n_ref,
             "missing_layers": len(missing), "missing_z": missing, "scored_layers": scored,
-            "unscored_over_holes": unscored}
+            "unscored_over_holes": unscored, "per_layer": per_layer}

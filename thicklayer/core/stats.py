@@ -71,10 +71,27 @@ def noise_estimate(points: np.ndarray, tree: cKDTree | None = None, k: int = 30)
     RMS (corrected for the 6 fitted parameters); returns the median. A
     smooth clean surface gives nearly 0 (only third-order terms remain).
     """
+    return noise_profile(points, tree, k)[0]
+
+
+def noise_profile(points: np.ndarray, tree: cKDTree | None = None, k: int = 30) -> tuple[float, float]:
+    """The noise estimate of :func:`noise_estimate` and how heavy its tails are.
+
+    Returns
+    -------
+    noise : float, mm
+        Median over the subsample of the residual RMS of local quadratic fits.
+    tail_share : float
+        Share of all those residuals beyond 3 robust standard deviations
+        (1.4826 x their median absolute value). Gaussian noise gives 0.0027;
+        merged multi-view scans whose views disagree (registration error,
+        artefacts at grazing angles) give several times more: the
+        overlapping views are not one noisy surface but several.
+    """
     pts = np.asarray(points, float)
     n = len(pts)
     if n < k + 1:
-        return 0.0
+        return 0.0, 0.0
     tree = tree if tree is not None else cKDTree(pts)
     idx = _subsample(n, 3000, seed=1)
     _, nb = tree.query(pts[idx], k=k, workers=-1)
@@ -88,4 +105,7 @@ def noise_estimate(points: np.ndarray, tree: cKDTree | None = None, k: int = 30)
     coef = np.linalg.solve(ata, atb[..., None])[..., 0]
     res = w - np.einsum("nki,ni->nk", a, coef)
     rms = np.sqrt((res ** 2).sum(axis=1) / (k - 6))
-    return float(np.median(rms))
+    r = np.abs(res.ravel())
+    sigma = 1.4826 * float(np.median(r))
+    tail = float(np.mean(r > 3 * sigma)) if sigma > 0 else 0.0
+    return float(np.median(rms)), tail
