@@ -12,7 +12,10 @@ stack (bottom to top, seams aligned); its surface interpolates every section
 with a B-spline in z of degree 1 (ruled between consecutive sections) or 3
 (smooth: C2 through every section of the chain, so tangents are continuous
 across the slabs it crosses). A slab's side is the chain's surface cut at the
-slab's planes: :meth:`Chain.segment`.
+slab's planes: :meth:`Chain.segment`. A ruled span between two slab planes
+carries its own pair of rows instead, the two sections reparametrised so that
+the rulings twist as little as they can (:mod:`.pairing`): the slab's STEP
+side, its hot-wire G-code and the G-code's check all use those rows.
 """
 
 from __future__ import annotations

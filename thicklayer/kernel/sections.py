@@ -15,6 +15,11 @@ Compatibility, as the loft needs it:
   the curve does not change) so that the seams line up with the lower section;
 * :func:`check_pair` refuses a pair whose alignment is not the best one
   (a twisted loft) or whose directions differ (a mismatched one).
+
+A slanted side then re-pairs its two sections for low twist
+(:mod:`.pairing`): both are refitted from their contours with parameters
+that join points of nearly parallel tangents (:attr:`Section.source` keeps
+the contour and where the section's parameter sits on it).
 """
 
 from __future__ import annotations
