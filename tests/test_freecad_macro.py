@@ -241,6 +241,39 @@ def test_freecad_numpy_is_not_shadowed(tmp_path, installed_macro):
     assert code == 1 and "THICKLAYER_CLOUD is not set" in line, line
 
 
+# -- seams -------------------------------------------------------------------------------------
+SEAM_SCRIPT = """
+import sys
+sys.path.insert(0, {root!r}); sys.path.insert(0, {macro_dir!r})
+import numpy as np
+import thicklayer_freecad as tf
+from thicklayer.core.bspline import fit_closed_bspline
+t = np.linspace(0, 2 * np.pi, 400, endpoint=False)
+a = fit_closed_bspline(np.c_[60 * np.cos(t), 25 * np.sin(t)], n_poles=60)
+for phase in (0.0, np.pi / 2, np.pi):  # the same upper curve, its seam a quarter and half a turn on
+    b = fit_closed_bspline(np.c_[30 + 15 * np.cos(t + phase), 12 * np.sin(t + phase)], n_poles=40)
+    print("VOLUME", tf.loft_solid(tf.Loft([(0.0, a), (10.0, b)], True), None, "seam test").Volume)
+"""
+
+
+def test_ruled_loft_does_not_depend_on_where_the_seams_are(tmp_path):
+    """A split-like slab (a small ellipse above one end of a large one): the same solid wherever
+    the upper curve's seam is. Lofting the seams as given twists the side (here +3 % and +5 %
+    of volume for seams a quarter and half a turn off), and two such lofts of a split fused
+    into four pieces on the lying torus; OCCT calls the twisted solids valid."""
+    script = tmp_path / "seam.py"
+    script.write_text(SEAM_SCRIPT.format(root=str(ROOT), macro_dir=str(MACRO.parent)))
+    env = {k: v for k, v in os.environ.items() if not k.startswith("THICKLAYER_")}
+    p = subprocess.run([FREECADCMD, str(script)], env=env, capture_output=True, text=True, timeout=120)
+    vol = [float(ln.split()[1]) for ln in p.stdout.splitlines() if ln.startswith("VOLUME")]
+    assert len(vol) == 3, p.stdout[-2000:] + p.stderr[-2000:]
+    # seams move by whole spans of the 40-pole upper curve (1/40 turn at most off the best):
+    # the volumes agree to 0.1 %; the prismatoid of the two ellipses bounds them from above
+    assert max(vol) - min(vol) < 1e-3 * min(vol)
+    prismatoid = 10 / 6 * math.pi * (60 * 25 + 4 * 37.5 * 18.5 + 15 * 12)
+    assert 0.9 * prismatoid < min(vol) < prismatoid
+
+
 # -- the sample ------------------------------------------------------------------------------
 def test_freecad_example_on_the_bunny(tmp_path):
     """samples/freecad_example.sh: the real scan, slanted 20 mm slabs, checked against its sections."""

@@ -28,6 +28,7 @@ import numpy as np
 import Part
 
 from thicklayer.build import _planes as build_planes  # pure python: the same planes as build_part
+from thicklayer.core import cubic
 from thicklayer.core.checks import check_layer_height
 from thicklayer.core.contours import point_in_polygon
 from thicklayer.core.io import cloud_from_array, read_cloud
@@ -257,6 +258,44 @@ def shrunk(c: Contour, factor: float) -> Contour:
     return replace(c, control_points=centre + factor * (cp - centre))
 
 
+#: Samples per contour for matching seams.
+SEAM_SAMPLES = 256
+
+
+def seam_matched(lower: Contour, upper: Contour) -> Contour:
+    """``upper`` with its seam moved (a whole number of spans: exact) to line up with ``lower``'s.
+
+    A ruled or smooth loft joins the two curves' starts, so seams on opposite
+    sides twist the side through itself (OCCT still calls the solid valid, and
+    a fuse of two such lofts falls into pieces). The shift chosen is the one
+    that brings the two curves, each about its own centroid and sampled evenly
+    in parameter, closest together (circular cross-correlation). Contours that
+    are not uniform periodic cubics are returned as they are.
+    """
+    if not (cubic.is_uniform_periodic(lower.degree, lower.knots, lower.closed, len(lower.control_points))
+            and cubic.is_uniform_periodic(upper.degree, upper.knots, upper.closed, len(upper.control_points))):
+        return upper
+    a = lower.sample(SEAM_SAMPLES)
+    b = upper.sample(SEAM_SAMPLES)
+    za = (a[:, 0] - a[:, 0].mean()) + 1j * (a[:, 1] - a[:, 1].mean())
+    zb = (b[:, 0] - b[:, 0].mean()) + 1j * (b[:, 1] - b[:, 1].mean())
+    corr = np.real(np.fft.ifft(np.conj(np.fft.fft(za)) * np.fft.fft(zb)))
+    n = len(upper.poles)
+    k = int(round(int(np.argmax(corr)) * n / SEAM_SAMPLES)) % n
+    if k == 0:
+        return upper
+    poles = np.roll(upper.poles, -k, axis=0)
+    return replace(upper, control_points=np.vstack([poles, poles[:3]]))
+
+
+def seams_matched(sections: list) -> list:
+    """[(z, contour), ...] with every contour's seam lined up with the one below it."""
+    out = list(sections[:1])
+    for z, c in sections[1:]:
+        out.append((z, seam_matched(out[-1][1], c)))
+    return out
+
+
 def slab_bounds(zmin: float, zmax: float, s: Settings) -> np.ndarray:
     """Slab planes, as ``build_part`` puts them: ``zmin + i h`` from zmin to the first at or above zmax."""
     return build_planes(zmin, zmax, s.layer_height, s.layers, None)
@@ -381,7 +420,8 @@ def _attach_hole(solids: list[SolidPlan], hole: Contour, lofts: list[Loft]) -> N
 
 def loft_solid(loft: Loft, cloud: Cloud, where: str) -> Part.Shape:
     """One valid solid through the sections; holes (clockwise) are lofted counter-clockwise, as tools."""
-    wires = [contour_wire(c.reversed() if c.hole else c, z, cloud) for z, c in loft.sections]
+    sections = seams_matched(loft.sections)
+    wires = [contour_wire(c.reversed() if c.hole else c, z, cloud) for z, c in sections]
     try:
         shape = Part.makeLoft(wires, True, loft.ruled, False)
     except Exception as exc:  # Part.OCCError and friends
