@@ -29,6 +29,7 @@ do not cross (its sections stay simple) and its largest twist is lower.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -72,17 +73,19 @@ def _normals(t0: np.ndarray, t1: np.ndarray, d: np.ndarray, dz: float) -> tuple[
     return cross(t0), cross(t1)
 
 
-def _bow(n0: np.ndarray, n1: np.ndarray) -> np.ndarray:
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.maximum(np.sqrt(np.einsum("...i,...i->...", v, v)), 1e-300)[..., None]
+
+
+def _bow(n0: np.ndarray, n1: np.ndarray, ts=_BOW_T) -> np.ndarray:
     """How far (unitless, ...) the unit normal along a ruling, ``(1 - t) n0 + t n1`` normalised, strays
-    from turning evenly from end to end (the chord of its ends); ``1 - cos(twist / 2)`` where both
-    ends' normals are as long, more where one is shorter (the rulings crowd at that end)."""
-    u0 = n0 / np.maximum(np.linalg.norm(n0, axis=-1, keepdims=True), 1e-300)
-    u1 = n1 / np.maximum(np.linalg.norm(n1, axis=-1, keepdims=True), 1e-300)
+    from turning evenly from end to end (the chord of its ends), at fractions ``ts``: ``1 - cos(twist
+    / 2)`` where both ends' normals are as long, more where one is shorter (the rulings crowd there)."""
+    u0, u1 = _unit(n0), _unit(n1)
     out = np.zeros(n0.shape[:-1])
-    for t in _BOW_T:
-        v = (1 - t) * n0 + t * n1
-        v = v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-300)
-        out = np.maximum(out, np.linalg.norm(v - ((1 - t) * u0 + t * u1), axis=-1))
+    for t in ts:
+        d = _unit((1 - t) * n0 + t * n1) - ((1 - t) * u0 + t * u1)
+        out = np.maximum(out, np.sqrt(np.einsum("...i,...i->...", d, d)))
     return out
 
 
@@ -116,7 +119,7 @@ def _strip_cost(p0, p1, q0, q1, dz: float, a: int, b: int) -> np.ndarray:
     normal's bow (:func:`_bow`) plus the ruling length term, times the samples covered."""
     d = 0.5 * (q0 + q1 - (p0 + p1))
     n0, n1 = _normals(np.broadcast_to(p1 - p0, d.shape), q1 - q0, d, dz)
-    return (_bow(n0, n1) + _LENGTH_WEIGHT * (d * d).sum(axis=-1) / dz ** 2) * 0.5 * (a + b)
+    return (_bow(n0, n1, (0.5,)) + _LENGTH_WEIGHT * (d * d).sum(axis=-1) / dz ** 2) * 0.5 * (a + b)
 
 
 def _warp(p: np.ndarray, q: np.ndarray, dz: float, center: np.ndarray, band: int) -> np.ndarray:
@@ -134,26 +137,19 @@ def _warp(p: np.ndarray, q: np.ndarray, dz: float, center: np.ndarray, band: int
     k = np.arange(w)
     rows = np.arange(m + 1)
     jg = c[:, None] + k[None, :] - band  # upper index of every band cell
-    costs = []
-    for a, b in _STEPS:
-        pa = p[(rows - a) % m][:, None, :]
-        costs.append(_strip_cost(pa, p[rows % m][:, None, :], q[(jg - b) % m], q[jg % m], dz, a, b))
+    steps = np.array(_STEPS)
+    sa, sb = steps[:, :1], steps[:, 1:]  # (s, 1)
+    costs = np.stack([_strip_cost(p[(rows - a) % m][:, None, :], p[rows % m][:, None, :], q[(jg - b) % m],
+                                  q[jg % m], dz, a, b) for a, b in _STEPS], axis=1)  # (m + 1, s, w)
     for i in range(1, m + 1):
-        j = jg[i]
-        inside = (j >= 0) & (j <= m)
-        best = np.full(w, np.inf)
-        arg = np.zeros(w, np.int8)
-        for s, (a, b) in enumerate(_STEPS):
-            if i < a:
-                continue
-            kp = j - b - c[i - a] + band
-            ok = inside & (kp >= 0) & (kp < w) & (j - b >= 0)
-            cand = np.full(w, np.inf)
-            cand[ok] = d[i - a, kp[ok]] + costs[s][i, ok]
-            better = cand < best
-            best[better] = cand[better]
-            arg[better] = s
-        d[i], back[i] = best, arg
+        j = jg[i][None, :]  # (1, w)
+        prev_row = np.maximum(i - sa, 0)  # (s, 1)
+        kp = j - sb - c[prev_row] + band  # (s, w)
+        ok = (i >= sa) & (j >= 0) & (j <= m) & (kp >= 0) & (kp < w) & (j - sb >= 0)
+        cand = np.where(ok, d[prev_row, np.clip(kp, 0, w - 1)] + costs[i], np.inf)
+        arg = np.argmin(cand, axis=0)
+        d[i] = cand[arg, k]
+        back[i] = arg
     i, j = m, m
     path = [(m, m)]
     while i > 0:
@@ -168,7 +164,7 @@ def warp(lower: np.ndarray, upper: np.ndarray, dz: float, samples: int) -> np.nd
     is u_k + delta[k].
 
     Two passes: a coarse one (a quarter of the samples, any pairing) and a
-    fine one within an eighth of the period of it, started half-way round
+    fine one within a sixteenth of the period of it, started half-way round
     the coarse path so that the seam does not pin the pairing.
     """
     n = len(lower)
@@ -186,7 +182,7 @@ def warp(lower: np.ndarray, upper: np.ndarray, dz: float, samples: int) -> np.nd
     u = np.arange(m) * n / m
     p = np.roll(_spline(lower)(u), -i0, axis=0)
     q = np.roll(_spline(upper)(u), -j0, axis=0)
-    path = _warp(p, q, dz, center, max(m // 8, 4))
+    path = _warp(p, q, dz, center, max(m // 16, 8))
     k = np.arange(m)
     delta = np.empty(m)
     delta[(k + i0) % m] = (np.interp(k, path[:, 0], path[:, 1]) + j0 - (k + i0)) * n / m
@@ -219,9 +215,17 @@ def reparametrised(sec: Section, delta: np.ndarray, n_out: int | None = None) ->
     target = sec.source_points(v)
     if target is None:
         target = _spline(sec.poles)(np.mod(v, n))
-    a = periodic_design(w, n_out)
-    new = splu((a.T @ a).tocsc()).solve(np.asarray(a.T @ target))
+    a, lu = _fit_space(n_out, count)
+    new = lu.solve(np.asarray(a.T @ target))
     return new, float(np.linalg.norm(a @ new - target, axis=1).max())
+
+
+@functools.lru_cache(maxsize=8)
+def _fit_space(n: int, count: int):
+    """Design matrix of ``count`` evenly spaced parameters in the space of ``n`` poles, and the
+    factorised normal equations of the least-squares fit (the same for every refit there)."""
+    a = periodic_design(np.arange(count) * n / count, n)
+    return a, splu((a.T @ a).tocsc())
 
 
 @dataclass
