@@ -164,7 +164,7 @@ def warp(lower: np.ndarray, upper: np.ndarray, dz: float, samples: int) -> np.nd
     is u_k + delta[k].
 
     Two passes: a coarse one (a quarter of the samples, any pairing) and a
-    fine one within a sixteenth of the period of it, started half-way round
+    fine one within a sixteenth of the period (16 samples at least) of it, started half-way round
     the coarse path so that the seam does not pin the pairing.
     """
     n = len(lower)
@@ -182,7 +182,7 @@ def warp(lower: np.ndarray, upper: np.ndarray, dz: float, samples: int) -> np.nd
     u = np.arange(m) * n / m
     p = np.roll(_spline(lower)(u), -i0, axis=0)
     q = np.roll(_spline(upper)(u), -j0, axis=0)
-    path = _warp(p, q, dz, center, max(m // 16, 8))
+    path = _warp(p, q, dz, center, max(m // 16, 16))
     k = np.arange(m)
     delta = np.empty(m)
     delta[(k + i0) % m] = (np.interp(k, path[:, 0], path[:, 1]) + j0 - (k + i0)) * n / m
