@@ -118,7 +118,9 @@ def check_slab_volume(slab: BuiltSlab, params: BuildParams, where: str) -> str |
             # a ruled side between contours far apart cuts inside (or outside)
             # the surface: that loss is geometry, not a twist. Twisted pairs
             # are refused before lofting and every piece was checked against
-            # its exact specified volume; the mismatch is reported.
+            # its exact specified volume; the mismatch is reported. (Pairing
+            # the rulings for low twist does not close it: the bunny's 20 mm
+            # slab 4 is -17 % paired, -14 % paired by arc length.)
             return (f"{where}: ruled sides {100 * (v / p - 1):+.1f} % in volume against the sliced "
                     "surface (h/6 (A0 + 4 Am + A1)); thinner slabs or curved sides follow it closer")
         if slab.plan.topology:
