@@ -124,6 +124,7 @@ class Part:
         self.frame = frame or {}
         self.notes = notes or []
         self._mesh_cache: dict[float, Any] = {}
+        self._body_mesh: tuple | None = None
 
     @property
     def layer_height(self) -> float:
@@ -143,7 +144,10 @@ class Part:
         from .kernel.union import manifold_arrays
 
         if tolerance is None or tolerance == self.params.mesh_tolerance:
-            return manifold_arrays(self.manifold)
+            # the body's mesh, read once and shared by STL, 3MF and deviation
+            if self._body_mesh is None or self._body_mesh[0] is not self.manifold:
+                self._body_mesh = (self.manifold, manifold_arrays(self.manifold))
+            return self._body_mesh[1]
         if tolerance not in self._mesh_cache:
             self._mesh_cache[tolerance] = manifold_arrays(_remesh(self, tolerance))
         return self._mesh_cache[tolerance]
@@ -153,7 +157,7 @@ class Part:
         import trimesh
 
         v, f = self._arrays(tolerance)
-        return trimesh.Trimesh(v, f, process=False)
+        return trimesh.Trimesh(v.copy(), f.copy(), process=False)  # the cached arrays stay as they are
 
     def export_step(self, path) -> None:
         """STEP AP214 (mm): each slab's exact solids as one product named ``layer_000``, ... (atomic)."""

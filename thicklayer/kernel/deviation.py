@@ -59,18 +59,29 @@ def _point_triangle(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) 
     return d
 
 
+def _edges_sq(tri: np.ndarray) -> np.ndarray:
+    """(m, 3) squared edge lengths of triangles (m, 3, 3); edge k runs from corner k to k + 1."""
+    e = np.empty(tri.shape[:2])
+    for k in range(3):
+        d = tri[:, (k + 1) % 3] - tri[:, k]
+        e[:, k] = np.einsum("ij,ij->i", d, d)
+    return e
+
+
 def split_long(tri: np.ndarray, max_edge: float) -> np.ndarray:
     """Triangles (m, 3, 3) with every edge longer than ``max_edge`` halved (the same surface,
     a triangle soup): keeps the centroid search below tight for long thin triangles."""
     done = []
+    lim = max_edge * max_edge
     while len(tri):
-        e = np.linalg.norm(np.roll(tri, -1, axis=1) - tri, axis=2)  # edge k runs from vertex k to k+1
+        e = _edges_sq(tri)
         k = e.argmax(axis=1)
-        long = e[np.arange(len(tri)), k] > max_edge
+        long = e[np.arange(len(tri)), k] > lim
+        if not long.any():
+            done.append(tri)
+            break
         done.append(tri[~long])
         t, k = tri[long], k[long]
-        if not len(t):
-            break
         r = np.arange(len(t))
         a, b, c = t[r, k], t[r, (k + 1) % 3], t[r, (k + 2) % 3]
         m = 0.5 * (a + b)
@@ -79,25 +90,29 @@ def split_long(tri: np.ndarray, max_edge: float) -> np.ndarray:
 
 
 def point_mesh_distance(points: np.ndarray, vertices: np.ndarray, triangles: np.ndarray,
-                        k: int = 32) -> np.ndarray:
+                        k: int = 16, workers: int = -1) -> np.ndarray:
     """(n,) float64 mm: exact distance from each point to the nearest triangle of the mesh.
 
     Triangles with an edge longer than twice the median edge are halved until
     none is (the same surface). A k-d tree of centroids gives each point its
-    ``k`` nearest triangles; a triangle left out is at least its centroid
-    distance minus the largest triangle radius away, so the points where
-    that bound does not clear the best distance found are searched again
-    over every triangle within it.
+    ``k`` nearest triangles and so an upper bound ``best`` of its distance. A
+    triangle of radius ``r`` (its farthest corner from its centroid ``c``) is
+    at least ``|p - c| - r`` away, so the triangle left out can beat ``best``
+    only if ``|p - c| <= best + r``: where the ``k``-th centroid does not
+    clear ``best + rmax``, every centroid within ``best + rmax`` is fetched
+    and the triangles within ``best + r`` of their own centroid are measured.
+    ``workers`` as for :meth:`scipy.spatial.cKDTree.query` (-1: every core).
     """
     p = np.asarray(points, float)
     tri = vertices[triangles]
-    edge = np.linalg.norm(tri - np.roll(tri, -1, axis=1), axis=2).max(axis=1)
+    edge = np.sqrt(_edges_sq(tri).max(axis=1))
     tri = split_long(tri, 2.0 * float(np.median(edge)))
     cen = tri.mean(axis=1)
-    rmax = float(np.linalg.norm(tri - cen[:, None], axis=2).max())
-    tree = cKDTree(cen)
+    rad = np.sqrt(np.max([np.einsum("ij,ij->i", d, d) for d in (tri[:, i] - cen for i in range(3))], axis=0))
+    rmax = float(rad.max())
+    tree = cKDTree(cen, leafsize=32, balanced_tree=False)
     k = min(k, len(tri))
-    dc, idx = tree.query(p, k)
+    dc, idx = tree.query(p, k, workers=workers)
     dc, idx = dc.reshape(len(p), -1), idx.reshape(len(p), -1)
     best = np.full(len(p), np.inf)
     for j in range(idx.shape[1]):
@@ -108,12 +123,15 @@ def point_mesh_distance(points: np.ndarray, vertices: np.ndarray, triangles: np.
     for chunk in np.array_split(todo, max(1, len(todo) // 2048)):
         if not len(chunk):
             continue
-        cands = tree.query_ball_point(p[chunk], best[chunk] + rmax)
-        lens = np.array([len(c) for c in cands])
+        cands = tree.query_ball_point(p[chunk], best[chunk] + rmax, workers=workers, return_sorted=False)
+        lens = np.fromiter((len(c) for c in cands), np.int64, len(cands))
         if not lens.sum():
             continue
         rows = np.repeat(chunk, lens)
         cols = np.concatenate([np.asarray(c, dtype=np.int64) for c in cands])
+        dp = p[rows] - cen[cols]
+        near = np.einsum("ij,ij->i", dp, dp) <= (best[rows] + rad[cols]) ** 2 * (1 + 1e-12)
+        rows, cols = rows[near], cols[near]
         t = tri[cols]
         d2 = _point_triangle(p[rows], t[:, 0], t[:, 1], t[:, 2])
         m = np.full(len(p), np.inf)

@@ -29,13 +29,24 @@ def to_manifold(vertices: np.ndarray, triangles: np.ndarray, where: str) -> Mani
     return m
 
 
+def _edge_keys(f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Directed edges of triangles ``f`` as int64 keys ``i * n + j``, and the keys of their reverses."""
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]).astype(np.int64)
+    n = int(e.max()) + 1 if len(e) else 1
+    return e[:, 0] * n + e[:, 1], e[:, 1] * n + e[:, 0]
+
+
 def check_closed(f: np.ndarray, where: str) -> None:
-    """Every directed edge once, and its reverse once: a closed, consistently oriented mesh."""
-    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
-    key = e[:, 0].astype(np.int64) * (int(f.max()) + 1) + e[:, 1]
-    rkey = e[:, 1].astype(np.int64) * (int(f.max()) + 1) + e[:, 0]
-    uk, cnt = np.unique(key, return_counts=True)
-    if (cnt > 1).any() or not np.isin(rkey, uk).all():
+    """Every directed edge once, and its reverse once: a closed, consistently oriented mesh.
+
+    Sorted, the keys are strictly increasing (no directed edge twice) and
+    equal to the sorted keys of the reversed edges (every reverse is an edge,
+    and there are as many of one as of the other).
+    """
+    key, rkey = _edge_keys(f)
+    key.sort()
+    rkey.sort()
+    if len(key) == 0 or (np.diff(key) <= 0).any() or not np.array_equal(key, rkey):
         raise LoftError(f"{where}: the tessellated slab is not a closed oriented surface",
                         hint="try another mesh tolerance")
 
@@ -43,32 +54,64 @@ def check_closed(f: np.ndarray, where: str) -> None:
 def mesh_volume(v: np.ndarray, f: np.ndarray) -> float:
     """Enclosed volume of a closed outward mesh, mm^3."""
     a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
-    return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
+    det = (a[:, 0] * (b[:, 1] * c[:, 2] - b[:, 2] * c[:, 1]) + a[:, 1] * (b[:, 2] * c[:, 0] - b[:, 0] * c[:, 2])
+           + a[:, 2] * (b[:, 0] * c[:, 1] - b[:, 1] * c[:, 0]))
+    return float(det.sum() / 6.0)
 
 
 def _cap_keys(v: np.ndarray, f: np.ndarray, z: float, up: bool) -> np.ndarray:
     """The mesh's triangles lying on the plane ``z`` and facing up (or down), as a sorted array
     of their corners' (x, y), each triangle's corners in lexicographic order."""
-    on = (v[f, 2] == z).all(axis=1)
+    f = f[(v[:, 2] == z)[f].all(axis=1)]
     a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
     nz = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
-    t = v[f[on & ((nz > 0) if up else (nz < 0))]][:, :, :2]  # (k, 3, 2)
+    t = v[f[(nz > 0) if up else (nz < 0)]][:, :, :2]  # (k, 3, 2)
     order = np.lexsort((t[:, :, 1], t[:, :, 0]), axis=1)
     t = np.take_along_axis(t, order[:, :, None], axis=1).reshape(len(t), 6)
     return t[np.lexsort(t.T[::-1])] if len(t) else t
 
 
+def _first_of_equal_rows(x: np.ndarray) -> np.ndarray:
+    """(n,) int64: for each row of ``x`` (n, d), the index of the first row equal to it (bit for bit)."""
+    order = np.lexsort(x.T[::-1])
+    xs = x[order]
+    start = np.ones(len(x), bool)
+    start[1:] = (xs[1:] != xs[:-1]).any(axis=1)
+    group = np.cumsum(start) - 1
+    first = np.full(int(group[-1]) + 1 if len(x) else 0, len(x), dtype=np.int64)
+    np.minimum.at(first, group, order)
+    out = np.empty(len(x), np.int64)
+    out[order] = first[group]
+    return out
+
+
 def _glue(meshes: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
-    """Concatenate closed meshes, merge equal vertices, drop triangle pairs that cancel."""
+    """Concatenate closed meshes, merge equal vertices, drop triangle pairs that cancel.
+
+    Vertices and triangles keep their order (the first of equal vertices
+    stays): the meshes' own locality is what manifold3d builds fastest from.
+    """
     v = np.vstack([m[0] for m in meshes])
     offs = np.cumsum([0] + [len(m[0]) for m in meshes])
-    f = np.vstack([m[1] + o for m, o in zip(meshes, offs[:-1])])
-    v, inv = np.unique(v, axis=0, return_inverse=True)
-    f = inv.ravel()[f]
+    f = np.vstack([m[1] + o for m, o in zip(meshes, offs[:-1])]).astype(np.int64)
+    rep = _first_of_equal_rows(v)
+    used = rep == np.arange(len(v))
+    new = np.cumsum(used) - 1
+    v, f = v[used], new[rep][f]
+    # triangles on the same three vertices (one up, one down on a shared plane) cancel
     key = np.sort(f, axis=1)
-    _, idx, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
-    idx = idx.ravel()
-    keep = cnt[idx] == 1
+    if len(v) < 1 << 21:
+        key = (key[:, 0] << 42) | (key[:, 1] << 21) | key[:, 2]
+        order = np.argsort(key, kind="stable")
+        ks = key[order]
+        dup = np.zeros(len(ks), bool)
+        dup[1:] = ks[1:] == ks[:-1]
+        dup[:-1] |= dup[1:]
+        keep = np.ones(len(f), bool)
+        keep[order[dup]] = False
+    else:
+        _, idx, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+        keep = cnt[idx.ravel()] == 1
     return v, f[keep]
 
 
