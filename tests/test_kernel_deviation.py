@@ -6,7 +6,12 @@ import numpy as np
 import pytest
 import trimesh
 
-from thicklayer.kernel.deviation import _point_triangle, deviation_report, point_mesh_distance, split_long
+from thicklayer.kernel.deviation import (
+    _point_triangle,
+    deviation_report,
+    point_mesh_distance,
+    split_long,
+)
 
 
 def brute_force(points, v, f):

@@ -71,7 +71,10 @@ def _triangle_set(v, f):
     return best[np.lexsort(best.T[::-1])]
 
 
-def test_glue_equals_the_reference_and_keeps_the_first_order():
+@pytest.mark.parametrize("packed", [True, False])
+def test_glue_equals_the_reference_and_keeps_the_first_order(packed, monkeypatch):
+    if not packed:
+        monkeypatch.setattr("thicklayer.kernel.union.PACKED_INDEX_LIMIT", 0)
     h = 2.0
     meshes = [box(0, 0, k * h, 4, 3, (k + 1) * h, n=3) for k in range(4)]
     v, f = _glue(meshes)

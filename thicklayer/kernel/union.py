@@ -18,6 +18,10 @@ from manifold3d import Error, Manifold, Mesh64, OpType
 
 from ..errors import LoftError
 
+#: Meshes with fewer vertices than this have each triangle's three indices packed in one int64 (21 bits
+#: each) when the glue looks for triangles that cancel; larger ones are sorted row by row.
+PACKED_INDEX_LIMIT = 1 << 21
+
 
 def to_manifold(vertices: np.ndarray, triangles: np.ndarray, where: str) -> Manifold:
     """A Manifold from one closed mesh (double precision); LoftError if it is not a 2-manifold."""
@@ -100,18 +104,20 @@ def _glue(meshes: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.n
     v, f = v[used], new[rep][f]
     # triangles on the same three vertices (one up, one down on a shared plane) cancel
     key = np.sort(f, axis=1)
-    if len(v) < 1 << 21:
+    if len(v) < PACKED_INDEX_LIMIT:  # three indices in one int64
         key = (key[:, 0] << 42) | (key[:, 1] << 21) | key[:, 2]
         order = np.argsort(key, kind="stable")
         ks = key[order]
-        dup = np.zeros(len(ks), bool)
-        dup[1:] = ks[1:] == ks[:-1]
-        dup[:-1] |= dup[1:]
-        keep = np.ones(len(f), bool)
-        keep[order[dup]] = False
+        same = ks[1:] == ks[:-1]
     else:
-        _, idx, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
-        keep = cnt[idx.ravel()] == 1
+        order = np.lexsort(key.T[::-1])
+        ks = key[order]
+        same = (ks[1:] == ks[:-1]).all(axis=1)
+    dup = np.zeros(len(ks), bool)
+    dup[1:] = same
+    dup[:-1] |= same
+    keep = np.ones(len(f), bool)
+    keep[order[dup]] = False
     return v, f[keep]
 
 
