@@ -382,6 +382,29 @@ def nest(contours: list[Contour]) -> list[Contour]:
     return contours
 
 
+def _unit_range(u: np.ndarray) -> np.ndarray:
+    """Parameters stretched to span [0, 1] exactly."""
+    lo, hi = float(u.min()), float(u.max())
+    return np.clip((u - lo) / (hi - lo), 0.0, 1.0) if hi > lo else u
+
+
+def _fit_open(pts: np.ndarray, u: np.ndarray, w: np.ndarray, n_poles: int, smooth: float) -> Contour:
+    """Open (clamped) B-spline with one parameter correction, its ends held at the data's ends.
+
+    The feet of the data on a first fit need not reach the curve's ends: a
+    fit that runs on past the last data leaves their parameters short of 0
+    or 1, and an end span left without data is held by the fairness term
+    alone and swings off (millimetres on the ragged ends of an open scan,
+    and the swing check then drops the whole contour). Stretching the
+    parameters to [0, 1] before each solve pins the ends to the first and
+    last data.
+    """
+    c = fit_bspline(pts, params=_unit_range(u), weights=w, n_poles=n_poles, closed=False, smooth=smooth,
+                    iterations=0, with_residuals=False)
+    return fit_bspline(pts, params=_unit_range(arc_length_params(c, pts)), weights=w, n_poles=n_poles,
+                       closed=False, smooth=smooth, iterations=0, with_residuals=False)
+
+
 def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight: float,
               pole_spacing: float, close_gaps: bool = False, smooth: float = 1e-4) -> list[Contour]:
     """All contours of one plane from its votes (steps 1 to 4 above).
@@ -469,9 +492,12 @@ def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight
             cu = arc_length_params(coarse, cpos, seeds=cu if seeded else None)
             c = None
             for sm in (smooth, smooth * 100, smooth * 1e4):
-                c, cu_fit = fit_bspline(cpos, params=cu, weights=cwt, n_poles=n_poles, closed=is_closed,
-                                        smooth=sm, iterations=1, with_residuals=False, seeded=seeded,
-                                        return_params=True)
+                if is_closed:
+                    c, cu_fit = fit_bspline(cpos, params=cu, weights=cwt, n_poles=n_poles, closed=True,
+                                            smooth=sm, iterations=1, with_residuals=False, seeded=seeded,
+                                            return_params=True)
+                else:
+                    c, cu_fit = _fit_open(cpos, cu, cwt, n_poles, sm), None
                 # the curve must stay with its votes: where data are thin an
                 # under-constrained span can swing away; refit stiffer if so
                 dense = c.sample(max(64, 8 * n_poles))
