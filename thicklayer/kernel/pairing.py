@@ -275,8 +275,8 @@ def pair(lower: Section, upper: Section, tolerance: float, simple=None) -> tuple
     the arc-length pairing; each candidate is split evenly between the two
     curves (:func:`split_shift`, so neither is stretched more than half the
     warp), both are refitted with at least :data:`MIN_PAIRED_POLES` poles
-    (the shared count, doubled until the narrowest full warp fits within
-    the tolerance, up to :data:`MAX_PAIRED_POLES`) and the one whose rulings bow least (:func:`ruling_bow`, what a
+    (the shared count, doubled until the warp fits within the tolerance
+    unblended at some width, up to :data:`MAX_PAIRED_POLES`) and the one whose rulings bow least (:func:`ruling_bow`, what a
     wire's kerf offset misses by) within the tolerance is taken. Returns the
     two sections to loft (``lower`` and ``upper`` themselves where the side
     is developable enough already, :data:`BOW_OK`, or where nothing bows
@@ -294,7 +294,7 @@ def pair(lower: Section, upper: Section, tolerance: float, simple=None) -> tuple
     best = (lower, upper)
     n_out = n * 2 ** max(0, int(np.ceil(np.log2(MIN_PAIRED_POLES / n))))
     while True:
-        full = False  # the narrowest warp, unblended, fitted within the tolerance
+        full = False  # a warp, unblended, fitted within the tolerance
         for w in _WIDTHS:
             smooth = _smoothed(delta, w * m / n)
             for lam in _BLENDS:
@@ -307,7 +307,7 @@ def pair(lower: Section, upper: Section, tolerance: float, simple=None) -> tuple
                     continue
                 if simple is not None and not simple(p0, p1):
                     continue
-                full |= w == _WIDTHS[0] and lam == 1.0
+                full |= lam == 1.0
                 b = float(ruling_bow(p0, p1, dz).max())
                 if b < 0.97 * out.bow_after:
                     best = (replace(lower, poles=p0, refit_error=e0, source=None),
