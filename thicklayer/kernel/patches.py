@@ -156,8 +156,9 @@ class Chain:
         Line the seams up (the normal case). ``False`` takes the sections as
         given, so that a twisted input is refused rather than repaired.
     refit_tolerance : float or None, mm
-        Ruled chains (degree 1): the side between two consecutive sections
-        that both lie on one of ``planes`` is paired for low twist
+        Ruled chains (``degree=1`` asked; a smooth chain of two sections is
+        not paired): the side between two consecutive sections that both
+        lie on one of ``planes`` is paired for low twist
         (:func:`thicklayer.kernel.pairing.pair`), both refitted within this
         tolerance; ``None`` keeps the arc-length pairing.
     planes : array of float or None, mm
@@ -192,7 +193,7 @@ class Chain:
         # ruled spans between two slab planes: their own low-twist rows (lower, upper)
         self.pairings: dict = {}
         self._paired: dict[int, tuple[np.ndarray, np.ndarray, URows]] = {}
-        if self.degree == 1 and refit_tolerance is not None and planes is not None:
+        if degree == 1 and refit_tolerance is not None and planes is not None:  # slanted sides only
             on_plane = [bool(np.any(np.asarray(planes, float) == s.z)) for s in out]
             for k in range(len(out) - 1):
                 if not (on_plane[k] and on_plane[k + 1]):
