@@ -23,7 +23,7 @@ from scipy.spatial import cKDTree
 from ..errors import InputError
 from ..progress import ProgressFn, report
 from .contours import fit_layer
-from .stats import noise_profile, point_spacing
+from .stats import noise_estimate, point_spacing
 from .surfels import Surfels, fit_surfels
 from .types import Cloud, Layer, SliceResult, Votes
 from .voting import cast_votes
@@ -70,9 +70,8 @@ class SliceParams:
         Surfels are fitted (and votes cast) at one point per voxel of this
         size; their neighbourhoods still use every point. A dense noisy scan
         needs large neighbourhoods but not a surfel at every point. Default:
-        half the neighbourhood radius, ``s sqrt(k / pi) / 2``, when k > 24
-        (three quarters of it when the surfels are fitted robustly, see
-        :class:`Slicer`); 0 (every point) otherwise.
+        half the neighbourhood radius, ``s sqrt(k / pi) / 2``, when k > 24;
+        0 (every point) otherwise.
     """
 
     neighbours: int | None = None
@@ -88,16 +87,6 @@ class SliceParams:
     smooth: float = 1e-4
     close_gaps: bool = False
     voter_spacing: float | None = None
-
-
-#: Share of the local-fit residuals beyond 3 robust sigma (stats.noise_profile)
-#: above which a noisy cloud counts as merged views that disagree and its
-#: surfels are fitted robustly. Gaussian noise: 0.0027; the merged Stanford
-#: bunny scans: 0.039.
-HEAVY_TAILS = 0.01
-#: Cauchy constant of the robust surfel fit, in robust sigma (95 % efficiency
-#: under Gaussian noise; a view 5 sigma off the consensus keeps 18 % weight).
-ROBUST_C = 2.385
 
 
 def voxel_subsample(points: np.ndarray, cell: float) -> np.ndarray:
@@ -149,15 +138,6 @@ class Slicer:
         In the build frame (slicing planes are z = const).
     params : SliceParams, optional
     progress : callable(stage, done, total), optional
-
-    Attributes
-    ----------
-    robust : float
-        Cauchy constant of the surfel fit (:func:`~thicklayer.core.surfels.fit_surfels`),
-        0 for plain weighted least squares. Derived, not a parameter: on
-        (``ROBUST_C``) for noisy clouds (more than 24 neighbours) whose
-        local-fit residuals have heavy tails (``noise_tail`` above
-        ``HEAVY_TAILS``), i.e. merged views that disagree; off otherwise.
     """
 
     def __init__(self, cloud: Cloud, params: SliceParams | None = None, progress: ProgressFn = None):
@@ -172,7 +152,7 @@ class Slicer:
         self.tree = cKDTree(pts)
         self.spacing = point_spacing(pts, self.tree)
         self.spacing90 = point_spacing(pts, self.tree, quantile=0.9)
-        self.noise, self.noise_tail = noise_profile(pts, self.tree)
+        self.noise = noise_estimate(pts, self.tree)
         self.timings["stats"] = time.perf_counter() - t
         self.params = self._resolve(self._given)
         self._surfels: Surfels | None = None
@@ -200,20 +180,11 @@ class Slicer:
         sep = p.separation if p.separation is not None else max(4.0 * max(self.spacing90, s), 1.5)
         pole = p.pole_spacing if p.pole_spacing is not None else max(2.5 * s, 1.0) * (1 + 4 * min(ratio, 1.0))
         mf = p.min_feature if p.min_feature is not None else sep
-        # merged multi-view scans: where views overlap they disagree by more
-        # than their noise (registration error, artefacts at grazing angles),
-        # which shows as residuals with heavy tails (Gaussian noise: 0.27 %
-        # beyond 3 sigma). Their surfels are fitted robustly, to the views
-        # that agree (bunny scans, planes 2-49: p95 0.213 -> 0.187 mm)
-        self.robust = ROBUST_C if (k > 24 and self.noise_tail > HEAVY_TAILS) else 0.0
         vs = p.voter_spacing
         if vs is None:
             # clean clouds: every point votes (sparse votes leave gaps in the
-            # contours); noisy dense clouds: large neighbourhoods, fewer voters,
-            # and fewer still when every surfel is fitted twice (robust): one
-            # per 3/4 of the neighbourhood radius instead of 1/2 halves the
-            # surfels (bunny scans: 171k -> 86k) for 0.004 mm of p95
-            vs = s * np.sqrt(k / np.pi) * (0.75 if self.robust else 0.5) if k > 24 else 0.0
+            # contours); noisy dense clouds: large neighbourhoods, fewer voters
+            vs = s * np.sqrt(k / np.pi) / 2.0 if k > 24 else 0.0
         return replace(p, neighbours=k, ridge=ridge, separation=sep, pole_spacing=pole, min_feature=mf,
                        voter_spacing=float(vs))
 
@@ -221,8 +192,7 @@ class Slicer:
     def resolved(self) -> dict:
         d = asdict(self.params)
         d["band"] = self.band
-        d.update(point_spacing_mm=self.spacing, noise_mm=self.noise, noise_tail_share=self.noise_tail,
-                 robust=self.robust, voters=int(len(self.voters)))
+        d.update(point_spacing_mm=self.spacing, noise_mm=self.noise, voters=int(len(self.voters)))
         return d
 
     # -- surfels ------------------------------------------------------------
@@ -232,7 +202,7 @@ class Slicer:
             t = time.perf_counter()
             self._surfels = fit_surfels(self.cloud.points, k=self.params.neighbours,
                                         attenuation=self.params.attenuation, ridge=self.params.ridge,
-                                        tree=self.tree, progress=self.progress, robust=self.robust,
+                                        tree=self.tree, progress=self.progress,
                                         centres=None if len(self.voters) == len(self.cloud.points) else self.voters)
             self.timings["surfels"] = time.perf_counter() - t
         return self._surfels
