@@ -105,8 +105,11 @@ def point_mesh_distance(points: np.ndarray, vertices: np.ndarray, triangles: np.
     """
     p = np.asarray(points, float)
     tri = vertices[triangles]
-    edge = np.sqrt(_edges_sq(tri).max(axis=1))
-    tri = split_long(tri, 2.0 * float(np.median(edge)))
+    e2 = _edges_sq(tri).max(axis=1)
+    max_edge = 2.0 * float(np.median(np.sqrt(e2)))
+    long = e2 > max_edge * max_edge  # split_long's own test
+    if long.any():  # only the long ones are looked at again (the same soup as split_long(tri))
+        tri = np.concatenate([tri[~long], split_long(tri[long], max_edge)])
     cen = tri.mean(axis=1)
     rad = np.sqrt(np.max([np.einsum("ij,ij->i", d, d) for d in (tri[:, i] - cen for i in range(3))], axis=0))
     rmax = float(rad.max())
