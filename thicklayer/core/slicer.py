@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import math
 import multiprocessing as mp
-import os
 import time
 from dataclasses import asdict, dataclass, replace
 
@@ -21,7 +20,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..errors import InputError
-from ..progress import ProgressFn, report
+from ..progress import ProgressFn, default_workers, report
 from .contours import fit_layer
 from .stats import noise_estimate, point_spacing
 from .surfels import Surfels, fit_surfels
@@ -250,7 +249,7 @@ class Slicer:
         z_values = np.atleast_1d(np.asarray(z_values, float))
         self.surfels  # computed once, before any fork
         if workers is None:
-            workers = int(os.environ.get("THICKLAYER_WORKERS", min(4, os.cpu_count() or 1)))
+            workers = default_workers()
         n = len(z_values)
         results = []
         use_pool = workers > 1 and n >= 4 and "fork" in mp.get_all_start_methods()
