@@ -176,3 +176,23 @@ def test_bunny_scans_curved_5mm():
     assert all(s.isValid() for slab in part.slabs for s in slab.solids)
     rep = part.deviation(cloud)
     assert rep.overall["p95"] <= 0.5, rep.table()
+
+
+def test_a_contour_that_lives_inside_one_slab_is_reported_not_built():
+    """A small sphere (r 4 mm) beside a large one, between two planes 16 mm apart: the planes
+    see only the large sphere, the sections inside the slab see both. The part builds (the large
+    sphere), the small one is named in a note, and the volume is the large sphere's alone."""
+    big = Sphere(30.0).sample(30000, seed=3)
+    small = Sphere(4.0).sample(3000, seed=4) + [45.0, 0.0, 2.0]
+    part = build_part(cloud_from_array(np.vstack([big, small])), layer_height=16.0, z_start=-30.0 + 6.0,
+                      sides="curved")
+    notes = [n for n in part.notes if "lie on neither plane" in n]
+    assert len(notes) == 1, part.notes
+    slab = next(s for s in part.slabs if s.z0 < 2.0 < s.z1)
+    assert f"z {slab.z0:g} to {slab.z1:g}" in notes[0]
+    # one body, the large sphere's (within 1 %: curved sides and capped ends), nothing out at the
+    # small sphere (x 41 to 49 mm)
+    assert len(part.manifold.decompose()) == 1
+    assert part.volume == pytest.approx(4 / 3 * np.pi * 30.0 ** 3, rel=0.01)
+    vertices = np.asarray(part.mesh().vertices)
+    assert vertices[:, 0].max() < 31.0

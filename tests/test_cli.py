@@ -725,3 +725,21 @@ def test_readme_first_command_builds_the_sample(thicklayer_cmd, tmp_path):
     # the bunny stands ~155 mm tall: about 16 slabs of 10 mm; most of the scan within a millimetre
     assert 14 <= len(report["slabs"]) <= 18 and o["median"] < 1.0
     assert wall < 240  # leaves the install more than a minute of the 5 the README promises
+
+
+@needs_builder
+def test_build_prints_and_reports_what_it_left_out(capsys, tmp_path):
+    """A small sphere that lives between two planes is not built: build says so, in text and JSON."""
+    from thicklayer.core.analytic import Sphere
+
+    # planes at z -30, -14, 2, 18 (and 34): the small sphere spans z 6 to 14, inside one slab
+    pts = np.vstack([Sphere(30.0).sample(30000, seed=3), Sphere(4.0).sample(3000, seed=4) + [45.0, 0.0, 10.0]])
+    f = tmp_path / "two.xyz"
+    np.savetxt(f, pts)
+    args = ("build", f, "--layer-height", 16, "--sides", "curved", "-o", tmp_path / "p.step")
+    rc, out, _ = run(capsys, *args)
+    assert rc == 0
+    printed = [ln for ln in out.splitlines() if ln.startswith("note: ") and "lie on neither plane" in ln]
+    assert len(printed) == 1
+    report = run_json(capsys, *args)
+    assert [n for n in report["notes"] if "lie on neither plane" in n] == [printed[0][len("note: "):]]

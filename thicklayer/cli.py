@@ -746,6 +746,8 @@ def build_command(
               f"p95 {o['p95']:.3f} mm, max {o['max']:.3f} mm"]
     if o.get("outside_planes"):
         lines.append(f"  {o['outside_planes']:,} of them lie beyond the first or last plane (not in any slab)")
+    # what the build repaired or estimated (a cap guessed, a side made ruled, a contour not built)
+    lines += [f"note: {n}" for n in part.notes]
     lines += ["", deviation.table(), ""]
     if "report" in targets:
         lines.append(f"wrote {files['report']}")
@@ -794,6 +796,7 @@ def build_summary(part, deviation, slicer, cloud, files: dict[str, str], wall: f
         "deviation": deviation.to_dict(),
         "slicer_params": slicer.resolved,
         "build_params": part.params.to_dict(),
+        "notes": list(part.notes),
         "timings_s": {**part.timings, "wall": wall},
     }
 

@@ -572,6 +572,17 @@ class Planner:
         # the end slabs hold the part's ends: their outer plane cuts the scan at its extreme,
         # where the section says little about the volume (checked as a note, not an error)
         topology |= i in (0, self.n - 1)
+        # a contour that the sections between the planes show but neither plane does (it
+        # appears and ends inside the slab: a bump, a fin) is not built, while the prismatoid
+        # estimate counts it: the volume check is then a note, and the note says so
+        on_planes = max(sum(not s.hole for s in self.secs[i]), sum(not s.hole for s in self.secs[i + 1]))
+        inside = [(z, sum(not s.hole for s in secs) - on_planes) for z, secs in zip(self.mid_z[i], self.mids[i])]
+        inside = [(z, k) for z, k in inside if k > 0]
+        if inside and not topology:
+            topology = True
+            self.notes.append(f"{label}: {inside[0][1]} contour(s) at z = {inside[0][0]:g} mm lie on neither "
+                              "plane (they appear and end inside the slab) and are not built; "
+                              "thinner slabs would catch them")
         used = [chains[c] for (_, plane, _), c in chain_of.items() if plane in (i, i + 1)]
         pairings = [p for c in {id(c): c for c in used if c is not None}.values()
                     if (p := c.pairing(z0, z1)) is not None]
