@@ -53,18 +53,11 @@ def _second_difference(n: int, periodic: bool):
 # On span [i, i+1) with t = u - i the four non-zero basis functions act on the
 # poles i, i+1, i+2, i+3 (mod n); these are the standard uniform cubic weights.
 
-def _cubic_basis(u: np.ndarray, n: int, der: int = 0):
+def _cubic_basis(u: np.ndarray, n: int):
+    """Pole indices (m, 4) and their basis weights (m, 4) at parameters ``u`` of the periodic cubic."""
     i = np.floor(u).astype(np.int64)
-    t = (u - i)[:, None]
-    i = np.mod(i, n)
-    idx = np.mod(i[:, None] + np.arange(4), n)
-    if der == 0:
-        v = np.hstack([(1 - t) ** 3, 3 * t ** 3 - 6 * t ** 2 + 4, -3 * t ** 3 + 3 * t ** 2 + 3 * t + 1, t ** 3]) / 6
-    elif der == 1:
-        v = np.hstack([-(1 - t) ** 2, 3 * t ** 2 - 4 * t, -3 * t ** 2 + 2 * t + 1, t ** 2]) / 2
-    else:
-        v = np.hstack([1 - t, 3 * t - 2, 1 - 3 * t, t])
-    return idx, v
+    idx = np.mod(np.mod(i, n)[:, None] + np.arange(4), n)
+    return idx, cubic.basis(u - i)
 
 
 def _band_entry(band: np.ndarray, n: int, r: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -110,11 +103,8 @@ def _solve_periodic_cubic(u, pts, w, n, smooth):
     if n < 7:
         return _solve_periodic_cubic_coo(u, pts, w, n, smooth)
     i = np.floor(u).astype(np.int64)
-    t = u - i
+    v = cubic.basis(u - i).T
     i = np.mod(i, n)
-    t2 = t * t
-    t3 = t2 * t
-    v = ((1 - t) ** 3 / 6, (3 * t3 - 6 * t2 + 4) / 6, (-3 * t3 + 3 * t2 + 3 * t + 1) / 6, t3 / 6)
     wv = [w * b for b in v]
     rhs = np.zeros((n, 2))
     for a in range(4):

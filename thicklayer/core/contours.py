@@ -417,7 +417,7 @@ def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight
         return []
     cell = separation / 2.5
     vote_cell = cell_index(votes.positions, cell)
-    chain_all, ctan_all, cw_all = thin(votes.positions, votes.tangents, votes.weights, cell)
+    chain_all, ctan_all, cw_all = cell_means(vote_cell, votes.positions, votes.tangents, votes.weights)
     chain_votes = Votes(chain_all, ctan_all, cw_all, np.arange(len(chain_all)))
     contours: list[Contour] = []
     for cg in separate(chain_votes, separation):

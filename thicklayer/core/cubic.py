@@ -21,6 +21,12 @@ _M = np.array([[1.0, 4.0, 1.0, 0.0],
                [-1.0, 3.0, -3.0, 1.0]]) / 6.0
 
 
+def basis(t: np.ndarray) -> np.ndarray:
+    """Weights (m, 4) of the poles ``i .. i+3`` at ``t = u - i`` in [0, 1) on span ``i``."""
+    t = np.asarray(t, float)[:, None]
+    return np.hstack([np.ones_like(t), t, t * t, t * t * t]) @ _M
+
+
 def span_coefficients(poles: np.ndarray) -> np.ndarray:
     """Polynomial coefficients (n, 4, d) of every span of the periodic cubic with ``poles`` (n, d)."""
     p = np.asarray(poles, float)
