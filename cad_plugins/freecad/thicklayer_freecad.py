@@ -35,6 +35,7 @@ from thicklayer.core.io import cloud_from_array, read_cloud
 from thicklayer.core.slicer import SliceParams, Slicer
 from thicklayer.core.types import Cloud, Contour
 from thicklayer.errors import InputError, LoftError, ThickLayerError
+from thicklayer.kernel.sections import best_roll  # numpy/scipy only: no CAD kernel in FreeCAD's process
 
 SIDES = ("vertical", "slanted", "curved")
 UNITS = ("mm", "cm", "m", "in")
@@ -269,19 +270,15 @@ def seam_matched(lower: Contour, upper: Contour) -> Contour:
     sides twist the side through itself (OCCT still calls the solid valid, and
     a fuse of two such lofts falls into pieces). The shift chosen is the one
     that brings the two curves, each about its own centroid and sampled evenly
-    in parameter, closest together (circular cross-correlation). Contours that
-    are not uniform periodic cubics are returned as they are.
+    in parameter, closest together (the kernel's :func:`best_roll`). Contours
+    that are not uniform periodic cubics are returned as they are.
     """
     if not (cubic.is_uniform_periodic(lower.degree, lower.knots, lower.closed, len(lower.control_points))
             and cubic.is_uniform_periodic(upper.degree, upper.knots, upper.closed, len(upper.control_points))):
         return upper
-    a = lower.sample(SEAM_SAMPLES)
-    b = upper.sample(SEAM_SAMPLES)
-    za = (a[:, 0] - a[:, 0].mean()) + 1j * (a[:, 1] - a[:, 1].mean())
-    zb = (b[:, 0] - b[:, 0].mean()) + 1j * (b[:, 1] - b[:, 1].mean())
-    corr = np.real(np.fft.ifft(np.conj(np.fft.fft(za)) * np.fft.fft(zb)))
+    shift, _ = best_roll(lower.sample(SEAM_SAMPLES), upper.sample(SEAM_SAMPLES))
     n = len(upper.poles)
-    k = int(round(int(np.argmax(corr)) * n / SEAM_SAMPLES)) % n
+    k = int(round(shift * n / SEAM_SAMPLES)) % n
     if k == 0:
         return upper
     poles = np.roll(upper.poles, -k, axis=0)
