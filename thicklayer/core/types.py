@@ -146,6 +146,13 @@ class Contour:
         k = self.degree
         return float(self.knots[k]), float(self.knots[-k - 1])
 
+    def _uniform_spans(self) -> np.ndarray | None:
+        """Span coefficients when this is a uniform periodic cubic (the slicer's curves), else None."""
+        cp = np.asarray(self.control_points, float)
+        if cubic.is_uniform_periodic(self.degree, self.knots, self.closed, len(cp)):
+            return cubic.span_coefficients(cp[:-3])
+        return None
+
     def bspline(self) -> BSpline:
         return BSpline(np.asarray(self.knots, float), np.asarray(self.control_points, float), self.degree, extrapolate=False)
 
@@ -153,9 +160,9 @@ class Contour:
         """Points (len(u), 2) at parameters ``u`` (clipped to the domain)."""
         a, b = self.domain
         u = np.clip(np.asarray(u, float), a, b)
-        cp = np.asarray(self.control_points, float)
-        if cubic.is_uniform_periodic(self.degree, self.knots, self.closed, len(cp)):
-            return cubic.evaluate(cubic.span_coefficients(cp[:-3]), u)
+        coeffs = self._uniform_spans()
+        if coeffs is not None:
+            return cubic.evaluate(coeffs, u)
         return self.bspline()(u)
 
     def sample(self, n: int = 400, endpoint: bool | None = None) -> np.ndarray:
@@ -177,9 +184,9 @@ class Contour:
         Exact for the uniform periodic cubics the slicer makes; otherwise the
         shoelace area of ``n`` samples.
         """
-        cp = np.asarray(self.control_points, float)
-        if cubic.is_uniform_periodic(self.degree, self.knots, self.closed, len(cp)):
-            return cubic.signed_area(cubic.span_coefficients(cp[:-3]))
+        coeffs = self._uniform_spans()
+        if coeffs is not None:
+            return cubic.signed_area(coeffs)
         p = self.sample(n, endpoint=False)
         x, y = p[:, 0], p[:, 1]
         return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
