@@ -35,7 +35,9 @@ from thicklayer.core.io import cloud_from_array, read_cloud
 from thicklayer.core.slicer import SliceParams, Slicer
 from thicklayer.core.types import Cloud, Contour
 from thicklayer.errors import InputError, LoftError, ThickLayerError
-from thicklayer.kernel.sections import best_roll  # numpy/scipy only: no CAD kernel in FreeCAD's process
+from thicklayer.kernel.sections import (
+    best_roll,  # numpy/scipy only: no CAD kernel in FreeCAD's process
+)
 
 SIDES = ("vertical", "slanted", "curved")
 UNITS = ("mm", "cm", "m", "in")
