@@ -110,8 +110,11 @@ def write_xyz(path, pts, normals=None, delim=" ", header=None, comments=False, e
     Path(path).write_text("\n".join(lines) + "\n")
 
 
-def write_pcd(path, pts, normals=None, mode="ascii", dtype="f4", order=None):
-    """PCD v0.7 with fields in ``order`` (default x y z [normal_*]), a padding field and a count-3 field."""
+def write_pcd(path, pts, normals=None, mode="ascii", dtype="f4", order=None, viewpoint="0 0 0 1 0 0 0"):
+    """PCD v0.7 with fields in ``order`` (default x y z [normal_*]), a padding field and a count-3 field.
+
+    ``viewpoint`` is the VIEWPOINT line's values (None: no VIEWPOINT line).
+    """
     import lzf
 
     fields = {"x": pts[:, 0], "y": pts[:, 1], "z": pts[:, 2]}
@@ -125,7 +128,9 @@ def write_pcd(path, pts, normals=None, mode="ascii", dtype="f4", order=None):
     head = ["# .PCD v0.7 - Point Cloud Data file format", "VERSION 0.7", "FIELDS " + " ".join(order),
             "SIZE " + " ".join(str(size) for _ in order), "TYPE " + " ".join("F" for _ in order),
             "COUNT " + " ".join(str(count[k]) for k in order), f"WIDTH {len(pts)}", "HEIGHT 1",
-            "VIEWPOINT 0 0 0 1 0 0 0", f"POINTS {len(pts)}", f"DATA {mode}"]
+            f"VIEWPOINT {viewpoint}", f"POINTS {len(pts)}", f"DATA {mode}"]
+    if viewpoint is None:
+        head.remove("VIEWPOINT None")
     out = ("\n".join(head) + "\n").encode()
     arrays = [np.asarray(fields[k], dtype).reshape(len(pts), count[k]) for k in order]
     if mode == "ascii":
@@ -171,6 +176,10 @@ def test_ply_round_trip(tmp_path, variant):
         assert_close(cloud.normals, nrm, rtol=1e-6)
     else:
         assert cloud.normals is None
+    if variant.get("after", True):      # a range_grid element: a range image, seen along +z
+        assert np.array_equal(cloud.views, np.tile([0.0, 0.0, 1.0], (len(pts), 1)))
+    else:
+        assert cloud.views is None
     assert cloud.notes == []
     assert cloud.source == str(path)
 
@@ -520,3 +529,145 @@ def test_sample_bunny_is_reproducible(tmp_path):
     spec.loader.exec_module(mod)
     mod.main(["make_bunny_sample.py", str(DATA), str(tmp_path / "bunny.ply")])
     assert (tmp_path / "bunny.ply").read_bytes() == (ROOT / "samples" / "bunny.ply").read_bytes()
+
+
+# -- view directions ------------------------------------------------------------
+
+def _unit(v):
+    v = np.asarray(v, float)
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+@needs_data
+def test_conf_views_are_each_scans_z_in_the_build_frame():
+    cloud = read_cloud(SCANS / "bun.conf", units="m", axis="y", outliers=False)
+    assert cloud.views is not None and cloud.views.shape == cloud.points.shape
+    assert np.abs(np.linalg.norm(cloud.views, axis=1) - 1.0).max() < 1e-12
+    assert len(np.unique(cloud.views, axis=0)) == 10
+    assert describe_cloud(cloud)["views"] is True
+    # bun000's quaternion is the identity: its view is the build-frame image of the file's +z
+    R = build_rotation("y")
+    assert np.allclose(cloud.rotation, R)
+    n0 = _header_count(SCANS / "bun000.ply")
+    assert np.allclose(cloud.views[:n0], R @ [0.0, 0.0, 1.0], atol=1e-12)
+    assert np.allclose(cloud.views[0], [0.0, -1.0, 0.0], atol=1e-12)
+    # every scan: its own +z, rotated like its points (row vectors: z @ R(q)), then into the build frame
+    start = 0
+    for line in (SCANS / "bun.conf").read_text().splitlines():
+        tok = line.split()
+        if not tok or tok[0] != "bmesh":
+            continue
+        n = _header_count(SCANS / tok[1])
+        q = np.array(tok[5:9], float)
+        expected = R @ (np.array([0.0, 0.0, 1.0]) @ quaternion_matrix(q / np.linalg.norm(q)))
+        assert np.allclose(cloud.views[start:start + n], expected, atol=1e-9), tok[1]
+        start += n
+    assert start == len(cloud)
+
+
+@needs_data
+def test_single_stanford_scan_views_are_z():
+    cloud = read_cloud(SCANS / "bun045.ply", units="m", axis="x")
+    assert np.allclose(cloud.views, build_rotation("x") @ [0.0, 0.0, 1.0], atol=1e-12)
+    assert len(cloud.views) == len(cloud)
+
+
+def test_range_image_ply_views_are_z(tmp_path):
+    pts, _ = random_cloud(n=200)
+    rows = "\n".join(" ".join(repr(float(v)) for v in p) for p in pts)
+    grid = "\n".join("1 %d" % i for i in range(200)) + "\n0\n0"
+    vertex = "element vertex 200\nproperty float x\nproperty float y\nproperty float z\n"
+
+    def ply(info, grid_element):
+        return (f"ply\nformat ascii 1.0\nobj_info {info}\n{vertex}{grid_element}end_header\n{rows}\n"
+                + (grid + "\n" if grid_element else ""))
+
+    path = tmp_path / "range.ply"
+    path.write_text(ply("num_cols 2", "element range_grid 202\nproperty list uchar int vertex_indices\n"))
+    cloud = read_cloud(path, recenter=False, axis="-y")
+    assert np.allclose(cloud.views, build_rotation("-y") @ [0.0, 0.0, 1.0], atol=1e-12)
+    # the Cyberware flag alone also marks a range image; a plain PLY has no views
+    path.write_text(ply("is_cyberware_data 1", ""))
+    assert np.array_equal(read_cloud(path, recenter=False).views, np.tile([0.0, 0.0, 1.0], (200, 1)))
+    path.write_text(ply("is_cyberware_data 0", ""))
+    cloud = read_cloud(path, recenter=False)
+    assert cloud.views is None and describe_cloud(cloud)["views"] is False
+
+
+def test_cleaning_keeps_views_aligned():
+    """NaN rows, duplicates (the first is kept) and a stray point drop their views with them."""
+    pts, _ = random_cloud(n=300)
+    views = _unit(np.random.default_rng(7).normal(size=(300, 3)))
+    pts[[3, 50, 51]] = np.nan
+    pts[[10, 20, 299]] = pts[[9, 2, 0]]           # exact duplicates of earlier rows, with other views
+    pts[150] = [5e3, 5e3, 5e3]                       # isolated
+    R = build_rotation("x")
+    cloud = cloud_from_array(pts, axis="x", recenter=False, views=views * 2.5, normals=views)
+    kept = np.setdiff1d(np.arange(300), [3, 50, 51, 10, 20, 299, 150])
+    assert any("isolated" in n for n in cloud.notes) and any("duplicate" in n for n in cloud.notes)
+    assert len(cloud) == len(kept)
+    assert_close(cloud.points, pts[kept] @ R.T, rtol=1e-12)
+    assert np.abs(cloud.views - views[kept] @ R.T).max() < 1e-12       # rotated, unit, in step
+    assert np.abs(cloud.views - cloud.normals).max() < 1e-15           # cleaned exactly like the normals
+
+
+def test_pcd_viewpoint_views_point_at_the_sensor(tmp_path):
+    pts, _ = random_cloud()
+    pts[7] = np.nan                                   # an organised cloud's missing return
+    pts[8] = pts[6]
+    sensor = np.array([100.0, -50.0, 200.0])
+    path = tmp_path / "vp.pcd"
+    write_pcd(path, pts, mode="binary", dtype="f8", viewpoint="100 -50 200 0.7071068 0 0.7071068 0")
+    cloud = read_cloud(path, axis="y", recenter=True)
+    kept = np.setdiff1d(np.arange(len(pts)), [7, 8])
+    R = build_rotation("y")
+    assert len(cloud) == len(kept)
+    expected = _unit(sensor - pts[kept]) @ R.T
+    assert np.abs(cloud.views - expected).max() < 1e-12
+    # in the build frame too, each view runs from its point towards the sensor
+    sensor_build = R @ (sensor - cloud.offset)
+    assert np.abs(cloud.views - _unit(sensor_build - cloud.points)).max() < 1e-9
+    # the same file in metres: directions do not scale
+    assert np.abs(read_cloud(path, units="m", axis="y").views - expected).max() < 1e-12
+
+
+@pytest.mark.parametrize("viewpoint", ["0 0 0 1 0 0 0", "0.0 0 -0 1.0 0 0 0", None])
+def test_pcd_default_or_missing_viewpoint_gives_no_views(tmp_path, viewpoint):
+    pts, nrm = random_cloud()
+    path = tmp_path / "default.pcd"
+    write_pcd(path, pts, nrm, viewpoint=viewpoint)
+    cloud = read_cloud(path)
+    assert cloud.views is None and cloud.normals is not None
+    assert cloud.notes == []
+
+
+def test_pcd_bad_viewpoint_is_ignored_with_a_note(tmp_path):
+    pts, _ = random_cloud()
+    path = tmp_path / "bad.pcd"
+    write_pcd(path, pts, viewpoint="1 2 3")
+    cloud = read_cloud(path)
+    assert cloud.views is None and len(cloud) == len(pts)
+    assert cloud.notes == ["ignored the VIEWPOINT on line 9 ('1 2 3'): it should be 7 numbers, tx ty tz qw qx qy qz"]
+
+
+def test_bad_views_in_cloud_from_array():
+    pts, nrm = random_cloud()
+    with pytest.raises(InputError, match="scan-7: 499 views for 500 points") as err:
+        cloud_from_array(pts, views=nrm[:-1], source="scan-7")
+    assert err.value.hint == "give one view direction per point, or none"
+    with pytest.raises(InputError, match=r"scan-7: views must have shape \(n, 3\)"):
+        cloud_from_array(pts, views=nrm[:, :2], source="scan-7")
+    # a row that is not finite or zero: the views are ignored with a note, the normals stay
+    note = ["ignored the file's view directions: 1 of them are zero or not finite"]
+    for bad in ([0.0, np.inf, 0.0], [0.0, 0.0, 0.0]):
+        views = nrm.copy()
+        views[4] = bad
+        cloud = cloud_from_array(pts, views=views, normals=nrm)
+        assert cloud.views is None and cloud.normals is not None
+        assert cloud.notes == note
+
+
+def test_arrays_without_views_have_none():
+    pts, nrm = random_cloud()
+    cloud = cloud_from_array(pts, normals=nrm)
+    assert cloud.views is None and describe_cloud(cloud)["views"] is False

@@ -11,14 +11,23 @@ Formats (by extension, case-insensitive):
 * ``.ply``: ASCII, binary little/big endian; any numeric property type;
   optional normals ``nx ny nz``; any other elements (also variable-length
   lists such as the Stanford scans' ``range_grid``), before or after the
-  vertices; CRLF line ends.
+  vertices; CRLF line ends. A Cyberware/Stanford range image (``obj_info
+  is_cyberware_data 1`` or a ``range_grid`` element) was seen along its +z:
+  every point gets the view direction (0, 0, 1).
 * ``.xyz .txt .csv .asc``: whitespace, comma or semicolon separated columns
   ``x y z [nx ny nz] ...``, optional header line, ``#`` comments.
 * ``.pcd``: PCL's ASCII, binary and binary_compressed (LZF) data; fields in
-  any order (``x y z`` and optionally ``normal_x normal_y normal_z``).
+  any order (``x y z`` and optionally ``normal_x normal_y normal_z``). A
+  ``VIEWPOINT tx ty tz qw qx qy qz`` other than PCL's default ``0 0 0 1 0 0
+  0`` (which means "unknown") gives each point the direction towards the
+  sensor at ``(tx, ty, tz)``.
 * ``.las .laz``: through laspy (LAZ needs its ``lazrs`` backend).
 * ``.conf``: a Stanford range-scan configuration; all its ``bmesh`` scans
-  are read and merged (``p' = R(q)^-1 p + t``).
+  are read and merged (``p' = R(q)^-1 p + t``); each scan's view direction
+  is its own +z rotated the same way.
+
+View directions (``Cloud.views``) are unit vectors, sign not significant;
+formats that do not record the viewpoint give None.
 
 The module is pure numpy; laspy and lzf are imported only when such a file
 is read. Every failure is a one-line :class:`~thicklayer.errors.InputError`
@@ -73,6 +82,7 @@ class _Raw(NamedTuple):
     points: np.ndarray          # (n, 3) float64, file units
     normals: np.ndarray | None  # (n, 3) float64 or None
     notes: list[str]
+    views: np.ndarray | None = None  # (n, 3) scanner viewing directions (any length, any sign) or None
 
 
 # ---------------------------------------------------------------------------
@@ -106,7 +116,8 @@ def read_cloud(path, units: str = "mm", axis="z", recenter="auto", min_points: i
     Cloud
         ``points`` (n, 3) float64 mm in the build frame, ``rotation``,
         ``offset`` (mm, input frame), rotated unit ``normals`` if the file had
-        them, ``notes`` on what was cleaned.
+        them, rotated unit ``views`` if it records the scanner's viewpoint
+        (see the module docstring), ``notes`` on what was cleaned.
 
     Raises
     ------
@@ -121,11 +132,11 @@ def read_cloud(path, units: str = "mm", axis="z", recenter="auto", min_points: i
     recenter = _recenter_mode(recenter, source)
     raw = _read_any(Path(path), source)
     return _finish(raw.points, raw.normals, scale, units, rotation, recenter, source, min_points, raw.notes,
-                   outliers)
+                   outliers, raw.views)
 
 
 def cloud_from_array(points, units: str = "mm", axis="z", recenter="auto", source: str = "<array>",
-                     normals=None, min_points: int = 4, outliers: bool = True) -> Cloud:
+                     normals=None, min_points: int = 4, outliers: bool = True, views=None) -> Cloud:
     """Wrap an array of points as a :class:`~thicklayer.core.types.Cloud`.
 
     Same cleaning, scaling, recentring and rotation as :func:`read_cloud`.
@@ -145,22 +156,38 @@ def cloud_from_array(points, units: str = "mm", axis="z", recenter="auto", sourc
         synthetic clouds, so the default is 4, not ``MIN_POINTS``).
     outliers : bool
         As for :func:`read_cloud`.
+    views : (n, 3) array_like, optional
+        The scanner's viewing direction at each point, input frame (any
+        length and sign; they are normalised and rotated like the normals).
 
     Returns
     -------
     Cloud
+
+    Raises
+    ------
+    InputError
+        As for :func:`read_cloud`, and ``normals`` or ``views`` that are not
+        (n, 3) numbers with one row per point.
     """
     scale = _unit_scale(units, source)
     rotation = build_rotation(axis, source)
     recenter = _recenter_mode(recenter, source)
     pts = as_points(points, source)
-    nrm = None
-    if normals is not None:
-        nrm = as_points(normals, source, "normals")
-        if len(nrm) != len(pts):
-            raise InputError(f"{source}: {len(nrm):,} normals for {len(pts):,} points",
-                             hint="give one normal per point, or none")
-    return _finish(pts, nrm, scale, units, rotation, recenter, source, min_points, [], outliers)
+    nrm = _per_point(normals, pts, source, "normals", "normal")
+    vws = _per_point(views, pts, source, "views", "view direction")
+    return _finish(pts, nrm, scale, units, rotation, recenter, source, min_points, [], outliers, vws)
+
+
+def _per_point(arr, pts: np.ndarray, source: str, what: str, one: str) -> np.ndarray | None:
+    """``arr`` as (n, 3) float64 with one row per point of ``pts``, or None when it is None."""
+    if arr is None:
+        return None
+    arr = as_points(arr, source, what)
+    if len(arr) != len(pts):
+        raise InputError(f"{source}: {len(arr):,} {what} for {len(pts):,} points",
+                         hint=f"give one {one} per point, or none")
+    return arr
 
 
 def build_rotation(axis, source: str | None = None) -> np.ndarray:
@@ -211,8 +238,9 @@ def describe_cloud(cloud: Cloud) -> dict[str, Any]:
     -------
     dict
         ``source``, ``units`` (declared), ``points`` (count), ``normals``
-        (bool), ``bounds_input_mm`` and ``bounds_build_mm`` (each
-        ``{"min": [x, y, z], "max": [x, y, z]}``), ``extent_mm`` (build frame
+        and ``views`` (bools: whether the cloud has them), ``bounds_input_mm``
+        and ``bounds_build_mm`` (each ``{"min": [x, y, z], "max": [x, y,
+        z]}``), ``extent_mm`` (build frame
         [dx, dy, dz]), ``offset_mm``, ``units_guess`` (e.g. ``"probably
         metres"``), ``notes``, and ``spacing_mm`` / ``noise_mm`` from
         :mod:`thicklayer.core.stats` (None while it is not there).
@@ -231,6 +259,7 @@ def describe_cloud(cloud: Cloud) -> dict[str, Any]:
         "units": cloud.units,
         "points": int(len(pts)),
         "normals": cloud.normals is not None,
+        "views": cloud.views is not None,
         "bounds_input_mm": bounds(inp),
         "bounds_build_mm": bounds(pts),
         "extent_mm": extent.tolist(),
@@ -257,7 +286,8 @@ def describe_cloud(cloud: Cloud) -> dict[str, Any]:
 # frame, units, cleaning
 # ---------------------------------------------------------------------------
 
-def _finish(pts, nrm, scale, units, rotation, recenter, source, min_points, notes, outliers=True) -> Cloud:
+def _finish(pts, nrm, scale, units, rotation, recenter, source, min_points, notes, outliers=True,
+            views=None) -> Cloud:
     pts = np.asarray(pts, dtype=np.float64)
     if scale != 1.0:
         pts = pts * scale
@@ -271,15 +301,8 @@ def _finish(pts, nrm, scale, units, rotation, recenter, source, min_points, note
             notes.append(f"removed {int(stray.sum()):,} isolated point(s): mean distance to their 6 nearest "
                          f"neighbours over {OUTLIER_FACTOR:g}x the cloud's median")
             p, keep = p[~stray], keep[~stray]
-    if nrm is not None:
-        nrm = np.asarray(nrm, dtype=np.float64)[keep]
-        length = np.linalg.norm(nrm, axis=1)
-        bad = int(np.count_nonzero(~(np.isfinite(length) & (length > 0))))
-        if bad:
-            notes.append(f"ignored the file's normals: {bad:,} of them are zero or not finite")
-            nrm = None
-        else:
-            nrm = nrm / length[:, None]
+    nrm = _unit_rows(nrm, keep, "normals", notes)
+    views = _unit_rows(views, keep, "view directions", notes)
     lo, hi = p.min(axis=0), p.max(axis=0)
     centre = 0.5 * (lo + hi)
     if recenter is True or (recenter == "auto" and float(np.linalg.norm(centre)) > RECENTER_DISTANCE):
@@ -289,12 +312,23 @@ def _finish(pts, nrm, scale, units, rotation, recenter, source, min_points, note
                      f"({', '.join(f'{v:.12g}' for v in offset)}) mm")
     else:
         offset = np.zeros(3)
-    if not np.array_equal(rotation, np.eye(3)):
-        p = p @ rotation.T
-        if nrm is not None:
-            nrm = nrm @ rotation.T
-    return Cloud(points=np.ascontiguousarray(p), rotation=rotation, offset=offset, normals=nrm,
+    if not np.array_equal(rotation, np.eye(3)):  # directions turn with the points, unshifted
+        p, nrm, views = (None if a is None else a @ rotation.T for a in (p, nrm, views))
+    return Cloud(points=np.ascontiguousarray(p), rotation=rotation, offset=offset, normals=nrm, views=views,
                  source=source, units=_canonical_unit(units, source), notes=notes)
+
+
+def _unit_rows(vec, keep: np.ndarray, what: str, notes: list[str]) -> np.ndarray | None:
+    """Rows ``keep`` of the per-point directions ``vec``, normalised; None (noted) if one is zero or not finite."""
+    if vec is None:
+        return None
+    vec = np.asarray(vec, dtype=np.float64)[keep]
+    length = np.linalg.norm(vec, axis=1)
+    bad = int(np.count_nonzero(~(np.isfinite(length) & (length > 0))))
+    if bad:
+        notes.append(f"ignored the file's {what}: {bad:,} of them are zero or not finite")
+        return None
+    return vec / length[:, None]
 
 
 def _canonical_unit(units, source) -> str:
@@ -471,7 +505,7 @@ class _PlyElement(NamedTuple):
 
 def _read_ply(path: Path, source: str) -> _Raw:
     data = path.read_bytes()
-    fmt, elements, body_start, n_header_lines = _ply_header(data, source)
+    fmt, elements, body_start, n_header_lines, cyberware = _ply_header(data, source)
     vi = next((i for i, e in enumerate(elements) if e.name in ("vertex", "vertices")), None)
     if vi is None:
         raise malformed(source, "the PLY header has no 'element vertex'", line=None,
@@ -505,7 +539,10 @@ def _read_ply(path: Path, source: str) -> _Raw:
         cols = _ply_binary_vertices(data, pos, vert, endian, source)
     pts = np.column_stack([np.asarray(cols[i], dtype=np.float64) for i in want])
     nrm = None if nrm_idx is None else np.column_stack([np.asarray(cols[i], dtype=np.float64) for i in nrm_idx])
-    return _Raw(pts, nrm, [])
+    views = None
+    if cyberware or any(e.name == "range_grid" for e in elements):  # a range image, seen along its +z
+        views = np.broadcast_to(np.array([0.0, 0.0, 1.0]), pts.shape)
+    return _Raw(pts, nrm, [], views)
 
 
 def _ply_header(data: bytes, source: str):
@@ -517,10 +554,12 @@ def _ply_header(data: bytes, source: str):
         raise malformed(source, "the PLY header has no 'end_header' line")
     end, body_start = found.start() + 1, found.end()
     lines = data[:end].decode("latin-1").splitlines()
-    fmt = None
+    fmt, cyberware = None, False
     elements: list[_PlyElement] = []
     for no, line in enumerate(lines, start=1):
         tok = line.split()
+        if tok[:3] == ["obj_info", "is_cyberware_data", "1"]:
+            cyberware = True
         if not tok or tok[0] in ("ply", "comment", "obj_info"):
             continue
         if tok[0] == "format" and len(tok) >= 2:
@@ -546,7 +585,7 @@ def _ply_header(data: bytes, source: str):
             raise malformed(source, f"cannot read PLY header line {_clip(line)!r}", line=no)
     if fmt is None:
         raise malformed(source, "the PLY header has no 'format' line")
-    return fmt, elements, body_start, len(lines) + 1
+    return fmt, elements, body_start, len(lines) + 1, cyberware
 
 
 def _ply_ascii_lists(body: bytes, skip: int, vert: _PlyElement, first_line: int, source: str) -> np.ndarray:
@@ -710,6 +749,7 @@ def _read_xyz(path: Path, source: str) -> _Raw:
 def _read_pcd(path: Path, source: str) -> _Raw:
     data = path.read_bytes()
     head: dict[str, list[str]] = {}
+    head_line: dict[str, int] = {}
     pos, no = 0, 0
     while True:
         nl = data.find(b"\n", pos)
@@ -721,6 +761,7 @@ def _read_pcd(path: Path, source: str) -> _Raw:
             continue
         key, *vals = line.split()
         head[key.upper()] = vals
+        head_line[key.upper()] = no
         if key.upper() == "DATA":
             break
     try:
@@ -763,7 +804,32 @@ def _read_pcd(path: Path, source: str) -> _Raw:
         if all(c in names for c in trip):
             nrm = np.column_stack([cols[names.index(c)] for c in trip]).astype(np.float64)
             break
-    return _Raw(pts, nrm, [])
+    notes: list[str] = []
+    sensor = _pcd_viewpoint(head.get("VIEWPOINT"), head_line.get("VIEWPOINT"), notes)
+    return _Raw(pts, nrm, notes, None if sensor is None else sensor - pts)
+
+
+#: PCL writes this VIEWPOINT (sensor at the origin, no rotation) when it does not know the sensor's pose.
+_PCD_DEFAULT_VIEWPOINT = (0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
+
+
+def _pcd_viewpoint(vals: list[str] | None, line: int | None, notes: list[str]) -> np.ndarray | None:
+    """Sensor origin ``(tx, ty, tz)`` of a PCD ``VIEWPOINT tx ty tz qw qx qy qz``.
+
+    None when the line is absent or PCL's default; also when it is not 7
+    finite numbers, with a note (the points are still good).
+    """
+    if vals is None:
+        return None
+    try:
+        vp = tuple(float(v) for v in vals)
+    except ValueError:
+        vp = ()
+    if len(vp) != 7 or not all(math.isfinite(v) for v in vp):
+        notes.append(f"ignored the VIEWPOINT on line {line} ({_clip(' '.join(vals))!r}): "
+                     "it should be 7 numbers, tx ty tz qw qx qy qz")
+        return None
+    return None if vp == _PCD_DEFAULT_VIEWPOINT else np.array(vp[:3])
 
 
 def _pcd_decompress(data: bytes, pos: int, npts: int, dtypes, counts, source: str) -> list:
@@ -824,7 +890,7 @@ def _read_las(path: Path, source: str) -> _Raw:
 
 def _read_conf(path: Path, source: str) -> _Raw:
     text = path.read_bytes().decode("latin-1")
-    pts, nrms, n_scans = [], [], 0
+    pts, nrms, views, n_scans = [], [], [], 0
     for no, line in enumerate(text.splitlines(), start=1):
         tok = line.split("#", 1)[0].split()
         if not tok or tok[0] == "camera":
@@ -850,12 +916,14 @@ def _read_conf(path: Path, source: str) -> _Raw:
         rot = quaternion_matrix(q / qn)
         pts.append(raw.points @ rot + t)  # p' = R(q)^-1 p + t, with row vectors
         nrms.append(None if raw.normals is None else raw.normals @ rot)
+        views.append(np.broadcast_to(np.array([0.0, 0.0, 1.0]) @ rot, raw.points.shape))  # the scan's +z
         n_scans += 1
     if not n_scans:
         raise InputError(f"{source}: the .conf names no scans", hint="it needs 'bmesh FILE ...' lines")
     merged = np.concatenate(pts)
     nrm = None if any(n is None for n in nrms) else np.concatenate(nrms)
-    return _Raw(merged, nrm, [f"merged {n_scans} scans ({len(merged):,} points) from {path.name}"])
+    return _Raw(merged, nrm, [f"merged {n_scans} scans ({len(merged):,} points) from {path.name}"],
+                np.concatenate(views))
 
 
 def quaternion_matrix(q) -> np.ndarray:

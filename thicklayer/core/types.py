@@ -36,6 +36,10 @@ class Cloud:
         Input-frame point that became the build-frame origin.
     normals : (n, 3) float64 or None
         Normals from the file, in the build frame, if it had them.
+    views : (n, 3) float64 or None
+        (n, 3) float64 unit vectors in the build frame, the scanner's viewing
+        direction at each point (sign not significant), from range scans whose
+        viewpoint the file records; None otherwise.
     source : str
         File the cloud came from (or ``"<array>"``).
     units : str
@@ -48,6 +52,7 @@ class Cloud:
     rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
     offset: np.ndarray = field(default_factory=lambda: np.zeros(3))
     normals: np.ndarray | None = None
+    views: np.ndarray | None = None
     source: str = "<array>"
     units: str = "mm"
     notes: list[str] = field(default_factory=list)
