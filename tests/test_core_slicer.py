@@ -170,3 +170,53 @@ def test_open_scan_gives_open_contours_and_closes_on_request():
         c = lc.contours[0].sample(2000)
         data = (np.abs(c[:, 1]) > 14) | (c[:, 0] < 0)
         assert np.abs(np.hypot(c[data, 0], c[data, 1]) - r).max() < 0.08
+
+
+def _four_view_cylinder(seed: int = 0):
+    """A 20 mm cylinder scanned from four sides, each view's grazing points pushed out.
+
+    Each view sees 85 deg either side of its axis; a point seen at incidence
+    cosine ``c`` sits ``0.4 (1 - c)^2`` mm outside the surface (0.4 mm at
+    grazing, the size measured on the bunny's Cyberware scans), plus 0.02 mm
+    of noise.
+    """
+    rng = np.random.default_rng(seed)
+    radius, pts, views = 20.0, [], []
+    for a in np.radians([0.0, 90.0, 180.0, 270.0]):
+        n = 25_000
+        th = a + rng.uniform(-np.radians(85), np.radians(85), n)
+        v = np.array([np.cos(a), np.sin(a), 0.0])
+        cos = np.abs(np.cos(th - a))
+        r = radius + 0.4 * (1 - cos) ** 2 + rng.normal(0.0, 0.02, n)
+        pts.append(np.column_stack([r * np.cos(th), r * np.sin(th), rng.uniform(0.0, 20.0, n)]))
+        views.append(np.tile(v, (n, 1)))
+    return np.vstack(pts), np.vstack(views), radius
+
+
+def test_grazing_scan_points_are_weighted_down_by_their_view():
+    """With the scanner's views the contour follows the head-on points.
+
+    Where two views overlap, one sees the surface head-on (on it) and the
+    other at grazing incidence (up to 0.4 mm out). Weighted by |n.v|^2 the
+    contour's radial error is p95 0.04 mm; weighing all points alike (no
+    views, or incidence_power 0) it is 0.13 mm.
+    """
+    pts, views, radius = _four_view_cylinder()
+
+    def p95(cloud, **kw):
+        layer = slice_cloud(cloud, z_values=[10.0], params=SliceParams(**kw)).layers[0]
+        assert len(layer.contours) == 1 and layer.contours[0].closed
+        s = layer.contours[0].sample(4000)
+        return float(np.quantile(np.abs(np.hypot(s[:, 0], s[:, 1]) - radius), 0.95))
+
+    weighted = p95(cloud_from_array(pts, views=views))
+    alike = p95(cloud_from_array(pts))
+    assert weighted < 0.06 and alike > 0.1
+    assert p95(cloud_from_array(pts, views=views), incidence_power=0.0) == pytest.approx(alike, abs=1e-12)
+
+
+@pytest.mark.parametrize("bad", [-1.0, float("nan")])
+def test_bad_incidence_power_is_a_clear_error(bad):
+    pts, views, _ = _four_view_cylinder()
+    with pytest.raises(InputError, match="incidence_power must be a number >= 0"):
+        Slicer(cloud_from_array(pts[::10], views=views[::10]), SliceParams(incidence_power=bad))

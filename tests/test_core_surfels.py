@@ -118,3 +118,19 @@ def test_bad_worker_count_in_the_environment_is_a_clear_error(monkeypatch):
     monkeypatch.setenv("THICKLAYER_WORKERS", "two")
     with pytest.raises(InputError, match="THICKLAYER_WORKERS='two'"):
         fit_surfels(Sphere(10.0).sample(500, seed=1), k=12)
+
+
+def test_incidence_weights_are_the_squared_cosine_of_the_view():
+    """On a plane the PCA normal is exact: weights are max(|n.v|, floor)^power."""
+    from thicklayer.core.surfels import incidence_weights
+
+    rng = np.random.default_rng(2)
+    xy = rng.uniform(-10, 10, (2000, 2))
+    pts = np.column_stack([xy, 0.3 * xy[:, 0] + 1.0])  # a tilted plane, normal ~ (-0.3, 0, 1)
+    normal = np.array([-0.3, 0.0, 1.0]) / np.hypot(0.3, 1.0)
+    ang = rng.uniform(0, np.pi, 2000)
+    views = np.column_stack([np.sin(ang), np.zeros(2000), np.cos(ang)])
+    cos = np.abs(views @ normal)
+    w = incidence_weights(pts, views)
+    assert np.allclose(w, np.maximum(cos, 0.05) ** 2, atol=1e-9)
+    assert np.allclose(incidence_weights(pts, views, power=1.0, floor=0.2), np.maximum(cos, 0.2), atol=1e-9)

@@ -175,6 +175,10 @@ SLICER_OPTIONS = [
     SlicerOption("voter_spacing", float, "mm", "Surfels are fitted, and votes cast, at one point per voxel "
                  "of this size (mm); their neighbourhoods still use every point.",
                  "derived: half the neighbourhood radius, spacing x sqrt(neighbours / pi) / 2"),
+    SlicerOption("incidence_power", float, "", "Where the file records the scanner's view at each point "
+                 "(merged range scans: a Stanford .conf, a range-image PLY, a PCD VIEWPOINT), points weigh "
+                 "|normal . view| to this power in the surfel fits: grazing points sit off the surface; "
+                 "0 weighs all alike.", "2.0"),
 ]
 
 

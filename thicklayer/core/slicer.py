@@ -23,7 +23,7 @@ from ..errors import InputError
 from ..progress import ProgressFn, default_workers, report
 from .contours import fit_layer
 from .stats import noise_estimate, point_spacing
-from .surfels import Surfels, fit_surfels
+from .surfels import Surfels, fit_surfels, incidence_weights
 from .types import Cloud, Layer, SliceResult, Votes
 from .voting import cast_votes
 
@@ -71,6 +71,13 @@ class SliceParams:
         needs large neighbourhoods but not a surfel at every point. Default:
         half the neighbourhood radius, ``s sqrt(k / pi) / 2``, when k > 24;
         0 (every point) otherwise.
+    incidence_power : float
+        Where the cloud records the scanner's view direction at each point
+        (``Cloud.views``: merged range scans), every point's weight in the
+        surfel fits is ``|n . v| ** incidence_power``: points seen at grazing
+        incidence are placed worse and, on triangulation scanners, outside
+        the surface (see :func:`~thicklayer.core.surfels.incidence_weights`).
+        Default 2; 0 weighs every point alike.
     """
 
     neighbours: int | None = None
@@ -86,6 +93,7 @@ class SliceParams:
     smooth: float = 1e-4
     close_gaps: bool = False
     voter_spacing: float | None = None
+    incidence_power: float = 2.0
 
 
 def voxel_subsample(points: np.ndarray, cell: float) -> np.ndarray:
@@ -156,6 +164,7 @@ class Slicer:
         self.params = self._resolve(self._given)
         self._surfels: Surfels | None = None
         self._band: float | None = None
+        self._point_weights: np.ndarray | None = None
         self.voters = voxel_subsample(pts, self.params.voter_spacing)
         order = np.argsort(pts[self.voters, 2], kind="stable")
         self._order = order
@@ -163,6 +172,9 @@ class Slicer:
 
     # -- parameters ---------------------------------------------------------
     def _resolve(self, p: SliceParams) -> SliceParams:
+        if not (math.isfinite(p.incidence_power) and p.incidence_power >= 0):
+            raise InputError(f"incidence_power must be a number >= 0, got {p.incidence_power}",
+                             hint="2 weighs grazing scan points down (the default), 0 turns the weighting off")
         s = max(self.spacing, 1e-9)
         ratio = self.noise / s
         k = p.neighbours
@@ -202,9 +214,23 @@ class Slicer:
             self._surfels = fit_surfels(self.cloud.points, k=self.params.neighbours,
                                         attenuation=self.params.attenuation, ridge=self.params.ridge,
                                         tree=self.tree, progress=self.progress,
-                                        centres=None if len(self.voters) == len(self.cloud.points) else self.voters)
+                                        centres=None if len(self.voters) == len(self.cloud.points) else self.voters,
+                                        point_weights=self.point_weights)
             self.timings["surfels"] = time.perf_counter() - t
         return self._surfels
+
+    @property
+    def point_weights(self) -> np.ndarray | None:
+        """Per-point confidence in the surfel fits (incidence angle), or None (all alike)."""
+        views = self.cloud.views
+        if views is None or not self.params.incidence_power > 0:
+            return None
+        if self._point_weights is None:
+            t = time.perf_counter()
+            self._point_weights = incidence_weights(self.cloud.points, views, normals=self.cloud.normals,
+                                                    tree=self.tree, power=self.params.incidence_power)
+            self.timings["incidence"] = time.perf_counter() - t
+        return self._point_weights
 
     @property
     def band(self) -> float:

@@ -76,7 +76,8 @@ class Surfels:
 
 def fit_surfels(points: np.ndarray, k: int = 20, attenuation: float = 0.7, ridge: float = 1e-6,
                 tree: cKDTree | None = None, chunk: int = 4_096, progress: ProgressFn = None,
-                centres: np.ndarray | None = None, workers: int | None = None) -> Surfels:
+                centres: np.ndarray | None = None, workers: int | None = None,
+                point_weights: np.ndarray | None = None) -> Surfels:
     """Fit a quadric surfel to every point.
 
     Parameters
@@ -98,10 +99,18 @@ def fit_surfels(points: np.ndarray, k: int = 20, attenuation: float = 0.7, ridge
         Threads fitting chunks of ``chunk`` surfels at once (default:
         ``THICKLAYER_WORKERS`` or the CPU count, at most 4); results do not
         depend on it.
+    point_weights : (n,) float64, optional
+        A confidence per point of ``points`` (for instance from the scanner's
+        incidence angle, :func:`incidence_weights`), multiplied into the
+        Gaussian weights of every neighbourhood it is part of. Only ratios
+        within a neighbourhood matter.
     """
     allpts = np.asarray(points, float)
     tree = tree if tree is not None else cKDTree(allpts)
     pts = allpts if centres is None else allpts[np.asarray(centres)]
+    pw = None if point_weights is None else np.asarray(point_weights, float)
+    if pw is not None and pw.shape != (len(allpts),):
+        raise ValueError(f"point_weights has shape {pw.shape}, expected ({len(allpts)},)")
     n = len(pts)
     A = np.empty((n, 3, 3))
     B = np.empty((n, 3))
@@ -117,6 +126,8 @@ def fit_surfels(points: np.ndarray, k: int = 20, attenuation: float = 0.7, ridge
         r = np.maximum(dist[:, -1], 1e-12)
         neigh = allpts[nb] - pts[s:e, None, :]
         wts = np.exp(-(dist / (attenuation * r[:, None])) ** 2)
+        if pw is not None:
+            wts *= pw[nb]
         frames = local_frames(neigh, wts)
         loc = np.matmul(neigh, frames / r[:, None, None])
         u, v, w = loc[..., 0], loc[..., 1], loc[..., 2]
@@ -168,3 +179,44 @@ def fit_surfels(points: np.ndarray, k: int = 20, attenuation: float = 0.7, ridge
                 job.result()
                 report(progress, "surfels", min(n, starts[done] + chunk), n)
     return Surfels(pts, A, B, C, rad, resid)
+
+
+def incidence_weights(points: np.ndarray, views: np.ndarray, normals: np.ndarray | None = None,
+                      tree: cKDTree | None = None, k: int = 20, power: float = 2.0,
+                      floor: float = 0.05) -> np.ndarray:
+    """Confidence of range-scan points from the angle at which the scanner saw them.
+
+    A triangulation scanner places a point seen at grazing incidence less
+    well (the laser spot smears along the surface) and, on the Stanford
+    bunny's Cyberware scans, systematically outside the surface: points with
+    ``|n . v| < 0.4`` sit 0.1 to 0.5 mm out, head-on ones within 0.05 mm.
+    Range-scan merging weights each point by that cosine for this reason
+    (Curless and Levoy 1996). The weight is ``max(|n . v|, floor) ** power``.
+
+    Parameters
+    ----------
+    points : (n, 3) float64, mm
+    views : (n, 3) float64
+        Unit viewing direction of the scanner at each point (sign not significant).
+    normals : (n, 3) float64, optional
+        Unit normals; a PCA of the ``k`` nearest neighbours if omitted.
+    tree : cKDTree, optional
+        Of ``points``, if one exists.
+    power, floor : float
+        Sharpness of the weighting, and the least cosine counted (a point
+        seen edge-on still counts a little where nothing else saw the surface).
+
+    Returns
+    -------
+    (n,) float64 in [floor ** power, 1]
+    """
+    pts = np.asarray(points, float)
+    if normals is None:
+        tree = tree if tree is not None else cKDTree(pts)
+        normals = np.empty_like(pts)
+        for s in range(0, len(pts), 65_536):
+            e = min(len(pts), s + 65_536)
+            _, nb = tree.query(pts[s:e], k=min(k, len(pts)))
+            normals[s:e] = local_frames(pts[nb] - pts[s:e, None, :])[:, :, 2]
+    cos = np.abs(np.einsum("ij,ij->i", normals, views))
+    return np.maximum(cos, floor) ** power
