@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
-from thicklayer.core.contours import fit_layer
+from thicklayer.core.contours import cell_groups, cell_index, fit_layer, separate
 from thicklayer.core.types import Votes
 
 
@@ -32,3 +35,50 @@ def test_open_arc_of_votes_gives_an_open_contour_on_the_arc(radius, span_deg, no
     ang = np.where(ang < -np.pi / 2, ang + 2 * np.pi, ang)
     # and no end runs on past the arc's ends
     assert ang.min() > -np.radians(2.0) and ang.max() < np.radians(span_deg + 2.0)
+
+
+
+DATA = Path(__file__).parent / "data"
+
+
+def test_an_open_contour_with_a_ragged_end_is_cut_back_not_dropped():
+    """Real votes: the bunny scans at z 37.6 mm, where a wall ends in a near-flat face.
+
+    The 162 votes (``data/bunny_z37_ragged_votes.npz``, taken from the
+    slicer at its derived parameters) run 25 mm along a wall and end in a
+    diffuse blob. The fit ran on 2-3 mm past the blob and the swing check
+    then dropped the whole contour (the reference section there was 26 mm
+    from any contour). Now it is cut back to where it stays with its votes.
+    """
+    d = np.load(DATA / "bunny_z37_ragged_votes.npz")
+    votes = Votes(d["positions"], d["tangents"], d["weights"], np.arange(len(d["weights"])))
+    sep = 1.8
+    contours = fit_layer(votes, separation=sep, min_feature=sep, min_weight=3.0, pole_spacing=2.66)
+    assert len(contours) == 1 and not contours[0].closed
+    c = contours[0]
+    extent = np.ptp(votes.positions, axis=0)
+    assert c.length() > 0.7 * np.hypot(*extent)  # most of the wall, not a stub
+    dist, _ = cKDTree(votes.positions).query(c.sample(4000))
+    assert dist.max() <= sep / 2 + 1e-9  # the trim's tolerance
+
+
+def test_sparse_votes_on_one_arc_are_one_group():
+    """Separation follows the votes, not their cell means.
+
+    Votes in clusters along a 68 mm arc, no gap over 1.4 mm, at a 1.8 mm
+    tolerance: linking the cell means (2 mm apart) split it into pieces.
+    """
+    radius, sep = 30.0, 1.8
+    # clusters of 4 votes 0.2 mm apart, 1.4 mm between clusters (a scan line
+    # pattern): cluster means are 2.0 mm apart, every vote gap under 1.8 mm
+    # (separation on the fine grid is exact to 0.18 of the tolerance)
+    s_mm = (np.arange(34)[:, None] * 2.0 + np.arange(4)[None, :] * 0.2).ravel()
+    t = s_mm / radius
+    n = len(t)
+    pos = radius * np.column_stack([np.cos(t), np.sin(t)])
+    gap = np.linalg.norm(np.diff(pos, axis=0), axis=1).max()
+    assert gap < sep  # one component by the definition (EMST cut at sep)
+    votes = Votes(pos, np.column_stack([-np.sin(t), np.cos(t)]), np.ones(n), np.arange(n))
+    assert len(separate(votes, sep)) == 1
+    groups = cell_groups(pos, cell_index(pos, sep / 2.5), sep)
+    assert len(groups) == 1

@@ -48,6 +48,34 @@ def separate(votes: Votes, tol: float) -> list[np.ndarray]:
     return np.split(order, splits)
 
 
+def cell_groups(pos: np.ndarray, vote_cell: np.ndarray, tol: float) -> list[np.ndarray]:
+    """Groups of cells (``vote_cell`` gives each vote's) whose votes are ``tol``-connected.
+
+    The votes' EMST cut at ``tol`` (:func:`separate`), computed on a grid of
+    ``tol / 8`` (one point per fine cell: to within 0.18 ``tol``) to bound
+    the cost on dense clouds. Linking the coarse cells' means instead
+    splits sparse votes: two votes 1.5 mm apart can sit in cells whose means
+    are 2.3 mm apart (a clean 52 mm arc of votes 0.3 mm apart fell into 5
+    groups at a 1.8 mm tolerance). Votes of one coarse cell are one group.
+    """
+    fine = cell_index(pos, tol / 8)
+    m = int(fine.max()) + 1
+    cnt = np.bincount(fine, minlength=m)
+    fp = np.stack([np.bincount(fine, pos[:, 0], m), np.bincount(fine, pos[:, 1], m)], 1) / cnt[:, None]
+    pairs = cKDTree(fp).query_pairs(tol, output_type="ndarray")
+    # and every fine cell to one fine cell of its coarse cell
+    n_coarse = int(vote_cell.max()) + 1
+    rep = np.zeros(n_coarse, np.int64)
+    rep[vote_cell[::-1]] = fine[::-1]  # the first vote's fine cell
+    rows = np.concatenate([pairs[:, 0], fine])
+    cols = np.concatenate([pairs[:, 1], rep[vote_cell]])
+    g = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(m, m))
+    _, lab = connected_components(g, directed=False)
+    coarse_lab = lab[rep]
+    order = np.argsort(coarse_lab, kind="stable")
+    return np.split(order, np.flatnonzero(np.diff(coarse_lab[order])) + 1)
+
+
 def cell_index(pos: np.ndarray, cell: float) -> np.ndarray:
     """Dense index (0..m-1) of the grid cell of side ``cell`` holding each point."""
     key = np.floor(pos / cell).astype(np.int64)
@@ -388,6 +416,33 @@ def _unit_range(u: np.ndarray) -> np.ndarray:
     return np.clip((u - lo) / (hi - lo), 0.0, 1.0) if hi > lo else u
 
 
+def _trim_open(c: Contour, dense: np.ndarray, swing: np.ndarray, tol: float, n_poles: int):
+    """An open fit cut back to its longest run of samples within ``tol`` of the data.
+
+    ``dense`` samples ``c`` in order and ``swing`` is their distance to the
+    nearest datum. The kept run is refitted as an open spline through dense
+    samples of ``c`` itself (the same curve, to far below the tolerance).
+    Returns ``(contour, lo, hi)`` with the run's ends as fractions of
+    ``c``'s arc length, or None when the run is under half of the curve
+    (then it is not one coherent piece).
+    """
+    good = np.concatenate([[False], swing <= tol, [False]])
+    edges = np.flatnonzero(np.diff(good.astype(np.int8)))
+    if len(edges) < 2:
+        return None
+    starts, stops = edges[::2], edges[1::2] - 1
+    j = int(np.argmax(stops - starts))
+    seg = np.linalg.norm(np.diff(dense, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)]) / max(seg.sum(), 1e-300)
+    lo, hi = float(s[starts[j]]), float(s[stops[j]])
+    if hi - lo < 0.5:
+        return None
+    run = dense[starts[j]:stops[j] + 1]
+    poles = max(8, int(round(n_poles * (hi - lo))))
+    cut = fit_bspline(run, n_poles=poles, closed=False, smooth=1e-6, iterations=1, with_residuals=False)
+    return cut, lo, hi
+
+
 def _fit_open(pts: np.ndarray, u: np.ndarray, w: np.ndarray, n_poles: int, smooth: float) -> Contour:
     """Open (clamped) B-spline with one parameter correction, its ends held at the data's ends.
 
@@ -418,9 +473,8 @@ def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight
     cell = separation / 2.5
     vote_cell = cell_index(votes.positions, cell)
     chain_all, ctan_all, cw_all = cell_means(vote_cell, votes.positions, votes.tangents, votes.weights)
-    chain_votes = Votes(chain_all, ctan_all, cw_all, np.arange(len(chain_all)))
     contours: list[Contour] = []
-    for cg in separate(chain_votes, separation):
+    for cg in cell_groups(votes.positions, vote_cell, separation):
         chain, ctan, cw = chain_all[cg], ctan_all[cg], cw_all[cg]
         ext = chain.max(0) - chain.min(0)
         if np.hypot(*ext) < min_feature or cw.sum() < min_weight:
@@ -507,6 +561,21 @@ def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight
                 if (swing.max() <= separation or (is_closed and not closed)) and \
                         self_crossings(dense, c.closed) == 0:
                     break  # (a gap closed on request has no votes to stay with)
+                if not is_closed and swing.max() > separation:
+                    # the ragged end of an open scan: the fit runs on past its
+                    # coherent votes; cut the contour back to where it stays
+                    # with them rather than lose the whole of it
+                    cut = _trim_open(c, dense, swing, separation / 2, n_poles)
+                    if cut is not None:
+                        u = arc_length_params(c, cpos)
+                        c, lo, hi = cut
+                        inside = (u >= lo) & (u <= hi)
+                        kept = np.flatnonzero(csel)[inside]
+                        csel = np.zeros_like(csel)
+                        csel[kept] = True
+                        sel = csel[vinv]
+                        if self_crossings(c.sample(max(64, 8 * n_poles)), False) == 0 and inside.sum() >= 8:
+                            break
             else:
                 continue
             # every vote's foot is near its cell's: Newton from there
