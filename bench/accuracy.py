@@ -8,12 +8,16 @@ both methods), scored by :func:`thicklayer.core.analytic.contour_to_truth`
 
 Real: the merged Stanford bunny scans (362,272 points) against sections of
 the reference mesh at 50 planes inside the mesh's z range, scored both ways
-by :func:`common.score_against_reference`: only where the mesh has surface
-(its base is open): contour samples whose nearest reference point is on the
-mesh's border or the free end of an open section piece are not scored.
-Reference -> contour is also shown over the reference samples that have a
-scanned point within 1 mm (the reconstruction filled in parts of the hollow
-base that the scanner never saw); PASS/FAIL uses all reference samples.
+by :func:`common.score_against_reference`, both ways sampled every 0.1 mm of
+arc length, only where the mesh has surface (its base is open): contour
+samples whose nearest reference point is on the mesh's border or the free
+end of an open section piece are not scored. PASS/FAIL uses every other
+sample of every plane. Also shown, not judged: reference -> contour over the
+reference samples that have a scanned point within 1 mm (the reconstruction
+filled in parts of the hollow base that the scanner never saw); contour ->
+reference at 2000 samples per contour (earlier sessions' rule); and every
+plane but the lowest (z 34.53 mm lies within +-0.2 mm of the bunny's flat
+base over much of it, so its reference section follows the mesh's noise).
 
 Prints a table with PASS/FAIL beside the targets and writes every figure to
 ``bench/results/accuracy.json``::
@@ -112,15 +116,22 @@ def per_layer_rows(s: dict, worst: int = 8) -> list[str]:
     return out
 
 
-def supported_row(s: dict) -> str:
-    return (f"{'':<18}{'':<11}{'(reference -> contour where the scans have data:)':<32}"
+def supported_row(s: dict, rest: dict, z0: float) -> str:
+    """The bunny's figures under other rules (shown, not judged)."""
+    pad = f"{'':<18}{'':<11}"
+    return (f"{pad}{'(reference -> contour where the scans have data:)':<32}"
             f"{_fmt(s['ref_to_contour_supported_median'])}{_fmt(s['ref_to_contour_supported_p95'])}"
             f"{_fmt(s['ref_to_contour_supported_max'])}  ({s['unsupported_ref_samples']:,} of "
             f"{s['ref_samples']:,} reference samples unsupported; {s['unscored_over_holes']:,} contour "
             "samples over mesh holes unscored)\n"
-            f"{'':<18}{'':<11}{'(contour -> reference by arc length, not judged:)':<32}"
-            f"{_fmt(s['by_length_median'])}{_fmt(s['by_length_p95'])}{_fmt(s['by_length_max'])}  "
-            "(each contour is sampled at 2000 points whatever its length)")
+            f"{pad}(contour -> reference at 2000 samples per contour whatever its length: earlier sessions' "
+            "rule, not judged)\n"
+            f"{pad}{'':<20}{_fmt(s['per_contour_median'])}{_fmt(s['per_contour_p95'])}{_fmt(s['per_contour_max'])}\n"
+            f"{pad}(every plane but the lowest, z {z0:.2f} mm, which lies within +-0.2 mm of the flat base: "
+            "not judged)\n"
+            f"{pad}{'':<20}{_fmt(rest['median'])}{_fmt(rest['p95'])}{_fmt(rest['max'])}"
+            f"{_fmt(rest['ref_to_contour_median'])}{_fmt(rest['ref_to_contour_p95'])}"
+            f"{_fmt(rest['ref_to_contour_max'])}")
 
 
 def run_synthetic(cases, peer: bool, out: dict, have_tl: bool) -> None:
@@ -166,10 +177,11 @@ def run_bunny(peer: bool, out: dict, have_tl: bool) -> None:
         layers, sec, params = thicklayer_slice(cloud, z)
         s = score_against_reference(layers, ref, z_range=(zlo, zhi), border=border, scans=scans)
         s["open_contours"] = int(sum(not c.closed for L in layers for c in L.contours))
+        rest = score_against_reference(layers[1:], ref[1:], z_range=(zlo, zhi), border=border)
         v = verdict_bunny(s)
-        entry["thicklayer"] = {**s, **v, "seconds": sec, "params": params}
+        entry["thicklayer"] = {**s, **v, "seconds": sec, "params": params, "without_lowest_plane": rest}
         print(row(case, "thicklayer", s, v, sec, "ref_to_contour"), flush=True)
-        print(supported_row(s), flush=True)
+        print(supported_row(s, rest, z[0]), flush=True)
         print("\n".join(per_layer_rows(s)), flush=True)
     if peer:
         from peer_poisson import poisson_slice
@@ -177,10 +189,11 @@ def run_bunny(peer: bool, out: dict, have_tl: bool) -> None:
         layers, t, _ = poisson_slice(cloud.points, z)
         s = score_against_reference(layers, ref, z_range=(zlo, zhi), border=border, scans=scans)
         s["open_contours"] = int(sum(not c.closed for L in layers for c in L.contours))
+        rest = score_against_reference(layers[1:], ref[1:], z_range=(zlo, zhi), border=border)
         v = verdict_bunny(s)
-        entry["poisson"] = {**s, **v, "seconds": t["total"], "timings": t}
+        entry["poisson"] = {**s, **v, "seconds": t["total"], "timings": t, "without_lowest_plane": rest}
         print(row(case, "poisson", s, v, t["total"], "ref_to_contour"), flush=True)
-        print(supported_row(s), flush=True)
+        print(supported_row(s, rest, z[0]), flush=True)
 
 
 def main(argv=None) -> dict:

@@ -181,20 +181,13 @@ class MeshBorder:
         return d < self.tol
 
 
-def weighted_distance_stats(d: np.ndarray, w: np.ndarray) -> tuple[float, float, float]:
-    """(median, p95, max) of distances ``d`` with weights ``w`` (weighted quantiles); NaNs when empty."""
-    if d.size == 0 or not w.sum() > 0:
-        return (float("nan"),) * 3
-    o = np.argsort(d)
-    cum = np.cumsum(w[o]) / w.sum()
-    med, p95 = d[o][np.minimum(np.searchsorted(cum, [0.5, 0.95]), len(d) - 1)]
-    return float(med), float(p95), float(d.max())
-
-
-def score_against_reference(layers, ref_sections, samples: int = 2000, ref_spacing: float = 0.1,
-                            margin: float = SCORE_MARGIN_MM, z_range=None, border: MeshBorder | None = None,
-                            scans=None, support_radius: float = 1.0) -> dict:
+def score_against_reference(layers, ref_sections, spacing: float = 0.1, margin: float = SCORE_MARGIN_MM,
+                            z_range=None, border: MeshBorder | None = None, scans=None,
+                            support_radius: float = 1.0, per_contour: int = 2000) -> dict:
     """Both-way distances between contours and the sections of a reference mesh, mm.
+
+    Both ways are sampled by arc length, every ``spacing`` mm: a figure over
+    the contours is over their length, whatever pieces they come in.
 
     Only where the reference mesh has surface is scored. A contour sample is
     not scored (``unscored_over_holes`` counts them) when its nearest point
@@ -211,8 +204,12 @@ def score_against_reference(layers, ref_sections, samples: int = 2000, ref_spaci
     scanned point within ``support_radius`` mm (``ref_to_contour_supported_*``):
     where the reconstruction filled in surface the scanner never saw (inside
     the bunny's hollow base), no slicer of the scans can be expected to follow.
+
+    ``per_contour_*``: contour -> reference at ``per_contour`` samples per
+    contour whatever its length (the rule of earlier sessions, not judged:
+    it weighs a 4 mm fragment as much as a 330 mm loop).
     """
-    c2r, c2r_len, r2c, r2c_sup, missing, per_layer = [], [], [], [], [], []
+    c2r, c2r_pc, r2c, r2c_sup, missing, per_layer = [], [], [], [], [], []
     unscored = scored = 0
     for layer, ref in zip(layers, ref_sections):
         z = float(layer.z)
@@ -225,18 +222,18 @@ def score_against_reference(layers, ref_sections, samples: int = 2000, ref_spaci
             continue
         n_c2r, n_r2c = len(c2r), len(r2c)
         for c in contours:
-            p = c.sample(samples)
-            d, _, free = polyline_distance(p, ref)
-            if border is not None:
-                free |= border(np.column_stack([p, np.full(len(p), z)]))
-            c2r.append(d[~free])
-            c2r_len.append(np.full(int((~free).sum()), c.length() / samples))  # arc length per sample
-            unscored += int(free.sum())
+            for n, out in ((max(2, int(np.ceil(c.length() / spacing))), c2r), (per_contour, c2r_pc)):
+                p = c.sample(n)
+                d, _, free = polyline_distance(p, ref)
+                if border is not None:
+                    free |= border(np.column_stack([p, np.full(len(p), z)]))
+                out.append(d[~free])
+                if out is c2r:
+                    unscored += int(free.sum())
         dense = [densify(c) for c in contours]
         for p, closed in ref:
             pl = Polyline(p, closed)
-            n = max(2, int(np.ceil(pl.length() / ref_spacing)))
-            q = pl.sample(n)
+            q = pl.sample(max(2, int(np.ceil(pl.length() / spacing))))
             r2c.append(polyline_distance(q, dense)[0])
             if scans is not None:
                 gap, _ = scans.query(np.column_stack([q, np.full(len(q), z)]), distance_upper_bound=support_radius)
@@ -248,21 +245,21 @@ def score_against_reference(layers, ref_sections, samples: int = 2000, ref_spaci
                           "ref_to_contour": dict(zip(("median", "p95", "max"), distance_stats(lr))),
                           "contour_samples_over_0.2": int((lc > 0.2).sum()),
                           "ref_samples_over_0.2": int((lr > 0.2).sum())})
-    cm, cp, cx = distance_stats(np.concatenate(c2r) if c2r else np.zeros(0))
-    rm, rp, rx = distance_stats(np.concatenate(r2c) if r2c else np.zeros(0))
-    sm, sp, sx = distance_stats(np.concatenate(r2c_sup) if r2c_sup else np.zeros(0))
+
+    def stats(parts):
+        return distance_stats(np.concatenate(parts) if parts else np.zeros(0))
+
+    cm, cp, cx = stats(c2r)
+    rm, rp, rx = stats(r2c)
+    sm, sp, sx = stats(r2c_sup)
+    pm, pp, px = stats(c2r_pc)
     n_ref = int(sum(len(d) for d in r2c))
-    # the same contour samples weighted by the arc length each stands for:
-    # every contour gets `samples` points whatever its length, so the plain
-    # figures weigh a 25 mm fragment as much as a 330 mm loop (not judged)
-    lm, lp, lx = weighted_distance_stats(np.concatenate(c2r) if c2r else np.zeros(0),
-                                         np.concatenate(c2r_len) if c2r_len else np.zeros(0))
     return {"median": cm, "p95": cp, "max": cx,
-            "by_length_median": lm, "by_length_p95": lp, "by_length_max": lx,
             "ref_to_contour_median": rm, "ref_to_contour_p95": rp, "ref_to_contour_max": rx,
+            "per_contour_median": pm, "per_contour_p95": pp, "per_contour_max": px,
             "ref_to_contour_supported_median": sm, "ref_to_contour_supported_p95": sp,
             "ref_to_contour_supported_max": sx,
             "unsupported_ref_samples": n_ref - int(sum(len(d) for d in r2c_sup)) if scans is not None else None,
-            "ref_samples": n_ref,
+            "ref_samples": n_ref, "contour_samples": int(sum(len(d) for d in c2r)),
             "missing_layers": len(missing), "missing_z": missing, "scored_layers": scored,
             "unscored_over_holes": unscored, "per_layer": per_layer}
