@@ -214,9 +214,13 @@ def incidence_weights(points: np.ndarray, views: np.ndarray, normals: np.ndarray
     if normals is None:
         tree = tree if tree is not None else cKDTree(pts)
         normals = np.empty_like(pts)
-        for s in range(0, len(pts), 65_536):
-            e = min(len(pts), s + 65_536)
+
+        def chunk(s: int) -> None:
+            e = min(len(pts), s + 16_384)
             _, nb = tree.query(pts[s:e], k=min(k, len(pts)))
             normals[s:e] = local_frames(pts[nb] - pts[s:e, None, :])[:, :, 2]
+
+        with ThreadPoolExecutor(max(1, default_workers())) as pool:
+            list(pool.map(chunk, range(0, len(pts), 16_384)))
     cos = np.abs(np.einsum("ij,ij->i", normals, views))
     return np.maximum(cos, floor) ** power
