@@ -743,3 +743,22 @@ def test_build_prints_and_reports_what_it_left_out(capsys, tmp_path):
     assert len(printed) == 1
     report = run_json(capsys, *args)
     assert [n for n in report["notes"] if "lie on neither plane" in n] == [printed[0][len("note: "):]]
+
+
+def test_info_says_when_the_file_has_scanner_views(capsys, tmp_path):
+    """A PCD with a sensor VIEWPOINT: info reports the views (they weigh grazing points down)."""
+    rng = np.random.default_rng(0)
+    pts = rng.normal(size=(500, 3))
+    pts = 20 * pts / np.linalg.norm(pts, axis=1, keepdims=True)
+    head = ["VERSION 0.7", "FIELDS x y z", "SIZE 4 4 4", "TYPE F F F", "COUNT 1 1 1", f"WIDTH {len(pts)}",
+            "HEIGHT 1", "VIEWPOINT 0 0 300 1 0 0 0", f"POINTS {len(pts)}", "DATA ascii"]
+    with_view = tmp_path / "viewed.pcd"
+    with_view.write_text("\n".join(head + [" ".join(f"{v:.5f}" for v in p) for p in pts]) + "\n")
+    no_view = tmp_path / "plain.pcd"
+    no_view.write_text(with_view.read_text().replace("VIEWPOINT 0 0 300 1 0 0 0", "VIEWPOINT 0 0 0 1 0 0 0"))
+    assert run_json(capsys, "info", str(with_view))["views"] is True
+    assert run_json(capsys, "info", str(no_view))["views"] is False
+    rc, out, _ = run(capsys, "info", str(with_view))
+    assert rc == 0 and "view directions" in out
+    rc, out, _ = run(capsys, "info", str(no_view))
+    assert rc == 0 and "view directions" not in out

@@ -662,7 +662,8 @@ def info_command(cloud: CloudArg, opts: Options):
 
     lines = [
         f"{cloud}",
-        f"  points        {d['points']:,}" + ("  (with normals)" if d["normals"] else ""),
+        f"  points        {d['points']:,}" + ("  (with normals)" if d["normals"] else "")
+        + ("  (with the scanner's view directions: grazing points weigh less)" if d.get("views") else ""),
         f"  bounds (file) x {lo[0]:.4g} .. {hi[0]:.4g}   y {lo[1]:.4g} .. {hi[1]:.4g}   "
         f"z {lo[2]:.4g} .. {hi[2]:.4g} mm",
         f"  size (build)  {e[0]:.4g} x {e[1]:.4g} x {e[2]:.4g} mm, height {e[2]:.4g} mm along {opts.axis}",
