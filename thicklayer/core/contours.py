@@ -1,10 +1,10 @@
 """Separation of votes into contours, ordering, and curve fitting (paper, section 5).
 
 1. **Separation.** Votes closer than the separation tolerance ``r`` are
-   linked; the connected components are exactly those of the Euclidean
-   minimum spanning tree with its edges longer than ``r`` cut. Groups too
-   small in extent (``min_feature``) or in total weight (``min_weight``) are
-   dropped.
+   linked; the connected components are those of the Euclidean minimum
+   spanning tree with its edges longer than ``r`` cut (computed on a grid
+   of ``r / 8``: exact to 0.18 ``r``). Groups too small in extent
+   (``min_feature``) or in total weight (``min_weight``) are dropped.
 2. **Polygon.** Each group is thinned to a chain of high-weight, locally
    averaged votes about ``r / 2.5`` apart, and the chain is walked along the
    vote tangents: from a point, the next is the nearest unvisited chain point
@@ -17,7 +17,10 @@
    its nearest point on that loop's polygon, and a weighted least-squares
    B-spline is fitted to the cells (closed: periodic, C2 at the seam), coarse
    then fine, with parameter correction. The residuals are those of the
-   votes themselves.
+   votes themselves. A fit that leaves its votes by more than ``r`` is
+   refitted stiffer; an open one whose end runs on past ragged votes is cut
+   back to its longest run within ``r / 2`` of them (if that is over half
+   of it), and only otherwise dropped.
 4. **Nesting.** Closed contours are nested by containment: odd depth is a
    hole. Outer contours are made counter-clockwise, holes clockwise.
 """
