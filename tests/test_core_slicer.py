@@ -220,3 +220,39 @@ def test_bad_incidence_power_is_a_clear_error(bad):
     pts, views, _ = _four_view_cylinder()
     with pytest.raises(InputError, match="incidence_power must be a number >= 0"):
         Slicer(cloud_from_array(pts[::10], views=views[::10]), SliceParams(incidence_power=bad))
+
+
+def _puck(seed: int = 1, noise: float = 0.05):
+    """A closed cylinder (r 30, h 20 mm, flat caps), area-uniform points with noise along the normal."""
+    rng = np.random.default_rng(seed)
+    r, h = 30.0, 20.0
+    n_side, n_cap = 24_000, 12_000
+    th = rng.uniform(0, 2 * np.pi, n_side)
+    rr = r + rng.normal(0, noise, n_side)
+    side = np.column_stack([rr * np.cos(th), rr * np.sin(th), rng.uniform(0, h, n_side)])
+    caps = []
+    for zc in (0.0, h):
+        rho, phi = r * np.sqrt(rng.uniform(0, 1, n_cap)), rng.uniform(0, 2 * np.pi, n_cap)
+        caps.append(np.column_stack([rho * np.cos(phi), rho * np.sin(phi), zc + rng.normal(0, noise, n_cap)]))
+    return np.vstack([side] + caps)
+
+
+def test_a_plane_through_a_flat_face_is_named_in_a_note():
+    """A plane inside the noise of a flat cap gets a note; planes that clear the caps do not.
+
+    At z 0.01 the bottom cap's points lie on both sides of the plane (the
+    cap's section is its noise); at z 10 there is no flat face, and at
+    z 19.3 the top cap is wholly above the plane (a face not cut by it).
+    """
+    result = slice_cloud(cloud_from_array(_puck()), z_values=[0.01, 10.0, 19.3])
+    notes = [layer.notes for layer in result.layers]
+    assert len(notes[0]) == 1 and not notes[1] and not notes[2], notes
+    assert "plane z 0.01 mm runs through a near-horizontal face" in notes[0][0]
+    # the face's extent: the cap is 2827 mm^2, the estimate (surfels x the area each
+    # stands for, from its neighbourhood's radius) is good to a few tens of percent
+    area = float(notes[0][0].split("about ")[1].split(" mm^2")[0])
+    assert 0.5 * np.pi * 30.0 ** 2 < area < 1.2 * np.pi * 30.0 ** 2
+    assert result.notes == notes[0]
+    # and the notes travel with the JSON
+    again = SliceResult.from_dict(json.loads(result.to_json()))
+    assert again.layers[0].notes == notes[0] and not again.layers[1].notes

@@ -626,8 +626,8 @@ def slice_command(
     summary, lines = _slice_summary(result)
     summary = {"command": "slice", "source": str(cloud), "output": str(out), "layer_height_mm": h,
                "points": len(cloud_), "frame": doc["frame"], "params": doc["params"], **summary,
-               "timings_s": {**result.timings, "wall": time.perf_counter() - t0}}
-    emit(opts, summary, [_cloud_line(cloud_)] + lines +
+               "notes": result.notes, "timings_s": {**result.timings, "wall": time.perf_counter() - t0}}
+    emit(opts, summary, [_cloud_line(cloud_)] + lines + [f"note: {n}" for n in result.notes] +
          [f"wrote {out} ({_size(out)}) in {time.perf_counter() - t0:.1f} s"])
 
 

@@ -25,7 +25,7 @@ from .contours import fit_layer
 from .stats import noise_estimate, point_spacing
 from .surfels import Surfels, fit_surfels, incidence_weights
 from .types import Cloud, Layer, SliceResult, Votes
-from .voting import cast_votes
+from .voting import cast_votes, face_in_plane
 
 
 @dataclass(frozen=True)
@@ -254,16 +254,36 @@ class Slicer:
         votes.source = self.voters[votes.source]  # cloud point indices
         return votes
 
+    def notes_at(self, z: float) -> list[str]:
+        """What is worth saying about the plane ``z``: a near-horizontal face it runs through."""
+        surf = self.surfels
+        band = self.band
+        lo, hi = np.searchsorted(self._zsorted, [z - band, z + band])
+        # each surfel stands for the surface area of its voxel's points:
+        # k points within radius r, and len(cloud) / len(voters) points per voter
+        per_point = float(np.median(np.pi * surf.radius ** 2)) / self.params.neighbours
+        face = face_in_plane(surf, self._order[lo:hi], float(z), max_normal_z=self.params.max_normal_z,
+                             area_per_surfel=per_point * len(self.cloud.points) / len(self.voters))
+        if face is None:
+            return []
+        flo, fhi = face["z_range"]
+        return [f"plane z {z:.2f} mm runs through a near-horizontal face (within "
+                f"{math.degrees(math.acos(self.params.max_normal_z)):.1f} deg of the plane, about "
+                f"{face['area']:.0f} mm^2 of it between z {flo:.2f} and {fhi:.2f} mm): such a face casts "
+                "no votes and its section is set by the scan's noise, so contours there may be open or "
+                f"missing; a plane below z {flo - band:.2f} or above z {fhi + band:.2f} mm cuts clear of it"]
+
     def _slice_one(self, z: float, keep_votes: bool):
         p = self.params
         t0 = time.perf_counter()
         votes = self.votes_at(z)
+        notes = self.notes_at(z)
         t1 = time.perf_counter()
         contours = fit_layer(votes, separation=p.separation, min_feature=p.min_feature,
                              min_weight=p.min_weight, pole_spacing=p.pole_spacing,
                              close_gaps=p.close_gaps, smooth=p.smooth)
         t2 = time.perf_counter()
-        return contours, (votes if keep_votes else None), t1 - t0, t2 - t1
+        return contours, (votes if keep_votes else None), notes, t1 - t0, t2 - t1
 
     def slice_at(self, z_values, keep_votes: bool = False, workers: int | None = None) -> list[Layer]:
         """Contours at the heights ``z_values`` (mm, build frame).
@@ -294,9 +314,9 @@ class Slicer:
             for i, z in enumerate(z_values):
                 results.append(self._slice_one(float(z), keep_votes))
                 report(self.progress, "contours", i + 1, n)
-        layers = [Layer(i, float(z), r[0], r[1]) for i, (z, r) in enumerate(zip(z_values, results))]
-        self.timings["voting"] = self.timings.get("voting", 0.0) + sum(r[2] for r in results)
-        self.timings["fitting"] = self.timings.get("fitting", 0.0) + sum(r[3] for r in results)
+        layers = [Layer(i, float(z), r[0], r[1], notes=r[2]) for i, (z, r) in enumerate(zip(z_values, results))]
+        self.timings["voting"] = self.timings.get("voting", 0.0) + sum(r[3] for r in results)
+        self.timings["fitting"] = self.timings.get("fitting", 0.0) + sum(r[4] for r in results)
         return layers
 
 

@@ -244,6 +244,8 @@ class Layer:
     z: float
     contours: list[Contour] = field(default_factory=list)
     votes: Votes | None = None
+    #: what the slicer found worth saying about this plane (a face lying in it, ...)
+    notes: list[str] = field(default_factory=list)
 
     @property
     def outers(self) -> list[Contour]:
@@ -259,8 +261,10 @@ class Layer:
         return float(sum(c.area * (-1 if c.hole else 1) for c in self.contours if c.closed))
 
     def to_dict(self) -> dict[str, Any]:
-        return {"index": self.index, "z": float(self.z),
-                "contours": [c.to_dict() for c in self.contours]}
+        d = {"index": self.index, "z": float(self.z), "contours": [c.to_dict() for c in self.contours]}
+        if self.notes:
+            d["notes"] = list(self.notes)
+        return d
 
 
 @dataclass
@@ -271,6 +275,11 @@ class SliceResult:
     params: dict[str, Any] = field(default_factory=dict)
     frame: dict[str, Any] = field(default_factory=dict)
     timings: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def notes(self) -> list[str]:
+        """Every layer's notes, in layer order."""
+        return [n for layer in self.layers for n in layer.notes]
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -287,6 +296,7 @@ class SliceResult:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "SliceResult":
-        layers = [Layer(int(L.get("index", i)), float(L["z"]), [Contour.from_dict(c) for c in L["contours"]])
+        layers = [Layer(int(L.get("index", i)), float(L["z"]), [Contour.from_dict(c) for c in L["contours"]],
+                        notes=[str(n) for n in L.get("notes", [])])
                   for i, L in enumerate(d["layers"])]
         return cls(layers, dict(d.get("params", {})), dict(d.get("frame", {})))

@@ -89,3 +89,36 @@ def cast_votes(surfels: Surfels, idx: np.ndarray, z: float, *, max_normal_z: flo
     alpha = alpha * nh2 / max(float(np.median(nh2)), 1e-12) if slope_weight else alpha
     alpha = np.minimum(alpha, 1.0)
     return Votes(pos3[good, :2], t[good], alpha[good], idx[good])
+
+
+def face_in_plane(surfels: Surfels, idx: np.ndarray, z: float, *, max_normal_z: float = 0.995,
+                  area_per_surfel: float, min_area: float = 25.0, min_share: float = 0.15) -> dict | None:
+    """A near-horizontal face that the plane ``z`` runs through, or None.
+
+    Near-horizontal surfels (``|n_z| > max_normal_z``) do not vote: where a
+    face lies within 5.7 deg of the plane, a height error ``delta`` moves
+    its section by ``delta / tan(angle)``, so the section there is set by
+    the scan's noise. That matters only when the plane runs *through* such
+    a face, i.e. when the face's surfels among the participants ``idx`` lie
+    on both sides of it (each side at least ``min_share`` of them) over at
+    least ``min_area`` mm^2; a face wholly above or below the plane (the
+    top of a dome, a ceiling) is not cut by it.
+
+    Returns ``{"area": mm^2, "z_range": (lo, hi)}`` (the face's 5-95 % heights
+    among the participants), or None.
+    """
+    idx = np.asarray(idx, dtype=np.int64)
+    if idx.size == 0:
+        return None
+    b = surfels.b[idx]
+    nz = np.abs(b[:, 2]) / np.linalg.norm(b, axis=1)
+    flat = idx[nz > max_normal_z]
+    if flat.size == 0:
+        return None
+    h = surfels.points[flat, 2]
+    above = int((h > z).sum())
+    area = flat.size * float(area_per_surfel)
+    if area < min_area or min(above, flat.size - above) < min_share * flat.size:
+        return None
+    lo, hi = np.quantile(h, [0.05, 0.95])
+    return {"area": area, "z_range": (float(lo), float(hi))}
