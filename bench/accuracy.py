@@ -182,6 +182,9 @@ def run_bunny(peer: bool, out: dict, have_tl: bool) -> None:
         entry["thicklayer"] = {**s, **v, "seconds": sec, "params": params, "without_lowest_plane": rest}
         print(row(case, "thicklayer", s, v, sec, "ref_to_contour"), flush=True)
         print(supported_row(s, rest, z[0]), flush=True)
+        notes = [n for L in layers for n in L.notes]
+        entry["thicklayer"]["notes"] = notes
+        print("\n".join(f"{'':<18}slicer note: {n}" for n in notes), flush=True)
         print("\n".join(per_layer_rows(s)), flush=True)
     if peer:
         from peer_poisson import poisson_slice
