@@ -196,3 +196,87 @@ def test_a_contour_that_lives_inside_one_slab_is_reported_not_built():
     assert part.volume == pytest.approx(4 / 3 * np.pi * 30.0 ** 3, rel=0.01)
     vertices = np.asarray(part.mesh().vertices)
     assert vertices[:, 0].max() < 31.0
+
+
+# -- a cavity open to below (the hollow bunny statue on its base, in small) ------------------------
+def _ring_points(rad, z, s):
+    n = max(8, int(round(2 * np.pi * rad / s)))
+    t = np.arange(n) * (2 * np.pi / n) + 0.37 * rad / s  # rings of a disc not lined up
+    return np.column_stack([rad * np.cos(t), rad * np.sin(t), np.full(n, float(z))])
+
+
+def _cylinder_points(rad, z0, z1, s):
+    return np.vstack([_ring_points(rad, z, s) for z in np.linspace(z0, z1, int(round((z1 - z0) / s)) + 1)])
+
+
+def _disc_points(r0, r1, z, s):
+    return np.vstack([_ring_points(r, z, s) for r in np.arange(r1, max(r0, 0.5 * s) - 1e-9, -s)])
+
+
+def cup_on_feet(gap=None, s=0.5):
+    """A thick-walled cup upside down on three feet, sampled every ``s`` mm: wall from r = 20 to
+    R = 30 mm, z 0 to 40, the cavity (r 20) open at the bottom up to its ceiling at z = 30.5, and
+    three feet (r 3 mm, under the wall at r = 25) from z = -3 to 0. ``gap``: (angle from, to, rad;
+    z from, to) of the outer wall left unscanned."""
+    feet = [(25 * np.cos(a), 25 * np.sin(a)) for a in np.radians([90, 210, 330])]
+    wall = _cylinder_points(30.0, 0.0, 40.0, s)
+    if gap is not None:
+        t = np.mod(np.arctan2(wall[:, 1], wall[:, 0]), 2 * np.pi)
+        wall = wall[~((t >= gap[0]) & (t <= gap[1]) & (wall[:, 2] >= gap[2]) & (wall[:, 2] <= gap[3]))]
+    bottom = _disc_points(20.0, 30.0, 0.0, s)
+    bottom = bottom[np.min([np.hypot(*(bottom[:, :2] - f).T) for f in feet], axis=0) > 3.0]
+    pts = [wall, _cylinder_points(20.0, 0.0, 30.5, s), _disc_points(0.0, 20.0, 30.5, s),
+           _disc_points(0.0, 30.0, 40.0, s), bottom]
+    for f in feet:
+        pts += [p + [f[0], f[1], 0.0] for p in (_cylinder_points(3.0, -3.0, 0.0, s), _disc_points(0.0, 3.0, -3.0, s))]
+    return np.vstack(pts)
+
+
+def _axis_clear(part, z0, z1):
+    """True if no slice of the body from z0 to z1 (0.1 mm apart) has material at x = y = 0."""
+    from manifold3d import CrossSection
+
+    probe = CrossSection.square([0.2, 0.2], center=True)
+    return all((part.manifold.slice(z) ^ probe).area() == 0 for z in np.arange(z0, z1, 0.1))
+
+
+@pytest.mark.parametrize("gap", [None, (1.0, 1.0 + 5 / 30.0, 3.0, 6.0)], ids=["clean", "scan-gap"])
+def test_a_cavity_open_to_below_stays_open(gap):
+    """The cup's cavity reaches the part's bottom: slab 0 (z -3 to 7 mm) holds the feet merging
+    into the wall, whose hole is on its upper plane only. The slicer sees the wall's end a little
+    below the rim (z -0.97 mm, its votes band) but loses the hole there first (z -0.5): capped
+    there, that made a floor 0.47 mm thick and sealed the cavity (a void of 39,600 mm^3, genus -1).
+    With a 5 mm gap in the scan of the outer wall at z 3 to 6 mm, the slicer also loses the outer
+    contour at z 3.75 to 5.25 (the hole then nests as an outer), and the intermediate section at
+    z 4.5 capped the hole there (void 32,200 mm^3)."""
+    part = build_part(cloud_from_array(cup_on_feet(gap), recenter=False), layer_height=10.0, sides="curved")
+    assert part.genus == 0
+    assert len(part.manifold.decompose()) == 1  # no inner shell
+    assert not [n for n in part.notes if "sealed void" in n]
+    assert [n for n in part.notes if "it ends with the side, open there" in n], part.notes
+    # the axis of the cup is clear from below the body up to just under the ceiling: the cavity opens
+    # to below (its bottom end is where the wall's is, within the slicer's band of about 1 mm)
+    assert _axis_clear(part, -3.0, 30.0)
+    # the wall in slab 0, through the gap's heights too: a ring of pi (30^2 - 20^2) mm^2 (0.5 %: the
+    # contours of a clean cylinder are within hundredths of a millimetre)
+    for z in (2.0, 4.5):
+        cs = part.manifold.slice(z)
+        assert len(cs.to_polygons()) == 2
+        assert cs.area() == pytest.approx(np.pi * (30.0 ** 2 - 20.0 ** 2), rel=0.005)
+    # the body is the wall, the top and the feet: 75,024 mm^3 analytic, +2.6 % built, the ends lying
+    # 0.4 to 1 mm out (the slicer's band: wall bottom at -0.97, ceiling 31.1, top 40.4 mm)
+    assert part.manifold.volume() == pytest.approx(75024.0, rel=0.04)
+
+
+def test_a_sealed_void_is_named_in_a_note():
+    from manifold3d import Manifold
+
+    from thicklayer.build import void_notes
+
+    box = Manifold.cube([20.0, 20.0, 20.0], center=True)
+    hollow = box - Manifold.cube([10.0, 10.0, 4.0], center=True).translate([0.0, 0.0, 5.0])
+    (note,) = void_notes(hollow)
+    assert "sealed void of 400 mm^3" in note and "z 3 to 7 mm" in note
+    assert void_notes(box) == []
+    ring = box - Manifold.cube([10.0, 10.0, 30.0], center=True)  # a hole through it: no void
+    assert void_notes(ring) == []

@@ -347,5 +347,25 @@ def build_part(source, *, layer_height: float | None = None, layers: int | None 
     body = union([(s.mesh_vertices, s.mesh_triangles) for s in slabs], [s.name for s in slabs],
                  params.union_rel_tol, [(s.z0, s.z1) for s in slabs])
     timings["union"] = time.perf_counter() - t
-    notes = planner.notes + [n for b in built for n in b.plan.notes]
+    notes = planner.notes + [n for b in built for n in b.plan.notes] + void_notes(body)
     return Part(slabs, body, zs, sides, vertical, params, timings, frame, notes)
+
+
+def void_notes(body) -> list[str]:
+    """One note per sealed void of the union body (an inner shell, of negative volume).
+
+    A void no hole leads to is what two caps of one hole make, one in each
+    of two slabs (a cavity open to below whose end the sections missed in
+    the slab under it), and a print or a cut part would trap it. A scan of
+    a closed hollow object has one by right; either way the note says where
+    it is. (A tenth of a second on a body of three million triangles.)
+    """
+    notes = []
+    for shell in body.decompose():
+        v = shell.volume()
+        if v < 0:
+            b = np.asarray(shell.bounding_box(), float)
+            notes.append(f"the part encloses a sealed void of {-v:.4g} mm^3 at x {b[0]:.4g} to {b[3]:.4g}, "
+                         f"y {b[1]:.4g} to {b[4]:.4g}, z {b[2]:.4g} to {b[5]:.4g} mm: a hole capped in two "
+                         "slabs, or a cavity the scan shows closed")
+    return notes

@@ -35,7 +35,11 @@ class BuildParams:
         intermediate sections are added.
     cap_steps : int
         Bisection steps used to find where a contour vanishes inside a slab
-        (the end cap's height is known to ``h / 2**cap_steps``). Needs a slicer.
+        (the end cap's height is known to ``h / 2**cap_steps``), or where
+        contours split or merge. Needs a slicer. A hole lost within that
+        resolution of the height where its contour merges with others (or
+        where that contour's side is only extrapolated) ends there with its
+        side, open, instead of being capped just short of it.
     outer_samples : int
         Heights sliced per slab (both planes included) for ``vertical="outer"``.
     outer_margin : float, mm

@@ -19,8 +19,10 @@ left out.
   With a slicer, the height where it does is found by bisection
   (``cap_steps`` steps, to h / 2**steps) and the side runs to the last
   contour found there, closed by a flat cap; without one, the side runs to
-  the contour shrunk by half at mid-slab. A hole that vanishes in the same
-  slab ends the piece with it (the top of a ring closes as a ring);
+  the contour shrunk by half at mid-slab. An intermediate section that
+  misses the contour while one farther on has it (the slicer lost it
+  there) does not end it. A hole that vanishes in the same slab ends the
+  piece with it (the top of a ring closes as a ring);
 * **split or merge** (``kind="split"``): one contour meets two or more (the
   bunny's ears joining the head, a torus on its side). The slab is split at
   the height ``z_s`` where the topology changes, bracketed by bisection
@@ -30,6 +32,10 @@ left out.
   ``z_s`` close the step between them. The pieces touch on that plane; the
   union body fuses them (and ``fuse_splits`` fuses the exact solids too).
   Tangent continuity is lost (only position is continuous) at ``z_s``.
+  Where sections between match neither side (a nearly flat base), the
+  smaller contours' sides are carried across, with a note. A hole the
+  sections lose just short of ``z_s`` ends with its side there, open (a
+  cavity open to below stays open), with a note.
 
 A hole that starts or ends inside a piece splits the piece at that height,
 so no solid ever needs a boolean cut. Contours that cross themselves are
@@ -346,17 +352,31 @@ class Planner:
 
         Returns, per request, the sections beyond the plane in order away from
         it (intermediate sections that still continue it, then the end section
-        found by bisection); the side ends, with a flat cap, at the last one.
+        found by bisection; the side ends, with a flat cap, at the last one)
+        and whether any was seen (else the end is a guess: the contour shrunk
+        by half, half-way to where it was missed).
+
+        An intermediate section that misses the contour while one farther
+        from the plane still continues it did not see the end: the slicer
+        lost the contour there (an outer it could not fit makes the holes in
+        it outers), and it is passed over with a note, as chains pass over
+        the sections that do not follow them.
         """
         state = []
         for i, sec, d in requests:
             zp = self.zs[i] if d > 0 else self.zs[i + 1]
             zq = self.zs[i + 1] if d > 0 else self.zs[i]
             members, last, lo, hi = [], sec, zp, zq
-            order = range(len(self.fracs[i])) if d > 0 else range(len(self.fracs[i]) - 1, -1, -1)
-            for f in order:
-                hit = _best_overlap(last, [s for s in self.mids[i][f] if s.hole == sec.hole])
+            order = list(range(len(self.fracs[i])) if d > 0 else range(len(self.fracs[i]) - 1, -1, -1))
+            for n, f in enumerate(order):
+                hit = self._continued(last, i, f)
                 if hit is None:
+                    on = next((g for g in order[n + 1:] if self._continued(last, i, g) is not None), None)
+                    if on is not None:
+                        self.notes.append(f"slab {i} at z = {self.mid_z[i][f]:g} mm: the section misses "
+                                          f"{sec.label}, which the section at z = {self.mid_z[i][on]:g} mm "
+                                          "continues; passed over (the slicer lost a contour there)")
+                        continue
                     hi = self.mid_z[i][f]
                     break
                 last, lo = hit, self.mid_z[i][f]
@@ -378,11 +398,16 @@ class Planner:
         results = []
         for (i, sec, d), s in zip(requests, state):
             members = s["members"] + ([s["end"]] if s["end"] is not None else [])
-            if not members:  # vanishes before anything was seen: half-size contour half-way to there
+            seen = bool(members)
+            if not seen:  # vanishes before anything was seen: half-size contour half-way to there
                 zp = self.zs[i] if d > 0 else self.zs[i + 1]
                 members = [sec.scaled(0.5, zp + 0.5 * (s["hi"] - zp))]
-            results.append(members)
+            results.append((members, seen))
         return results
+
+    def _continued(self, last: Section, i: int, f: int) -> Section | None:
+        """The section of slab ``i``'s intermediate height ``f`` that continues ``last``, if any."""
+        return _best_overlap(last, [s for s in self.mids[i][f] if s.hole == last.hole])
 
     def _find_splits(self, splits) -> dict:
         """Where contours that split or merge inside a slab change topology.
@@ -396,15 +421,35 @@ class Planner:
         ``z_s`` close the step between them and the kernel fuses the pieces.
         Without a slicer ``z_s`` is mid-slab and the pieces are vertical there.
 
-        Returns ``{(hole, plane, k, direction): [sections beyond the plane]}``.
+        A slice like neither side (the saddle where two loops touch, or a base
+        that is nearly flat, which the planes cut at a tangent into fragments)
+        says nothing of which sides belong there: the sides of the smaller
+        contours (less enclosed area, the smaller guess) are the ones carried
+        across it, and bisection goes on on the other side of it. Where the
+        sides so carried run over more than the bisection's resolution, a
+        note says so.
+
+        Returns ``{(hole, plane, k, direction): [sections beyond the plane]}``
+        and, for the same keys, ``(z_seen, z_s)``: the height of the last
+        section seen like that contour, which was moved to ``z_s`` (the
+        side is extrapolated from it over the rest of the way).
         """
         state = []
         for hole, i, lo, up in splits:
             low = [self.secs[i][k] for k in lo]
             upp = [self.secs[i + 1][k] for k in up]
-            st = {"lo": self.zs[i], "hi": self.zs[i + 1], "below": [], "above": [], "low": low, "upp": upp}
+            st = {"lo": self.zs[i], "hi": self.zs[i + 1], "below": [], "above": [], "low": low, "upp": upp,
+                  "carry": "lo" if sum(s.area for s in low) < sum(s.area for s in upp) else "hi"}
             for f, z in enumerate(self.mid_z[i]):
-                self._classify(st, [c for c in self.mids[i][f] if c.hole == hole], z)
+                cand = [c for c in self.mids[i][f] if c.hole == hole]
+                if st["above"] and z > st["hi"]:
+                    # above the first section like the upper contours: more sections of their sides
+                    # (else a curved side would span from there to the plane through nothing)
+                    kind, m = self._like(st, cand)
+                    if kind == "above":
+                        st["above"].append(m)
+                else:
+                    self._classify(st, cand, z)
             state.append(st)
         if self.sampler is not None and state:
             for _ in range(self.params.cap_steps):
@@ -414,8 +459,8 @@ class Planner:
                                        c, self.n_poles, self.notes)
                             for c in cs if c.closed and bool(c.hole) == hole]
                     if self._classify(st, cand, z) is None:
-                        st["hi"] = z  # neither (touching at the saddle): keep bracketing from below
-        out = {}
+                        st[st["carry"]] = z  # neither: the smaller contours' sides are carried across it
+        out, seen = {}, {}
         for (hole, i, lo, up), st in zip(splits, state):
             zs_ = st["hi"] if self.sampler is not None else 0.5 * (self.zs[i] + self.zs[i + 1])
             if not (self.zs[i] < zs_ < self.zs[i + 1]):
@@ -424,32 +469,95 @@ class Planner:
                 secs = [m[j] for m in st["below"] if m[0].z < zs_]
                 last = secs[-1] if secs else st["low"][j]
                 out[(hole, i, k, +1)] = secs[:-1] + [last.at(zs_)]
+                seen[(hole, i, k, +1)] = (last.z, zs_)
             for j, k in enumerate(up):
                 secs = [m[j] for m in st["above"] if m[0].z >= zs_]
-                if not secs or secs[0].z > zs_:
-                    secs = [(secs[0] if secs else st["upp"][j]).at(zs_)] + secs[1:]
+                first = secs[0] if secs else st["upp"][j]
+                if first.z > zs_:
+                    secs = [first.at(zs_)] + secs[1:]
                 out[(hole, i + 1, k, -1)] = secs
+                seen[(hole, i + 1, k, -1)] = (first.z, zs_)
+            below = max(seen[(hole, i, k, +1)][0] for k in lo)
+            above = min(seen[(hole, i + 1, k, -1)][0] for k in up)
+            if self.sampler is not None and above - below > (self.zs[i + 1] - self.zs[i]) / 2 ** self.params.cap_steps:
+                what = "hole(s)" if hole else "contour(s)"
+                carried = (f"the sides of the {len(lo)} below (the smaller) are carried up" if st["carry"] == "lo"
+                           else f"the sides of the {len(up)} above (the smaller) are carried down")
+                self.notes.append(f"slab {i} (z {self.zs[i]:g} to {self.zs[i + 1]:g} mm): no section between z = "
+                                  f"{below:g} and {above:g} mm matches the {len(lo)} {what} below or the {len(up)} "
+                                  f"above, which {'split' if len(up) > len(lo) else 'merge'} there; {carried} "
+                                  f"to z = {zs_:g} mm")
+        return out, seen
+
+    def _carry_holes(self, reqs, ends, seen) -> dict:
+        """Holes that end with the side they are in, where that side meets a split.
+
+        A side next to a split runs to ``z_s``; below its last section seen
+        like its contour (above, for a lower side) it is that section, moved
+        to ``z_s`` (:meth:`_find_splits`). A hole in it that the sections lose
+        no farther from ``z_s`` than that section, or than the bisection's
+        resolution ``h / 2**cap_steps`` (to which both heights are known),
+        ends with the side, as a hole that vanishes in a cap slab ends the
+        piece (the bottom of a ring): it runs on to ``z_s`` the same way,
+        its section there moved to ``z_s``, and is open on the face there.
+        Capped where the sections lost it instead, it would leave a floor a
+        fraction of a millimetre thick under it, and a cavity open to below
+        (the inside of a hollow statue on its base, a cup on feet) would be
+        sealed. A hole lost farther up, while its side was still seen, has a
+        floor and keeps it; one that goes on past ``z_s`` reaches the face
+        anyway.
+
+        Returns ``{(True, plane, k, direction): [sections beyond the plane]}``
+        for the holes carried on; each leaves a note.
+        """
+        out = {}
+        for (i, sec, d, key), (members, any_seen) in zip(reqs, ends):
+            hole, plane, k, _ = key
+            p = self.parent[plane][k] if hole else None
+            if not any_seen or p is None or (False, plane, p, d) not in seen:
+                continue
+            z_seen, z_s = seen[(False, plane, p, d)]
+            res = (self.zs[i + 1] - self.zs[i]) / 2 ** self.params.cap_steps
+            short = d * (z_s - members[-1].z)  # how far short of z_s the hole was last seen
+            if not (1e-9 < short <= max(res, d * (z_s - z_seen)) + 1e-9):
+                continue
+            before = [m for m in members if d * (m.z - z_seen) < -1e-9]
+            rest = members[len(before):]
+            anchor = rest[0] if rest else before.pop()
+            out[key] = before + [anchor.at(z_s)]
+            side = "" if abs(z_seen - z_s) <= 1e-9 else f", its contour last seen at z = {z_seen:g} mm"
+            self.notes.append(f"slab {i} (z {self.zs[i]:g} to {self.zs[i + 1]:g} mm): {sec.label}, a hole, is "
+                              f"last seen at z = {members[-1].z:g} mm, {short:.3g} mm short of z = {z_s:g} mm where "
+                              f"its contour {'merges with' if d < 0 else 'splits into'} others and its side ends"
+                              f"{side}; it ends with the side, open there, not capped")
         return out
 
     @staticmethod
-    def _classify(st, cand, z):
-        """Record ``cand`` (sections at ``z``) as lower-like or upper-like; None if neither."""
-        if not (st["lo"] < z < st["hi"]):
-            return None
+    def _like(st, cand):
+        """``("below", sections)`` or ``("above", sections)``, ``cand`` (sections at one height)
+        matched one to one to the lower or upper contours, or ``(None, None)`` if like neither."""
         rel = [c for c in cand if _best_overlap(c, st["low"] + st["upp"]) is not None]
         # like one side: one to one with its contours, and covering every contour of the other
         # side (a section at the saddle that sees only one of two touching loops is neither)
-        m = _one_to_one(st["low"], rel)
-        if m is not None and all(_best_overlap(u, rel) is not None for u in st["upp"]):
+        for kind, this, other in (("below", st["low"], st["upp"]), ("above", st["upp"], st["low"])):
+            m = _one_to_one(this, rel)
+            if m is not None and all(_best_overlap(u, rel) is not None for u in other):
+                return kind, m
+        return None, None
+
+    @classmethod
+    def _classify(cls, st, cand, z):
+        """Record ``cand`` (sections at ``z``) as lower-like or upper-like; None if neither."""
+        if not (st["lo"] < z < st["hi"]):
+            return None
+        kind, m = cls._like(st, cand)
+        if kind == "below":
             st["lo"] = z
             st["below"].append(m)
-            return "below"
-        m = _one_to_one(st["upp"], rel)
-        if m is not None and all(_best_overlap(u, rel) is not None for u in st["low"]):
+        elif kind == "above":
             st["hi"] = z
             st["above"].insert(0, m)
-            return "above"
-        return None
+        return kind
 
     # -- main -------------------------------------------------------------------------
     def plan(self) -> list[SlabPlan]:
@@ -468,10 +576,12 @@ class Planner:
                     elif up and not lo:
                         reqs.extend((i, self.secs[i + 1][k], -1, (hole, i + 1, k, -1)) for k in up)
         ends = self._find_ends([(a, b, c) for a, b, c, _ in reqs])
-        end_of = {key: e for (_, _, _, key), e in zip(reqs, ends)}
+        end_of = {key: e[0] for (_, _, _, key), e in zip(reqs, ends)}
         splits = [(hole, i, lo, up) for hole in (False, True) for i in range(self.n)
                   for lo, up, _ in comps[hole][i] if lo and up and len(lo) + len(up) > 2]
-        end_of.update(self._find_splits(splits))
+        split_ends, seen = self._find_splits(splits)
+        end_of.update(split_ends)
+        end_of.update(self._carry_holes(reqs, ends, seen))
         chains, chain_of = self._chains(comps, end_of, deg)
         return [self._slab(i, comps, chains, chain_of) for i in range(self.n)]
 
