@@ -82,3 +82,44 @@ def test_sparse_votes_on_one_arc_are_one_group():
     assert len(separate(votes, sep)) == 1
     groups = cell_groups(pos, cell_index(pos, sep / 2.5), sep)
     assert len(groups) == 1
+
+
+def _circle_with_gap(gap: float, doubled: bool, seed: int = 7):
+    """Votes round a 30 mm circle with an empty gap of ``gap`` mm at angle 0.
+
+    ``doubled``: over 40 deg half the votes sit 0.9 mm outside (two views'
+    registration error), which breaks the fine walk and sends the fit to
+    the coarser retry, whose steps can cross the gap.
+    """
+    rng = np.random.default_rng(seed)
+    radius = 30.0
+    t0 = gap / radius
+    t = np.sort(rng.uniform(t0 / 2, 2 * np.pi - t0 / 2, 6000))
+    r = radius + rng.normal(0, 0.03, len(t))
+    if doubled:
+        r[(t > 2.0) & (t < 2.7) & (rng.uniform(size=len(t)) < 0.5)] += 0.9
+    return Votes(np.column_stack([r * np.cos(t), r * np.sin(t)]), np.column_stack([-np.sin(t), np.cos(t)]),
+                 np.ones(len(t)), np.arange(len(t))), radius
+
+
+@pytest.mark.parametrize("gap, doubled", [(4.0, False), (5.0, True), (6.0, True)])
+def test_a_gap_in_the_votes_wider_than_the_tolerance_leaves_the_contour_open(gap, doubled):
+    """A hole in the scan wider than the separation is reported open, or closed on request, never lost.
+
+    Before: with a plain 4 mm gap the walk's own ends "covered" the gap, the
+    loop was closed across it and its fit (2 mm from any vote there) was
+    dropped; with a doubled band the coarser walk stepped across the gap and
+    the same happened (the bunny's outer wall at z 36.5 mm, 4.9 mm gap).
+    """
+    votes, radius = _circle_with_gap(gap, doubled)
+    kw = dict(separation=1.8, min_feature=1.8, min_weight=3.0, pole_spacing=2.6)
+    opened = fit_layer(votes, **kw)
+    assert len(opened) == 1 and not opened[0].closed
+    s = opened[0].sample(4000)
+    # on the circle (where the band is doubled, between its two bands: 0.45 mm out)
+    assert np.abs(np.hypot(s[:, 0], s[:, 1]) - radius).max() < (0.6 if doubled else 0.1)
+    # it covers the circle but the gap (its ends held at the last votes, give or take the trim)
+    assert 2 * np.pi * radius - gap - 3.0 < opened[0].length() < 2 * np.pi * radius - gap + 0.5
+    closed = fit_layer(votes, close_gaps=True, **kw)
+    assert len(closed) == 1 and closed[0].closed
+    assert closed[0].area == pytest.approx(np.pi * radius ** 2, rel=0.005)

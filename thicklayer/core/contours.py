@@ -247,8 +247,14 @@ def bridge_covered_gaps(chain: np.ndarray, tree: cKDTree, loops: list, reach: fl
         if len(path) >= 8 and gap <= min(0.1 * length, 8 * reach):
             m = max(2, int(np.ceil(gap / (0.4 * reach))))
             chord = p[0] + np.linspace(0, 1, m)[:, None] * (p[-1] - p[0])
-            d, _ = tree.query(chord)
-            closed = bool(d.max() <= 1.5 * reach)
+            # covered by votes other than the walk's own: its two ends are
+            # within 1.5 tolerances of a chord up to 3 tolerances long, so
+            # counting them called any short hole in the scan covered
+            others = np.ones(len(chain), bool)
+            others[path] = False
+            if others.any():
+                d, _ = cKDTree(chain[others]).query(chord)
+                closed = bool(d.max() <= 1.5 * reach)
         if closed:
             # the votes covering the gap must be a band beside this walk (all
             # of it near the walk), not a contour going on elsewhere
@@ -273,6 +279,41 @@ def bridge_covered_gaps(chain: np.ndarray, tree: cKDTree, loops: list, reach: fl
     if closed_pts:
         ctree = cKDTree(np.vstack(closed_pts))
         out = [(p, c) for p, c in out if c or ctree.query(chain[p])[0].max() > 3 * reach]
+    return out
+
+
+def open_vote_gaps(chain: np.ndarray, loops: list, votes: np.ndarray, tol: float) -> list:
+    """Loops opened, and open walks split, where a step crosses a gap in the votes.
+
+    A walk on the coarser retry steps up to 1.3 x 3 tolerances, so it can
+    cross a hole in the scan and close a loop across it: the fit then either
+    swings off there and the loop is dropped whole (the bunny's outer wall at
+    z 36.5, across a 4.9 mm gap), or it is closed silently. A step of the
+    path is a gap when some point of its chord is more than ``tol / 2`` from
+    every vote (votes spaced under ``tol`` leave no such point). A closed
+    loop with gaps becomes open, starting after its first gap; an open walk
+    is split at each gap.
+    """
+    tree = cKDTree(votes)
+    out = []
+    for path, closed in loops:
+        p = chain[path]
+        ends = np.vstack([p[1:], p[:1]]) if closed else p[1:]
+        seg = np.linalg.norm(ends - p[:len(ends)], axis=1)
+        gaps = []
+        for i in np.flatnonzero(seg > tol):
+            m = int(np.ceil(seg[i] / (tol / 4))) + 1
+            chord = p[i] + np.linspace(0.0, 1.0, m)[:, None] * (ends[i] - p[i])
+            if tree.query(chord)[0].max() > tol / 2:
+                gaps.append(int(i))
+        if not gaps:
+            out.append((path, closed))
+            continue
+        if closed:  # start after the first gap; the closing step is then the gap
+            path = np.roll(path, -(gaps[0] + 1))
+            gaps = [(g - gaps[0] - 1) % len(p) for g in gaps[1:]]
+        cuts = [0] + [g + 1 for g in sorted(gaps)] + [len(path)]
+        out.extend((path[a:b], False) for a, b in zip(cuts[:-1], cuts[1:]) if b - a >= 2)
     return out
 
 
@@ -501,6 +542,7 @@ def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight
             alt_open = sum(not c for _, c in alt)
             if alt and alt_open < n_open:
                 chain, ctan, cw, loops, n_open = c2, t2, w2, alt, alt_open
+        loops = open_vote_gaps(chain, loops, pos, separation)
         if not loops:
             continue
         # the fit runs on cell averages of the votes (a few per control span):
