@@ -60,3 +60,17 @@ def thicklayer_cmd() -> list[str]:
     if found:
         return [found]
     pytest.fail("the 'thicklayer' command is not installed: run pip install -e '.[test]'")
+
+
+@pytest.fixture(scope="session")
+def shelf_points() -> np.ndarray:
+    """Two stacked open cylinders (r 30 mm for z 0-10, r 20 mm for z 10-20) and the flat shelf
+    between them at z 10 (0.05 mm of noise): a face that a plane at z 10 runs through."""
+    rng = np.random.default_rng(4)
+    parts = []
+    for r, z0 in ((30.0, 0.0), (20.0, 10.0)):
+        th = rng.uniform(0, 2 * np.pi, 15_000)
+        parts.append(np.column_stack([r * np.cos(th), r * np.sin(th), rng.uniform(z0, z0 + 10.0, 15_000)]))
+    rho, phi = np.sqrt(rng.uniform(20.0 ** 2, 30.0 ** 2, 8_000)), rng.uniform(0, 2 * np.pi, 8_000)
+    parts.append(np.column_stack([rho * np.cos(phi), rho * np.sin(phi), 10.0 + rng.normal(0, 0.05, 8_000)]))
+    return np.vstack(parts)

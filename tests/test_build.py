@@ -280,3 +280,19 @@ def test_a_sealed_void_is_named_in_a_note():
     assert void_notes(box) == []
     ring = box - Manifold.cube([10.0, 10.0, 30.0], center=True)  # a hole through it: no void
     assert void_notes(ring) == []
+
+
+def test_a_slab_plane_through_a_flat_face_is_named_in_the_part_notes(shelf_points):
+    """The slicer's note on a plane that runs through a flat face reaches Part.notes first.
+
+    With a plane at the shelf (z 10) the part is 4.9 % over the true volume
+    (40,841 mm^3) and the note says why; planes clear of it (z_start 2.5)
+    give no such note and 0.9 %.
+    """
+    cloud = cloud_from_array(shelf_points)
+    through = build_part(cloud, layer_height=5.0, z_start=0.0, sides="slanted")
+    assert "plane z 10.00 mm runs through a near-horizontal face" in through.notes[0]
+    clear = build_part(cloud, layer_height=5.0, z_start=2.5, sides="slanted")
+    assert not any("near-horizontal face" in n for n in clear.notes)
+    true = np.pi * (30.0 ** 2 + 20.0 ** 2) * 10.0
+    assert clear.volume == pytest.approx(true, rel=0.02)

@@ -764,18 +764,11 @@ def test_info_says_when_the_file_has_scanner_views(capsys, tmp_path):
     assert rc == 0 and "view directions" not in out
 
 
-def test_slice_names_a_plane_that_runs_through_a_flat_face(capsys, tmp_path):
+def test_slice_names_a_plane_that_runs_through_a_flat_face(capsys, tmp_path, shelf_points):
     """Two stacked open cylinders with a flat shelf between them at z 10: one plane (--layers 1)
     at z 10 runs through the shelf, and slice says so (text and --json)."""
-    rng = np.random.default_rng(4)
-    parts = []
-    for r, z0 in ((30.0, 0.0), (20.0, 10.0)):
-        th = rng.uniform(0, 2 * np.pi, 15_000)
-        parts.append(np.column_stack([r * np.cos(th), r * np.sin(th), rng.uniform(z0, z0 + 10.0, 15_000)]))
-    rho, phi = np.sqrt(rng.uniform(20.0 ** 2, 30.0 ** 2, 8_000)), rng.uniform(0, 2 * np.pi, 8_000)
-    parts.append(np.column_stack([rho * np.cos(phi), rho * np.sin(phi), 10.0 + rng.normal(0, 0.05, 8_000)]))
     path = tmp_path / "shelf.xyz"
-    np.savetxt(path, np.vstack(parts), fmt="%.5f")
+    np.savetxt(path, shelf_points, fmt="%.5f")
     d = run_json(capsys, "slice", str(path), "--layers", "1", "-o", str(tmp_path / "c.json"))
     assert len(d["notes"]) == 1 and "plane z 10.00 mm runs through a near-horizontal face" in d["notes"][0]
     rc, out, _ = run(capsys, "slice", str(path), "--layers", "1", "-o", str(tmp_path / "c.json"))

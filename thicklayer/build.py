@@ -314,7 +314,9 @@ def build_part(source, *, layer_height: float | None = None, layers: int | None 
         def sampler(z_values):
             return [layer.contours for layer in source.slice_at(np.asarray(z_values, float))]
 
-        planes = sampler(zs)
+        plane_layers = source.slice_at(zs)
+        planes = [layer.contours for layer in plane_layers]
+        plane_notes = [n for layer in plane_layers for n in getattr(layer, "notes", [])]
     else:
         lays = source.layers if isinstance(source, SliceResult) else list(source)
         if not lays or not all(isinstance(x, Layer) for x in lays):
@@ -328,6 +330,7 @@ def build_part(source, *, layer_height: float | None = None, layers: int | None 
         if len(zs) < 2 or np.any(np.diff(zs) <= 0):
             raise InputError("the layers must be at least two, at increasing heights")
         planes = [x.contours for x in lays]
+        plane_notes = [n for x in lays for n in x.notes]
         sampler = None
     timings["slicing"] = time.perf_counter() - t
     t = time.perf_counter()
@@ -347,7 +350,7 @@ def build_part(source, *, layer_height: float | None = None, layers: int | None 
     body = union([(s.mesh_vertices, s.mesh_triangles) for s in slabs], [s.name for s in slabs],
                  params.union_rel_tol, [(s.z0, s.z1) for s in slabs])
     timings["union"] = time.perf_counter() - t
-    notes = planner.notes + [n for b in built for n in b.plan.notes] + void_notes(body)
+    notes = plane_notes + planner.notes + [n for b in built for n in b.plan.notes] + void_notes(body)
     return Part(slabs, body, zs, sides, vertical, params, timings, frame, notes)
 
 
