@@ -271,7 +271,8 @@ class Slicer:
                 f"{math.degrees(math.acos(self.params.max_normal_z)):.1f} deg of the plane, about "
                 f"{face['area']:.0f} mm^2 of it between z {flo:.2f} and {fhi:.2f} mm): such a face casts "
                 "no votes and its section is set by the scan's noise, so contours there may be open or "
-                f"missing; a plane below z {flo - band:.2f} or above z {fhi + band:.2f} mm cuts clear of it"]
+                f"missing; a plane below z {flo - band:.2f} or above z {fhi + band:.2f} mm cuts clear of it "
+                "(another layer height or layer count moves the planes)"]
 
     def _slice_one(self, z: float, keep_votes: bool):
         p = self.params
