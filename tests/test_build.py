@@ -178,24 +178,41 @@ def test_bunny_scans_curved_5mm():
     assert rep.overall["p95"] <= 0.5, rep.table()
 
 
-def test_a_contour_that_lives_inside_one_slab_is_reported_not_built():
-    """A small sphere (r 4 mm) beside a large one, between two planes 16 mm apart: the planes
-    see only the large sphere, the sections inside the slab see both. The part builds (the large
-    sphere), the small one is named in a note, and the volume is the large sphere's alone."""
+@pytest.mark.parametrize("sides", ["curved", "slanted"])
+def test_a_contour_that_lives_inside_one_slab_is_built_capped(sides):
+    """A small sphere (r 4 mm, z -2 to 6) beside a large one, between two planes 16 mm apart (z -8
+    and 8): the planes see only the large sphere, the sections inside the slab see both. The small
+    one is built from where the bisection finds it appearing to where it vanishes, flat caps at
+    both ends, as its own body; the note says so.
+
+    Volume: the bisection brackets each end to h / 2 / 2**cap_steps = 0.5 mm, and the slicer loses
+    the contour some way before the pole (too few points on a tiny loop): the solid ends about 1 mm
+    short of each pole, which leaves out two caps of about pi 1^2 (3 r - 1) / 3 = 11.5 mm^3 each,
+    8.6 % of 4/3 pi 4^3 = 268 mm^3. Curved sides through the sections between: within -12 % and
+    +3 % (measured -2 %). Ruled sides through three sections only (the end at z = -1, the
+    mid-height one at 0 and the end at 5) cut inside the sphere's bulge: measured -34 %, checked
+    within -40 % and +3 %. The large sphere's volume is the one it has built alone (within 1 %)."""
     big = Sphere(30.0).sample(30000, seed=3)
     small = Sphere(4.0).sample(3000, seed=4) + [45.0, 0.0, 2.0]
     part = build_part(cloud_from_array(np.vstack([big, small])), layer_height=16.0, z_start=-30.0 + 6.0,
-                      sides="curved")
+                      sides=sides)
     notes = [n for n in part.notes if "lie on neither plane" in n]
     assert len(notes) == 1, part.notes
     slab = next(s for s in part.slabs if s.z0 < 2.0 < s.z1)
     assert f"z {slab.z0:g} to {slab.z1:g}" in notes[0]
-    # one body, the large sphere's (within 1 %: curved sides and capped ends), nothing out at the
-    # small sphere (x 41 to 49 mm)
-    assert len(part.manifold.decompose()) == 1
-    assert part.volume == pytest.approx(4 / 3 * np.pi * 30.0 ** 3, rel=0.01)
-    vertices = np.asarray(part.mesh().vertices)
-    assert vertices[:, 0].max() < 31.0
+    assert "built from z " in notes[0] and notes[0].endswith("mm, capped")
+    a, b = (float(x) for x in notes[0].split("built from z ")[1].split(" mm")[0].split(" to "))
+    assert -2.0 < a < 0.0 and 4.0 < b < 6.0
+    bodies = sorted(part.manifold.decompose(), key=lambda m: m.volume())
+    assert len(bodies) == 2
+    small_v, big_v = bodies[0].volume(), bodies[1].volume()
+    truth = 4 / 3 * np.pi * 4.0 ** 3
+    low = 0.88 if sides == "curved" else 0.60
+    assert low * truth < small_v < 1.03 * truth
+    box = np.asarray(bodies[0].bounding_box())
+    assert 40.0 < box[0] and box[3] < 50.0 and a - 1e-6 <= box[2] and box[5] <= b + 1e-6
+    alone = build_part(cloud_from_array(big), layer_height=16.0, z_start=-30.0 + 6.0, sides=sides)
+    assert big_v == pytest.approx(alone.volume, rel=0.01)
 
 
 # -- a cavity open to below (the hollow bunny statue on its base, in small) ------------------------

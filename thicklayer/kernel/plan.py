@@ -382,19 +382,7 @@ class Planner:
                 last, lo = hit, self.mid_z[i][f]
                 members.append(hit)
             state.append({"members": members, "last": last, "lo": lo, "hi": hi, "end": None, "label": sec.label})
-        if self.sampler is not None and state:
-            for _ in range(self.params.cap_steps):
-                zq = np.array([0.5 * (s["lo"] + s["hi"]) for s in state])
-                for s, z, cs in zip(state, zq, self.sampler(zq)):
-                    last = s["last"]
-                    cand = [_untangled(Section.from_contour(c, z, self.n_poles, f"{s['label']}: end at z = {z:g} mm"),
-                                       c, self.n_poles, self.notes)
-                            for c in cs if c.closed and bool(c.hole) == last.hole]
-                    hit = _best_overlap(last, cand)
-                    if hit is None:
-                        s["hi"] = z
-                    else:
-                        s["last"], s["lo"], s["end"] = hit, z, hit
+        self._bisect(state)
         results = []
         for (i, sec, d), s in zip(requests, state):
             members = s["members"] + ([s["end"]] if s["end"] is not None else [])
@@ -404,6 +392,25 @@ class Planner:
                 members = [sec.scaled(0.5, zp + 0.5 * (s["hi"] - zp))]
             results.append((members, seen))
         return results
+
+    def _bisect(self, state, max_area: float = np.inf) -> None:
+        """``cap_steps`` bisections of each state's bracket [``lo`` (seen), ``hi`` (missed)]:
+        ``last`` and ``end`` become the last section found continuing it (one that overlaps it
+        most and encloses at most ``max_area``), ``lo`` and ``hi`` the bracket's new ends."""
+        if self.sampler is None or not state:
+            return
+        for _ in range(self.params.cap_steps):
+            zq = np.array([0.5 * (s["lo"] + s["hi"]) for s in state])
+            for s, z, cs in zip(state, zq, self.sampler(zq)):
+                last = s["last"]
+                cand = [_untangled(Section.from_contour(c, z, self.n_poles, f"{s['label']}: end at z = {z:g} mm"),
+                                   c, self.n_poles, self.notes)
+                        for c in cs if c.closed and bool(c.hole) == last.hole]
+                hit = _best_overlap(last, cand)
+                if hit is None or hit.area > max_area:
+                    s["hi"] = z
+                else:
+                    s["last"], s["lo"], s["end"] = hit, z, hit
 
     def _continued(self, last: Section, i: int, f: int) -> Section | None:
         """The section of slab ``i``'s intermediate height ``f`` that continues ``last``, if any."""
@@ -683,21 +690,103 @@ class Planner:
         # where the section says little about the volume (checked as a note, not an error)
         topology |= i in (0, self.n - 1)
         # a contour that the sections between the planes show but neither plane does (it
-        # appears and ends inside the slab: a bump, a fin) is not built, while the prismatoid
-        # estimate counts it: the volume check is then a note, and the note says so
+        # appears and ends inside the slab: a bump, an island) is built from where it appears to
+        # where it vanishes, or, where it cannot be, named in a note; the volume check is a note
         on_planes = max(sum(not s.hole for s in self.secs[i]), sum(not s.hole for s in self.secs[i + 1]))
         inside = [(z, sum(not s.hole for s in secs) - on_planes) for z, secs in zip(self.mid_z[i], self.mids[i])]
         inside = [(z, k) for z, k in inside if k > 0]
         if inside and not topology:
             topology = True
-            self.notes.append(f"{label}: {inside[0][1]} contour(s) at z = {inside[0][0]:g} mm lie on neither "
-                              "plane (they appear and end inside the slab) and are not built; "
-                              "thinner slabs would catch them")
+            specs += self._inside_slab(i, specs, label, inside[0])
         used = [chains[c] for (_, plane, _), c in chain_of.items() if plane in (i, i + 1)]
         pairings = [p for c in {id(c): c for c in used if c is not None}.values()
                     if (p := c.pairing(z0, z1)) is not None]
         return SlabPlan(i, z0, z1, specs, self.prismatoid(i, comps[False][i]), topology,
                         perimeter=self._perimeter(i), pairings=pairings)
+
+    def _inside_slab(self, i: int, specs: list[SolidSpec], label: str, first: tuple[float, int]) -> list[SolidSpec]:
+        """Solids of the outer contours that the sections between slab ``i``'s planes show but
+        neither plane does (no plane contour overlaps them most).
+
+        Each is followed through consecutive intermediate sections, and its ends
+        found by bisection (``cap_steps``, as a cap's) towards the heights where it
+        was missed, among contours no more than twice its largest section's area
+        (not the body it may merge into there); its side runs through those
+        sections (ruled, or C2 for curved sides) and flat caps close it. One
+        inside the other pieces' material needs no solid; one that crosses them,
+        that the bisection never saw beyond one section, or whose side crosses
+        itself is not built: the note of ``first`` (height, count) says so.
+        """
+        z0, z1 = self.zs[i], self.zs[i + 1]
+        planes = [s for s in self.secs[i] + self.secs[i + 1] if not s.hole]
+        tracks: list[tuple[int, list[Section]]] = []  # (index of its last height, sections)
+        for f, secs in enumerate(self.mids[i]):
+            outs = [s for s in secs if not s.hole]
+            claimed = {id(_best_overlap(p, outs)) for p in planes}
+            for s in outs:
+                if id(s) in claimed:
+                    continue
+                t = next((t for t in tracks if t[0] == f - 1 and _best_overlap(t[1][-1], [s]) is not None), None)
+                if t is None:
+                    tracks.append((f, [s]))
+                else:
+                    tracks[tracks.index(t)] = (f, t[1] + [s])
+        built, failed = [], []
+        deg = 3 if self.sides == "curved" else 1
+        for f_last, secs in tracks:
+            f_first = f_last - len(secs) + 1
+            down = {"last": secs[0], "lo": secs[0].z, "hi": self.mid_z[i][f_first - 1] if f_first else z0,
+                    "end": None, "label": secs[0].label}
+            up = {"last": secs[-1], "lo": secs[-1].z,
+                  "hi": self.mid_z[i][f_last + 1] if f_last + 1 < len(self.mid_z[i]) else z1,
+                  "end": None, "label": secs[-1].label}
+            self._bisect([down, up], max_area=2 * max(s.area for s in secs))
+            members = _dedupe([m for m in (down["end"], *secs, up["end"]) if m is not None])
+            why = self._inside_solid(members, specs, deg, label)
+            if isinstance(why, SolidSpec):
+                built.append((why, members[0].z, members[-1].z))
+            elif why:
+                failed.append(why)
+        what = f"{label}: {first[1]} contour(s) at z = {first[0]:g} mm lie on neither plane (they appear and end " \
+               "inside the slab)"
+        for spec, a, b in built:
+            self.notes.append(f"{what}; built from z {a:g} to {b:g} mm, capped")
+        for why in failed:
+            self.notes.append(f"{what} and {why}; thinner slabs would catch them")
+        if not built and not failed:
+            self.notes.append(f"{what} and lie inside the slab's other pieces: no solid of their own")
+        return [spec for spec, _, _ in built]
+
+    def _inside_solid(self, members: list[Section], specs: list[SolidSpec], deg: int, label: str):
+        """The solid of one contour inside a slab (:meth:`_inside_slab`), None if it lies inside
+        the other pieces, or why it is not built."""
+        if len(members) < 2:
+            return "are not built (seen at one height only)"
+        za, zb = members[0].z, members[-1].z
+        # the other pieces' material at the contour's heights: inside it, outside it, or across it
+        pieces = [p for sp in specs for p in sp.adds]
+        inside, crosses = True, False
+        for m in members:
+            mat = _union([CrossSection([p.outer.curve_points(m.z, 2)]) for p in pieces if p.z0 <= m.z <= p.z1])
+            mat = mat - _union([CrossSection([h.curve_points(m.z, 2)[::-1]]) for p in pieces
+                                if p.z0 <= m.z <= p.z1 for h in p.holes])
+            r = region(m)
+            out = (r - mat).area()
+            inside &= out < 1e-3 * r.area()
+            crosses |= (r ^ mat).area() > 1e-6 * r.area()
+        if inside:
+            return None
+        if crosses:
+            return "are not built (they cross the slab's other pieces)"
+        try:
+            ch = Chain(members, deg, self.params.twist_tolerance)
+            seg = ch.segment(za, zb)
+        except LoftError:
+            return "are not built (their sections do not loft)"
+        if not _sound(seg):
+            return "are not built (their side crosses itself)"
+        where = f"{label} contour inside at z {za:g} to {zb:g} mm"
+        return SolidSpec([PieceSpec(seg, [], where)], where, "cap")
 
     def _pieces(self, ch: Chain, za: float, zb: float, plane: float, holes: list[Chain], label: str):
         """The pieces of one outer side between ``za`` and ``zb``, with the holes inside it.
