@@ -66,10 +66,10 @@ def cell_groups(pos: np.ndarray, vote_cell: np.ndarray, tol: float) -> list[np.n
     cnt = np.bincount(fine, minlength=m)
     fp = np.stack([np.bincount(fine, pos[:, 0], m), np.bincount(fine, pos[:, 1], m)], 1) / cnt[:, None]
     pairs = cKDTree(fp).query_pairs(tol, output_type="ndarray")
-    # and every fine cell to one fine cell of its coarse cell
+    # and every fine cell to one fine cell of its coarse cell: a coarse cell is one group
     n_coarse = int(vote_cell.max()) + 1
     rep = np.zeros(n_coarse, np.int64)
-    rep[vote_cell[::-1]] = fine[::-1]  # the first vote's fine cell
+    rep[vote_cell] = fine  # one fine cell of each coarse cell (which one does not matter)
     rows = np.concatenate([pairs[:, 0], fine])
     cols = np.concatenate([pairs[:, 1], rep[vote_cell]])
     g = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(m, m))
