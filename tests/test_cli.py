@@ -775,3 +775,27 @@ def test_slice_names_a_plane_that_runs_through_a_flat_face(capsys, tmp_path, she
     assert rc == 0 and "note: plane z 10.00 mm runs through" in out
     saved = json.loads((tmp_path / "c.json").read_text())
     assert saved["layers"][0]["notes"] == d["notes"]
+
+
+def test_z_start_moves_the_planes_off_a_flat_face(capsys, tmp_path, shelf_points):
+    """The flat-face note's advice works from the command line: --z-start moves the planes.
+
+    The shelf at z 10: --layer-height 5 builds with a plane at z 10 (the note), --z-start 2.5
+    moves every plane by 2.5 mm (planes_mm) and the note goes; slice moves its mid-planes too.
+    """
+    path = tmp_path / "shelf.xyz"
+    np.savetxt(path, shelf_points, fmt="%.5f")
+    out = tmp_path / "p.step"
+    d = run_json(capsys, "build", str(path), "--layer-height", "5", "-o", str(out))
+    assert any("runs through a near-horizontal face" in n for n in d["notes"])
+    assert np.abs(np.array(d["planes_mm"]) - 10.0).min() < 0.01  # the cloud starts at z 0.0004
+    d = run_json(capsys, "build", str(path), "--layer-height", "5", "--z-start", "2.5", "-o", str(out))
+    assert not any("near-horizontal face" in n for n in d["notes"])
+    k = (np.array(d["planes_mm"]) - 2.5) / 5.0
+    assert np.allclose(k, np.round(k), atol=1e-9)  # every boundary at 2.5 + 5 i
+    s = run_json(capsys, "slice", str(path), "--layer-height", "5", "--z-start", "2.5",
+                 "-o", str(tmp_path / "c.json"))
+    saved = json.loads((tmp_path / "c.json").read_text())
+    # mid-planes 2.5 + (i + 1/2) 5 inside the part (z 0.0004 to 20.0)
+    assert [round(L["z"], 6) for L in saved["layers"]] == [5.0, 10.0, 15.0]
+    assert len(s["notes"]) == 1 and "plane z 10.00 mm" in s["notes"][0]  # that one runs through the shelf

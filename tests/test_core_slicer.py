@@ -256,3 +256,16 @@ def test_a_plane_through_a_flat_face_is_named_in_a_note():
     # and the notes travel with the JSON
     again = SliceResult.from_dict(json.loads(result.to_json()))
     assert again.layers[0].notes == notes[0] and not again.layers[1].notes
+
+
+def test_z_start_moves_the_mid_layer_planes():
+    z = plane_heights(0.0, 20.0, 5.0, z_start=2.5)
+    assert np.allclose(z, [0.0, 5.0, 10.0, 15.0, 20.0])  # slabs -2.5..2.5, ..., 17.5..22.5
+    assert np.allclose(plane_heights(0.0, 20.0, 5.0, z_start=0.0), plane_heights(0.0, 20.0, 5.0))
+    assert np.allclose(plane_heights(0.0, 20.0, 4.0, z_start=-30.0), [0.0, 4.0, 8.0, 12.0, 16.0, 20.0])
+    # with a count, the layers span from the lower of z_start and the bottom
+    assert np.allclose(plane_heights(0.0, 20.0, layers=2, z_start=-4.0), [2.0, 14.0])
+    with pytest.raises(InputError, match="--z-start must be a number"):
+        plane_heights(0.0, 20.0, 5.0, z_start=float("nan"))
+    with pytest.raises(InputError, match="layer height 50 mm is larger"):
+        plane_heights(0.0, 20.0, 50.0, z_start=1.0)

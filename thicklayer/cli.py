@@ -127,6 +127,10 @@ LAYERS = [
     ("layers", Annotated[int | None, _opt("--layers", panel="Layers", metavar="N",
                                           help="Number of slabs of equal thickness over the part's height. "
                                                "Give this or --layer-height.")], None),
+    ("z_start", Annotated[float | None, _opt("--z-start", panel="Layers", metavar="MM",
+                                             help="Put a slab boundary at this height (mm, build frame) "
+                                                  "instead of at the part's bottom: moves every plane, e.g. "
+                                                  "off a flat face that a note names.")], None),
 ]
 
 
@@ -204,6 +208,7 @@ class Options:
     debug: bool = False
     layer_height: float | None = None
     layers: int | None = None
+    z_start: float | None = None
     slicer: dict[str, Any] = field(default_factory=dict)  # only the overrides given
     command: str = ""
 
@@ -620,7 +625,7 @@ def slice_command(
         h = _layer_height(cloud_, opts)
         from .core.slicer import slice_cloud
         result = slice_cloud(cloud_, layer_height=h if opts.layers is None else None, layers=opts.layers,
-                             params=opts.slice_params(), progress=bars)
+                             params=opts.slice_params(), progress=bars, z_start=opts.z_start)
     doc = result.to_dict()
     write_json_atomic(out, doc)
     summary, lines = _slice_summary(result)
@@ -763,7 +768,7 @@ def build_command(
 def _build(slicer, h: float, opts: Options, sides: Sides, vertical: Vertical, bars):
     from .build import build_part
     return build_part(slicer, layer_height=h if opts.layers is None else None, layers=opts.layers,
-                      sides=sides.value, vertical=vertical.value, progress=bars)
+                      sides=sides.value, vertical=vertical.value, progress=bars, z_start=opts.z_start)
 
 
 def _topology(summary: dict[str, Any]) -> str:
@@ -854,7 +859,8 @@ def preview_command(
         from .core.slicer import Slicer, plane_heights
         slicer = Slicer(cloud_, opts.slice_params(), bars)
         z = cloud_.points[:, 2]
-        zs = plane_heights(float(z.min()), float(z.max()), h if opts.layers is None else None, opts.layers)
+        zs = plane_heights(float(z.min()), float(z.max()), h if opts.layers is None else None, opts.layers,
+                           opts.z_start)
         layers = slicer.slice_at(zs, keep_votes=True)
         from . import preview
         with bars.stage("drawing"):

@@ -113,8 +113,31 @@ def voxel_subsample(points: np.ndarray, cell: float) -> np.ndarray:
 
 
 def plane_heights(zmin: float, zmax: float, layer_height: float | None = None,
-                  layers: int | None = None) -> np.ndarray:
-    """Mid-layer slicing planes: ``zmin + (i + 1/2) h`` inside [zmin, zmax]."""
+                  layers: int | None = None, z_start: float | None = None) -> np.ndarray:
+    """Mid-layer slicing planes: ``zmin + (i + 1/2) h`` inside [zmin, zmax].
+
+    ``z_start`` (mm, build frame) puts a slab boundary there instead of at
+    ``zmin``: the planes are ``z_start + (i + 1/2) h``, those inside
+    [zmin, zmax] (with ``layers``, ``h`` spans from the lower of the two).
+    """
+    if z_start is not None:
+        if not math.isfinite(z_start):
+            raise InputError(f"--z-start must be a number of mm, got {z_start}")
+        if layers is not None:
+            if int(layers) != layers or layers < 1:
+                raise InputError(f"--layers must be a whole number >= 1, got {layers}")
+            h = (zmax - min(z_start, zmin)) / int(layers)
+        else:
+            plane_heights(zmin, zmax, layer_height)  # the same checks of the layer height
+            h = float(layer_height)
+        i0 = math.floor((zmin - z_start) / h - 0.5 + 1e-9)
+        i1 = math.ceil((zmax - z_start) / h + 0.5 - 1e-9)
+        z = z_start + (np.arange(i0, i1 + 1) + 0.5) * h
+        z = z[(z >= zmin) & (z <= zmax)]
+        if len(z) == 0:
+            raise InputError(f"no slab of {h:g} mm from --z-start {z_start:g} has its mid-plane inside the part "
+                             f"(z {zmin:.4g} to {zmax:.4g} mm)", hint="give a thinner layer or another --z-start")
+        return z
     extent = zmax - zmin
     if layers is not None:
         if int(layers) != layers or layers < 1:
@@ -272,7 +295,7 @@ class Slicer:
                 f"{face['area']:.0f} mm^2 of it between z {flo:.2f} and {fhi:.2f} mm): such a face casts "
                 "no votes and its section is set by the scan's noise, so contours there may be open or "
                 f"missing; a plane below z {flo - band:.2f} or above z {fhi + band:.2f} mm cuts clear of it "
-                "(another layer height or layer count moves the planes)"]
+                "(another start height, layer height or layer count moves the planes)"]
 
     def _slice_one(self, z: float, keep_votes: bool):
         p = self.params
@@ -331,7 +354,7 @@ def _slice_in_worker(z: float):
 
 def slice_cloud(cloud: Cloud, *, layer_height: float | None = None, layers: int | None = None,
                 z_values=None, params: SliceParams | None = None, progress: ProgressFn = None,
-                keep_votes: bool = False) -> SliceResult:
+                keep_votes: bool = False, z_start: float | None = None) -> SliceResult:
     """Slice a cloud into layers of smooth closed B-spline contours.
 
     Parameters
@@ -347,6 +370,9 @@ def slice_cloud(cloud: Cloud, *, layer_height: float | None = None, layers: int 
     params : SliceParams, optional
     keep_votes : bool
         Keep each layer's votes (for previews and diagnostics).
+    z_start : float, mm, optional
+        A slab boundary there instead of at the cloud's bottom
+        (:func:`plane_heights`).
 
     Returns
     -------
@@ -356,7 +382,7 @@ def slice_cloud(cloud: Cloud, *, layer_height: float | None = None, layers: int 
     slicer = Slicer(cloud, params, progress)
     z = cloud.points[:, 2]
     if z_values is None:
-        z_values = plane_heights(float(z.min()), float(z.max()), layer_height, layers)
+        z_values = plane_heights(float(z.min()), float(z.max()), layer_height, layers, z_start)
     result_layers = slicer.slice_at(z_values, keep_votes=keep_votes)
     slicer.timings["total"] = time.perf_counter() - t
     # voting/fitting are summed over worker processes (CPU time, not wall time)
