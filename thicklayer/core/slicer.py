@@ -188,6 +188,7 @@ class Slicer:
         self._surfels: Surfels | None = None
         self._band: float | None = None
         self._point_weights: np.ndarray | None = None
+        self._surfel_area: float | None = None
         self.voters = voxel_subsample(pts, self.params.voter_spacing)
         order = np.argsort(pts[self.voters, 2], kind="stable")
         self._order = order
@@ -282,11 +283,13 @@ class Slicer:
         surf = self.surfels
         band = self.band
         lo, hi = np.searchsorted(self._zsorted, [z - band, z + band])
-        # each surfel stands for the surface area of its voxel's points:
-        # k points within radius r, and len(cloud) / len(voters) points per voter
-        per_point = float(np.median(np.pi * surf.radius ** 2)) / self.params.neighbours
+        if self._surfel_area is None:
+            # each surfel stands for the surface area of its voxel's points:
+            # k points within radius r, and len(cloud) / len(voters) points per voter
+            per_point = float(np.median(np.pi * surf.radius ** 2)) / self.params.neighbours
+            self._surfel_area = per_point * len(self.cloud.points) / len(self.voters)
         face = face_in_plane(surf, self._order[lo:hi], float(z), max_normal_z=self.params.max_normal_z,
-                             area_per_surfel=per_point * len(self.cloud.points) / len(self.voters))
+                             area_per_surfel=self._surfel_area)
         if face is None:
             return []
         flo, fhi = face["z_range"]
