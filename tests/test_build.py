@@ -215,6 +215,98 @@ def test_a_contour_that_lives_inside_one_slab_is_built_capped(sides):
     assert big_v == pytest.approx(alone.volume, rel=0.01)
 
 
+def _waist_with_bump(bump: bool) -> np.ndarray:
+    """An hourglass r(z) = 20 + |z - 20| / 2 (z 0 to 40, end discs r 30) and, if ``bump``, a sphere
+    r 3 at (25, 0, 20): 2 mm clear of the waist (r 20 at z 20), one point cloud."""
+    rng = np.random.default_rng(3)
+    z, a = rng.uniform(0.0, 40.0, 40000), rng.uniform(0.0, 2 * np.pi, 40000)
+    r = 20.0 + 0.5 * np.abs(z - 20.0)
+    rr, aa = 30.0 * np.sqrt(rng.random(6000)), rng.uniform(0.0, 2 * np.pi, 6000)
+    pts = [np.column_stack([r * np.cos(a), r * np.sin(a), z]),
+           np.column_stack([rr * np.cos(aa), rr * np.sin(aa), np.where(rng.random(6000) < 0.5, 0.0, 40.0)])]
+    if bump:
+        pts.append(Sphere(3.0).sample(3000, seed=4) + [25.0, 0.0, 20.0])
+    return np.vstack(pts)
+
+
+def _sphere_outside(r_cyl: float, z0: float, z1: float) -> float:
+    """Volume (mm^3) of the sphere r 3 at (25, 0, 20) outside the cylinder r ``r_cyl``, z0 to z1."""
+    areas = []
+    zs = np.linspace(z0, z1, 801)
+    for z in zs:
+        rho = np.sqrt(max(9.0 - (z - 20.0) ** 2, 0.0))
+        x = np.linspace(25.0 - rho, 25.0 + rho, 2001)
+        h = np.sqrt(np.maximum(rho ** 2 - (x - 25.0) ** 2, 0.0))
+        inner = np.minimum(h, np.sqrt(np.maximum(r_cyl ** 2 - x ** 2, 0.0)))
+        areas.append(np.trapezoid(2 * (h - inner), x))
+    return float(np.trapezoid(areas, zs))
+
+
+@pytest.fixture(scope="module")
+def waist_parts():
+    """Planes z 12 and 28 (16 mm apart): the planes see the hourglass (r 24 at both), the sections
+    between them see the sphere too, a separate contour. Slanted sides rule the hourglass's slab
+    into the cylinder r 24, whose material the sphere (x 22 to 28) crosses: before, the sphere was
+    left out with the note '... are not built (they cross the slab's other pieces)'."""
+    kw = dict(layer_height=16.0, z_start=12.0, sides="slanted")
+    part = build_part(cloud_from_array(_waist_with_bump(True), recenter=False), **kw)
+    alone = build_part(cloud_from_array(_waist_with_bump(False), recenter=False), **kw)
+    return part, alone, kw
+
+
+def test_a_contour_inside_a_slab_that_crosses_its_piece_is_fused_with_it(waist_parts):
+    """The sphere's capped solid is fused with the slab's piece: one solid (valid B-rep) in slab 1,
+    one shell, genus 0.
+
+    Section at z 20 (a section of the bump, a plane of the ruled cylinder): the part's exceeds the
+    hourglass-alone part's by the disc r 3 outside the circle r 24, 20.33 mm^2 (numerically);
+    within 10 %: a fit 0.1 mm off along the 14 mm of arc outside moves it 1.4 mm^2 (measured
+    -0.06 %). Volume: the part's exceeds the alone part's by the sphere outside r 24, 84.8 mm^3;
+    the bump's ends are bisected to 0.5 mm and found about 1 mm short of the poles (built z 18
+    to 22, which holds 70.7 mm^3 of it, -17 %) and its ruled sides cut inside the bulge: within
+    -30 % and +3 % (measured -15.5 %)."""
+    import cadquery as cq
+
+    part, alone, _ = waist_parts
+    notes = [n for n in part.notes if "lie on neither plane" in n]
+    assert len(notes) == 1, part.notes
+    assert "capped, fused with the slab's piece 1 of 1 (loft)" in notes[0], notes[0]
+    a, b = (float(x) for x in notes[0].split("built from z ")[1].split(" mm")[0].split(" to "))
+    assert 17.0 < a < 19.0 and 21.0 < b < 23.0
+    assert not any("cross the slab's other pieces" in n for n in part.notes)
+    assert part.genus == 0
+    assert len(part.manifold.decompose()) == 1
+    slab = next(s for s in part.slabs if s.z0 == 12.0)
+    assert len(slab.solids) == 1 and slab.kinds == ["cap"]
+    assert all(s.isValid() for sl in part.slabs for s in sl.solids)
+    assert cq.Compound.makeCompound(slab.solids).isValid()
+    from thicklayer.kernel.union import mesh_volume
+
+    assert mesh_volume(slab.mesh_vertices, slab.mesh_triangles) == pytest.approx(slab.volume, rel=0.002)
+    extra = part.manifold.slice(20.0).area() - alone.manifold.slice(20.0).area()
+    assert extra == pytest.approx(20.33, rel=0.10)
+    truth = _sphere_outside(24.0, 17.0, 23.0)
+    assert truth == pytest.approx(84.8, abs=0.1)
+    assert 0.70 * truth < part.volume - alone.volume < 1.03 * truth
+
+
+def test_a_fuse_that_fails_its_check_leaves_the_contour_out(waist_parts, monkeypatch):
+    """With the fused solid's volume check made impossible the kernel builds the piece alone: the
+    note is the old one with the reason, and the part is the hourglass alone's (the sphere's points
+    move the fits on the planes a little: within 0.05 %, measured +0.008 %, as before the fuse),
+    some 70 mm^3 below the part with the sphere fused."""
+    from thicklayer.kernel import slabs
+
+    fused, alone, kw = waist_parts
+    monkeypatch.setattr(slabs, "FUSE_REL_TOL", -1.0)
+    part = build_part(cloud_from_array(_waist_with_bump(True), recenter=False), **kw)
+    notes = [n for n in part.notes if "lie on neither plane" in n]
+    assert len(notes) == 1 and "are not built (fusing them with the piece they cross failed" in notes[0], notes
+    assert part.genus == 0 and len(part.manifold.decompose()) == 1
+    assert part.volume == pytest.approx(alone.volume, rel=5e-4)
+    assert part.volume < fused.volume - 0.7 * _sphere_outside(24.0, 17.0, 23.0)
+
+
 # -- a cavity open to below (the hollow bunny statue on its base, in small) ------------------------
 def _ring_points(rad, z, s):
     n = max(8, int(round(2 * np.pi * rad / s)))

@@ -350,7 +350,9 @@ def build_part(source, *, layer_height: float | None = None, layers: int | None 
     body = union([(s.mesh_vertices, s.mesh_triangles) for s in slabs], [s.name for s in slabs],
                  params.union_rel_tol, [(s.z0, s.z1) for s in slabs])
     timings["union"] = time.perf_counter() - t
-    notes = plane_notes + planner.notes + [n for b in built for n in b.plan.notes] + void_notes(body)
+    withdrawn = {n for b in built for n in b.plan.withdrawn}  # fuses the kernel refused (kernel.slabs)
+    notes = plane_notes + [n for n in planner.notes if n not in withdrawn] + [n for b in built for n in b.plan.notes] \
+        + void_notes(body)
     return Part(slabs, body, zs, sides, vertical, params, timings, frame, notes)
 
 

@@ -240,6 +240,8 @@ def spec_solid(spec: SolidSpec, sew_tolerance: float, rel_tol: float, abs_tol: f
     """
     solids = [piece_solid(p, sew_tolerance, rel_tol, abs_tol) for p in spec.adds]
     vols = [p.volume() for p in spec.adds]
+    if getattr(spec, "fuse_overlapping", False):
+        return [fused_solid(spec, solids, vols, abs_tol)]
     if len(solids) == 1 or not fuse:
         return list(zip(solids, vols))
     shape = _boolean(BRepAlgoAPI_Fuse(), solids[:1], solids[1:], spec.label)
@@ -254,6 +256,23 @@ def spec_solid(spec: SolidSpec, sew_tolerance: float, rel_tol: float, abs_tol: f
         raise LoftError(f"{spec.label}: fusing its pieces gave {sum(fused):.6g} mm^3, they hold "
                         f"{sum(vols):.6g} mm^3", hint="use fuse_splits=False")
     return list(zip(out, fused))
+
+
+def fused_solid(spec: SolidSpec, solids: list, vols: list[float], abs_tol: float):
+    """The one solid of pieces that overlap (:class:`thicklayer.kernel.plan.FusedSpec`) with its
+    volume (adaptive integral): valid, one solid, between the largest piece's volume and their sum
+    (the volume is checked against the mesh union's where the mesh is made, kernel.slabs)."""
+    hint = "the contour inside the slab is left out"
+    shape = _boolean(BRepAlgoAPI_Fuse(), solids[:1], solids[1:], spec.label)
+    out = solids_of(shape)
+    if len(out) != 1:
+        raise LoftError(f"{spec.label}: fusing its pieces made {len(out)} solids, not one", hint=hint)
+    check_solid(out[0], spec.label, hint)
+    v = volume(out[0], precise=True)
+    if not max(vols) - abs_tol <= v <= sum(vols) + abs_tol:
+        raise LoftError(f"{spec.label}: fusing its pieces gave {v:.6g} mm^3, outside [{max(vols):.6g}, "
+                        f"{sum(vols):.6g}] mm^3", hint=hint)
+    return out[0], v
 
 
 # -- transport -------------------------------------------------------------------

@@ -125,6 +125,20 @@ class SlabPlan:
     notes: list[str] = field(default_factory=list)
     encloses: bool = False  # an enclosing prism (vertical="outer"): only a lower volume bound holds
     pairings: list = field(default_factory=list)  # Pairing of each low-twist ruled side (kernel.pairing)
+    withdrawn: list[str] = field(default_factory=list)  # planner notes that the kernel took back
+
+
+@dataclass
+class FusedSpec(SolidSpec):
+    """A solid of a slab (``alone``) with the capped solids of contours inside the slab that
+    overlap it added to its pieces (last in ``adds``): the pieces overlap, so the mesh is their
+    manifold3d union (:func:`thicklayer.kernel.mesh.spec_mesh`) and the kernel fuses them
+    (:func:`thicklayer.kernel.occ.fused_solid`). ``alone`` is built instead (and ``note``
+    withdrawn) if the fuse fails its checks (:func:`thicklayer.kernel.slabs.kernel_job`)."""
+
+    alone: SolidSpec | None = None
+    note: str = ""
+    fuse_overlapping = True
 
 
 def _sections(contours: list[Contour], z: float, n: int, label: str,
@@ -713,9 +727,12 @@ class Planner:
         was missed, among contours no more than twice its largest section's area
         (not the body it may merge into there); its side runs through those
         sections (ruled, or C2 for curved sides) and flat caps close it. One
-        inside the other pieces' material needs no solid; one that crosses them,
-        that the bisection never saw beyond one section, or whose side crosses
-        itself is not built: the note of ``first`` (height, count) says so.
+        inside the other pieces' material needs no solid; one that crosses the
+        material of one solid of the slab (a bump on its side) is fused with it:
+        that solid becomes a :class:`FusedSpec` (in ``specs``, in place). One
+        that crosses several, that the bisection never saw beyond one section,
+        or whose side crosses itself is not built: the note of ``first``
+        (height, count) says so.
         """
         z0, z1 = self.zs[i], self.zs[i + 1]
         planes = [s for s in self.secs[i] + self.secs[i + 1] if not s.hole]
@@ -731,7 +748,7 @@ class Planner:
                     tracks.append((f, [s]))
                 else:
                     tracks[tracks.index(t)] = (f, t[1] + [s])
-        built, failed = [], []
+        built, failed, fused = [], [], []
         deg = 3 if self.sides == "curved" else 1
         for f_last, secs in tracks:
             f_first = f_last - len(secs) + 1
@@ -745,21 +762,35 @@ class Planner:
             why = self._inside_solid(members, specs, deg, label)
             if isinstance(why, SolidSpec):
                 built.append((why, members[0].z, members[-1].z))
+            elif isinstance(why, tuple):
+                fused.append((*why, members[0].z, members[-1].z))
             elif why:
                 failed.append(why)
         what = f"{label}: {first[1]} contour(s) at z = {first[0]:g} mm lie on neither plane (they appear and end " \
                "inside the slab)"
         for spec, a, b in built:
             self.notes.append(f"{what}; built from z {a:g} to {b:g} mm, capped")
+        for k, piece, a, b in fused:
+            sp = specs[k]
+            alone = sp.alone if isinstance(sp, FusedSpec) else sp
+            note = f"{what}; built from z {a:g} to {b:g} mm, capped, fused with the slab's piece {k + 1} of " \
+                   f"{len(specs)} ({alone.kind})"
+            if isinstance(sp, FusedSpec):
+                self.notes.remove(sp.note)
+                note = sp.note + f"; and from z {a:g} to {b:g} mm"
+            specs[k] = FusedSpec(sp.adds + [piece], sp.label, "split" if alone.kind == "split" else "cap",
+                                 alone=alone, note=note)
+            self.notes.append(note)
         for why in failed:
             self.notes.append(f"{what} and {why}; thinner slabs would catch them")
-        if not built and not failed:
+        if not built and not failed and not fused:
             self.notes.append(f"{what} and lie inside the slab's other pieces: no solid of their own")
         return [spec for spec, _, _ in built]
 
     def _inside_solid(self, members: list[Section], specs: list[SolidSpec], deg: int, label: str):
         """The solid of one contour inside a slab (:meth:`_inside_slab`), None if it lies inside
-        the other pieces, or why it is not built."""
+        the other pieces, (index of the spec, piece) if it crosses one spec's material (and no hole
+        of it at its heights), or why it is not built."""
         if len(members) < 2:
             return "are not built (seen at one height only)"
         za, zb = members[0].z, members[-1].z
@@ -767,17 +798,19 @@ class Planner:
         pieces = [p for sp in specs for p in sp.adds]
         inside, crosses = True, False
         for m in members:
-            mat = _union([CrossSection([p.outer.curve_points(m.z, 2)]) for p in pieces if p.z0 <= m.z <= p.z1])
-            mat = mat - _union([CrossSection([h.curve_points(m.z, 2)[::-1]]) for p in pieces
-                                if p.z0 <= m.z <= p.z1 for h in p.holes])
-            r = region(m)
+            mat, r = _pieces_material(pieces, m.z), region(m)
             out = (r - mat).area()
             inside &= out < 1e-3 * r.area()
             crosses |= (r ^ mat).area() > 1e-6 * r.area()
         if inside:
             return None
+        target = None
         if crosses:
-            return "are not built (they cross the slab's other pieces)"
+            # it crosses one solid's material only: fused with that solid (kernel.occ, kernel.mesh)
+            hit = [k for k, sp in enumerate(specs) if any(_crosses(m, sp.adds) for m in members)]
+            if len(hit) != 1 or any(h.z0 < zb and h.z1 > za for p in specs[hit[0]].adds for h in p.holes):
+                return "are not built (they cross the slab's other pieces)"
+            target = hit[0]
         try:
             ch = Chain(members, deg, self.params.twist_tolerance)
             seg = ch.segment(za, zb)
@@ -786,6 +819,8 @@ class Planner:
         if not _sound(seg):
             return "are not built (their side crosses itself)"
         where = f"{label} contour inside at z {za:g} to {zb:g} mm"
+        if target is not None:
+            return target, PieceSpec(seg, [], where)
         return SolidSpec([PieceSpec(seg, [], where)], where, "cap")
 
     def _pieces(self, ch: Chain, za: float, zb: float, plane: float, holes: list[Chain], label: str):
@@ -991,3 +1026,16 @@ def _prisms_of(cs: CrossSection, z0: float, z1: float, label: str) -> list[Solid
 def _signed(p: np.ndarray) -> float:
     x, y = p[:, 0], p[:, 1]
     return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+
+
+def _pieces_material(pieces: list[PieceSpec], z: float) -> CrossSection:
+    """The pieces' material at height ``z``: their outer sections less their holes'."""
+    mat = _union([CrossSection([p.outer.curve_points(z, 2)]) for p in pieces if p.z0 <= z <= p.z1])
+    return mat - _union([CrossSection([h.curve_points(z, 2)[::-1]]) for p in pieces
+                         if p.z0 <= z <= p.z1 for h in p.holes])
+
+
+def _crosses(m: Section, pieces: list[PieceSpec]) -> bool:
+    """Whether section ``m`` overlaps the pieces' material at its height."""
+    r = region(m)
+    return (r ^ _pieces_material(pieces, m.z)).area() > 1e-6 * r.area()

@@ -39,17 +39,41 @@ class BuiltSlab:
         return float(sum(self.volumes))
 
 
-def kernel_job(plan: SlabPlan, params: BuildParams) -> list[list[tuple[bytes, float]]]:
-    """Runs in the child: per solid spec of one slab, its solids as (BRep bytes, volume)."""
+#: A fused solid (:class:`.plan.FusedSpec`) must enclose its mesh union's volume this closely
+#: (relative, plus ``volume_abs_tol``): both are the same pieces, one exact, one tessellated to
+#: ``mesh_tolerance`` (measured 1e-5 apart on tests/test_build.py's hourglass with a bump).
+FUSE_REL_TOL = 0.002
+
+
+def kernel_job(plan: SlabPlan, params: BuildParams) -> list[tuple[list[tuple[bytes, float]], str | None]]:
+    """Runs in the child: per solid spec of one slab, its solids as (BRep bytes, volume), and, for a
+    fused spec whose fuse failed its checks, why (its solids are then those of ``spec.alone``)."""
     from . import occ
 
-    return [[(occ.to_bytes(s), v) for s, v in occ.spec_solid(spec, params.sew_tolerance, params.volume_rel_tol,
-                                                               params.volume_abs_tol, params.fuse_splits)]
-            for spec in plan.specs]
+    def solids(spec):
+        return [(occ.to_bytes(s), v) for s, v in occ.spec_solid(spec, params.sew_tolerance, params.volume_rel_tol,
+                                                                  params.volume_abs_tol, params.fuse_splits)]
+
+    out = []
+    for spec in plan.specs:
+        if not getattr(spec, "fuse_overlapping", False):
+            out.append((solids(spec), None))
+            continue
+        try:
+            got = solids(spec)
+            mv = mesh_volume(*spec_mesh(spec, params.mesh_tolerance))
+            v = got[0][1]
+            if abs(v - mv) > FUSE_REL_TOL * abs(mv) + params.volume_abs_tol:
+                raise LoftError(f"the fused solid holds {v:.6g} mm^3, the union of its meshes {mv:.6g} mm^3")
+            out.append((got, None))
+        except LoftError as e:
+            out.append((solids(spec.alone), str(e)))
+    return out
 
 
 def slab_mesh(plan: SlabPlan, tolerance: float) -> tuple[list, np.ndarray, np.ndarray]:
-    """Per-spec meshes of a slab and their concatenation (the specs' solids never overlap)."""
+    """Per-spec meshes of a slab and their concatenation (the specs' solids never overlap: pieces
+    that do are one spec, :class:`.plan.FusedSpec`, meshed as their union)."""
     meshes = [spec_mesh(spec, tolerance) for spec in plan.specs]
     verts, tris, base = [], [], 0
     for v, f in meshes:
@@ -74,6 +98,15 @@ def build_slabs(plans: list[SlabPlan], params: BuildParams, progress: ProgressFn
                 kp.submit(kernel_job, plans[n + 1], params)
             meshes, verts, tris = slab_mesh(plan, params.mesh_tolerance)
             answers = kp.collect(where)
+            if any(why is not None for _, why in answers):
+                for k, (spec, (_, why)) in enumerate(zip(plan.specs, answers)):
+                    if why is not None:  # the kernel built the solid without the contours inside
+                        plan.specs[k] = spec.alone
+                        plan.withdrawn.append(spec.note)
+                        plan.notes.append(spec.note.split("; built from z ")[0]
+                                          + f" and are not built (fusing them with the piece they cross failed: {why})")
+                meshes, verts, tris = slab_mesh(plan, params.mesh_tolerance)
+            answers = [solids for solids, _ in answers]
             shapes, vols = [], []
             for spec, solids, mesh in zip(plan.specs, answers, meshes):
                 vs = [v for _, v in solids]
