@@ -239,11 +239,9 @@ def _planes(zmin: float, zmax: float, layer_height, layers, z_start) -> np.ndarr
     if h > zmax - zmin + 1e-9 and layers is None:
         raise InputError(f"layer height {h:g} mm is larger than the part ({zmax - zmin:.4g} mm tall)",
                          hint=f"use at most {zmax - zmin:.4g} mm")
-    z0 = zmin if z_start is None else float(z_start)
-    i0 = math.floor((zmin - z0) / h + 1e-9)
-    i1 = math.ceil((zmax - z0) / h - 1e-9)
-    i1 = max(i1, i0 + 1)
-    return z0 + np.arange(i0, i1 + 1, dtype=float) * h
+    from .core.slicer import slab_boundaries
+
+    return slab_boundaries(zmin, zmax, h, zmin if z_start is None else float(z_start))
 
 
 def build_part(source, *, layer_height: float | None = None, layers: int | None = None,

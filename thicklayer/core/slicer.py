@@ -112,27 +112,32 @@ def voxel_subsample(points: np.ndarray, cell: float) -> np.ndarray:
     return np.sort(first)
 
 
+def slab_boundaries(zmin: float, zmax: float, h: float, z0: float) -> np.ndarray:
+    """Slab boundaries ``z0 + i h`` covering [zmin, zmax] (at least one slab), mm."""
+    i0 = math.floor((zmin - z0) / h + 1e-9)
+    i1 = max(math.ceil((zmax - z0) / h - 1e-9), i0 + 1)
+    return z0 + np.arange(i0, i1 + 1, dtype=float) * h
+
+
 def plane_heights(zmin: float, zmax: float, layer_height: float | None = None,
                   layers: int | None = None, z_start: float | None = None) -> np.ndarray:
     """Mid-layer slicing planes: ``zmin + (i + 1/2) h`` inside [zmin, zmax].
 
     ``z_start`` (mm, build frame) puts a slab boundary there instead of at
-    ``zmin``: the planes are ``z_start + (i + 1/2) h``, those inside
-    [zmin, zmax] (with ``layers``, ``h`` spans from the lower of the two).
+    ``zmin``: the planes are the mid-heights of the slabs of
+    :func:`slab_boundaries` from ``z_start``, those inside [zmin, zmax]
+    (with ``layers``, ``h`` spans from the lower of the two).
     """
     if z_start is not None:
         if not math.isfinite(z_start):
             raise InputError(f"--z-start must be a number of mm, got {z_start}")
         if layers is not None:
-            if int(layers) != layers or layers < 1:
-                raise InputError(f"--layers must be a whole number >= 1, got {layers}")
+            plane_heights(zmin, zmax, layers=layers)  # the same checks of the count
             h = (zmax - min(z_start, zmin)) / int(layers)
         else:
             plane_heights(zmin, zmax, layer_height)  # the same checks of the layer height
             h = float(layer_height)
-        i0 = math.floor((zmin - z_start) / h - 0.5 + 1e-9)
-        i1 = math.ceil((zmax - z_start) / h + 0.5 - 1e-9)
-        z = z_start + (np.arange(i0, i1 + 1) + 0.5) * h
+        z = slab_boundaries(zmin, zmax, h, z_start)[:-1] + 0.5 * h
         z = z[(z >= zmin) & (z <= zmax)]
         if len(z) == 0:
             raise InputError(f"no slab of {h:g} mm from --z-start {z_start:g} has its mid-plane inside the part "
