@@ -57,6 +57,8 @@ N_LAYERS = 100
 BUNNY_LAYERS = 50
 NOISE = {"clean": 0.0, "noisy": 0.1}
 SEED = 1
+#: how far the bunny's planes are moved to tell where its reference section is ill-posed, mm
+SHIFT_MM = 0.1
 #: (median, p95, max) targets, mm. Synthetic: contour -> truth, and p95 also
 #: truth -> contour; bunny: both ways.
 TARGETS = {"clean": (0.002, 0.01, 0.1), "noisy": (0.03, 0.1, 0.5), "bunny": (0.05, 0.2, 1.5)}
@@ -131,7 +133,13 @@ def supported_row(s: dict, rest: dict, z0: float) -> str:
             "not judged)\n"
             f"{pad}{'':<20}{_fmt(rest['median'])}{_fmt(rest['p95'])}{_fmt(rest['max'])}"
             f"{_fmt(rest['ref_to_contour_median'])}{_fmt(rest['ref_to_contour_p95'])}"
-            f"{_fmt(rest['ref_to_contour_max'])}")
+            f"{_fmt(rest['ref_to_contour_max'])}\n"
+            f"{pad}(only where moving the plane {SHIFT_MM} mm down or up moves the reference section by at most "
+            f"{TARGETS['bunny'][2]} mm: {s['ill_posed_ref_samples']:,} reference and "
+            f"{s['ill_posed_contour_samples']:,} contour samples left out; not judged)\n"
+            f"{pad}{'':<20}{_fmt(s['well_posed_median'])}{_fmt(s['well_posed_p95'])}{_fmt(s['well_posed_max'])}"
+            f"{_fmt(s['well_posed_ref_to_contour_median'])}{_fmt(s['well_posed_ref_to_contour_p95'])}"
+            f"{_fmt(s['well_posed_ref_to_contour_max'])}")
 
 
 def run_synthetic(cases, peer: bool, out: dict, have_tl: bool) -> None:
@@ -166,6 +174,9 @@ def run_bunny(peer: bool, out: dict, have_tl: bool) -> None:
     zhi = min(float(v_ref[:, 2].max()), float(cloud.points[:, 2].max()))
     z = planes(zlo, zhi, BUNNY_LAYERS)
     ref = mesh_sections(v_ref, f_ref, z)
+    # the reference sections with the planes moved by the scanner's noise (the
+    # 0.1 mm of the synthetic cases; the slicer estimates 0.104 mm for these scans)
+    shifted = (mesh_sections(v_ref, f_ref, z - SHIFT_MM), mesh_sections(v_ref, f_ref, z + SHIFT_MM))
     border = MeshBorder(v_ref, f_ref)
     scans = cKDTree(cloud.points)
     entry = out.setdefault("bunny", {"points": len(cloud), "layers": BUNNY_LAYERS, "reader": reader,
@@ -175,7 +186,8 @@ def run_bunny(peer: bool, out: dict, have_tl: bool) -> None:
     case = "bunny (real)"
     if have_tl:
         layers, sec, params = thicklayer_slice(cloud, z)
-        s = score_against_reference(layers, ref, z_range=(zlo, zhi), border=border, scans=scans)
+        s = score_against_reference(layers, ref, z_range=(zlo, zhi), border=border, scans=scans,
+                                    shifted=shifted, shift_tol=TARGETS["bunny"][2])
         s["open_contours"] = int(sum(not c.closed for L in layers for c in L.contours))
         rest = score_against_reference(layers[1:], ref[1:], z_range=(zlo, zhi), border=border)
         v = verdict_bunny(s)
@@ -190,7 +202,8 @@ def run_bunny(peer: bool, out: dict, have_tl: bool) -> None:
         from peer_poisson import poisson_slice
 
         layers, t, _ = poisson_slice(cloud.points, z)
-        s = score_against_reference(layers, ref, z_range=(zlo, zhi), border=border, scans=scans)
+        s = score_against_reference(layers, ref, z_range=(zlo, zhi), border=border, scans=scans,
+                                    shifted=shifted, shift_tol=TARGETS["bunny"][2])
         s["open_contours"] = int(sum(not c.closed for L in layers for c in L.contours))
         rest = score_against_reference(layers[1:], ref[1:], z_range=(zlo, zhi), border=border)
         v = verdict_bunny(s)

@@ -11,6 +11,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
@@ -155,8 +156,6 @@ class MeshBorder:
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, tol: float = 0.01, spacing: float = 0.02):
         import open3d as o3d
-        from scipy.spatial import cKDTree
-
         self.scene = o3d.t.geometry.RaycastingScene()
         self.scene.add_triangles(o3d.core.Tensor(vertices.astype(np.float32)),
                                  o3d.core.Tensor(faces.astype(np.uint32)))
@@ -183,7 +182,8 @@ class MeshBorder:
 
 def score_against_reference(layers, ref_sections, spacing: float = 0.1, margin: float = SCORE_MARGIN_MM,
                             z_range=None, border: MeshBorder | None = None, scans=None,
-                            support_radius: float = 1.0, per_contour: int = 2000) -> dict:
+                            support_radius: float = 1.0, per_contour: int = 2000,
+                            shifted=None, shift_tol: float = 1.5) -> dict:
     """Both-way distances between contours and the sections of a reference mesh, mm.
 
     Both ways are sampled by arc length, every ``spacing`` mm: a figure over
@@ -208,10 +208,22 @@ def score_against_reference(layers, ref_sections, spacing: float = 0.1, margin: 
     ``per_contour_*``: contour -> reference at ``per_contour`` samples per
     contour whatever its length (the rule of earlier sessions, not judged:
     it weighs a 4 mm fragment as much as a 330 mm loop).
+
+    Given ``shifted`` (the reference sections at every plane moved down and
+    up by the scanner's noise, two lists like ``ref_sections``), the
+    ``well_posed_*`` figures use only the reference samples whose position
+    that shift moves by at most ``shift_tol`` mm (both ways: reference
+    samples, and contour samples by their nearest reference sample). Where
+    a face lies within a few degrees of the plane, a noise-sized error in
+    height moves its section by more than the max target itself, and the
+    mesh's own noise (single vertices poking through the plane as 0.5 mm
+    islands) decides what the reference section is there.
     """
     c2r, c2r_pc, r2c, r2c_sup, missing, per_layer = [], [], [], [], [], []
+    c2r_wp, r2c_wp = [], []
     unscored = scored = 0
-    for layer, ref in zip(layers, ref_sections):
+    lows, highs = shifted if shifted is not None else ([None] * len(ref_sections),) * 2
+    for layer, ref, low, high in zip(layers, ref_sections, lows, highs):
         z = float(layer.z)
         if not ref or (z_range is not None and not (z_range[0] + margin < z < z_range[1] - margin)):
             continue
@@ -221,20 +233,32 @@ def score_against_reference(layers, ref_sections, spacing: float = 0.1, margin: 
             missing.append(z)
             continue
         n_c2r, n_r2c = len(c2r), len(r2c)
+        q_all = [Polyline(p, closed).sample(max(2, int(np.ceil(Polyline(p, closed).length() / spacing))))
+                 for p, closed in ref]
+        if shifted is not None:
+            qq = np.vstack(q_all)
+            posed = np.ones(len(qq), bool)
+            for sec in (low, high):
+                posed &= (polyline_distance(qq, sec)[0] <= shift_tol) if sec else False
+            posed_tree = cKDTree(qq)
         for c in contours:
             for n, out in ((max(2, int(np.ceil(c.length() / spacing))), c2r), (per_contour, c2r_pc)):
                 p = c.sample(n)
-                d, _, free = polyline_distance(p, ref)
+                d, foot, free = polyline_distance(p, ref)
                 if border is not None:
                     free |= border(np.column_stack([p, np.full(len(p), z)]))
                 out.append(d[~free])
                 if out is c2r:
                     unscored += int(free.sum())
+                    if shifted is not None:
+                        c2r_wp.append(d[~free & posed[posed_tree.query(foot)[1]]])
         dense = [densify(c) for c in contours]
-        for p, closed in ref:
-            pl = Polyline(p, closed)
-            q = pl.sample(max(2, int(np.ceil(pl.length() / spacing))))
+        start = 0
+        for q in q_all:
             r2c.append(polyline_distance(q, dense)[0])
+            if shifted is not None:
+                r2c_wp.append(r2c[-1][posed[start:start + len(q)]])
+                start += len(q)
             if scans is not None:
                 gap, _ = scans.query(np.column_stack([q, np.full(len(q), z)]), distance_upper_bound=support_radius)
                 r2c_sup.append(r2c[-1][np.isfinite(gap)])
@@ -254,7 +278,14 @@ def score_against_reference(layers, ref_sections, spacing: float = 0.1, margin: 
     sm, sp, sx = stats(r2c_sup)
     pm, pp, px = stats(c2r_pc)
     n_ref = int(sum(len(d) for d in r2c))
-    return {"median": cm, "p95": cp, "max": cx,
+    wp = {}
+    if shifted is not None:
+        wp = dict(zip(("well_posed_median", "well_posed_p95", "well_posed_max"), stats(c2r_wp)))
+        wp.update(zip(("well_posed_ref_to_contour_median", "well_posed_ref_to_contour_p95",
+                       "well_posed_ref_to_contour_max"), stats(r2c_wp)))
+        wp["ill_posed_ref_samples"] = n_ref - int(sum(len(d) for d in r2c_wp))
+        wp["ill_posed_contour_samples"] = int(sum(len(d) for d in c2r)) - int(sum(len(d) for d in c2r_wp))
+    return {**wp, "median": cm, "p95": cp, "max": cx,
             "ref_to_contour_median": rm, "ref_to_contour_p95": rp, "ref_to_contour_max": rx,
             "per_contour_median": pm, "per_contour_p95": pp, "per_contour_max": px,
             "ref_to_contour_supported_median": sm, "ref_to_contour_supported_p95": sp,
