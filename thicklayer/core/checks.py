@@ -20,6 +20,10 @@ from ..errors import InputError
 #: Default smallest number of points a scan file must keep after cleaning.
 MIN_POINTS = 100
 
+#: Most slabs one layer height (or layer count) may ask for: thick layers are 5-50 mm, and a typo
+#: (0.001 for 1, a cloud in metres read as mm) would otherwise slice for hours.
+MAX_LAYERS = 1000
+
 #: A cloud is flat (or linear) when its spread across the plane (line) of
 #: best fit is below this fraction of its spread along the main axis.
 DEGENERATE_RATIO = 1e-5
@@ -269,6 +273,10 @@ def check_layer_height(cloud, layer_height: float | None = None, layers: int | N
                          hint="give one of them: the other follows from the part's height")
     if layers is not None:
         n = _positive_int(layers, "layers", source)
+        if n > MAX_LAYERS:
+            raise InputError(f"{source}: layers={n} is more than the {MAX_LAYERS:,} slabs thicklayer makes",
+                             hint=f"thick-layer slabs are 5-50 mm; this part is {extent:.4g} mm tall along "
+                                  f"{axis_name}: try layers={max(1, min(round(extent / 10), MAX_LAYERS))}")
         return extent / n
     if layer_height is None:
         return None
@@ -285,6 +293,11 @@ def check_layer_height(cloud, layer_height: float | None = None, layers: int | N
                          f"along {axis_name} ({extent:.4g} mm)",
                          hint=f"use at most {extent:.4g} mm, e.g. {_suggest(extent)} mm for about 10 layers, "
                               f"or check the units of the file")
+    if extent / h > MAX_LAYERS:
+        raise InputError(f"{source}: layer height {h:g} mm makes {extent / h:,.0f} slabs of the "
+                         f"part's {extent:.4g} mm along {axis_name}, more than the {MAX_LAYERS:,} thicklayer makes",
+                         hint=f"use at least {extent / MAX_LAYERS:.3g} mm (thick-layer slabs are 5-50 mm), "
+                              f"e.g. {_suggest(extent)} mm for about 10 layers, or check the units of the file")
     return h
 
 

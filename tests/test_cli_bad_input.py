@@ -1,0 +1,54 @@
+"""Bad input a user types, found by trying it on the command line: one line, the option named, no output left.
+
+What tests/test_cli.py, test_checks.py and test_io.py already cover is not repeated here.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from thicklayer import cli
+
+from test_cli import leftovers, one_error_line, run
+
+
+def refused(capsys, tmp_path, *argv, code: str = "input") -> str:
+    """Run ``thicklayer *argv``; it must fail with ``code``, in one line, leaving nothing in tmp_path."""
+    rc, out, err = run(capsys, *argv)
+    line = one_error_line(err)
+    assert rc == cli.EXIT_CODES[code], err
+    assert out == "" and leftovers(tmp_path) == [] and not (tmp_path / "c.json").exists()
+    return line
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--neighbours", "0"], "--neighbours must be 6 or more, got 0"),
+    (["--attenuation", "0"], "--attenuation must be more than 0, got 0"),
+    (["--smooth", "nan"], "--smooth must be 0 or more, got nan"),
+    (["--band", "-1"], "--band must be more than 0 mm, got -1"),
+    (["--reach", "-1"], "--reach must be more than 0, got -1"),
+    (["--max-normal-z", "2"], "--max-normal-z must be above 0 and at most 1, got 2"),
+])
+def test_slicer_option_out_of_range(capsys, clouds, tmp_path, argv, needle):
+    """Before: exit 70 'internal error: ValueError: zero-size array ...' (--neighbours 0), RuntimeWarnings and
+    exit 70 (--attenuation 0, --smooth nan), or no contour at all and exit 0 (--band -1, --reach -1)."""
+    line = refused(capsys, tmp_path, "slice", clouds.sphere, "-o", tmp_path / "c.json", "--layers", 3, *argv)
+    assert needle in line and f"hint: leave {argv[0]} out for the default" in line
+
+
+def test_more_neighbours_than_points(capsys, clouds, tmp_path):
+    """Before: exit 70 'internal error: IndexError: index 6000 is out of bounds'."""
+    line = refused(capsys, tmp_path, "slice", clouds.sphere, "-o", tmp_path / "c.json", "--layers", 3,
+                   "--neighbours", 100_000)
+    assert "sphere.xyz: --neighbours 100000 is more than the cloud's 6,000 points" in line and "hint:" in line
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--layers", "100000"], "--layers 100000 is more than the 1,000 slabs"),
+    (["--layer-height", "0.001"], "layer height 0.001 mm makes 79,9"),
+    (["--layer-height", "1e-320"], "makes inf slabs"),
+])
+def test_too_many_slabs_are_refused_at_once(capsys, clouds, tmp_path, argv, needle):
+    """Before: sliced for tens of minutes (--layers 100000, --layer-height 0.001) or 'out of memory'."""
+    line = refused(capsys, tmp_path, "slice", clouds.sphere, "-o", tmp_path / "c.json", *argv)
+    assert needle in line and "sphere.xyz" in line and "5-50 mm" in line
