@@ -52,3 +52,35 @@ def test_too_many_slabs_are_refused_at_once(capsys, clouds, tmp_path, argv, need
     """Before: sliced for tens of minutes (--layers 100000, --layer-height 0.001) or 'out of memory'."""
     line = refused(capsys, tmp_path, "slice", clouds.sphere, "-o", tmp_path / "c.json", *argv)
     assert needle in line and "sphere.xyz" in line and "5-50 mm" in line
+
+
+def test_ctrl_c_inside_an_import_is_an_interrupt(capsys, clouds, tmp_path, monkeypatch):
+    """Ctrl-C while OCP initialises reaches Python as 'ImportError: initialization failed' (caused by the
+    KeyboardInterrupt). Before: exit 70 'internal error: ImportError: initialization failed'."""
+    import thicklayer.build
+
+    def interrupted_import(*a, **k):
+        raise ImportError("initialization failed") from KeyboardInterrupt()
+
+    monkeypatch.setattr(thicklayer.build, "build_part", interrupted_import)
+    line = refused(capsys, tmp_path, "build", clouds.sphere, "--layers", 3, "-o", tmp_path / "p.step",
+                   code="interrupted")
+    assert line == "thicklayer: error: interrupted"
+
+
+def test_ctrl_c_while_writing_keeps_the_old_file_and_leaves_no_temporary(capsys, clouds, tmp_path, monkeypatch):
+    """Ctrl-C half-way through the STL (its 80-byte header written). Before: the exporter's own temporary file
+    (..p.stl.*.tmp.stl.*.tmp) was left beside p.stl."""
+    from thicklayer.kernel import export
+
+    class Interrupted:
+        @staticmethod
+        def pack(*a):
+            raise KeyboardInterrupt
+
+    (tmp_path / "p.stl").write_text("previous part")
+    monkeypatch.setattr(export, "struct", Interrupted)
+    rc, _, err = run(capsys, "build", clouds.sphere, "--layers", 3, "-o", tmp_path / "p.step",
+                     "--stl", tmp_path / "p.stl", "-q")
+    assert rc == cli.EXIT_CODES["interrupted"] and one_error_line(err) == "thicklayer: error: interrupted"
+    assert (tmp_path / "p.stl").read_text() == "previous part" and leftovers(tmp_path) == []

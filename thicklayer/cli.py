@@ -338,7 +338,10 @@ def guard(opts: Options | None = None):
 def explain(exc: BaseException, command: str = "") -> tuple[str, int]:
     """The one-line message (with a hint) and the exit code for an exception."""
     from .errors import ContourError, ExportError, LoftError, ThickLayerError
-    if isinstance(exc, KeyboardInterrupt):
+    cause: BaseException | None = exc
+    while cause is not None and not isinstance(cause, KeyboardInterrupt):  # e.g. an import it broke
+        cause = cause.__cause__ or cause.__context__
+    if cause is not None:
         return "interrupted", EXIT_CODES["interrupted"]
     if isinstance(exc, ThickLayerError):
         if isinstance(exc, ExportError):
@@ -790,7 +793,31 @@ def build_command(
     emit(opts, summary, lines)
 
 
+@contextlib.contextmanager
+def interrupt_after():
+    """Hold Ctrl-C until the block ends, then raise it: an interrupt inside a C extension's
+    initialisation (OCP takes seconds to import) surfaces as an ImportError or crashes the process."""
+    import signal
+    caught = []
+    try:
+        previous = signal.signal(signal.SIGINT, lambda *_: caught.append(True))
+    except ValueError:  # not the main thread: nothing to hold
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if caught:
+        raise KeyboardInterrupt
+
+
 def _build(slicer, h: float, opts: Options, sides: Sides, vertical: Vertical, bars):
+    with interrupt_after():  # load the CAD kernel whole, before any of it is used
+        import cadquery  # noqa: F401
+        import manifold3d  # noqa: F401
+
+        from .kernel import occ  # noqa: F401
     from .build import build_part
     return build_part(slicer, layer_height=h if opts.layers is None else None, layers=opts.layers,
                       sides=sides.value, vertical=vertical.value, progress=bars, z_start=opts.z_start)
@@ -942,9 +969,19 @@ def _usage_hint(argv: list[str]) -> str:
     return f"thicklayer {command} --help".replace("  ", " ")
 
 
+@functools.cache
+def _quiet_children() -> None:
+    """Worker processes forked by a command leave Ctrl-C to the command (which ends them) instead of
+    each printing its own KeyboardInterrupt traceback."""
+    import signal
+    if hasattr(os, "register_at_fork"):
+        os.register_at_fork(after_in_child=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the command line; returns the exit code (the console script exits with it)."""
     argv = list(sys.argv[1:] if argv is None else argv)
+    _quiet_children()
     command = typer.main.get_command(app)
     try:
         rv = command.main(args=argv, prog_name="thicklayer", standalone_mode=False)

@@ -39,6 +39,9 @@ def atomic_write(path, write: Callable[[str], None]) -> Path:
     except Exception as e:
         _remove(tmp)
         raise ExportError(f"{path}: could not write ({type(e).__name__}: {e})") from e
+    except BaseException:  # Ctrl-C: no half-written file left behind either
+        _remove(tmp)
+        raise
     return path
 
 
