@@ -6,10 +6,9 @@ What tests/test_cli.py, test_checks.py and test_io.py already cover is not repea
 from __future__ import annotations
 
 import pytest
+from test_cli import leftovers, one_error_line, run
 
 from thicklayer import cli
-
-from test_cli import leftovers, one_error_line, run
 
 
 def refused(capsys, tmp_path, *argv, code: str = "input") -> str:
@@ -84,3 +83,17 @@ def test_ctrl_c_while_writing_keeps_the_old_file_and_leaves_no_temporary(capsys,
                      "--stl", tmp_path / "p.stl", "-q")
     assert rc == cli.EXIT_CODES["interrupted"] and one_error_line(err) == "thicklayer: error: interrupted"
     assert (tmp_path / "p.stl").read_text() == "previous part" and leftovers(tmp_path) == []
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--block-x", "nan"], "--block-x must be a number of mm, got nan"),
+    (["--block-offset", "inf"], "--block-offset must be a number of mm, got inf"),
+    (["--power", "nan"], "--power must be 0 or more, got nan"),
+    (["--power", "-1"], "--power must be 0 or more, got -1"),
+    (["--travel-feed", "0"], "--travel-feed must be a positive number"),
+])
+def test_gcode_machine_settings_named_as_options(capsys, clouds, tmp_path, argv, needle):
+    """Before: --block-x/--block-offset nan wrote 'G1 Xnan ... Fnan' and --power nan/-1 'M3 Snan'/'M3 S-1' into
+    G-code files, exit 0; --travel-feed 0 was refused as 'hot wire: travel_feed must be ...'."""
+    line = refused(capsys, tmp_path, "gcode", clouds.sphere, "--layers", 4, "-o", tmp_path / "g", *argv)
+    assert needle in line and "hint:" in line and not (tmp_path / "g").exists()

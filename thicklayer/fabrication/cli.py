@@ -12,6 +12,7 @@ name the main CLI's option types, which only exist inside :func:`register`.)
 
 
 import math
+import re
 import time
 from enum import Enum
 from pathlib import Path
@@ -56,6 +57,28 @@ def _positive(value: float | None, flag: str, zero_ok: bool = False) -> None:
     ok = math.isfinite(value) and (value >= 0 if zero_ok else value > 0)
     if not ok:
         raise InputError(f"{flag} must be {'0 or more' if zero_ok else 'a positive number'}, got {value:g}")
+
+
+def _finite(value: float | None, flag: str) -> None:
+    from ..errors import InputError
+
+    if value is not None and not math.isfinite(value):
+        raise InputError(f"{flag} must be a number of mm, got {value:g}", hint=f"leave {flag} out for the default")
+
+
+def _machine(**settings):
+    """The hot-wire :class:`Machine`; its refusals name the options (--travel-feed, not travel_feed)."""
+    from ..errors import InputError
+    from .hotwire import Machine
+
+    for name in ("block_offset", "block_x", "block_y"):  # NaN here wrote X nan into the G-code
+        _finite(settings[name], "--" + name.replace("_", "-"))
+    _positive(settings["power"], "--power", zero_ok=True)
+    try:
+        return Machine(**settings)
+    except InputError as e:
+        message = re.sub(r"^hot wire: ([a-z_]+)", lambda m: "--" + m.group(1).replace("_", "-"), e.message)
+        raise InputError(message, hint=e.hint) from None
 
 
 def _folder(path: Path, base, names: list[str]) -> Path:
@@ -224,17 +247,17 @@ def register(app: typer.Typer) -> None:
         """
         from ..errors import InputError
         from .faces import part_faces
-        from .hotwire import HotWireError, Machine, hotwire_program
+        from .hotwire import HotWireError, hotwire_program
 
         t0 = time.perf_counter()
         if sides == base.Sides.curved:
             raise InputError("a hot wire cuts ruled sides: --sides curved cannot be cut by it",
                              hint="use --sides slanted")
         _check_dowels(opts)
-        machine = Machine(span=span, travel_x=travel_x, travel_y=travel_y, block_offset=block_offset,
-                          block_x=block_x, block_y=block_y, margin=margin, kerf=kerf, feed=feed,
-                          travel_feed=travel_feed, lead_in=lead_in, tolerance=tolerance,
-                          feed_mode=feed_mode.value, preheat=preheat, power=power, mirror_x=mirror_x)
+        machine = _machine(span=span, travel_x=travel_x, travel_y=travel_y, block_offset=block_offset,
+                           block_x=block_x, block_y=block_y, margin=margin, kerf=kerf, feed=feed,
+                           travel_feed=travel_feed, lead_in=lead_in, tolerance=tolerance,
+                           feed_mode=feed_mode.value, preheat=preheat, power=power, mirror_x=mirror_x)
         folder = _folder(output, base, [])
         with base.progress_bars(opts) as bars:
             cloud_, part, reg = _part(cloud, opts, sides, base.Vertical.mid, bars, base)
