@@ -5,6 +5,9 @@ What tests/test_cli.py, test_checks.py and test_io.py already cover is not repea
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import pytest
 from test_cli import leftovers, one_error_line, run
 
@@ -97,3 +100,50 @@ def test_gcode_machine_settings_named_as_options(capsys, clouds, tmp_path, argv,
     G-code files, exit 0; --travel-feed 0 was refused as 'hot wire: travel_feed must be ...'."""
     line = refused(capsys, tmp_path, "gcode", clouds.sphere, "--layers", 4, "-o", tmp_path / "g", *argv)
     assert needle in line and "hint:" in line and not (tmp_path / "g").exists()
+
+
+@pytest.mark.parametrize("axis, height", [("1e-300,0,0", 160.0), ("0,1e200,0", 120.0)])
+def test_axis_of_tiny_or_huge_numbers(capsys, clouds, axis, height):
+    """The direction is what counts. Before: '1e-300,0,0' was exit 70 'internal error' after RuntimeWarnings,
+    '0,1e200,0' an overflow warning and a wrong build frame."""
+    rc, out, err = run(capsys, "info", clouds.ellipsoid, f"--axis={axis}", "--json")
+    assert rc == 0 and err == ""
+    assert json.loads(out)["extent_mm"][2] == pytest.approx(height, rel=0.01)
+
+
+def test_output_folder_without_write_permission(capsys, clouds, tmp_path, monkeypatch):
+    """Before: 'thicklayer: error: .../.c.json.2utfwl1q.probe: cannot write (...)', naming a temporary file."""
+    import tempfile
+
+    real = tempfile.mkstemp
+
+    def no_write(*a, dir=None, **k):
+        if Path(dir) == tmp_path / "ro":
+            raise PermissionError(13, "Permission denied", str(Path(dir) / ".c.json.x.probe"))
+        return real(*a, dir=dir, **k)
+
+    monkeypatch.setattr(tempfile, "mkstemp", no_write)
+    line = refused(capsys, tmp_path, "slice", clouds.sphere, "-o", tmp_path / "ro" / "c.json", "--layers", 3,
+                   code="output")
+    assert f"-o {tmp_path / 'ro' / 'c.json'}: cannot write in {tmp_path / 'ro'} (Permission denied)" in line
+    assert "probe" not in line and "hint: choose a folder you can write to" in line
+
+
+@pytest.mark.parametrize("argv, hint", [
+    (["slice", "x.xyz", "-o", "c.json", "--layer-height", "2,5"], "write decimals with a point: --layer-height 2.5"),
+    (["slice", "x.xyz", "-o", "c.json", "--layer-height=2,5"], "write decimals with a point: --layer-height 2.5"),
+    (["gcode", "x.xyz", "-o", "g", "--layers", "3", "--kerf", "0,8"], "write decimals with a point: --kerf 0.8"),
+    (["slice", "x.xyz", "-o", "c.json", "--layers", "2,5"], "see 'thicklayer slice --help'"),  # not 2.5 slabs
+])
+def test_decimal_comma_gets_its_own_hint(capsys, tmp_path, argv, hint):
+    """Before: '... unable to parse string as a number (hint: see 'thicklayer slice --help')'."""
+    line = refused(capsys, tmp_path, *argv, code="usage")
+    assert line.endswith(f"(hint: {hint})") and "Invalid value for '--" in line
+
+
+@pytest.mark.parametrize("command, name", [("sheets", "part.dxf"), ("gcode", "cut.nc")])
+def test_fabrication_output_named_like_a_file(capsys, clouds, tmp_path, command, name):
+    """Before: exit 0 and a folder named part.dxf (cut.nc) full of DXF/SVG sheets (G-code files)."""
+    line = refused(capsys, tmp_path, command, clouds.sphere, "--layers", 4, "-o", tmp_path / name)
+    assert f"-o {tmp_path / name}: give a folder, not a file" in line and "hint: e.g. -o" in line
+    assert not (tmp_path / name).exists()

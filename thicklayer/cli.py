@@ -383,7 +383,9 @@ def preflight(path: str | os.PathLike, suffixes: tuple[str, ...], what: str) -> 
     InputError
         Wrong extension, or the path is a folder.
     OSError
-        The folder cannot be created or written to.
+        The folder cannot be created.
+    ExportError
+        The folder cannot be written to.
     """
     from .errors import InputError
     p = Path(path)
@@ -393,7 +395,12 @@ def preflight(path: str | os.PathLike, suffixes: tuple[str, ...], what: str) -> 
     if p.is_dir():
         raise InputError(f"{what} {p}: is a folder", hint=f"give a file name, e.g. {p / ('part' + suffixes[0])}")
     p.parent.mkdir(parents=True, exist_ok=True)
-    fd, probe = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".probe", dir=p.parent)
+    try:
+        fd, probe = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".probe", dir=p.parent)
+    except OSError as exc:  # name the output, not the probe
+        from .errors import ExportError
+        raise ExportError(f"{what} {p}: cannot write in {p.parent} ({exc.strerror or type(exc).__name__})",
+                          hint="choose a folder you can write to, or free some space") from None
     os.close(fd)
     os.unlink(probe)
     return p
@@ -963,10 +970,17 @@ def _register_plugins(target: typer.Typer = app) -> None:
 _register_plugins()
 
 
-def _usage_hint(argv: list[str]) -> str:
+def _usage_hint(argv: list[str], message: str = "") -> str:
+    m = re.search(r"Invalid value for '(--[\w-]+)'", message)
+    if m and "valid number" in message:  # a decimal comma: --layer-height 2,5
+        values = [b for a, b in zip(argv, argv[1:]) if a == m.group(1)]
+        values += [a.split("=", 1)[1] for a in argv if a.startswith(m.group(1) + "=")]
+        comma = next((v for v in values if re.fullmatch(r"[+-]?\d*,\d+", v)), None)
+        if comma is not None:
+            return f"write decimals with a point: {m.group(1)} {comma.replace(',', '.')}"
     names = [a for a in argv if not a.startswith("-")]
     command = names[0] if names and names[0] in {c.name for c in typer.main.get_command(app).commands.values()} else ""
-    return f"thicklayer {command} --help".replace("  ", " ")
+    return f"see 'thicklayer {command} --help'".replace("  ", " ")
 
 
 @functools.cache
@@ -987,7 +1001,7 @@ def main(argv: list[str] | None = None) -> int:
         rv = command.main(args=argv, prog_name="thicklayer", standalone_mode=False)
     except CliError as exc:
         code = getattr(exc, "exit_code", EXIT_CODES["usage"])
-        hint = f" (hint: see '{_usage_hint(argv)}')" if code == EXIT_CODES["usage"] else ""
+        hint = f" (hint: {_usage_hint(argv, exc.format_message())})" if code == EXIT_CODES["usage"] else ""
         sys.stderr.write(f"thicklayer: error: {_one_line(exc.format_message())}{hint}\n")
         return code
     except typer.Abort:

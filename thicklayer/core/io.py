@@ -374,6 +374,7 @@ def _axis_vector(axis, source) -> np.ndarray:
             raise InputError(f"{where}unknown axis {axis!r}", hint=hint) from None
     if v.shape != (3,) or not np.all(np.isfinite(v)) or not np.any(v):
         raise InputError(f"{where}axis must be a non-zero finite 3-vector, got {axis!r}", hint=hint)
+    v = v / np.abs(v).max()  # first: the norm of '1e-300,0,0' underflows, that of '1e200,1e200,0' overflows
     return v / np.linalg.norm(v)
 
 

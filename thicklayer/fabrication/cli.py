@@ -88,6 +88,8 @@ def _folder(path: Path, base, names: list[str]) -> Path:
     p = Path(path)
     if p.exists() and not p.is_dir():
         raise InputError(f"-o {p}: exists and is not a folder", hint="give a new or existing folder")
+    if not p.exists() and p.suffix.lower() in (".dxf", ".svg", ".nc", ".gcode", ".ngc", ".csv", ".json"):
+        raise InputError(f"-o {p}: give a folder, not a file", hint=f"e.g. -o {p.with_suffix('')}")
     for name in names:
         base.preflight(p / name, (Path(name).suffix,), "-o")
     return p
