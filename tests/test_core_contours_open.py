@@ -123,30 +123,3 @@ def test_a_gap_in_the_votes_wider_than_the_tolerance_leaves_the_contour_open(gap
     closed = fit_layer(votes, close_gaps=True, **kw)
     assert len(closed) == 1 and closed[0].closed
     assert closed[0].area == pytest.approx(np.pi * radius ** 2, rel=0.005)
-
-
-def test_weightless_votes_do_not_bridge_a_gap():
-    """Votes of negligible weight are no evidence that the section runs through a gap.
-
-    Round a 30 mm circle with a 10 mm gap, a few votes of weight 1e-5 (as a
-    surfel casts them far along itself) fill the gap on a 3 mm outward bulge.
-    Before, they counted as votes for the gap check, the walk closed the
-    loop over them, the fit (held by the fairness term alone there) left
-    them, and the loop was dropped: no contour at all.
-    """
-    votes, radius = _circle_with_gap(10.0, False)
-    t = np.linspace(-10.0 / radius / 2, 10.0 / radius / 2, 40)
-    r = radius + 3.0 * np.cos(t * radius / 10.0 * np.pi)
-    light = Votes(np.column_stack([r * np.cos(t), r * np.sin(t)]), np.column_stack([-np.sin(t), np.cos(t)]),
-                  np.full(len(t), 1e-5), np.arange(len(t)) + len(votes))
-    both = Votes(np.vstack([votes.positions, light.positions]), np.vstack([votes.tangents, light.tangents]),
-                 np.concatenate([votes.weights, light.weights]), np.concatenate([votes.source, light.source]))
-    kw = dict(separation=1.8, min_feature=1.8, min_weight=3.0, pole_spacing=2.6)
-    contours = fit_layer(both, **kw)
-    assert len(contours) == 1 and not contours[0].closed
-    s = contours[0].sample(4000)
-    # on the circle everywhere: nothing runs out over the bulge
-    assert np.abs(np.hypot(s[:, 0], s[:, 1]) - radius).max() < 0.1
-    assert contours[0].length() < 2 * np.pi * radius - 10.0 + 0.5
-    # with the light votes counted again, the old behaviour: the contour is lost
-    assert fit_layer(both, min_vote_weight=0.0, **kw) == []

@@ -505,25 +505,13 @@ def _fit_open(pts: np.ndarray, u: np.ndarray, w: np.ndarray, n_poles: int, smoot
 
 
 def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight: float,
-              pole_spacing: float, close_gaps: bool = False, smooth: float = 1e-4,
-              min_vote_weight: float = 1e-3) -> list[Contour]:
+              pole_spacing: float, close_gaps: bool = False, smooth: float = 1e-4) -> list[Contour]:
     """All contours of one plane from its votes (steps 1 to 4 above).
 
     Separation runs on the cell averages of the votes (cells of
     ``separation / 2.5``): linking cells closer than the tolerance gives the
     same components as cutting the votes' EMST, at a fraction of the cost.
-
-    Votes lighter than ``min_vote_weight`` are not used (1e-3 of a full
-    vote: cast more than 2.6 sigma along the surfel, or 30 times less steep
-    than the layer's typical vote). They add nothing to the weighted fit,
-    but the checks that a curve stays with its votes and that a path does
-    not cross a gap count votes, not weight: on the bunny's base such votes,
-    cast 3-4 mm sideways from points of the base's rim, let a contour
-    bridge a 10 mm hole in the scan, 3.5 mm from any scanned point, where
-    it should have been opened.
     """
-    if min_vote_weight > 0:
-        votes = votes.subset(votes.weights >= min_vote_weight)
     if len(votes) < 8:
         return []
     cell = separation / 2.5
