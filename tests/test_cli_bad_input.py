@@ -147,3 +147,21 @@ def test_fabrication_output_named_like_a_file(capsys, clouds, tmp_path, command,
     line = refused(capsys, tmp_path, command, clouds.sphere, "--layers", 4, "-o", tmp_path / name)
     assert f"-o {tmp_path / name}: give a folder, not a file" in line and "hint: e.g. -o" in line
     assert not (tmp_path / name).exists()
+
+
+def test_cloud_in_metres_read_as_millimetres(capsys, clouds, tmp_path):
+    """Before: slice --layers 3 wrote 3 empty layers (exit 0, 'no surface crosses those planes steeply enough');
+    build crashed with exit 70 'internal error: IndexError: list index out of range'."""
+    for command, out in (("slice", "c.json"), ("build", "p.step")):
+        line = refused(capsys, tmp_path, command, clouds.sphere_m, "--layers", 3, "-o", tmp_path / out)
+        assert "sphere_m.xyz: the part is only 0.08 mm across (read as mm)" in line and "give --units m" in line
+        assert not (tmp_path / out).exists()
+
+
+def test_build_with_no_contour_says_so(capsys, clouds, tmp_path):
+    """Every contour dropped (here by --min-weight). Before: exit 70 'internal error: IndexError: list index out of
+    range' from the union of no slabs."""
+    line = refused(capsys, tmp_path, "build", clouds.sphere, "--layers", 3, "--min-weight", 1e9,
+                   "-o", tmp_path / "p.step", code="method")
+    assert "no slab to build: none of the 4 planes" in line and "thicklayer slice" in line
+    assert not (tmp_path / "p.step").exists()

@@ -51,7 +51,7 @@ from typing import Any, Literal
 import numpy as np
 
 from .core.types import Cloud, Layer, SliceResult
-from .errors import InputError
+from .errors import ContourError, InputError
 from .kernel.params import BuildParams
 from .progress import ProgressFn, report
 
@@ -339,6 +339,11 @@ def build_part(source, *, layer_height: float | None = None, layers: int | None 
     t = time.perf_counter()
     built = build_slabs(plans, params, progress)
     timings["kernel"] = time.perf_counter() - t
+    if not built:
+        raise ContourError(f"no slab to build: none of the {len(zs)} planes (z {zs[0]:.4g} to {zs[-1]:.4g} mm) "
+                           "has a closed contour that makes one",
+                           hint="slice the cloud (thicklayer slice) to see its contours; check the units of the "
+                                "file and any slicer option given")
     import cadquery as cq
 
     t = time.perf_counter()

@@ -564,6 +564,10 @@ def _layer_height(cloud, opts: Options) -> float:
 
     from .core.checks import check_layer_height
     from .errors import InputError
+    size = float(np.ptp(cloud.points, axis=0).max())
+    if size < 2.0:  # io's units guess says "probably metres" below this
+        raise InputError(f"{cloud.source}: the part is only {size:.3g} mm across (read as {opts.units}); "
+                         "thick layers are 5-50 mm", hint="are the coordinates in metres? give --units m")
     k = opts.slicer.get("neighbours")
     if k is not None and k > len(cloud):
         raise InputError(f"{cloud.source}: --neighbours {k} is more than the cloud's {len(cloud):,} points",
