@@ -165,3 +165,14 @@ def test_build_with_no_contour_says_so(capsys, clouds, tmp_path):
                    "-o", tmp_path / "p.step", code="method")
     assert "no slab to build: none of the 4 planes" in line and "thicklayer slice" in line
     assert not (tmp_path / "p.step").exists()
+
+
+def test_csv_with_a_text_column(capsys, tmp_path):
+    """Before: 'scan.csv, line 2: bad number 'pt' (hint: check that the file is complete and in the format its
+    extension says)': the file is complete; the column is the problem."""
+    f = tmp_path / "scan.csv"
+    f.write_text("x,y,z,label\n" + "".join(f"{i},{i % 7},{i % 5},pt\n" for i in range(200)))
+    rc, _, err = run(capsys, "info", f)
+    line = one_error_line(err)
+    assert rc == cli.EXIT_CODES["input"] and "scan.csv, line 2: bad number 'pt' in column 4" in line
+    assert "if column 4 is text (a name, a label), delete it" in line

@@ -471,12 +471,13 @@ def _parse_rows(rows: list[bytes], lines, source: str, ncols: int) -> np.ndarray
             flat = None
     if flat is None or flat.size != len(rows) * ncols:
         for i, row in enumerate(rows):
-            for tok in row.split():
+            for j, tok in enumerate(row.split()):
                 try:
                     float(tok)
                 except ValueError:
-                    raise malformed(source, f"bad number {_clip(tok.decode('latin-1'))!r}",
-                                    line=line_of(i)) from None
+                    raise malformed(source, f"bad number {_clip(tok.decode('latin-1'))!r} in column {j + 1}",
+                                    line=line_of(i), hint=f"every column must hold numbers; if column {j + 1} is "
+                                    "text (a name, a label), delete it or export x y z only") from None
         raise malformed(source, "numbers that cannot be read", line=line_of(0))
     return flat.reshape(len(rows), ncols)
 
