@@ -158,12 +158,12 @@ def test_cloud_in_metres_read_as_millimetres(capsys, clouds, tmp_path):
         assert not (tmp_path / out).exists()
 
 
-def test_build_with_no_contour_says_so(capsys, clouds, tmp_path):
-    """Every contour dropped (here by --min-weight). Before: exit 70 'internal error: IndexError: list index out of
-    range' from the union of no slabs."""
-    line = refused(capsys, tmp_path, "build", clouds.sphere, "--layers", 3, "--min-weight", 1e9,
-                   "-o", tmp_path / "p.step", code="method")
-    assert "no slab to build: none of the 4 planes" in line and "thicklayer slice" in line
+@pytest.mark.parametrize("argv, planes", [(["--layers", "3", "--min-weight", "1e9"], 4), (["--layers", "1"], 2)])
+def test_build_with_no_contour_says_so(capsys, clouds, tmp_path, argv, planes):
+    """Every contour dropped (by --min-weight), or one slab between the sphere's poles. Before: exit 70
+    'internal error: IndexError: list index out of range' from the union of no slabs."""
+    line = refused(capsys, tmp_path, "build", clouds.sphere, *argv, "-o", tmp_path / "p.step", code="method")
+    assert f"no slab to build: none of the {planes} planes" in line and "use more layers" in line
     assert not (tmp_path / "p.step").exists()
 
 
@@ -176,3 +176,11 @@ def test_csv_with_a_text_column(capsys, tmp_path):
     line = one_error_line(err)
     assert rc == cli.EXIT_CODES["input"] and "scan.csv, line 2: bad number 'pt' in column 4" in line
     assert "if column 4 is text (a name, a label), delete it" in line
+
+
+def test_z_start_far_from_the_part(capsys, clouds, tmp_path):
+    """Before: exit 0 with planes off by the rounding of 1e17 (2 layers 16 mm apart at --layer-height 10)."""
+    line = refused(capsys, tmp_path, "slice", clouds.sphere, "--layer-height", 10, "--z-start", 1e17,
+                   "-o", tmp_path / "c.json")
+    assert "sphere.xyz: --z-start 1e+17 mm is more than a kilometre from the part (z -40" in line
+    assert "hint: give a height in or near the part" in line

@@ -342,8 +342,8 @@ def build_part(source, *, layer_height: float | None = None, layers: int | None 
     if not built:
         raise ContourError(f"no slab to build: none of the {len(zs)} planes (z {zs[0]:.4g} to {zs[-1]:.4g} mm) "
                            "has a closed contour that makes one",
-                           hint="slice the cloud (thicklayer slice) to see its contours; check the units of the "
-                                "file and any slicer option given")
+                           hint="slice the cloud (thicklayer slice) to see its contours; use more layers (the "
+                                "end planes of a closed scan cut nothing); check the units and any slicer option")
     import cadquery as cq
 
     t = time.perf_counter()

@@ -568,6 +568,11 @@ def _layer_height(cloud, opts: Options) -> float:
     if size < 2.0:  # io's units guess says "probably metres" below this
         raise InputError(f"{cloud.source}: the part is only {size:.3g} mm across (read as {opts.units}); "
                          "thick layers are 5-50 mm", hint="are the coordinates in metres? give --units m")
+    z = cloud.points[:, 2]
+    if opts.z_start is not None and abs(opts.z_start) > 1e6 + float(np.abs(z).max()):  # planes lost precision
+        raise InputError(f"{cloud.source}: --z-start {opts.z_start:g} mm is more than a kilometre from the part "
+                         f"(z {z.min():.4g} to {z.max():.4g} mm, build frame)",
+                         hint="give a height in or near the part: only where it falls between two planes counts")
     k = opts.slicer.get("neighbours")
     if k is not None and k > len(cloud):
         raise InputError(f"{cloud.source}: --neighbours {k} is more than the cloud's {len(cloud):,} points",
