@@ -269,3 +269,51 @@ def test_z_start_moves_the_mid_layer_planes():
         plane_heights(0.0, 20.0, 5.0, z_start=float("nan"))
     with pytest.raises(InputError, match="layer height 50 mm is larger"):
         plane_heights(0.0, 20.0, 50.0, z_start=1.0)
+
+
+def _cylinder_view(n, a0, a1, radius, rng, offset=0.0, noise=0.05):
+    a = rng.uniform(a0, a1, n)
+    z = rng.uniform(-10.0, 10.0, n)
+    r = radius + offset + rng.normal(0.0, noise, n)
+    return np.column_stack([r * np.cos(a), r * np.sin(a), z])
+
+
+def test_merged_views_that_disagree_are_fitted_to_the_views_that_agree():
+    """A second, misregistered view over a third of a cylinder: the surfels follow the majority.
+
+    The second view is 0.4 mm (8 noise sigma) off the first and has 3/8 of
+    its density: the least-squares surfels follow the mean of both, 0.1 mm
+    out; the robust ones stay with the first view. One view alone (Gaussian
+    noise only) is fitted by plain least squares.
+    """
+    R = 30.0
+    rng = np.random.default_rng(5)
+    first = _cylinder_view(20000, 0.0, 2 * np.pi, R, rng)
+    second = _cylinder_view(2500, 0.0, 2 * np.pi / 3, R, rng, offset=0.4)
+    alone = Slicer(cloud_from_array(first))
+    assert alone.robust == 0.0 and alone.resolved["robust"] == 0.0
+    merged = Slicer(cloud_from_array(np.vstack([first, second])))
+    assert merged.robust > 0 and merged.noise_tail > 0.02
+    for layer in merged.slice_at([-4.0, 0.0, 4.0], workers=1):
+        assert len(layer.contours) == 1 and layer.contours[0].closed
+        s = layer.contours[0].sample(4000)
+        ang = np.mod(np.arctan2(s[:, 1], s[:, 0]), 2 * np.pi)
+        err = np.hypot(s[:, 0], s[:, 1]) - R
+        in_second = (ang > 0.3) & (ang < 2 * np.pi / 3 - 0.3)
+        assert abs(err[in_second].mean()) < 0.07  # least squares: 0.10
+        assert np.abs(err[ang > 2 * np.pi / 3 + 0.3]).max() < 0.08  # one view: noise only
+
+
+def test_robust_surfels_are_off_when_the_views_are_known():
+    """With view directions the incidence weighting handles disagreeing views; robust surfels stay off."""
+    R = 30.0
+    rng = np.random.default_rng(5)
+    first = _cylinder_view(20000, 0.0, 2 * np.pi, R, rng)
+    second = _cylinder_view(2500, 0.0, 2 * np.pi / 3, R, rng, offset=0.4)
+    pts = np.vstack([first, second])
+    views = np.zeros_like(pts)
+    views[:, :2] = pts[:, :2] / np.hypot(pts[:, 0], pts[:, 1])[:, None]
+    with_views = Slicer(cloud_from_array(pts, views=views))
+    assert with_views.noise_tail > 0.02 and with_views.robust == 0.0
+    off = Slicer(cloud_from_array(pts, views=views), SliceParams(incidence_power=0.0))
+    assert off.robust > 0  # views given but not used: the robust fit again

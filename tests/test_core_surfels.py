@@ -134,3 +134,28 @@ def test_incidence_weights_are_the_squared_cosine_of_the_view():
     w = incidence_weights(pts, views)
     assert np.allclose(w, np.maximum(cos, 0.05) ** 2, atol=1e-9)
     assert np.allclose(incidence_weights(pts, views, power=1.0, floor=0.2), np.maximum(cos, 0.2), atol=1e-9)
+
+
+def test_robust_surfels_stay_exact_on_quadrics_and_follow_the_majority_of_views():
+    """robust > 0: exact on clean quadrics still; with a second view off by 8 sigma, follows the first."""
+    shape = Sphere(50.0)
+    pts = shape.sample(8000, seed=2)
+    surf = fit_surfels(pts, k=20, ridge=0.0, robust=2.385)
+    rng = np.random.default_rng(0)
+    for i in rng.choice(len(pts), 20, replace=False):
+        near = shape.sample(20000, seed=int(i))
+        near = near[np.linalg.norm(near - pts[i], axis=1) < 3.0][:20]
+        assert _probe(surf, i, near).max() < 1e-5
+    # first view: 0.05 mm noise; second view over a cap, a quarter as dense, 0.4 mm out
+    first = shape.sample(20000, seed=3)
+    first = first * (1 + rng.normal(0, 0.05, len(first)) / 50.0)[:, None]
+    cap = shape.sample(20000, seed=4)
+    cap = cap[cap[:, 2] > 25.0][:1200] * (1 + 0.4 / 50.0)
+    pts = np.vstack([first, cap])
+    top = np.flatnonzero(first[:, 2] > 35.0)  # well inside the cap, where both views overlap
+    for robust, bound in ((0.0, (0.04, 0.2)), (2.385, (0.0, 0.03))):  # measured 0.065, 0.019
+        surf = fit_surfels(pts, k=80, ridge=1.0, robust=robust, centres=top)
+        # the surfel's foot below its own point, against the true sphere
+        foot = surf.points - (surf.c / np.linalg.norm(2 * surf.b, axis=1))[:, None] * surf.normals()
+        offset = np.median(np.linalg.norm(foot, axis=1) - 50.0)
+        assert bound[0] <= offset < bound[1], (robust, offset)

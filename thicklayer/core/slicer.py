@@ -22,7 +22,7 @@ from scipy.spatial import cKDTree
 from ..errors import InputError
 from ..progress import ProgressFn, default_workers, report
 from .contours import fit_layer
-from .stats import noise_estimate, point_spacing
+from .stats import noise_profile, point_spacing
 from .surfels import Surfels, fit_surfels, incidence_weights
 from .types import Cloud, Layer, SliceResult, Votes
 from .voting import cast_votes, face_in_plane
@@ -164,6 +164,15 @@ def plane_heights(zmin: float, zmax: float, layer_height: float | None = None,
     return zmin + (np.arange(count) + 0.5) * h
 
 
+#: Share of the local-fit residuals beyond 3 robust sigma (stats.noise_profile)
+#: above which a noisy cloud counts as merged views that disagree. Gaussian
+#: noise: 0.0027; the merged Stanford bunny scans: 0.039.
+HEAVY_TAILS = 0.01
+#: Cauchy constant of the robust surfel fit, in robust sigma (95 % efficiency
+#: under Gaussian noise; a view 5 sigma off the consensus keeps 18 % weight).
+ROBUST_C = 2.385
+
+
 class Slicer:
     """Holds a cloud's surfels so that any number of planes can be sliced.
 
@@ -173,6 +182,17 @@ class Slicer:
         In the build frame (slicing planes are z = const).
     params : SliceParams, optional
     progress : callable(stage, done, total), optional
+
+    Attributes
+    ----------
+    robust : float
+        Cauchy constant of the surfel fit (:func:`~thicklayer.core.surfels.fit_surfels`),
+        0 for plain weighted least squares. Derived, not a parameter: on
+        (``ROBUST_C``) for noisy clouds (more than 24 neighbours) whose
+        local-fit residuals have heavy tails (``noise_tail`` above
+        ``HEAVY_TAILS``: merged views that disagree) and that carry no view
+        directions; with views, the incidence weighting does that job
+        (see ``SliceParams.incidence_power``).
     """
 
     def __init__(self, cloud: Cloud, params: SliceParams | None = None, progress: ProgressFn = None):
@@ -187,7 +207,7 @@ class Slicer:
         self.tree = cKDTree(pts)
         self.spacing = point_spacing(pts, self.tree)
         self.spacing90 = point_spacing(pts, self.tree, quantile=0.9)
-        self.noise = noise_estimate(pts, self.tree)
+        self.noise, self.noise_tail = noise_profile(pts, self.tree)
         self.timings["stats"] = time.perf_counter() - t
         self.params = self._resolve(self._given)
         self._surfels: Surfels | None = None
@@ -220,10 +240,20 @@ class Slicer:
         sep = p.separation if p.separation is not None else max(4.0 * max(self.spacing90, s), 1.5)
         pole = p.pole_spacing if p.pole_spacing is not None else max(2.5 * s, 1.0) * (1 + 4 * min(ratio, 1.0))
         mf = p.min_feature if p.min_feature is not None else sep
+        # merged multi-view scans: where views overlap they disagree by more
+        # than their noise (registration error, grazing-angle bias), which
+        # shows as residuals with heavy tails. Without the views' directions
+        # to weigh them by, the surfels are fitted robustly, to the views
+        # that agree (bunny scans without views, 50 planes: contour ->
+        # reference p95 0.197 -> 0.175 mm)
+        weighed = self.cloud.views is not None and p.incidence_power > 0
+        self.robust = ROBUST_C if (k > 24 and self.noise_tail > HEAVY_TAILS and not weighed) else 0.0
         vs = p.voter_spacing
         if vs is None:
             # clean clouds: every point votes (sparse votes leave gaps in the
             # contours); noisy dense clouds: large neighbourhoods, fewer voters
+            # (not fewer still for the robust fit's second solve: at 3/4 of
+            # the radius the 40k-point bunny sample's sections broke open)
             vs = s * np.sqrt(k / np.pi) / 2.0 if k > 24 else 0.0
         return replace(p, neighbours=k, ridge=ridge, separation=sep, pole_spacing=pole, min_feature=mf,
                        voter_spacing=float(vs))
@@ -232,7 +262,8 @@ class Slicer:
     def resolved(self) -> dict:
         d = asdict(self.params)
         d["band"] = self.band
-        d.update(point_spacing_mm=self.spacing, noise_mm=self.noise, voters=int(len(self.voters)))
+        d.update(point_spacing_mm=self.spacing, noise_mm=self.noise, noise_tail_share=self.noise_tail,
+                 robust=self.robust, voters=int(len(self.voters)))
         return d
 
     # -- surfels ------------------------------------------------------------
@@ -244,7 +275,7 @@ class Slicer:
                                         attenuation=self.params.attenuation, ridge=self.params.ridge,
                                         tree=self.tree, progress=self.progress,
                                         centres=None if len(self.voters) == len(self.cloud.points) else self.voters,
-                                        point_weights=self.point_weights)
+                                        point_weights=self.point_weights, robust=self.robust)
             self.timings["surfels"] = time.perf_counter() - t
         return self._surfels
 

@@ -77,7 +77,7 @@ class Surfels:
 def fit_surfels(points: np.ndarray, k: int = 20, attenuation: float = 0.7, ridge: float = 1e-6,
                 tree: cKDTree | None = None, chunk: int = 4_096, progress: ProgressFn = None,
                 centres: np.ndarray | None = None, workers: int | None = None,
-                point_weights: np.ndarray | None = None) -> Surfels:
+                point_weights: np.ndarray | None = None, robust: float = 0.0) -> Surfels:
     """Fit a quadric surfel to every point.
 
     Parameters
@@ -104,6 +104,13 @@ def fit_surfels(points: np.ndarray, k: int = 20, attenuation: float = 0.7, ridge
         incidence angle, :func:`incidence_weights`), multiplied into the
         Gaussian weights of every neighbourhood it is part of. Only ratios
         within a neighbourhood matter.
+    robust : float
+        0 (default): weighted least squares, as in the paper. Above 0: one
+        more solve, the neighbour weights times Cauchy weights
+        ``1 / (1 + (d / (robust sigma))^2)``, where d are the first fit's
+        residuals minus their median and sigma = 1.4826 median |d| (2.385
+        keeps 95 % efficiency under Gaussian noise). For merged multi-view
+        scans, whose overlapping views disagree by more than their noise.
     """
     allpts = np.asarray(points, float)
     tree = tree if tree is not None else cKDTree(allpts)
@@ -147,6 +154,21 @@ def fit_surfels(points: np.ndarray, k: int = 20, attenuation: float = 0.7, ridge
         rhs = np.matmul(MW, w[..., None])
         coef = np.linalg.solve(lhs, rhs)
         res = w - np.matmul(coef.transpose(0, 2, 1), M)[:, 0]
+        if robust > 0:
+            # one reweighted solve (IRLS): Cauchy weights on the residuals,
+            # centred on their median (the first fit is biased towards the
+            # views that disagree, which would inflate a plain scale) and
+            # scaled by their robust spread, so that where the views of a
+            # merged scan disagree the surfel follows the ones that agree
+            dev = res - np.median(res, axis=1, keepdims=True)
+            sigma = 1.4826 * np.median(np.abs(dev), axis=1, keepdims=True)
+            # (in the radius-scaled frame: a spread below 1e-9 is an exact fit)
+            t = dev / (robust * np.maximum(sigma, 1e-9))
+            MW = M * (wts / (1.0 + t * t))[:, None, :]
+            lhs = np.matmul(MW, M.transpose(0, 2, 1)) + reg
+            rhs = np.matmul(MW, w[..., None])
+            coef = np.linalg.solve(lhs, rhs)
+            res = w - np.matmul(coef.transpose(0, 2, 1), M)[:, 0]
         coef = coef[..., 0]
         resid[s:e] = np.sqrt((wts * res ** 2).sum(1) / wts.sum(1)) * r
         a, bb, cc, g, h, ii, d, ee, f = coef.T
