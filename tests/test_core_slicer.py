@@ -218,7 +218,7 @@ def test_grazing_scan_points_are_weighted_down_by_their_view():
 @pytest.mark.parametrize("bad", [-1.0, float("nan")])
 def test_bad_incidence_power_is_a_clear_error(bad):
     pts, views, _ = _four_view_cylinder()
-    with pytest.raises(InputError, match="incidence_power must be a number >= 0"):
+    with pytest.raises(InputError, match="SliceParams.incidence_power must be 0 or more"):
         Slicer(cloud_from_array(pts[::10], views=views[::10]), SliceParams(incidence_power=bad))
 
 
@@ -317,3 +317,18 @@ def test_robust_surfels_are_off_when_the_views_are_known():
     assert with_views.noise_tail > 0.02 and with_views.robust == 0.0
     off = Slicer(cloud_from_array(pts, views=views), SliceParams(incidence_power=0.0))
     assert off.robust > 0  # views given but not used: the robust fit again
+
+
+@pytest.mark.parametrize("field, bad, words", [
+    ("neighbours", 0, "must be 6 or more"), ("band", -1.0, "must be more than 0"),
+    ("attenuation", 0.0, "must be more than 0"), ("smooth", float("nan"), "must be 0 or more"),
+    ("max_normal_z", 1.5, "must be above 0 and at most 1"), ("reach", float("inf"), "must be more than 0"),
+    ("neighbours", 5000, "is more than the cloud's 2,000 points")])
+def test_slice_params_out_of_range_are_refused_from_python(field, bad, words):
+    """The command line's ranges hold for Python callers (a CadQuery script) too: one InputError that
+    names the cloud and the field, before any work (before: a numpy error deep in the fit, or empty
+    layers with band -1)."""
+    cloud = cloud_from_array(Sphere(20.0).sample(2000, seed=1))
+    with pytest.raises(InputError, match=rf"<array>: SliceParams\.{field} .*{words}") as err:
+        Slicer(cloud, SliceParams(**{field: bad}))
+    assert err.value.hint

@@ -143,9 +143,6 @@ class SlicerOption:
     unit: str
     help: str
     default: str  # as documented; tests check it against SliceParams
-    low: float = 0.0  # a value must be above this (at or above it when low_ok) ...
-    low_ok: bool = False
-    high: float = math.inf  # ... and at most this
 
     @property
     def flag(self) -> str:
@@ -153,55 +150,49 @@ class SlicerOption:
 
     def check(self, value) -> None:
         """Refuse a value outside the option's range (NaN, a negative distance, a zero width)."""
-        if self.kind is bool or value is None:
-            return
-        if math.isfinite(value) and (value >= self.low if self.low_ok else value > self.low) and value <= self.high:
+        from .core.limits import in_range, range_text
+
+        if self.kind is bool or value is None or in_range(self.field, value):
             return
         from .errors import InputError
-        unit = " mm" if self.unit == "mm" else ""
-        if self.high < math.inf:
-            valid = f"above {self.low:g} and at most {self.high:g}"
-        else:
-            valid = f"{self.low:g}{unit} or more" if self.low_ok else f"more than {self.low:g}{unit}"
-        raise InputError(f"{self.flag} must be {valid}, got {value:g}",
-                         hint=f"leave {self.flag} out for the default ({self.default})")
+        raise InputError(f"{self.flag} must be {range_text(self.field, 'mm' if self.unit == 'mm' else '')}, "
+                         f"got {value:g}", hint=f"leave {self.flag} out for the default ({self.default})")
 
 
 #: Every SliceParams field, its unit and its documented default ("derived: ..." when
 #: SliceParams leaves it None and the slicer derives it from the cloud).
 SLICER_OPTIONS = [
     SlicerOption("neighbours", int, "points", "Points per surfel fit (the paper's m).",
-                 "derived: 20 (1 + 75 (noise/spacing)^2), 20 on clean scans, at most 80",
-                 low=6, low_ok=True),  # a quadric has 6 coefficients
+                 "derived: 20 (1 + 75 (noise/spacing)^2), 20 on clean scans, at most 80"),
     SlicerOption("attenuation", float, "", "Width of the Gaussian neighbour weights, as a fraction of "
                  "the neighbourhood radius.", "0.7"),
     SlicerOption("ridge", float, "", "Damping of the quadric's normal-direction terms.",
-                 "derived: grows with noise / spacing", low_ok=True),
+                 "derived: grows with noise / spacing"),
     SlicerOption("band", float, "mm", "Points within this distance (mm) of a slicing plane vote on it.",
                  "derived: the median surfel radius, 0.7 of it on noisy scans"),
     SlicerOption("reach", float, "surfel radii", "Votes farther than this many surfel radii from their "
                  "point are dropped.", "2.0"),
     SlicerOption("max_normal_z", float, "", "Near-horizontal surfels, |n_z| above this, do not vote.",
-                 "0.995", high=1.0),
+                 "0.995"),
     SlicerOption("separation", float, "mm", "Votes farther apart than this (mm) belong to different "
                  "contours.", "derived: 4 x the 90th-percentile point spacing, at least 1.5 mm"),
     SlicerOption("min_feature", float, "mm", "Contours smaller than this (mm) are dropped.",
-                 "derived: the separation", low_ok=True),
+                 "derived: the separation"),
     SlicerOption("min_weight", float, "", "Contours whose votes weigh less than this in total are dropped.",
-                 "3.0", low_ok=True),
+                 "3.0"),
     SlicerOption("pole_spacing", float, "mm", "Arc length (mm) per B-spline control point.",
                  "derived: 2.5 x the point spacing, at least 1 mm, times 1 + 4 noise/spacing"),
-    SlicerOption("smooth", float, "", "Fairness weight of the B-spline fit.", "0.0001", low_ok=True),
+    SlicerOption("smooth", float, "", "Fairness weight of the B-spline fit.", "0.0001"),
     SlicerOption("close_gaps", bool, "", "Close contours left open by gaps in the scan (an open base, "
                  "a shadow) across the gap; --no-close-gaps reports them open. build closes them unless "
                  "told not to (a slab needs a closed contour).", "off"),
     SlicerOption("voter_spacing", float, "mm", "Surfels are fitted, and votes cast, at one point per voxel "
                  "of this size (mm); their neighbourhoods still use every point.",
-                 "derived: half the neighbourhood radius, spacing x sqrt(neighbours / pi) / 2", low_ok=True),
+                 "derived: half the neighbourhood radius, spacing x sqrt(neighbours / pi) / 2"),
     SlicerOption("incidence_power", float, "", "Where the file records the scanner's view at each point "
                  "(merged range scans: a Stanford .conf, a range-image PLY, a PCD VIEWPOINT), points weigh "
                  "|normal . view| to this power in the surfel fits: grazing points sit off the surface; "
-                 "0 weighs all alike.", "2.0", low_ok=True),
+                 "0 weighs all alike.", "2.0"),
 ]
 
 

@@ -22,6 +22,7 @@ from scipy.spatial import cKDTree
 from ..errors import InputError
 from ..progress import ProgressFn, default_workers, report
 from .contours import fit_layer
+from .limits import PARAM_RANGES, in_range, range_text
 from .stats import noise_profile, point_spacing
 from .surfels import Surfels, fit_surfels, incidence_weights
 from .types import Cloud, Layer, SliceResult, Votes
@@ -221,9 +222,15 @@ class Slicer:
 
     # -- parameters ---------------------------------------------------------
     def _resolve(self, p: SliceParams) -> SliceParams:
-        if not (math.isfinite(p.incidence_power) and p.incidence_power >= 0):
-            raise InputError(f"incidence_power must be a number >= 0, got {p.incidence_power}",
-                             hint="2 weighs grazing scan points down (the default), 0 turns the weighting off")
+        for field in PARAM_RANGES:  # given values only: None is derived from the cloud below
+            value = getattr(p, field)
+            if value is not None and not in_range(field, value):
+                raise InputError(f"{self.cloud.source}: SliceParams.{field} must be {range_text(field)}, "
+                                 f"got {value!r}", hint=f"leave {field} out (None) for the default")
+        if p.neighbours is not None and p.neighbours > len(self.cloud.points):
+            raise InputError(f"{self.cloud.source}: SliceParams.neighbours {p.neighbours} is more than the "
+                             f"cloud's {len(self.cloud.points):,} points",
+                             hint="leave neighbours out (20 on clean scans) or give at most a few hundred")
         s = max(self.spacing, 1e-9)
         ratio = self.noise / s
         k = p.neighbours
