@@ -184,3 +184,10 @@ def test_z_start_far_from_the_part(capsys, clouds, tmp_path):
                    "-o", tmp_path / "c.json")
     assert "sphere.xyz: --z-start 1e+17 mm is more than a kilometre from the part (z -40" in line
     assert "hint: give a height in or near the part" in line
+
+
+def test_assembly_in_place_without_split(capsys, clouds, tmp_path):
+    """Before: --in-place without --split was silently ignored (exit 0, the assembly written)."""
+    line = refused(capsys, tmp_path, "assembly", clouds.sphere, "--layers", 4, "--in-place", "-o", tmp_path / "p.step")
+    assert "--in-place places the slab files of --split" in line and "hint: add --split" in line
+    assert not (tmp_path / "p.step").exists()

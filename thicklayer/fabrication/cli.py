@@ -335,6 +335,11 @@ def register(app: typer.Typer) -> None:
 
         t0 = time.perf_counter()
         _check_dowels(opts)
+        if in_place and not split:
+            from ..errors import InputError
+            raise InputError("--in-place places the slab files of --split; without --split there are none "
+                             "(the assembly always keeps each slab at its height)",
+                             hint="add --split, or drop --in-place")
         target = base.preflight(output, (".step", ".stp"), "-o")
         stl_target = base.preflight(stl, (".stl",), "--stl") if stl is not None else None
         with base.progress_bars(opts) as bars:
