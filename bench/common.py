@@ -145,6 +145,11 @@ def polylines_as_layers(z_values, sections) -> list[Layer]:
 
 
 # -- scoring against a reference mesh --------------------------------------------
+def arc_samples(curve, spacing: float) -> np.ndarray:
+    """Points of a contour or :class:`Polyline` every ``spacing`` mm of its arc length (at least 2)."""
+    return curve.sample(max(2, int(np.ceil(curve.length() / spacing))))
+
+
 class MeshBorder:
     """Tells which 3D points have their nearest reference-mesh point on the mesh's border.
 
@@ -233,8 +238,7 @@ def score_against_reference(layers, ref_sections, spacing: float = 0.1, margin: 
             missing.append(z)
             continue
         n_c2r, n_r2c = len(c2r), len(r2c)
-        q_all = [Polyline(p, closed).sample(max(2, int(np.ceil(Polyline(p, closed).length() / spacing))))
-                 for p, closed in ref]
+        q_all = [arc_samples(Polyline(p, closed), spacing) for p, closed in ref]
         if shifted is not None:
             qq = np.vstack(q_all)
             posed = np.ones(len(qq), bool)
@@ -242,8 +246,7 @@ def score_against_reference(layers, ref_sections, spacing: float = 0.1, margin: 
                 posed &= (polyline_distance(qq, sec)[0] <= shift_tol) if sec else False
             posed_tree = cKDTree(qq)
         for c in contours:
-            for n, out in ((max(2, int(np.ceil(c.length() / spacing))), c2r), (per_contour, c2r_pc)):
-                p = c.sample(n)
+            for p, out in ((arc_samples(c, spacing), c2r), (c.sample(per_contour), c2r_pc)):
                 d, foot, free = polyline_distance(p, ref)
                 if border is not None:
                     free |= border(np.column_stack([p, np.full(len(p), z)]))

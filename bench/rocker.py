@@ -58,6 +58,7 @@ import numpy as np
 from common import (
     DATA,
     RESULTS,
+    arc_samples,
     code_version,
     mesh_sections,
     planes,
@@ -261,10 +262,10 @@ def where_bad(layers, ref, z_range, near: dict, spacing: float = 0.1) -> dict:
         z = float(layer.z)
         if not sec or not layer.contours or not in_scored_range(z, z_range):
             continue
-        q = [Polyline(p, c).sample(max(2, int(np.ceil(Polyline(p, c).length() / spacing)))) for p, c in sec]
+        q = [arc_samples(Polyline(p, c), spacing) for p, c in sec]
         label = np.concatenate([np.full(len(s), h) for s, h in zip(q, reference_holes(sec))])
         qq = np.vstack(q)
-        c_pts = np.vstack([c.sample(max(2, int(np.ceil(c.length() / spacing)))) for c in layer.contours])
+        c_pts = np.vstack([arc_samples(c, spacing) for c in layer.contours])
         d, foot, _ = polyline_distance(c_pts, sec)
         acc["c_d"].append(d)
         acc["r_d"].append(polyline_distance(qq, [densify(c) for c in layer.contours])[0])

@@ -312,12 +312,14 @@ class Slicer:
         return self._band
 
     # -- slicing ------------------------------------------------------------
+    def _participants(self, z: float) -> np.ndarray:
+        """Surfels within the band around the plane ``z`` (indices into :attr:`surfels`)."""
+        lo, hi = np.searchsorted(self._zsorted, [z - self.band, z + self.band])
+        return self._order[lo:hi]
+
     def votes_at(self, z: float) -> Votes:
-        surf = self.surfels
-        band = self.band
-        lo, hi = np.searchsorted(self._zsorted, [z - band, z + band])
-        idx = self._order[lo:hi]
-        votes = cast_votes(surf, idx, float(z), max_normal_z=self.params.max_normal_z, reach=self.params.reach)
+        votes = cast_votes(self.surfels, self._participants(z), float(z), max_normal_z=self.params.max_normal_z,
+                           reach=self.params.reach)
         votes.source = self.voters[votes.source]  # cloud point indices
         return votes
 
@@ -325,13 +327,12 @@ class Slicer:
         """What is worth saying about the plane ``z``: a near-horizontal face it runs through."""
         surf = self.surfels
         band = self.band
-        lo, hi = np.searchsorted(self._zsorted, [z - band, z + band])
         if self._surfel_area is None:
             # each surfel stands for the surface area of its voxel's points:
             # k points within radius r, and len(cloud) / len(voters) points per voter
             per_point = float(np.median(np.pi * surf.radius ** 2)) / self.params.neighbours
             self._surfel_area = per_point * len(self.cloud.points) / len(self.voters)
-        face = face_in_plane(surf, self._order[lo:hi], float(z), max_normal_z=self.params.max_normal_z,
+        face = face_in_plane(surf, self._participants(z), float(z), max_normal_z=self.params.max_normal_z,
                              area_per_surfel=self._surfel_area)
         if face is None:
             return []
