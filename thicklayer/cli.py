@@ -150,13 +150,13 @@ class SlicerOption:
 
     def check(self, value) -> None:
         """Refuse a value outside the option's range (NaN, a negative distance, a zero width)."""
-        from .core.limits import in_range, range_text
+        from .core.limits import refusal
 
-        if self.kind is bool or value is None or in_range(self.field, value):
-            return
-        from .errors import InputError
-        raise InputError(f"{self.flag} must be {range_text(self.field, 'mm' if self.unit == 'mm' else '')}, "
-                         f"got {value:g}", hint=f"leave {self.flag} out for the default ({self.default})")
+        why = None if self.kind is bool or value is None else \
+            refusal(self.field, value, self.flag, "mm" if self.unit == "mm" else "")
+        if why:
+            from .errors import InputError
+            raise InputError(why, hint=f"leave {self.flag} out for the default ({self.default})")
 
 
 #: Every SliceParams field, its unit and its documented default ("derived: ..." when
@@ -554,6 +554,7 @@ def _layer_height(cloud, opts: Options) -> float:
     import numpy as np
 
     from .core.checks import check_layer_height
+    from .core.limits import neighbours_refusal
     from .errors import InputError
     size = float(np.ptp(cloud.points, axis=0).max())
     if size < 2.0:  # io's units guess says "probably metres" below this
@@ -564,10 +565,9 @@ def _layer_height(cloud, opts: Options) -> float:
         raise InputError(f"{cloud.source}: --z-start {opts.z_start:g} mm is more than a kilometre from the part "
                          f"(z {z.min():.4g} to {z.max():.4g} mm, build frame)",
                          hint="give a height in or near the part: only where it falls between two planes counts")
-    k = opts.slicer.get("neighbours")
-    if k is not None and k > len(cloud):
-        raise InputError(f"{cloud.source}: --neighbours {k} is more than the cloud's {len(cloud):,} points",
-                         hint="leave --neighbours out (20 on clean scans) or give at most a few hundred")
+    too_many = neighbours_refusal(opts.slicer.get("neighbours"), len(cloud), "--neighbours")
+    if too_many:
+        raise InputError(f"{cloud.source}: {too_many[0]}", hint=too_many[1])
     if opts.layer_height is None and opts.layers is None:
         extent = float(np.ptp(cloud.points[:, 2]))
         h = suggest_layer_height(extent)

@@ -45,3 +45,22 @@ def range_text(field: str, unit: str = "") -> str:
     if high < math.inf:
         return f"above {low:g} and at most {high:g}"
     return f"{low:g}{unit} or more" if low_ok else f"more than {low:g}{unit}"
+
+
+def refusal(field: str, value, name: str, unit: str = "") -> str | None:
+    """'``name`` must be <range>, got <value>' if ``value`` is outside ``field``'s range, else None."""
+    if in_range(field, value):
+        return None
+    try:
+        got = f"{float(value):g}"
+    except (TypeError, ValueError):
+        got = repr(value)
+    return f"{name} must be {range_text(field, unit)}, got {got}"
+
+
+def neighbours_refusal(k, n_points: int, name: str) -> tuple[str, str] | None:
+    """(message, hint) if ``k`` neighbours are more than the cloud's ``n_points``, else None."""
+    if k is None or k <= n_points:
+        return None
+    return (f"{name} {k} is more than the cloud's {n_points:,} points",
+            f"leave {name} out (20 on clean scans) or give at most a few hundred")

@@ -22,7 +22,7 @@ from scipy.spatial import cKDTree
 from ..errors import InputError
 from ..progress import ProgressFn, default_workers, report
 from .contours import fit_layer
-from .limits import PARAM_RANGES, in_range, range_text
+from .limits import PARAM_RANGES, neighbours_refusal, refusal
 from .stats import noise_profile, point_spacing
 from .surfels import Surfels, fit_surfels, incidence_weights
 from .types import Cloud, Layer, SliceResult, Votes
@@ -224,13 +224,12 @@ class Slicer:
     def _resolve(self, p: SliceParams) -> SliceParams:
         for field in PARAM_RANGES:  # given values only: None is derived from the cloud below
             value = getattr(p, field)
-            if value is not None and not in_range(field, value):
-                raise InputError(f"{self.cloud.source}: SliceParams.{field} must be {range_text(field)}, "
-                                 f"got {value!r}", hint=f"leave {field} out (None) for the default")
-        if p.neighbours is not None and p.neighbours > len(self.cloud.points):
-            raise InputError(f"{self.cloud.source}: SliceParams.neighbours {p.neighbours} is more than the "
-                             f"cloud's {len(self.cloud.points):,} points",
-                             hint="leave neighbours out (20 on clean scans) or give at most a few hundred")
+            why = None if value is None else refusal(field, value, f"SliceParams.{field}")
+            if why:
+                raise InputError(f"{self.cloud.source}: {why}", hint=f"leave {field} out (None) for the default")
+        too_many = neighbours_refusal(p.neighbours, len(self.cloud.points), "SliceParams.neighbours")
+        if too_many:
+            raise InputError(f"{self.cloud.source}: {too_many[0]}", hint=too_many[1])
         s = max(self.spacing, 1e-9)
         ratio = self.noise / s
         k = p.neighbours

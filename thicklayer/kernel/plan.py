@@ -361,6 +361,10 @@ class Planner:
         return out
 
     # -- caps -------------------------------------------------------------------------
+    def _resolution(self, i: int) -> float:
+        """How close the bisection in slab ``i`` brackets a height, mm."""
+        return (self.zs[i + 1] - self.zs[i]) / 2 ** self.params.cap_steps
+
     def _find_ends(self, requests):
         """Where each vanishing section ends. ``requests``: (slab, plane section, direction +1/-1).
 
@@ -500,7 +504,7 @@ class Planner:
                 seen[(hole, i + 1, k, -1)] = (first.z, zs_)
             below = max(seen[(hole, i, k, +1)][0] for k in lo)
             above = min(seen[(hole, i + 1, k, -1)][0] for k in up)
-            if self.sampler is not None and above - below > (self.zs[i + 1] - self.zs[i]) / 2 ** self.params.cap_steps:
+            if self.sampler is not None and above - below > self._resolution(i):
                 what = "hole(s)" if hole else "contour(s)"
                 carried = (f"the sides of the {len(lo)} below (the smaller) are carried up" if st["carry"] == "lo"
                            else f"the sides of the {len(up)} above (the smaller) are carried down")
@@ -538,7 +542,7 @@ class Planner:
             if not any_seen or p is None or (False, plane, p, d) not in seen:
                 continue
             z_seen, z_s = seen[(False, plane, p, d)]
-            res = (self.zs[i + 1] - self.zs[i]) / 2 ** self.params.cap_steps
+            res = self._resolution(i)
             short = d * (z_s - members[-1].z)  # how far short of z_s the hole was last seen
             if not (1e-9 < short <= max(res, d * (z_s - z_seen)) + 1e-9):
                 continue
