@@ -123,3 +123,80 @@ def test_a_gap_in_the_votes_wider_than_the_tolerance_leaves_the_contour_open(gap
     closed = fit_layer(votes, close_gaps=True, **kw)
     assert len(closed) == 1 and closed[0].closed
     assert closed[0].area == pytest.approx(np.pi * radius ** 2, rel=0.005)
+
+
+def _arc_votes(radius, t, weights):
+    return Votes(np.column_stack([radius * np.cos(t), radius * np.sin(t)]), np.column_stack([-np.sin(t), np.cos(t)]),
+                 np.asarray(weights, float), np.arange(len(t)))
+
+
+KW = dict(separation=1.8, min_feature=1.8, min_weight=3.0, pole_spacing=2.6)
+
+
+def test_weightless_votes_do_not_carry_an_open_contour_past_the_scanned_wall():
+    """An open contour ends at its last votes of some weight, not on a tail of weightless ones.
+
+    Near a flat face, near-horizontal surfels cast votes far sideways with
+    weights of 1e-6 to 1e-4; on the bunny at z 34.53 mm a walk ran on along
+    them and the fit (with nothing to weigh there) drew a 3.8 mm tail off
+    the section. Here: votes of weight 1 over 0-120 deg of a 30 mm circle
+    and of weight 1e-5 over 120-150 deg (15.7 mm). The contour used to run
+    to 150 deg; it now ends within a cell or two (0.4 mm) of 120 deg.
+    """
+    radius = 30.0
+    t = np.arange(0.0, np.radians(150.0), 0.2 / radius)
+    w = np.where(t <= np.radians(120.0), 1.0, 1e-5)
+    contours = fit_layer(_arc_votes(radius, t, w), **KW)
+    assert len(contours) == 1 and not contours[0].closed
+    s = contours[0].sample(4000)
+    ang = np.degrees(np.arctan2(s[:, 1], s[:, 0]))
+    assert np.abs(np.hypot(s[:, 0], s[:, 1]) - radius).max() < 0.1
+    assert 120.0 - 2.0 < ang.max() < 120.0 + np.degrees(1.0 / radius)
+    assert ang.min() < np.degrees(1.8 / radius)  # the weighty end is kept (within the tolerance)
+    # with close_gaps the stretch is part of the loop closed across the gap, as before
+    closed = fit_layer(_arc_votes(radius, t, w), close_gaps=True, **KW)
+    assert len(closed) == 1 and closed[0].closed
+
+
+def test_a_light_stretch_inside_a_closed_loop_keeps_it_closed():
+    """Weightless votes end an open contour, but a loop that closes is a section: a light 30 deg stretch stays."""
+    radius = 30.0
+    t = np.arange(0.0, 2 * np.pi, 0.2 / radius)
+    w = np.where((t > np.radians(100.0)) & (t < np.radians(130.0)), 1e-5, 1.0)
+    contours = fit_layer(_arc_votes(radius, t, w), **KW)
+    assert len(contours) == 1 and contours[0].closed
+    assert contours[0].area == pytest.approx(np.pi * radius ** 2, rel=0.002)
+
+
+@pytest.mark.parametrize("hole_deg", [8.0, 20.0])
+def test_votes_across_a_hole_in_the_scan_leave_the_contour_open(hole_deg):
+    """Votes over a stretch with no scanned point within the tolerance: open there, closed on request.
+
+    On the bunny at z 34.53 mm votes cast sideways from the rim of a flat
+    face covered a 10 mm hole in the scan of a wall (3.6 mm from any scanned
+    point) and the contour was closed across it. ``support`` gives the 3D
+    distance to the scan: here 5 mm inside a sector of ``hole_deg`` (4.2 and
+    10.5 mm of arc) of a 30 mm circle whose votes are complete, 0.2 mm
+    elsewhere. The contour is open, and misses the sector (give or take the
+    1.8 mm tolerance at each end).
+    """
+    radius = 30.0
+    t = np.arange(0.0, 2 * np.pi, 0.2 / radius)
+    votes = _arc_votes(radius, t, np.ones(len(t)))
+    half = np.radians(hole_deg / 2)
+
+    def support(xy):
+        a = np.arctan2(xy[:, 1], xy[:, 0])
+        return np.where(np.abs(a - np.pi / 2) < half, 5.0, 0.2)
+
+    assert fit_layer(votes, **KW)[0].closed  # without support: the votes alone close it
+    opened = fit_layer(votes, support=support, **KW)
+    assert len(opened) == 1 and not opened[0].closed
+    s = opened[0].sample(4000)
+    a = np.arctan2(s[:, 1], s[:, 0])
+    assert not (np.abs(a - np.pi / 2) < half - 0.05 / radius).any()  # nothing drawn inside the hole
+    arc = radius * (2 * np.pi - 2 * half)
+    assert arc - 2 * 1.8 < opened[0].length() < arc + 0.5
+    closed = fit_layer(votes, support=support, close_gaps=True, **KW)
+    assert len(closed) == 1 and closed[0].closed
+    assert closed[0].area == pytest.approx(np.pi * radius ** 2, rel=0.002)

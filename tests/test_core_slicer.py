@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -332,3 +333,28 @@ def test_slice_params_out_of_range_are_refused_from_python(field, bad, words):
     with pytest.raises(InputError, match=rf"<array>: SliceParams\.{field} .*{words}") as err:
         Slicer(cloud, SliceParams(**{field: bad}))
     assert err.value.hint
+
+
+BUNNY_SCANS = Path(__file__).resolve().parents[2] / "shared" / "data" / "bunny-scans" / "bun.conf"
+
+
+@pytest.mark.skipif(not BUNNY_SCANS.exists(), reason="the bunny scans are not there")
+def test_bunny_contours_stay_on_the_scan_at_its_flat_base():
+    """Real scans: at z 34.53 mm (through the bunny's flat base) no contour is drawn across a hole in the scan.
+
+    The rim of the base casts votes 3-4 mm sideways there, and a contour
+    was closed over a 10 mm hole in the scan of the base's cavity wall, 3.6 mm
+    from any scanned point (the bench's contour -> reference max, 9.3 mm).
+    Every point of every contour is now within the separation tolerance of
+    the scan (the other 49 bench planes stay within 0.8 mm, with or without).
+    """
+    from thicklayer.core.io import read_cloud
+
+    cloud = read_cloud(BUNNY_SCANS, units="m", axis="y")
+    slicer = Slicer(cloud)
+    z = 34.53
+    layer = slicer.slice_at([z], workers=1)[0]
+    assert sum(c.length() for c in layer.contours) > 300.0  # the base's walls are there (about 400 mm)
+    s = np.vstack([c.sample(max(200, int(c.length() / 0.1))) for c in layer.contours])
+    d, _ = slicer.tree.query(np.column_stack([s, np.full(len(s), z)]))
+    assert d.max() <= slicer.params.separation

@@ -20,7 +20,10 @@
    votes themselves. A fit that leaves its votes by more than ``r`` is
    refitted stiffer; an open one whose end runs on past ragged votes is cut
    back to its longest run within ``r / 2`` of them (if that is over half
-   of it), and only otherwise dropped.
+   of it), and only otherwise dropped. A walk is opened where it crosses a
+   hole in the scan (farther than ``r`` from every scanned point) on votes
+   cast from afar, and an open contour ends at its last votes that weigh
+   something (``WEIGHTLESS``).
 4. **Nesting.** Closed contours are nested by containment: odd depth is a
    hole. Outer contours are made counter-clockwise, holes clockwise.
 """
@@ -28,6 +31,7 @@
 from __future__ import annotations
 
 import math
+from typing import Callable
 
 import numpy as np
 from scipy.sparse import coo_matrix
@@ -36,6 +40,9 @@ from scipy.spatial import cKDTree
 
 from .bspline import arc_length_params, curve_distance, fit_bspline
 from .types import Contour, Votes
+
+#: a vote lighter than this is no evidence of where an open contour ends (see fit_layer)
+WEIGHTLESS = 1e-3
 
 
 def separate(votes: Votes, tol: float) -> list[np.ndarray]:
@@ -282,8 +289,9 @@ def bridge_covered_gaps(chain: np.ndarray, tree: cKDTree, loops: list, reach: fl
     return out
 
 
-def open_vote_gaps(chain: np.ndarray, loops: list, votes: np.ndarray, tol: float) -> list:
-    """Loops opened, and open walks split, where a step crosses a gap in the votes.
+def open_vote_gaps(chain: np.ndarray, loops: list, votes: np.ndarray, tol: float,
+                   support: Callable[[np.ndarray], np.ndarray] | None = None) -> list:
+    """Loops opened, and open walks split, where a step crosses a gap in the votes or in the scan.
 
     A walk on the coarser retry steps up to 1.3 x 3 tolerances, so it can
     cross a hole in the scan and close a loop across it: the fit then either
@@ -293,6 +301,17 @@ def open_vote_gaps(chain: np.ndarray, loops: list, votes: np.ndarray, tol: float
     every vote (votes spaced under ``tol`` leave no such point). A closed
     loop with gaps becomes open, starting after its first gap; an open walk
     is split at each gap.
+
+    Votes can also cover a hole in the scan: near a flat face, the surfels
+    of the face's rim cast votes several mm sideways (weights 1e-6 to 1e-4),
+    and a walk along them bridges the hole (10 mm of the bunny's base at
+    z 34.53, 3.6 mm from any scanned point). Given ``support`` (for points of
+    the plane, the distance to the nearest scanned point in 3D), a step is
+    also a gap when some point of its chord is more than ``tol`` from every
+    scanned point. Where the section was scanned the surface passes through
+    it: on the bunny's 49 other planes the contours stay within 0.8 mm of
+    the scan (``tol`` 1.8 mm), and within 1.5 mm across a notch that the
+    scanner saw only in part.
     """
     tree = cKDTree(votes)
     out = []
@@ -300,12 +319,27 @@ def open_vote_gaps(chain: np.ndarray, loops: list, votes: np.ndarray, tol: float
         p = chain[path]
         ends = np.vstack([p[1:], p[:1]]) if closed else p[1:]
         seg = np.linalg.norm(ends - p[:len(ends)], axis=1)
-        gaps = []
+        gaps = set()
         for i in np.flatnonzero(seg > tol):
             m = int(np.ceil(seg[i] / (tol / 4))) + 1
             chord = p[i] + np.linspace(0.0, 1.0, m)[:, None] * (ends[i] - p[i])
             if tree.query(chord)[0].max() > tol / 2:
-                gaps.append(int(i))
+                gaps.add(int(i))
+        if support is not None and len(ends):
+            # a chord point is within (s_a + s_b + seg) / 2 of the scan, s_a
+            # and s_b its ends' distances: only the other steps are sampled
+            # (every tol / 4 at most)
+            s_end = support(p)
+            s_a, s_b = s_end[:len(ends)], np.roll(s_end, -1)[:len(ends)]
+            doubt = np.flatnonzero((s_a + s_b + seg) / 2 > tol)
+            if doubt.size:
+                m = max(2, int(np.ceil(seg[doubt].max() / (tol / 4))) + 1)
+                t = np.linspace(0.0, 1.0, m)
+                a, b = p[doubt], ends[doubt]
+                chords = a[:, None, :] + t[None, :, None] * (b - a)[:, None, :]
+                far = support(chords.reshape(-1, 2)).reshape(len(doubt), m) > tol
+                gaps.update(doubt[far.any(1)].tolist())
+        gaps = sorted(gaps)
         if not gaps:
             out.append((path, closed))
             continue
@@ -505,12 +539,18 @@ def _fit_open(pts: np.ndarray, u: np.ndarray, w: np.ndarray, n_poles: int, smoot
 
 
 def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight: float,
-              pole_spacing: float, close_gaps: bool = False, smooth: float = 1e-4) -> list[Contour]:
+              pole_spacing: float, close_gaps: bool = False, smooth: float = 1e-4,
+              support: Callable[[np.ndarray], np.ndarray] | None = None) -> list[Contour]:
     """All contours of one plane from its votes (steps 1 to 4 above).
 
     Separation runs on the cell averages of the votes (cells of
     ``separation / 2.5``): linking cells closer than the tolerance gives the
     same components as cutting the votes' EMST, at a fraction of the cost.
+
+    ``support`` (the distance from points of the plane to the nearest
+    scanned point in 3D) opens a contour where its walk crosses a hole in
+    the scan on votes cast from afar (:func:`open_vote_gaps`); with
+    ``close_gaps`` it is not used: the contour is closed across the hole.
     """
     if len(votes) < 8:
         return []
@@ -542,7 +582,9 @@ def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight
             alt_open = sum(not c for _, c in alt)
             if alt and alt_open < n_open:
                 chain, ctan, cw, loops, n_open = c2, t2, w2, alt, alt_open
-        loops = open_vote_gaps(chain, loops, pos, separation)
+        # with close_gaps a loop is closed across a hole in the scan anyway:
+        # split there, each piece would be closed on its own
+        loops = open_vote_gaps(chain, loops, pos, separation, support=None if close_gaps else support)
         if not loops:
             continue
         # the fit runs on cell averages of the votes (a few per control span):
@@ -551,6 +593,8 @@ def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight
         vinv = cell_index(pos, pole_spacing / 6)
         cpos_all, _, cwt_all = cell_means(vinv, pos, tan, w, mean_weight=True)
         cvotes = np.bincount(vinv)
+        cheavy = np.zeros(len(cpos_all), bool)
+        cheavy[vinv[w >= WEIGHTLESS]] = True
         # assign every cell (and with it its votes) to its nearest loop
         best_d = np.full(len(cpos_all), np.inf)
         best_l = np.full(len(cpos_all), -1)
@@ -573,8 +617,22 @@ def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight
             if length < min_feature:
                 continue
             is_closed = closed or close_gaps
+            if not is_closed:
+                # an open walk can run on past the end of the scanned wall
+                # along votes that near-horizontal surfels cast from afar
+                # (weights 1e-6 to 1e-4): with nothing to weigh, the fit draws
+                # a smooth tail there (3.8 mm off the bunny's reference at
+                # z 34.53, over a face within 0.2 mm of the plane). The open
+                # contour ends at its last cells that hold a vote of weight
+                # WEIGHTLESS or more (in the order of the walk)
+                weighty = best_u[csel & cheavy]
+                if weighty.size < 2:
+                    continue
+                ends = (best_u >= weighty.min()) & (best_u <= weighty.max())
+                length *= float(weighty.max() - weighty.min())
+                csel &= ends
             cpos, cwt, cu = cpos_all[csel], cwt_all[csel], best_u[csel]
-            if len(cpos) < 8:
+            if len(cpos) < 8 or length < min_feature:
                 continue
             sel = csel[vinv]
             in_sel = np.cumsum(csel) - 1  # cell index among the selected cells

@@ -343,6 +343,16 @@ class Slicer:
                 f"missing; a plane below z {flo - band:.2f} or above z {fhi + band:.2f} mm cuts clear of it "
                 "(another start height, layer height or layer count moves the planes)"]
 
+    def _support(self, z: float):
+        """For points (x, y) of the plane ``z``: the distance to the nearest scanned point, mm (3D)."""
+        reach = 1.5 * self.params.separation  # beyond what fit_layer asks about
+
+        def distance(xy: np.ndarray) -> np.ndarray:
+            q = np.column_stack([xy, np.full(len(xy), float(z))])
+            return self.tree.query(q, distance_upper_bound=reach)[0]
+
+        return distance
+
     def _slice_one(self, z: float, keep_votes: bool):
         p = self.params
         t0 = time.perf_counter()
@@ -351,7 +361,7 @@ class Slicer:
         t1 = time.perf_counter()
         contours = fit_layer(votes, separation=p.separation, min_feature=p.min_feature,
                              min_weight=p.min_weight, pole_spacing=p.pole_spacing,
-                             close_gaps=p.close_gaps, smooth=p.smooth)
+                             close_gaps=p.close_gaps, smooth=p.smooth, support=self._support(z))
         t2 = time.perf_counter()
         return contours, (votes if keep_votes else None), notes, t1 - t0, t2 - t1
 
