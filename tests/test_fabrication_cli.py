@@ -17,6 +17,8 @@ import pytest
 from test_fabrication_hotwire import read_gcode
 
 from thicklayer import cli
+from thicklayer.errors import InputError
+from thicklayer.fabrication.hotwire import Machine
 
 H = 20.0
 
@@ -116,6 +118,20 @@ def test_bad_options_fail_in_one_line_before_building(capsys, clouds, tmp_path, 
     rc, _, err = run(capsys, argv[0], clouds.sphere, "--layer-height", H, *argv[1:], "-o", out)
     assert rc == cli.EXIT_CODES["input"] and needle in one_error_line(err)
     assert not any(tmp_path.iterdir()) or argv[0] != "assembly"
+
+
+@pytest.mark.parametrize("field, value", [("block_offset", "nan"), ("block_x", "inf"), ("block_y", "-inf"),
+                                          ("power", "nan"), ("power", "-0.5")])
+def test_gcode_refuses_machine_settings_in_the_words_of_machine(capsys, clouds, tmp_path, field, value):
+    """One check for both: the command's line is Machine's refusal from Python with the option's name.
+    Before: Machine took these values from Python, only the command refused them."""
+    with pytest.raises(InputError) as e:
+        Machine(**{field: float(value)})
+    option = "--" + field.replace("_", "-")
+    rc, _, err = run(capsys, "gcode", clouds.sphere, "--layer-height", H, option, value, "-o", tmp_path / "g")
+    expected = str(e.value).removeprefix("hot wire: ").replace(field, option)
+    assert rc == cli.EXIT_CODES["input"] and one_error_line(err).startswith(f"thicklayer: error: {expected}")
+    assert not (tmp_path / "g").exists()
 
 
 def test_output_folder_that_is_a_file(capsys, clouds, tmp_path):

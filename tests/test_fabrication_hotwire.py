@@ -19,6 +19,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 from thicklayer.core.types import Contour, Layer
+from thicklayer.errors import InputError
 from thicklayer.fabrication.faces import part_faces
 from thicklayer.fabrication.hotwire import HotWireError, Machine, hotwire_program
 from thicklayer.fabrication.measure import RuledSide
@@ -328,6 +329,35 @@ def test_machine_limits_are_checked_and_named():
         hotwire_program(faces[1], machine(span=10.0, block_offset=None))  # the block does not fit
     with pytest.raises(ValueError):
         Machine(feed=0)
+
+
+@pytest.mark.parametrize("field, value, words", [
+    *[(f, v, "must be a number of mm") for f in ("block_offset", "block_x", "block_y")
+      for v in (float("nan"), float("inf"), -float("inf"))],
+    *[("power", v, "must be 0 or more") for v in (float("nan"), float("inf"), -1.0)],
+    *[(f, v, "must be 0 or more") for f in ("margin", "kerf", "lead_in", "preheat") for v in ("5", None)],
+    *[("decimals", v, "must be a whole number from 2 to 6") for v in (float("nan"), 4.0, "4")],
+])
+def test_bad_machine_from_python_is_refused_naming_field_and_value(field, value, words):
+    """Before: the positions, the power and the decimals were checked only by the gcode command: Machine took
+    block_x=nan and wrote 'G1 Xnan', power=-1 'M3 S-1', decimals=4.0 failed later in a format string;
+    margin='5' or kerf=None was a TypeError from math.isfinite."""
+    with pytest.raises(InputError) as e:
+        Machine(**{field: value})
+    msg = str(e.value)
+    assert "\n" not in msg and msg.startswith(f"hot wire: {field} {words}, got {value!r}")
+    if field.startswith("block_"):
+        assert e.value.hint == f"leave {field} out for the default"
+
+
+def test_machine_at_the_edges_of_its_ranges_still_cuts():
+    """Zeros where 0 is allowed and numpy numbers: built, and the program has no nan. Before: decimals=np.int64(3)
+    passed the check and then failed in numpy (10 ** -3 of integers)."""
+    m = machine(block_offset=np.float64(BLOCK_OFFSET), block_y=np.float64(BLOCK_Y), margin=0.0, lead_in=0.0,
+                preheat=0.0, power=0, decimals=np.int64(3))
+    prog = hotwire_program(part_faces(skewed_part())[1], m)
+    assert "nan" not in prog.text.lower() and "inf" not in prog.text.lower() and "M3 S0" in prog.text
+    assert prog.deviation()["max_mm"] <= 0.05
 
 
 def test_automatic_placement_keeps_every_axis_in_its_travel():

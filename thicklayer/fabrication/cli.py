@@ -12,7 +12,6 @@ name the main CLI's option types, which only exist inside :func:`register`.)
 
 
 import math
-import re
 import time
 from enum import Enum
 from pathlib import Path
@@ -59,26 +58,15 @@ def _positive(value: float | None, flag: str, zero_ok: bool = False) -> None:
         raise InputError(f"{flag} must be {'0 or more' if zero_ok else 'a positive number'}, got {value:g}")
 
 
-def _finite(value: float | None, flag: str) -> None:
-    from ..errors import InputError
-
-    if value is not None and not math.isfinite(value):
-        raise InputError(f"{flag} must be a number of mm, got {value:g}", hint=f"leave {flag} out for the default")
-
-
 def _machine(**settings):
-    """The hot-wire :class:`Machine`; its refusals name the options (--travel-feed, not travel_feed)."""
+    """The hot-wire :class:`Machine`, its settings checked first under the options' names (--travel-feed)."""
     from ..errors import InputError
-    from .hotwire import Machine
+    from .hotwire import Machine, machine_refusal
 
-    for name in ("block_offset", "block_x", "block_y"):  # NaN here wrote X nan into the G-code
-        _finite(settings[name], "--" + name.replace("_", "-"))
-    _positive(settings["power"], "--power", zero_ok=True)
-    try:
-        return Machine(**settings)
-    except InputError as e:
-        message = re.sub(r"^hot wire: ([a-z_]+)", lambda m: "--" + m.group(1).replace("_", "-"), e.message)
-        raise InputError(message, hint=e.hint) from None
+    refused = machine_refusal(settings, lambda field: "--" + field.replace("_", "-"), label="")
+    if refused:
+        raise InputError(*refused)
+    return Machine(**settings)
 
 
 def _folder(path: Path, base, names: list[str]) -> Path:

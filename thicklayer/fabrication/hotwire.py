@@ -66,7 +66,9 @@ ends there.
 from __future__ import annotations
 
 import math
+import numbers
 import re
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
@@ -141,27 +143,68 @@ class Machine:
     decimals: int = 4
 
     def __post_init__(self):
-        positive = {"span": self.span, "travel_x": self.travel_x, "travel_y": self.travel_y,
-                    "feed": self.feed, "travel_feed": self.travel_feed, "tolerance": self.tolerance}
-        for name, v in positive.items():
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise InputError(f"hot wire: {name} must be a positive number, got {v!r}")
-        for name in ("margin", "kerf", "lead_in", "preheat"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise InputError(f"hot wire: {name} must be 0 or more, got {v!r}")
-        if self.feed_mode not in ("inverse-time", "xy"):
-            raise InputError(f"hot wire: feed_mode must be 'inverse-time' or 'xy', got {self.feed_mode!r}")
-        if self.tolerance > 0.04:
-            raise InputError(f"hot wire: tolerance {self.tolerance:g} mm is coarser than the 0.05 mm the cut must "
-                             "keep to", hint="use 0.01 mm")
-        if not 2 <= int(self.decimals) <= 6:
-            raise InputError(f"hot wire: decimals must be 2 to 6, got {self.decimals}")
+        refused = machine_refusal(vars(self))
+        if refused:
+            raise InputError(*refused)
+        for f in MACHINE_RANGES:  # plain numbers: numpy ones broke 10 ** -decimals and the JSON summary
+            if getattr(self, f) is not None:
+                object.__setattr__(self, f, float(getattr(self, f)))
+        object.__setattr__(self, "decimals", int(self.decimals))
 
     def to_dict(self) -> dict:
         from dataclasses import asdict
 
         return asdict(self)
+
+
+#: The range of each numeric :class:`Machine` field, ``field: (low, low allowed, None allowed)``, in the order
+#: they are checked; a low of -inf means any finite number (a position, mm). None is the automatic placement
+#: or a plain M3. Shared by ``Machine`` and the ``gcode`` command (which names the fields as its options).
+MACHINE_RANGES: dict[str, tuple[float, bool, bool]] = {
+    "block_offset": (-math.inf, False, True),
+    "block_x": (-math.inf, False, True),
+    "block_y": (-math.inf, False, True),
+    "power": (0.0, True, True),
+    "span": (0.0, False, False),
+    "travel_x": (0.0, False, False),
+    "travel_y": (0.0, False, False),
+    "feed": (0.0, False, False),
+    "travel_feed": (0.0, False, False),
+    "tolerance": (0.0, False, False),
+    "margin": (0.0, True, False),
+    "kerf": (0.0, True, False),
+    "lead_in": (0.0, True, False),
+    "preheat": (0.0, True, False),
+}
+
+
+def machine_refusal(settings: Mapping[str, object], name: Callable[[str], str] = str, label: str = "hot wire: "
+                    ) -> tuple[str, str | None] | None:
+    """(message, hint) for the first of ``settings`` (Machine fields) a hot wire cannot use, else None.
+
+    The message starts with ``label`` and calls a field ``name(field)``: ``hot wire: block_x`` from Python
+    (the defaults), ``--block-x`` on the command line. Fields not in ``settings`` are not checked.
+    """
+    for f, (low, low_ok, none_ok) in MACHINE_RANGES.items():
+        if f not in settings or (none_ok and settings[f] is None):
+            continue
+        v = settings[f]
+        if isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v) and (
+                v >= low if low_ok else v > low):
+            continue
+        if low == -math.inf:
+            return f"{label}{name(f)} must be a number of mm, got {v!r}", f"leave {name(f)} out for the default"
+        return f"{label}{name(f)} must be {'0 or more' if low_ok else 'a positive number'}, got {v!r}", None
+    mode = settings.get("feed_mode", "inverse-time")
+    if mode not in ("inverse-time", "xy"):
+        return f"{label}{name('feed_mode')} must be 'inverse-time' or 'xy', got {mode!r}", None
+    if settings.get("tolerance", 0.0) > 0.04:
+        return (f"{label}{name('tolerance')} {settings['tolerance']:g} mm is coarser than the 0.05 mm the cut must "
+                "keep to", "use 0.01 mm")
+    d = settings.get("decimals", 4)
+    if not (isinstance(d, numbers.Integral) and not isinstance(d, bool) and 2 <= d <= 6):
+        return f"{label}{name('decimals')} must be a whole number from 2 to 6, got {d!r}", None
+    return None
 
 
 @dataclass(frozen=True)
