@@ -200,3 +200,45 @@ def test_votes_across_a_hole_in_the_scan_leave_the_contour_open(hole_deg):
     closed = fit_layer(votes, support=support, close_gaps=True, **KW)
     assert len(closed) == 1 and closed[0].closed
     assert closed[0].area == pytest.approx(np.pi * radius ** 2, rel=0.002)
+
+
+def _ring_votes(radius, start_deg, stop_deg, centre=(0.0, 0.0)):
+    t = np.arange(np.radians(start_deg), np.radians(stop_deg), 0.2 / radius)
+    v = _arc_votes(radius, t, np.ones(len(t)))
+    v.positions += np.asarray(centre)
+    return v
+
+
+def _merged(*vs):
+    return Votes(np.vstack([v.positions for v in vs]), np.vstack([v.tangents for v in vs]),
+                 np.concatenate([v.weights for v in vs]), np.arange(sum(len(v) for v in vs)))
+
+
+@pytest.mark.parametrize("gap_deg", [10.0, 40.0, 80.0])
+def test_a_bore_inside_an_open_outer_wall_is_a_hole(gap_deg):
+    """Where the outer wall is open (a gap in the scan), the closed loop inside it is still labelled a hole.
+
+    The rocker arm's bore was labelled outer on 16 of its 48 planes (clean
+    cloud) because only closed contours counted for nesting. Here: a 40 mm
+    circle open over ``gap_deg`` around a closed 10 mm one, off centre.
+    """
+    votes = _merged(_ring_votes(40.0, gap_deg, 360.0), _ring_votes(10.0, 0.0, 360.0, centre=(8.0, -5.0)))
+    contours = fit_layer(votes, **KW)
+    bore = [c for c in contours if c.closed]
+    assert len(bore) == 1 and any(not c.closed for c in contours)
+    assert bore[0].hole and bore[0].signed_area() < 0  # a hole, clockwise
+    assert bore[0].area == pytest.approx(np.pi * 10.0 ** 2, rel=0.002)
+
+
+def test_an_arc_beside_a_loop_does_not_make_it_a_hole():
+    """A stray open arc next to a closed loop (a piece of another wall) leaves the loop an outer contour.
+
+    A 120 deg arc of radius 30 around a closed 10 mm circle: rays from the
+    circle cross it in a third of the directions, under the three quarters
+    that an enclosing wall needs; 300 deg of the same arc encloses it.
+    """
+    for span, hole in ((120.0, False), (300.0, True)):
+        votes = _merged(_ring_votes(30.0, 0.0, span), _ring_votes(10.0, 0.0, 360.0))
+        loops = [c for c in fit_layer(votes, **KW) if c.closed]
+        assert len(loops) == 1 and loops[0].hole is hole
+        assert (loops[0].signed_area() < 0) is hole

@@ -469,17 +469,58 @@ def point_in_polygon(pts: np.ndarray, poly: np.ndarray) -> np.ndarray:
     return (cond & (x < xint)).sum(axis=1) % 2 == 1
 
 
+#: directions of the rays that tell whether open contours surround a point (see nest)
+RAY_DIRECTIONS = 32
+#: share of those rays that must cross the open contours an odd number of times
+SURROUNDED = 0.75
+
+
+def ray_crossings(origin: np.ndarray, segments: np.ndarray, n_dirs: int = RAY_DIRECTIONS) -> np.ndarray:
+    """How many of the ``segments`` (s, 2, 2) each of ``n_dirs`` rays from ``origin`` (2,) crosses."""
+    ang = (np.arange(n_dirs) + 0.5) * (2 * np.pi / n_dirs)  # off the axes, where polylines have vertices
+    d = np.column_stack([np.cos(ang), np.sin(ang)])  # (r, 2)
+    a = segments[:, 0] - origin  # (s, 2)
+    e = segments[:, 1] - segments[:, 0]
+    cross = lambda u, v: u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]  # noqa: E731
+    den = cross(d[:, None, :], e[None, :, :])  # (r, s)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = cross(a[None, :, :], e[None, :, :]) / den  # along the ray
+        u = cross(a[None, :, :], d[:, None, :]) / den  # along the segment
+    hit = (np.abs(den) > 1e-300) & (t > 0) & (u >= 0) & (u < 1)
+    return hit.sum(axis=1)
+
+
 def nest(contours: list[Contour]) -> list[Contour]:
-    """Set hole flags, parents and orientation (outer CCW, holes CW) of closed contours."""
+    """Set hole flags, parents and orientation (outer CCW, holes CW) of closed contours.
+
+    A closed contour's depth is the number of closed contours around it,
+    plus one where open contours surround it: where an outer wall is open
+    (a gap in the scan, a face within a few degrees of the plane) the bore
+    inside it is still a hole. Open contours surround a point when at least
+    ``SURROUNDED`` of ``RAY_DIRECTIONS`` rays from it cross them an odd
+    number of times (a wall with a gap, seen from inside, is crossed once by
+    every ray but those through the gap; a stray arc beside a contour only
+    by the few rays that point at it). The parent is the smallest closed
+    contour around (None when only open ones surround it).
+    """
     closed = [i for i, c in enumerate(contours) if c.closed]
     polys = {i: contours[i].sample(256) for i in closed}
     signed = {i: contours[i].signed_area() for i in closed}
     areas = {i: abs(a) for i, a in signed.items()}
+    open_segs = None
+    opened = [c for c in contours if not c.closed]
+    if opened and closed:
+        pieces = [c.sample(max(64, int(c.length() / 0.5))) for c in opened]
+        open_segs = np.concatenate([np.stack([q[:-1], q[1:]], axis=1) for q in pieces])
     for i in closed:
         probe = polys[i][:1]
         inside = [j for j in closed if j != i and areas[j] > areas[i] and point_in_polygon(probe, polys[j])[0]]
+        depth = len(inside)
+        if open_segs is not None:
+            odd = ray_crossings(probe[0], open_segs) % 2 == 1
+            depth += int(odd.mean() >= SURROUNDED)
         c = contours[i]
-        c.hole = len(inside) % 2 == 1
+        c.hole = depth % 2 == 1
         c.parent = min(inside, key=lambda j: areas[j]) if inside else None
         ccw = signed[i] > 0
         if ccw == c.hole:
