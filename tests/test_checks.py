@@ -9,7 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from thicklayer.core.checks import check_layer_height, check_points
+from thicklayer.core.checks import (
+    SURFACE_LIMIT,
+    check_layer_height,
+    check_points,
+    check_surface_like,
+    thickness_share,
+)
 from thicklayer.core.io import cloud_from_array, read_cloud
 from thicklayer.errors import InputError
 
@@ -359,3 +365,124 @@ def test_real_bunny_stray_point_below_the_base_is_removed():
     clean = read_cloud(conf, units="m", axis="y")
     assert raw.points[:, 2].min() < 24.0  # one return 10 mm below the base
     assert clean.points[:, 2].min() > 32.5 and len(raw) - len(clean) < 50
+
+
+# -- check_surface_like: is it a sampled surface at all? ---------------------------
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+
+
+def _figures(pts):
+    from scipy.spatial import cKDTree
+
+    from thicklayer.core.stats import noise_profile, point_spacing
+
+    tree = cKDTree(pts)
+    return tree, point_spacing(pts, tree), noise_profile(pts, tree)[0]
+
+
+def _volume_clouds():
+    rng = np.random.default_rng(0)
+    return {
+        "cube.xyz": rng.uniform(0.0, 100.0, (50_000, 3)),
+        "sparse_cube.xyz": rng.uniform(0.0, 100.0, (500, 3)),
+        "blob.ply": rng.normal(size=(20_000, 3)) * 20.0,
+        "grid.pcd": np.stack(np.meshgrid(*[np.arange(20.0)] * 3), -1).reshape(-1, 3) * 2.5,
+    }
+
+
+@pytest.mark.parametrize("name", ["cube.xyz", "sparse_cube.xyz", "blob.ply", "grid.pcd"])
+def test_points_filling_a_volume_are_refused(name):
+    pts = _volume_clouds()[name]
+    tree, s, nu = _figures(pts)
+    msg = expect_error(lambda: check_surface_like(pts, tree, s, nu, name), name,
+                       f"{len(pts):,} points that do not sample a surface", r"thickness share \d+\.\d % at 20 points",
+                       r"\d+\.\d % at 80 points", "refused above 7 %",
+                       f"the noise {nu:.3g} mm is {nu / s:.2f} x the point spacing {s:.3g} mm",
+                       "hint: ", "not a scan of a part's surface", "scan the part again")
+    shares = [float(x) for x in re.findall(r"(\d+\.\d) % at \d+ points", msg)]
+    assert len(shares) == 2 and min(shares) > 15.0   # volumes: 18 % or more, far above the limit
+
+
+def test_thick_shell_is_refused_thin_noisy_shell_passes():
+    from thicklayer.core.analytic import Sphere
+    from thicklayer.core.stats import point_spacing
+
+    sphere = Sphere(50.0)
+    s0 = point_spacing(sphere.sample(20_000, seed=3))
+    for factor in (3.0, 10.0):
+        pts = sphere.sample(20_000, noise=factor * s0, seed=3)
+        expect_error(lambda: check_surface_like(pts, source="shell.xyz"), "shell.xyz", "do not sample a surface")
+    pts = sphere.sample(20_000, noise=1.0 * s0, seed=3)   # noisy, but a surface at 80 neighbours
+    check_surface_like(pts, source="noisy_sphere.xyz")
+    assert thickness_share(pts, neighbours=80) < SURFACE_LIMIT / 3
+
+
+@pytest.mark.parametrize("shape", ["torus", "torus-x", "ellipsoid"])
+@pytest.mark.parametrize("noise", [0.0, 0.1])
+def test_synthetic_surfaces_pass_with_margin(shape, noise):
+    from thicklayer.core.analytic import Ellipsoid, Torus
+
+    surf = {"torus": Torus(), "torus-x": Torus(axis="x"), "ellipsoid": Ellipsoid()}[shape]
+    pts = surf.sample(5000, noise=noise, seed=1)
+    tree, s, nu = _figures(pts)
+    check_surface_like(pts, tree, s, nu, f"{shape}.xyz")
+    assert min(thickness_share(pts, tree, 30), thickness_share(pts, tree, 80)) < SURFACE_LIMIT / 5
+
+
+def test_bundled_bunny_sample_passes():
+    cloud = read_cloud(Path(__file__).resolve().parents[1] / "samples" / "bunny.ply", axis="y")
+    check_surface_like(cloud.points, source=cloud.source)
+    assert thickness_share(cloud.points) < SURFACE_LIMIT / 5
+
+
+@pytest.mark.parametrize("rel, units", [("formats/milk.pcd", "m"), ("formats/bun0.pcd", "m"),
+                                        ("formats/simple.las", "m"), ("bunny-scans/bun000.ply", "m")])
+def test_real_scans_pass(rel, units):
+    path = SHARED / rel
+    if not path.exists():
+        pytest.skip(f"{path} not found (the shared test data)")
+    cloud = read_cloud(path, units=units)
+    check_surface_like(cloud.points, source=cloud.source)
+    assert thickness_share(cloud.points) < SURFACE_LIMIT / 2   # the thickest real scan: bun0.pcd, 0.027
+
+
+def test_random_cloud_through_the_reader_is_refused_by_name(tmp_path):
+    path = tmp_path / "noise.xyz"
+    np.savetxt(path, np.random.default_rng(5).uniform(-50, 50, (3000, 3)), fmt="%.6f")
+    cloud = read_cloud(path)   # readable, not flat, no outliers: only this check stops it
+    expect_error(lambda: check_surface_like(cloud.points, source=cloud.source), path, "3,000 points",
+                 "do not sample a surface")
+
+
+def test_limit_and_figures_are_the_ones_given():
+    pts = _volume_clouds()["cube.xyz"][:5000]
+    check_surface_like(pts, source="x", limit=0.5)   # every share is below 0.5
+    expect_error(lambda: check_surface_like(pts, spacing=2.0, noise=3.0, source="x"), "x",
+                 "the noise 3 mm is 1.50 x the point spacing 2 mm")
+
+
+def test_tiny_and_degenerate_clouds_do_not_crash():
+    check_surface_like(np.zeros((3, 3)), source="t")
+    assert thickness_share(np.zeros((3, 3))) == 0.0
+    same = np.repeat(np.array([[1.0, 2.0, 3.0]]), 200, axis=0)
+    check_surface_like(same, source="t")     # every neighbourhood is one point: nothing to refuse
+    assert thickness_share(same) == 0.0
+    few = np.random.default_rng(1).uniform(0, 10, (40, 3))   # fewer points than 80 neighbours
+    expect_error(lambda: check_surface_like(few, source="few.xyz"), "few.xyz", "40 points", "at 20 points")
+
+
+def test_merged_bunny_scans_pass():
+    conf = SHARED / "bunny-scans" / "bun.conf"
+    if not conf.exists():
+        pytest.skip(f"{conf} not found (the shared test data)")
+    cloud = read_cloud(conf, units="m", axis="y")   # 10 views, registration error, 0.41 noise/spacing
+    tree, s, nu = _figures(cloud.points)
+    check_surface_like(cloud.points, tree, s, nu, cloud.source)
+    assert thickness_share(cloud.points, tree, 80) < SURFACE_LIMIT / 5
+
+
+def test_sparse_but_real_surface_passes():
+    from thicklayer.core.analytic import Sphere
+
+    check_surface_like(Sphere(40.0).sample(400, seed=4), source="sparse.xyz")   # 3 mm apart

@@ -353,3 +353,160 @@ def isolated_points(pts: np.ndarray, k: int = 6, factor: float = OUTLIER_FACTOR)
     if not med > 0:
         return np.zeros(n, bool)
     return m > factor * med
+
+
+# -- is it a surface at all? --------------------------------------------------
+
+#: Neighbourhood sizes the surface check looks at: the fewest and the most
+#: points the slicer's surfels are fitted to (20 on clean clouds, up to 80 on
+#: noisy ones). A cloud passes when either scale sees a surface (a dense
+#: noisy scan is flat at 80 points, a sparse curved one at 20).
+SURFACE_NEIGHBOURS = (20, 80)
+#: Points (fixed-seed subsample) whose neighbourhoods the surface check measures.
+SURFACE_SAMPLE = 2000
+#: Largest thickness share (:func:`thickness_share`, the lower of the two
+#: scales) of a sampled surface; :func:`check_surface_like` has the figures
+#: it was chosen from: 3.2 times the thickest real scan (0.022), 2.4 times
+#: below the thinnest volume of random points (0.168).
+SURFACE_LIMIT = 0.07
+
+
+def thickness_share(points: np.ndarray, tree=None, neighbours: int = 20, sample: int = SURFACE_SAMPLE) -> float:
+    """How far a typical neighbourhood of the cloud is from flat: 0 on a surface, about 1/5 in a volume.
+
+    For each point of a fixed-seed subsample of ``sample`` points, the
+    covariance of its ``neighbours`` nearest points (itself included); the
+    share of their spread along the least-spread direction, ``l3 / (l1 + l2
+    + l3)`` (its eigenvalues). Returns the median over the subsample.
+
+    A smooth surface with noise ``nu`` gives about ``nu^2 / (nu^2 + r^2 / 2)``
+    for a neighbourhood of radius ``r``: nearly 0 even for noisy scans.
+    Points spread through a volume give 1/3 in the limit (a uniform ball);
+    0.17 to 0.30 for 20-point neighbourhoods.
+
+    Parameters
+    ----------
+    points : (n, 3) float64, mm
+    tree : scipy.spatial.cKDTree over ``points``, optional (built if not given)
+    neighbours : int
+        Neighbourhood size (capped at the number of points).
+    sample : int
+        Points measured (all of them when the cloud has fewer).
+
+    Returns
+    -------
+    float
+        In [0, 1/3]; 0 for fewer than 4 points, or where every neighbourhood
+        is a single repeated point.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    k = min(int(neighbours), len(pts))
+    if k < 4:
+        return 0.0
+    return _shares(pts, tree, (k,), sample)[k]
+
+
+def _shares(pts: np.ndarray, tree, sizes, sample: int = SURFACE_SAMPLE) -> dict[int, float]:
+    """Median least-spread share of the neighbourhoods of each size in ``sizes`` (one KD-tree query)."""
+    n = len(pts)
+    if tree is None:
+        from scipy.spatial import cKDTree
+
+        tree = cKDTree(pts)
+    idx = np.random.default_rng(2).choice(n, sample, replace=False) if n > sample else np.arange(n)
+    sizes = sorted({min(int(k), n) for k in sizes})
+    _, nb = tree.query(pts[idx], k=sizes[-1], workers=-1)
+    nb = nb.reshape(len(idx), -1)
+    out = {}
+    for k in sizes:
+        neigh = pts[nb[:, :k]]
+        c = neigh - neigh.mean(axis=1, keepdims=True)
+        ev = np.clip(np.linalg.eigvalsh(np.einsum("nki,nkj->nij", c, c)), 0.0, None)  # ascending
+        total = ev.sum(axis=1)
+        share = np.divide(ev[:, 0], total, out=np.zeros(len(ev)), where=total > 0)
+        out[k] = float(np.median(share)) if len(share) else 0.0
+    return out
+
+
+def check_surface_like(points: np.ndarray, tree=None, spacing: float | None = None, noise: float | None = None,
+                       source: str = "<array>", limit: float = SURFACE_LIMIT) -> None:
+    """Refuse a cloud that does not sample a surface (random points in a volume, a blob of noise).
+
+    Such a cloud is sliced without complaint into contours of nothing and
+    built into a wrong part; this check stops it. The figure is
+    :func:`thickness_share` at 20 and at 80 neighbours (the range of the
+    slicer's surfels), from one KD-tree query of ``SURFACE_SAMPLE`` points
+    (under 0.1 s on a million points, 2 cores); the cloud is refused when
+    the lower of the two exceeds ``limit``.
+
+    Measured (the lower thickness share of 20 / 80 neighbours; noise over
+    spacing from :mod:`thicklayer.core.stats` in brackets):
+
+    * refused: random points in a 100 mm cube, 50 to 1,000,000 points,
+      0.168 to 0.202 (1.12 to 1.32); Gaussian blobs 0.198 to 0.201 (1.09 to
+      1.27); a uniform ball 0.198 (1.30); a cubic grid 0.30 (0.87); a 50 mm
+      sphere with normal noise of 3 and 10 times its clean spacing, 0.108
+      and 0.195 (1.10, 1.25);
+    * passed: tori and ellipsoids of 5,000 to 1,000,000 points, clean and
+      with 0.1 mm noise, at most 0.0034 (0.22); the rocker arm (100,000
+      points, noise 0, 0.05, 0.1 mm) at most 0.0046 (0.35); the merged
+      Stanford bunny scans 0.0084 (0.41), single views at most 0.0026,
+      ``samples/bunny.ply`` 0.0092 (0.22); ``milk.pcd`` 0.013 (0.35);
+      ``bun0.pcd`` (397 points) 0.022 (0.31); ``simple.las`` 0.0022 (0.27);
+    * in between, passed: that sphere with noise of 1 and 2 times its
+      spacing, 0.017 and 0.060 (0.67, 0.97): noisy, but flat at 80 points.
+      Sparse clouds of curved surfaces: spheres, ellipsoids and cylinders
+      of 100 points or more pass (at most 0.043), a torus (tube 25 mm) of
+      400 points or more passes (0.041); a torus of 100 or 200 points (8 to
+      11 mm apart, 0.084 and 0.082) and most 50-point clouds are refused:
+      20-point neighbourhoods that wrap around the surface are no better
+      for the surfels.
+
+    Margin: the limit 0.07 is 3.2 times the thickest real or synthetic scan
+    (``bun0.pcd``, 0.022; every cloud of 10,000 points or more is below
+    0.014, 5 times) and 2.4 times below the thinnest volume (0.168; 0.175
+    from 500 points on). Noise over spacing separates less well: surfaces
+    up to 0.41, volumes from 0.87 (the grid), 2.1 times apart.
+
+    Parameters
+    ----------
+    points : (n, 3) float64, mm
+    tree : scipy.spatial.cKDTree over ``points``, optional (built if not given)
+    spacing, noise : float, mm, optional
+        The cloud's point spacing and noise (:func:`~thicklayer.core.stats.point_spacing`,
+        :func:`~thicklayer.core.stats.noise_profile`), for the message only;
+        computed if not given.
+    source : str
+        File name, for the message.
+    limit : float
+        Largest thickness share accepted.
+
+    Raises
+    ------
+    InputError
+        One line: the file, the thickness shares measured against the limit
+        and what surfaces and volumes give, the noise against the spacing,
+        and what to do.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    n = len(pts)
+    if n < 4:
+        return
+    shares = _shares(pts, tree, SURFACE_NEIGHBOURS)
+    if min(shares.values()) <= limit:
+        return
+    if spacing is None or noise is None:
+        from .stats import noise_profile, point_spacing
+
+        spacing = point_spacing(pts, tree) if spacing is None else spacing
+        noise = noise_profile(pts, tree)[0] if noise is None else noise
+    ratio = f"{noise / spacing:.2f} x" if spacing > 0 else "more than"
+    measured = ", ".join(f"{100 * v:.1f} % at {k} points" for k, v in shares.items())
+    raise InputError(_one_line(
+        f"{source}: {n:,} points that do not sample a surface: their neighbourhoods are not flat "
+        f"(thickness share {measured}; a scanned surface: under 3 %, points filling a volume: 17 % or more; "
+        f"refused above {100 * limit:g} %), and the noise {noise:.3g} mm is {ratio} the point spacing "
+        f"{spacing:.3g} mm"),
+        hint="this looks like random points or noise filling a volume, not a scan of a part's surface: "
+             "check the file and its export settings (surface points, not a volume or voxel grid); "
+             "a real scan this noisy or this sparse cannot be sliced: scan the part again, more densely")
