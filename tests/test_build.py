@@ -352,17 +352,20 @@ def _axis_clear(part, z0, z1):
 @pytest.mark.parametrize("gap", [None, (1.0, 1.0 + 5 / 30.0, 3.0, 6.0)], ids=["clean", "scan-gap"])
 def test_a_cavity_open_to_below_stays_open(gap):
     """The cup's cavity reaches the part's bottom: slab 0 (z -3 to 7 mm) holds the feet merging
-    into the wall, whose hole is on its upper plane only. The slicer sees the wall's end a little
-    below the rim (z -0.97 mm, its votes band) but loses the hole there first (z -0.5): capped
+    into the wall, whose hole is on its upper plane only. The slicer used to see the wall's end a
+    little below the rim (z -0.97 mm, its votes band) but lose the hole there first (z -0.5): capped
     there, that made a floor 0.47 mm thick and sealed the cavity (a void of 39,600 mm^3, genus -1).
     With a 5 mm gap in the scan of the outer wall at z 3 to 6 mm, the slicer also loses the outer
     contour at z 3.75 to 5.25 (the hole then nests as an outer), and the intermediate section at
-    z 4.5 capped the hole there (void 32,200 mm^3)."""
+    z 4.5 capped the hole there (void 32,200 mm^3). Now no plane below the rim has a contour (the
+    scan does not cross it): the feet's three contours merge into the wall at z 0.125 (within the
+    bisection's 0.625 mm), and the cavity opens to below from there."""
     part = build_part(cloud_from_array(cup_on_feet(gap), recenter=False), layer_height=10.0, sides="curved")
     assert part.genus == 0
     assert len(part.manifold.decompose()) == 1  # no inner shell
     assert not [n for n in part.notes if "sealed void" in n]
-    assert [n for n in part.notes if "it ends with the side, open there" in n], part.notes
+    merge = [n for n in part.notes if "merge there" in n and "the sides of the 3 below" in n]
+    assert merge, part.notes
     # the axis of the cup is clear from below the body up to just under the ceiling: the cavity opens
     # to below (its bottom end is where the wall's is, within the slicer's band of about 1 mm)
     assert _axis_clear(part, -3.0, 30.0)
@@ -372,9 +375,10 @@ def test_a_cavity_open_to_below_stays_open(gap):
         cs = part.manifold.slice(z)
         assert len(cs.to_polygons()) == 2
         assert cs.area() == pytest.approx(np.pi * (30.0 ** 2 - 20.0 ** 2), rel=0.005)
-    # the body is the wall, the top and the feet: 75,024 mm^3 analytic, +2.6 % built, the ends lying
-    # 0.4 to 1 mm out (the slicer's band: wall bottom at -0.97, ceiling 31.1, top 40.4 mm)
-    assert part.manifold.volume() == pytest.approx(75024.0, rel=0.04)
+    # the body is the wall, the top and the feet: 75,024 mm^3 analytic, -1.2 % built: the top at
+    # 40.05 mm, but the cavity's ceiling at 31.15 (30.5: a hole's end is extrapolated by the slicer's
+    # band, 0.65 mm x 1,257 mm^2 = 1.1 %); before, +2.6 % (wall bottom at -0.97, top 40.4)
+    assert part.manifold.volume() == pytest.approx(75024.0, rel=0.02)
 
 
 def test_a_sealed_void_is_named_in_a_note():
@@ -394,9 +398,10 @@ def test_a_sealed_void_is_named_in_a_note():
 def test_a_slab_plane_through_a_flat_face_is_named_in_the_part_notes(shelf_points):
     """The slicer's note on a plane that runs through a flat face reaches Part.notes first.
 
-    With a plane at the shelf (z 10) the part is 4.9 % over the true volume
+    With a plane at the shelf (z 10) the part is 3.7 % over the true volume
     (40,841 mm^3) and the note says why; planes clear of it (z_start 2.5)
-    give no such note and 0.9 %.
+    give no such note and -1.4 % (the open ends found to 0.08 mm, and the
+    ruled sides across the shelf's step).
     """
     cloud = cloud_from_array(shelf_points)
     through = build_part(cloud, layer_height=5.0, z_start=0.0, sides="slanted")
@@ -405,3 +410,48 @@ def test_a_slab_plane_through_a_flat_face_is_named_in_the_part_notes(shelf_point
     assert not any("near-horizontal face" in n for n in clear.notes)
     true = np.pi * (30.0 ** 2 + 20.0 ** 2) * 10.0
     assert clear.volume == pytest.approx(true, rel=0.02)
+
+
+# -- flat end faces off the slab grid -----------------------------------------------------------
+def _drum(s=0.5):
+    """A closed drum, r 20 mm, z 0 to 30: wall and both flat ends sampled every ``s`` mm."""
+    return np.vstack([_cylinder_points(20.0, 0.0, 30.0, s), _disc_points(0.0, 20.0, 0.0, s),
+                      _disc_points(0.0, 20.0, 30.0, s)])
+
+
+def test_no_contour_past_a_flat_end_face():
+    """Planes 0.1 to 0.4 mm past a drum's flat ends have no contour; 0.05 mm inside, the whole section.
+
+    The wall's surfels extrapolated the section past the end by up to half
+    the vote band (1.1 mm here): contours of the full 1,247 mm^2 came out at
+    z -0.4 and 30.3. Past the end, every scanned point near the contour is
+    on one side of the plane.
+    """
+    from thicklayer.core.slicer import SliceParams, Slicer
+
+    slicer = Slicer(cloud_from_array(_drum(), recenter=False), SliceParams(close_gaps=True))
+    z = [-0.4, -0.2, -0.1, 0.05, 29.95, 30.1, 30.2, 30.4]
+    layers = slicer.slice_at(z, workers=1)
+    for L in layers:
+        if 0.0 < L.z < 30.0:
+            assert len(L.contours) == 1 and L.contours[0].area == pytest.approx(np.pi * 20.0 ** 2, rel=0.01)
+        else:
+            assert L.contours == [], L.z
+
+
+def test_a_drum_off_the_slab_grid_does_not_overshoot_its_ends():
+    """Slanted slabs on a 10 mm grid from z -3 (the drum spans 0 to 30): the part ends at its flat faces.
+
+    Each end is bracketed by bisection to 10 / 2**4 = 0.625 mm and capped
+    half-way: within 0.31 mm, so within 2 x 0.31 mm x 1,257 mm^2 = 2.1 % of
+    the 37,699 mm^3 (measured +0.0003 %). Before, the contours that the
+    wall's surfels extrapolated past the ends made it +3.0 % (and capped at
+    the near end of the bracket, with those gone, -1.0 %).
+    """
+    part = build_part(cloud_from_array(_drum(), recenter=False), layer_height=10.0, z_start=7.0,
+                      sides="slanted")
+    truth = np.pi * 20.0 ** 2 * 30.0
+    assert part.mesh().is_watertight and part.genus == 0
+    assert part.volume == pytest.approx(truth, rel=0.021)
+    lo, hi = part.mesh().bounds[:, 2]
+    assert lo == pytest.approx(0.0, abs=0.32) and hi == pytest.approx(30.0, abs=0.32)

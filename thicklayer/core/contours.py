@@ -43,6 +43,8 @@ from .types import Contour, Votes
 
 #: a vote lighter than this is no evidence of where an open contour ends (see fit_layer)
 WEIGHTLESS = 1e-3
+#: a plane whose outer contours all have the scan on both sides at fewer of their points than this has none
+CROSSED_SHARE = 0.1
 
 
 def separate(votes: Votes, tol: float) -> list[np.ndarray]:
@@ -581,7 +583,8 @@ def _fit_open(pts: np.ndarray, u: np.ndarray, w: np.ndarray, n_poles: int, smoot
 
 def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight: float,
               pole_spacing: float, close_gaps: bool = False, smooth: float = 1e-4,
-              support: Callable[[np.ndarray], np.ndarray] | None = None) -> list[Contour]:
+              support: Callable[[np.ndarray], np.ndarray] | None = None,
+              crossed: Callable[[np.ndarray], np.ndarray] | None = None) -> list[Contour]:
     """All contours of one plane from its votes (steps 1 to 4 above).
 
     Separation runs on the cell averages of the votes (cells of
@@ -592,6 +595,9 @@ def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight
     scanned point in 3D) opens a contour where its walk crosses a hole in
     the scan on votes cast from afar (:func:`open_vote_gaps`); with
     ``close_gaps`` it is not used: the contour is closed across the hole.
+    ``crossed`` (whether the scan has points on both sides of the plane near
+    points of it) drops contours that run past the end of the scanned
+    surface (:func:`_drop_beyond_ends`).
     """
     if len(votes) < 8:
         return []
@@ -731,4 +737,27 @@ def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight
                 if 2 * abs(c.signed_area()) / max(c.length(), 1e-12) < separation:
                     continue
             contours.append(c)
-    return nest(contours)
+    contours = nest(contours)
+    return contours if crossed is None else _drop_beyond_ends(contours, crossed)
+
+
+def _drop_beyond_ends(contours: list[Contour], crossed) -> list[Contour]:
+    """No contours on a plane that runs past the end of the scanned surface.
+
+    Past a flat end face (the plane 0.1-0.5 mm below a drum's base) every
+    scanned point near the contour is on one side of the plane: the wall's
+    surfels extrapolate the section by up to half the vote band, and a part
+    built on it overshoots the face (+3 % on a 30 mm drum cut off its grid).
+    When along every outer (or open) contour of the plane fewer than
+    ``CROSSED_SHARE`` of the points have the scan on both sides, the plane
+    has none. One such contour among others is kept: on the bunny's tilted,
+    wavy base a 24 mm^2 sliver below most of the scan is of that kind, and
+    the builder's base slab depends on it.
+    """
+    outer = [c for c in contours if not c.hole]
+    if not outer:
+        return contours
+    for c in outer:
+        if float(crossed(c.sample(max(64, int(c.length() / 0.5)))).mean()) >= CROSSED_SHARE:
+            return contours
+    return []

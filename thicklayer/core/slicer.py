@@ -172,6 +172,8 @@ HEAVY_TAILS = 0.01
 #: Cauchy constant of the robust surfel fit, in robust sigma (95 % efficiency
 #: under Gaussian noise; a view 5 sigma off the consensus keeps 18 % weight).
 ROBUST_C = 2.385
+#: scanned points looked at to tell whether the surface crosses a plane (Slicer._crossed)
+CROSSING_NEIGHBOURS = 12
 
 
 class Slicer:
@@ -353,6 +355,27 @@ class Slicer:
 
         return distance
 
+    def _crossed(self, z: float):
+        """For points (x, y) of the plane ``z``: whether the scan there has points on both sides of it.
+
+        Among the ``CROSSING_NEIGHBOURS`` scanned points nearest (x, y, z)
+        within the separation, one at or above z and one at or below: the
+        scanned surface crosses the plane there. Past a flat end face
+        (the plane 0.1-0.5 mm below a drum's base) every point is on one
+        side: votes there extrapolate the wall's surfels beyond the end.
+        """
+        reach = self.params.separation
+        pz = self.cloud.points[:, 2]
+
+        def crossed(xy: np.ndarray) -> np.ndarray:
+            q = np.column_stack([xy, np.full(len(xy), float(z))])
+            d, i = self.tree.query(q, k=CROSSING_NEIGHBOURS, distance_upper_bound=reach)
+            ok = np.isfinite(d)
+            h = pz[np.where(ok, i, 0)] - float(z)
+            return (ok & (h >= 0)).any(axis=1) & (ok & (h <= 0)).any(axis=1)
+
+        return crossed
+
     def _slice_one(self, z: float, keep_votes: bool):
         p = self.params
         t0 = time.perf_counter()
@@ -361,7 +384,8 @@ class Slicer:
         t1 = time.perf_counter()
         contours = fit_layer(votes, separation=p.separation, min_feature=p.min_feature,
                              min_weight=p.min_weight, pole_spacing=p.pole_spacing,
-                             close_gaps=p.close_gaps, smooth=p.smooth, support=self._support(z))
+                             close_gaps=p.close_gaps, smooth=p.smooth, support=self._support(z),
+                             crossed=self._crossed(z))
         t2 = time.perf_counter()
         return contours, (votes if keep_votes else None), notes, t1 - t0, t2 - t1
 
