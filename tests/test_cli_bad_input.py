@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 from test_cli import leftovers, one_error_line, run
 
@@ -191,3 +192,20 @@ def test_assembly_in_place_without_split(capsys, clouds, tmp_path):
     line = refused(capsys, tmp_path, "assembly", clouds.sphere, "--layers", 4, "--in-place", "-o", tmp_path / "p.step")
     assert "--in-place places the slab files of --split" in line and "hint: add --split" in line
     assert not (tmp_path / "p.step").exists()
+
+
+@pytest.mark.parametrize("command", ["slice", "build"])
+def test_random_points_in_a_box_are_refused(capsys, tmp_path, command):
+    """50,000 random points filling a 100 mm cube: refused before any slicing or building.
+
+    Before: sliced into contours of nothing and built into a "part" with exit 0.
+    """
+    pts = np.random.default_rng(5).uniform(0.0, 100.0, (50_000, 3))
+    src = tmp_path / "cube.xyz"
+    np.savetxt(src, pts, fmt="%.4f")
+    out = tmp_path / ("c.json" if command == "slice" else "p.step")
+    rc, _, err = run(capsys, command, src, "-o", out, "--layer-height", 10)
+    line = one_error_line(err)
+    assert rc == cli.EXIT_CODES["input"], err
+    assert "cube.xyz: 50,000 points that do not sample a surface" in line and "hint:" in line
+    assert [p.name for p in tmp_path.iterdir()] == ["cube.xyz"]

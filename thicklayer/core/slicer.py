@@ -21,6 +21,7 @@ from scipy.spatial import cKDTree
 
 from ..errors import InputError
 from ..progress import ProgressFn, default_workers, report
+from .checks import check_surface_like
 from .contours import fit_layer
 from .limits import PARAM_RANGES, neighbours_refusal, refusal
 from .stats import noise_profile, point_spacing
@@ -211,6 +212,7 @@ class Slicer:
         self.spacing = point_spacing(pts, self.tree)
         self.spacing90 = point_spacing(pts, self.tree, quantile=0.9)
         self.noise, self.noise_tail = noise_profile(pts, self.tree)
+        check_surface_like(pts, self.tree, self.spacing, self.noise, cloud.source)
         self.timings["stats"] = time.perf_counter() - t
         self.params = self._resolve(self._given)
         self._surfels: Surfels | None = None
