@@ -758,6 +758,6 @@ def _drop_beyond_ends(contours: list[Contour], crossed) -> list[Contour]:
     if not outer:
         return contours
     for c in outer:
-        if float(crossed(c.sample(max(64, int(c.length() / 0.5)))).mean()) >= CROSSED_SHARE:
+        if float(crossed(c.sample(64)).mean()) >= CROSSED_SHARE:  # a share to 1 in 64 is enough
             return contours
     return []
