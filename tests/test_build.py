@@ -455,3 +455,20 @@ def test_a_drum_off_the_slab_grid_does_not_overshoot_its_ends():
     assert part.volume == pytest.approx(truth, rel=0.021)
     lo, hi = part.mesh().bounds[:, 2]
     assert lo == pytest.approx(0.0, abs=0.32) and hi == pytest.approx(30.0, abs=0.32)
+
+
+def test_vertical_prisms_stop_where_the_part_does():
+    """Vertical slabs on a grid off the part (z_start 7: slabs from -3 to 37 around a drum of 0 to 30).
+
+    The end slabs' prisms ran the slab's full 10 mm: +33 % (12,566 mm^3 for
+    7 mm of drum in the bottom slab, 3 mm in the top one). They now stop at
+    the cloud's z extent, within the drum's 0.5 mm sampling of it (measured
+    -0.001 %), and a note says so.
+    """
+    part = build_part(cloud_from_array(_drum(), recenter=False), layer_height=10.0, z_start=7.0,
+                      sides="vertical")
+    truth = np.pi * 20.0 ** 2 * 30.0
+    assert part.volume == pytest.approx(truth, rel=0.005)
+    assert part.slabs[0].volume == pytest.approx(np.pi * 20.0 ** 2 * 7.0, rel=0.005)
+    assert [n for n in part.notes if "slab 0 (z -3 to 7 mm): the part runs from z 0 to 7 mm" in n], part.notes
+    assert part.slabs[0].z0 == -3.0  # the slab (a sheet of stock) is still 10 mm

@@ -308,6 +308,7 @@ def build_part(source, *, layer_height: float | None = None, layers: int | None 
         frame = cloud.frame_dict() if hasattr(cloud, "frame_dict") else {}
         z = np.asarray(cloud.points, float)[:, 2]
         zs = _planes(float(z.min()), float(z.max()), layer_height, layers, z_start)
+        extent = (float(z.min()), float(z.max()))
 
         def sampler(z_values):
             return [layer.contours for layer in source.slice_at(np.asarray(z_values, float))]
@@ -330,10 +331,11 @@ def build_part(source, *, layer_height: float | None = None, layers: int | None 
         planes = [x.contours for x in lays]
         plane_notes = [n for x in lays for n in x.notes]
         sampler = None
+        extent = None
     timings["slicing"] = time.perf_counter() - t
     t = time.perf_counter()
     report(progress, "planning", 0, 1)
-    planner = Planner(zs, planes, sides, vertical, params, sampler)
+    planner = Planner(zs, planes, sides, vertical, params, sampler, extent=extent)
     plans = planner.plan()
     timings["planning"] = time.perf_counter() - t
     t = time.perf_counter()

@@ -237,8 +237,10 @@ class Planner:
         curved sides, mid-height prismatoid estimates, cap heights and outer prisms.
     """
 
-    def __init__(self, zs, planes, sides, vertical, params: BuildParams, sampler: Sampler | None = None):
+    def __init__(self, zs, planes, sides, vertical, params: BuildParams, sampler: Sampler | None = None,
+                 extent: tuple[float, float] | None = None):
         self.zs = np.asarray(zs, float)
+        self.extent = extent
         self.n = len(self.zs) - 1
         self.sides, self.vertical, self.params, self.sampler = sides, vertical, params, sampler
         if sides == "curved" and sampler is None:
@@ -889,6 +891,16 @@ class Planner:
         z0, z1 = self.zs[i], self.zs[i + 1]
         label = f"slab {i} (z {z0:g} to {z1:g} mm)"
         comps = self._match(i, False)
+        # the prisms of the end slabs stop where the part does: a grid off the part (z_start)
+        # leaves the first and last slab partly empty, and a full-height prism there overshot it
+        pz0, pz1 = z0, z1
+        if self.extent is not None:
+            pz0, pz1 = max(z0, self.extent[0]), min(z1, self.extent[1])
+            if pz1 <= pz0:
+                pz0, pz1 = z0, z1
+            elif pz1 - pz0 < (z1 - z0) - 1e-6:
+                self.notes.append(f"{label}: the part runs from z {pz0:g} to {pz1:g} mm of it; "
+                                  "its prisms stop there")
         if self.vertical == "mid" and 0.5 in self.fracs[i]:
             f = self.fracs[i].index(0.5)
             secs, parent = self.mids[i][f], self.mid_parent[i][f]
@@ -907,14 +919,14 @@ class Planner:
                          if not p.hole and _best_overlap(p, outs) is None]
                 self.notes.append(f"{label}: {len(extra)} contour(s) on its planes have none between them; "
                                   "their prisms are added")
-                return SlabPlan(i, z0, z1, _prisms_of(_union([_material(secs)] + extra), z0, z1, label),
+                return SlabPlan(i, z0, z1, _prisms_of(_union([_material(secs)] + extra), pz0, pz1, label),
                                 self.prismatoid(i, comps), topology=True, perimeter=self._perimeter(i))
             specs = []
             for k, s in enumerate(secs):
                 if s.hole:
                     continue
                 sides = [s] + [h for h, p in zip(secs, parent) if h.hole and p == k]
-                patches = [prism(x.poles, z0, z1, x.hole, 3) for x in sides]
+                patches = [prism(x.poles, pz0, pz1, x.hole, 3) for x in sides]
                 fit = _inside_faces(patches[0], patches[1:])
                 if not all(fit):
                     self.notes.append(f"{label}: {fit.count(False)} hole(s) of contour {k} run outside it "
@@ -925,7 +937,7 @@ class Planner:
         elif self.vertical == "outer":
             regs = [_material(self.secs[i]), _material(self.secs[i + 1])] + [_material(m) for m in self.mids[i]]
             cs = _union(regs).offset(self.params.outer_margin, JoinType.Round, 2.0, 0)
-            specs = _prisms_of(cs, z0, z1, label)
+            specs = _prisms_of(cs, pz0, pz1, label)
         else:
             # plane contours only: the mid-height section of the ruled side where contours
             # match one to one, the union of both planes' regions where they do not
@@ -937,7 +949,7 @@ class Planner:
                 else:
                     parts += [region(self.secs[i][k]) for k in lo] + [region(self.secs[i + 1][k]) for k in up]
             cs = _union(parts) - _union([region(s) for s in self.secs[i] + self.secs[i + 1] if s.hole])
-            specs = _prisms_of(cs, z0, z1, label)
+            specs = _prisms_of(cs, pz0, pz1, label)
         topo = any(not (len(lo) == 1 and len(up) == 1) for lo, up, _ in comps) or i in (0, self.n - 1)
         return SlabPlan(i, z0, z1, specs, self.prismatoid(i, comps), topology=topo, perimeter=self._perimeter(i),
                         encloses=self.vertical == "outer")
