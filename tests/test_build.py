@@ -375,10 +375,12 @@ def test_a_cavity_open_to_below_stays_open(gap):
         cs = part.manifold.slice(z)
         assert len(cs.to_polygons()) == 2
         assert cs.area() == pytest.approx(np.pi * (30.0 ** 2 - 20.0 ** 2), rel=0.005)
-    # the body is the wall, the top and the feet: 75,024 mm^3 analytic, -1.2 % built: the top at
-    # 40.05 mm, but the cavity's ceiling at 31.15 (30.5: a hole's end is extrapolated by the slicer's
-    # band, 0.65 mm x 1,257 mm^2 = 1.1 %); before, +2.6 % (wall bottom at -0.97, top 40.4)
-    assert part.manifold.volume() == pytest.approx(75024.0, rel=0.02)
+    # the cavity ends at its ceiling (z 30.5), within the bisection's 0.31 mm: the hole's contour
+    # extrapolated past it by the slicer's band put it at 31.15 before
+    assert not _axis_clear(part, 30.85, 31.0)
+    # the body is the wall, the top and the feet: 75,024 mm^3 analytic, -0.15 % built (top at 40.05,
+    # ceiling at 30.55); before, +2.6 % (wall bottom at -0.97, ceiling 31.15, top 40.4)
+    assert part.manifold.volume() == pytest.approx(75024.0, rel=0.01)
 
 
 def test_a_sealed_void_is_named_in_a_note():
