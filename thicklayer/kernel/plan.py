@@ -900,14 +900,19 @@ class Planner:
                 pz0, pz1 = z0, z1
             elif pz1 - pz0 < (z1 - z0) - 1e-6:
                 self.notes.append(f"{label}: the part runs from z {pz0:g} to {pz1:g} mm of it; "
-                                  "its prisms stop there")
+                                  f"its prisms stop there, of the contours at z = {0.5 * (pz0 + pz1):g} mm")
         if self.vertical == "mid" and 0.5 in self.fracs[i]:
             f = self.fracs[i].index(0.5)
             secs, parent = self.mids[i][f], self.mid_parent[i][f]
+            if (pz0, pz1) != (z0, z1) and self.sampler is not None:
+                # the prism of the section half-way up the part's share of the slab
+                zm = 0.5 * (pz0 + pz1)
+                secs, parent = _sections(self.sampler(np.array([zm]))[0], zm, self.n_poles,
+                                         f"slab {i} at z = {zm:g} mm", self.notes)
             if not self._covers(secs, i):
                 # a mid-height slice that misses a contour both planes see (a saddle exactly there):
                 # slice a little higher instead
-                z = z0 + 0.6 * (z1 - z0)
+                z = pz0 + 0.6 * (pz1 - pz0)
                 secs, parent = _sections(self.sampler(np.array([z]))[0], z, self.n_poles,
                                          f"slab {i} at z = {z:g} mm", self.notes)
                 self.notes.append(f"{label}: the mid-height contours miss part of the slab; "
