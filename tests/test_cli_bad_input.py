@@ -204,8 +204,6 @@ def test_random_points_in_a_box_are_refused(capsys, tmp_path, command):
     src = tmp_path / "cube.xyz"
     np.savetxt(src, pts, fmt="%.4f")
     out = tmp_path / ("c.json" if command == "slice" else "p.step")
-    rc, _, err = run(capsys, command, src, "-o", out, "--layer-height", 10)
-    line = one_error_line(err)
-    assert rc == cli.EXIT_CODES["input"], err
+    line = refused(capsys, tmp_path, command, src, "-o", out, "--layer-height", 10)
     assert "cube.xyz: 50,000 points that do not sample a surface" in line and "hint:" in line
     assert [p.name for p in tmp_path.iterdir()] == ["cube.xyz"]

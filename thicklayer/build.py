@@ -307,8 +307,8 @@ def build_part(source, *, layer_height: float | None = None, layers: int | None 
         cloud = source.cloud
         frame = cloud.frame_dict() if hasattr(cloud, "frame_dict") else {}
         z = np.asarray(cloud.points, float)[:, 2]
-        zs = _planes(float(z.min()), float(z.max()), layer_height, layers, z_start)
         extent = (float(z.min()), float(z.max()))
+        zs = _planes(*extent, layer_height, layers, z_start)
 
         def sampler(z_values):
             return [layer.contours for layer in source.slice_at(np.asarray(z_values, float))]

@@ -352,8 +352,7 @@ class Slicer:
         reach = 1.5 * self.params.separation  # beyond what fit_layer asks about
 
         def distance(xy: np.ndarray) -> np.ndarray:
-            q = np.column_stack([xy, np.full(len(xy), float(z))])
-            return self.tree.query(q, distance_upper_bound=reach)[0]
+            return self.tree.query(_on_plane(xy, z), distance_upper_bound=reach)[0]
 
         return distance
 
@@ -370,8 +369,7 @@ class Slicer:
         pz = self.cloud.points[:, 2]
 
         def crossed(xy: np.ndarray) -> np.ndarray:
-            q = np.column_stack([xy, np.full(len(xy), float(z))])
-            d, i = self.tree.query(q, k=CROSSING_NEIGHBOURS, distance_upper_bound=reach)
+            d, i = self.tree.query(_on_plane(xy, z), k=CROSSING_NEIGHBOURS, distance_upper_bound=reach)
             ok = np.isfinite(d)
             h = pz[np.where(ok, i, 0)] - float(z)
             return (ok & (h >= 0)).any(axis=1) & (ok & (h <= 0)).any(axis=1)
@@ -427,6 +425,11 @@ class Slicer:
 
 
 _ACTIVE: tuple | None = None
+
+
+def _on_plane(xy: np.ndarray, z: float) -> np.ndarray:
+    """Points (x, y) of the plane ``z`` as 3D points of the build frame."""
+    return np.column_stack([xy, np.full(len(xy), float(z))])
 
 
 def _slice_in_worker(z: float):

@@ -405,12 +405,10 @@ class Planner:
         self._bisect(state)
         results = []
         for (i, sec, d), s in zip(requests, state):
-            end = s["end"]
-            if end is not None and self.sampler is not None:
-                # the end lies between the last height seen and the first
-                # missed: the cap goes half-way, not at the near end of the
-                # bracket (which left every end up to a step short)
-                end = end.at(0.5 * (s["lo"] + s["hi"]))
+            # the end (found only by bisection) lies between the last height
+            # seen and the first missed: the cap goes half-way, not at the
+            # near end of the bracket (which left every end up to a step short)
+            end = None if s["end"] is None else s["end"].at(0.5 * (s["lo"] + s["hi"]))
             members = s["members"] + ([end] if end is not None else [])
             seen = bool(members)
             if not seen:  # vanishes before anything was seen: half-size contour half-way to there
