@@ -397,6 +397,26 @@ def test_a_sealed_void_is_named_in_a_note():
     assert void_notes(ring) == []
 
 
+def test_a_closed_hollow_scan_builds_with_its_sealed_void_named():
+    """Two concentric sampled spheres (R 40 and 25 mm): a hollow ball, built through the real
+    slicer, planner and manifold3d union. The union's mesh has two shells, the inner one
+    facing in; the void is found from them, not from ``Manifold.decompose()`` (which
+    manifold3d 4.0 stopped splitting voids off with). Slanted slabs of 6 mm cut inside the
+    true sphere by the chords' sag (about 0.6 % of a 25 mm ball's volume at this height), so
+    the void's volume is within 5 % of 4/3 pi 25^3 and its box within one slab of +-25 mm."""
+    pts = np.vstack([Sphere(40.0).sample(12000, seed=5), Sphere(25.0).sample(6000, seed=6)])
+    part = build_part(cloud_from_array(pts, recenter=False), layer_height=6.0, sides="slanted")
+    shells = sorted(part.shells, key=lambda s: s["volume"])
+    assert len(shells) == 2 and part.bodies == 1
+    inner, outer = shells
+    assert inner["volume"] == pytest.approx(-4 / 3 * np.pi * 25.0 ** 3, rel=0.05)
+    assert outer["volume"] == pytest.approx(4 / 3 * np.pi * 40.0 ** 3, rel=0.05)
+    assert np.allclose(inner["bounds"][0][:2], -25.0, atol=1.0) and np.allclose(inner["bounds"][1][:2], 25.0, atol=1.0)
+    assert -25.0 - 6.0 < inner["bounds"][0][2] < -25.0 + 6.0
+    voids = [n for n in part.notes if "sealed void" in n]
+    assert len(voids) == 1 and f"{-inner['volume']:.4g} mm^3" in voids[0]
+
+
 def test_a_slab_plane_through_a_flat_face_is_named_in_the_part_notes(shelf_points):
     """The slicer's note on a plane that runs through a flat face reaches Part.notes first.
 

@@ -140,6 +140,19 @@ class Part:
         """Genus of the union body (0 for a sphere, 1 for a torus)."""
         return int(self.manifold.genus())
 
+    @property
+    def shells(self) -> list[dict]:
+        """The union body's closed shells (:func:`thicklayer.kernel.union.mesh_shells`): outer
+        surfaces of its bodies (positive volume) and of its sealed voids (negative)."""
+        from .kernel.union import mesh_shells
+
+        return mesh_shells(*self._arrays(None))
+
+    @property
+    def bodies(self) -> int:
+        """Number of separate bodies of the union (its shells of positive volume)."""
+        return sum(1 for s in self.shells if s["volume"] > 0)
+
     def _arrays(self, tolerance: float | None):
         from .kernel.union import manifold_arrays
 
@@ -370,12 +383,14 @@ def void_notes(body) -> list[str]:
     a closed hollow object has one by right; either way the note says where
     it is. (A tenth of a second on a body of three million triangles.)
     """
+    from .kernel.union import body_shells
+
     notes = []
-    for shell in body.decompose():
-        v = shell.volume()
+    for shell in body_shells(body):
+        v = shell["volume"]
         if v < 0:
-            b = np.asarray(shell.bounding_box(), float)
-            notes.append(f"the part encloses a sealed void of {-v:.4g} mm^3 at x {b[0]:.4g} to {b[3]:.4g}, "
-                         f"y {b[1]:.4g} to {b[4]:.4g}, z {b[2]:.4g} to {b[5]:.4g} mm: a hole capped in two "
+            lo, hi = shell["bounds"]
+            notes.append(f"the part encloses a sealed void of {-v:.4g} mm^3 at x {lo[0]:.4g} to {hi[0]:.4g}, "
+                         f"y {lo[1]:.4g} to {hi[1]:.4g}, z {lo[2]:.4g} to {hi[2]:.4g} mm: a hole capped in two "
                          "slabs, or a cavity the scan shows closed")
     return notes

@@ -844,7 +844,7 @@ def build_summary(part, deviation, slicer, cloud, files: dict[str, str], wall: f
     except Exception:  # the union body may not offer it; the figure is informative only
         genus = None
     try:
-        bodies = len(part.manifold.decompose())
+        bodies = part.bodies
     except Exception:
         bodies = None
     return {

@@ -169,3 +169,43 @@ def manifold_arrays(m: Manifold) -> tuple[np.ndarray, np.ndarray]:
     v = np.asarray(mesh.vert_properties, dtype=np.float64)[:, :3]
     f = np.asarray(mesh.tri_verts, dtype=np.int64)
     return v, f
+
+
+def mesh_shells(v: np.ndarray, f: np.ndarray) -> list[dict]:
+    """The connected closed shells of a watertight mesh, each with its signed volume, genus and box.
+
+    Shells are the connected components of the triangles sharing vertices
+    (a 2-manifold mesh, as manifold3d gives, merges its vertices). A shell
+    of negative volume faces inward: it is the boundary of a sealed void.
+    This does not lean on ``Manifold.decompose()``, which manifold3d 4.0
+    changed (it keeps an inner void shell with the shell around it).
+    Each item: ``volume`` (mm^3, negative for a void), ``genus`` (from
+    V - E + F = 2 - 2g), ``bounds`` ((3,) low corner, (3,) high corner), ``triangles``.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    f = np.asarray(f, dtype=np.int64)
+    if len(f) == 0:
+        return []
+    n = len(v)
+    rows = np.concatenate([f[:, 0], f[:, 1]])
+    cols = np.concatenate([f[:, 1], f[:, 2]])
+    graph = coo_matrix((np.ones(len(rows), np.int8), (rows, cols)), shape=(n, n))
+    _, vertex_label = connected_components(graph, directed=False)
+    face_label = vertex_label[f[:, 0]]
+    shells = []
+    for label in np.unique(face_label):
+        faces = f[face_label == label]
+        used = np.unique(faces)
+        edges = len(faces) * 3 // 2
+        euler = len(used) - edges + len(faces)
+        pts = v[used]
+        shells.append({"volume": mesh_volume(v, faces), "genus": int(round((2 - euler) / 2)),
+                       "bounds": (pts.min(axis=0), pts.max(axis=0)), "triangles": len(faces)})
+    return shells
+
+
+def body_shells(m: Manifold) -> list[dict]:
+    """:func:`mesh_shells` of a Manifold's mesh."""
+    return mesh_shells(*manifold_arrays(m))
