@@ -231,7 +231,7 @@ def assembly(source, *, name: str = "thicklayer", layer_height: float | None = N
     ``source`` is the Workplane that ``thicklayer_slabs`` returned, a list of
     its solids, a ``Part`` that ``thicklayer.build_part`` built (moved to the
     input frame here), or a cloud (path, array, Cloud), built here with the
-    other arguments. ``assembly(...).save("part.step")`` writes STEP with one
+    other arguments. ``assembly(...).export("part.step")`` writes STEP with one
     named, coloured product per slab solid (the solids' ``label``).
     """
     if isinstance(source, cq.Workplane):

@@ -35,7 +35,7 @@ if "show_object" in globals():  # CQ-editor
 else:
     out_dir = Path(sys.argv[1]) if len(sys.argv) > 1 else Path.cwd()
     step = out_dir / "bunny_slabs.step"
-    assembly(slabs, name="bunny").save(str(step))
+    assembly(slabs, name="bunny").export(str(step))
     solids = slabs.vals()
     print(json.dumps({
         "step": str(step),

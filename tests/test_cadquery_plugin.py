@@ -139,7 +139,7 @@ def test_assembly_names_colours_and_step(slab_wp, tmp_path):
     assert names == [s.label for s in slab_wp.vals()]
     assert len({child.color.toTuple() for child in assy.children}) > 1
     step = tmp_path / "egg.step"
-    assy.save(str(step))
+    assy.export(str(step))
     back = cq.importers.importStep(str(step)).solids().vals()
     assert len(back) == len(names)
     assert sum(exact_volume(s) for s in back) == pytest.approx(

@@ -663,7 +663,8 @@ def test_progress_bars_on_a_terminal(thicklayer_cmd, clouds, tmp_path):
             break
         chunks.append(data)
     os.close(master)
-    stdout = p.stdout.read().decode()
+    with p.stdout:
+        stdout = p.stdout.read().decode()
     assert p.wait(timeout=120) == 0
     bars = re.sub(r"\x1b\[[0-9;?]*[a-zA-Z]", "", b"".join(chunks).decode(errors="replace"))
     for label in ("reading the cloud", "fitting surfels", "voting + fitting contours"):

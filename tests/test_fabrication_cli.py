@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import ezdxf
 import numpy as np
@@ -55,7 +56,7 @@ def test_gcode_writes_measured_programs_and_skips_the_caps(capsys, clouds, tmp_p
     assert all("ends inside" in k["why"] for k in s["skipped"])
     assert s["deviation_max_mm"] <= 0.05 and all(p["outside"] for p in s["programs"])
     for p in s["programs"]:
-        text = open(p["file"]).read()
+        text = Path(p["file"]).read_text()
         moves = read_gcode(text)
         assert len(moves) == p["moves"] + text.count("(loop)")  # the reader also counts each loop's opening
         P = np.array([[m["X"], m["Y"], m["U"], m["V"]] for m in moves])

@@ -13,6 +13,7 @@ import csv
 import functools
 import json
 import math
+import pathlib
 
 import ezdxf
 import numpy as np
@@ -194,7 +195,7 @@ def test_sheet_list_csv_and_json_agree_with_the_slabs(faces, sheet_files):
     part = skewed_part()
     with open(sheet_files["spline"]["list"][0]) as fh:
         rows = list(csv.DictReader(fh))
-    doc = json.loads(open(sheet_files["spline"]["list"][1]).read())
+    doc = json.loads(pathlib.Path(sheet_files["spline"]["list"][1]).read_text())
     assert doc["units"] == "mm" and len(rows) == len(doc["slabs"]) == len(part.slabs)
     for row, js, f, s in zip(rows, doc["slabs"], faces, part.slabs):
         assert int(row["index"]) == js["index"] == s.index

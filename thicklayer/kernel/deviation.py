@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -191,7 +192,7 @@ class DeviationReport:
         from .export import atomic_write
 
         text = self.to_json()
-        atomic_write(path, lambda tmp: open(tmp, "w").write(text))
+        atomic_write(path, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
 
     def table(self) -> str:
         """A short text table: one line per slab, then the overall figures and the volume."""
