@@ -640,6 +640,17 @@ def slice_command(
     output: Annotated[Path, typer.Option("--output", "-o", metavar="CONTOURS.json", show_default=False,
                                          help="Where to write the contours (JSON, schema in the README).")],
     opts: Options,
+    scheduler: Annotated[str | None, typer.Option(
+        "--scheduler", metavar="local|tcp://HOST:PORT", show_default=False,
+        help="Slice on a Dask cluster: 'local' starts one on this machine for the run, tcp://HOST:PORT "
+             "uses a running scheduler. Same contours as without (the default: in this process).")] = None,
+    cluster_workers: Annotated[int, typer.Option(
+        "--cluster-workers", min=1, max=1024, help="With --scheduler local: worker processes.")] = 2,
+    worker_memory: Annotated[str, typer.Option(
+        "--worker-memory", help="With --scheduler local: memory limit of each worker (Dask's units).")] = "3GiB",
+    part_points: Annotated[int, typer.Option(
+        "--part-points", min=1000, help="With --scheduler: about how many points each part of the cloud "
+                                        "(one task) holds.")] = 400_000,
 ):
     """Slice a point cloud into smooth B-spline contours, one set per layer.
 
@@ -658,9 +669,16 @@ def slice_command(
     with progress_bars(opts) as bars:
         cloud_ = _read(cloud, opts, bars)
         h = _layer_height(cloud_, opts)
-        from .core.slicer import slice_cloud
-        result = slice_cloud(cloud_, layer_height=h if opts.layers is None else None, layers=opts.layers,
-                             params=opts.slice_params(), progress=bars, z_start=opts.z_start)
+        if scheduler is None:
+            from .core.slicer import slice_cloud
+            result = slice_cloud(cloud_, layer_height=h if opts.layers is None else None, layers=opts.layers,
+                                 params=opts.slice_params(), progress=bars, z_start=opts.z_start)
+        else:
+            from .distributed.cluster import slice_cloud_on_cluster
+            result = slice_cloud_on_cluster(cloud_, layer_height=h if opts.layers is None else None,
+                                            layers=opts.layers, params=opts.slice_params(), progress=bars,
+                                            z_start=opts.z_start, scheduler=scheduler, workers=cluster_workers,
+                                            memory_limit=worker_memory, part_points=part_points)
     doc = result.to_dict()
     write_json_atomic(out, doc)
     summary, lines = _slice_summary(result)

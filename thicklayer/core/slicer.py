@@ -98,20 +98,35 @@ class SliceParams:
     incidence_power: float = 2.0
 
 
-def voxel_subsample(points: np.ndarray, cell: float) -> np.ndarray:
-    """Indices of one point per voxel of side ``cell`` (the lowest index), sorted; all if cell is tiny."""
+def voxel_subsample(points: np.ndarray, cell: float, origin: np.ndarray | None = None,
+                    reduce: bool | None = None) -> np.ndarray:
+    """Indices of one point per voxel of side ``cell`` (the lowest index), sorted; all if cell is tiny.
+
+    The grid starts at ``origin`` (default: the points' lowest corner). ``reduce`` forces the
+    decision (default: keep every point when the voxels would keep more than 80 % of them);
+    a part of a cloud (:mod:`thicklayer.distributed`) passes the whole cloud's origin and decision.
+    """
     n = len(points)
-    if not cell > 0:
+    if not cell > 0 or reduce is False:
         return np.arange(n)
-    key = np.floor((points - points.min(0)) / cell).astype(np.int64)
-    dims = key.max(0) + 1
-    if float(dims[0]) * dims[1] * dims[2] >= 2 ** 62:
-        return np.arange(n)
-    flat = (key[:, 0] * dims[1] + key[:, 1]) * dims[2] + key[:, 2]
-    _, first = np.unique(flat, return_index=True)
-    if len(first) > 0.8 * n:  # hardly any reduction: keep every point
+    first = voxel_firsts(points, cell, points.min(0) if origin is None else origin)
+    if first is None or (reduce is None and len(first) > 0.8 * n):  # hardly any reduction: keep every point
         return np.arange(n)
     return np.sort(first)
+
+
+def voxel_firsts(points: np.ndarray, cell: float, origin: np.ndarray) -> np.ndarray | None:
+    """The lowest index of the points in each occupied voxel of side ``cell`` from ``origin``
+    (None when the grid would be too large to number)."""
+    key = np.floor((points - origin) / cell).astype(np.int64)
+    lo = key.min(0)
+    key -= lo
+    dims = key.max(0) + 1
+    if float(dims[0]) * dims[1] * dims[2] >= 2 ** 62:
+        return None
+    flat = (key[:, 0] * dims[1] + key[:, 1]) * dims[2] + key[:, 2]
+    _, first = np.unique(flat, return_index=True)
+    return first
 
 
 def slab_boundaries(zmin: float, zmax: float, h: float, z0: float) -> np.ndarray:
@@ -177,6 +192,56 @@ ROBUST_C = 2.385
 CROSSING_NEIGHBOURS = 12
 
 
+def resolve_params(p: SliceParams, spacing: float, spacing90: float, noise: float, noise_tail: float,
+                   n_points: int, weighed: bool, source: str) -> tuple[SliceParams, float]:
+    """Every ``None`` of ``p`` derived from the cloud's statistics, and the robust constant.
+
+    ``spacing``, ``spacing90`` (mm) and ``noise`` (mm), ``noise_tail`` are those of
+    :mod:`thicklayer.core.stats`; ``weighed``: the points carry view directions that the
+    incidence weighting uses. Returns the resolved parameters and :attr:`Slicer.robust`.
+    """
+    for field in PARAM_RANGES:  # given values only: None is derived from the cloud below
+        value = getattr(p, field)
+        why = None if value is None else refusal(field, value, f"SliceParams.{field}")
+        if why:
+            raise InputError(f"{source}: {why}", hint=f"leave {field} out (None) for the default")
+    too_many = neighbours_refusal(p.neighbours, n_points, "SliceParams.neighbours")
+    if too_many:
+        raise InputError(f"{source}: {too_many[0]}", hint=too_many[1])
+    s = max(spacing, 1e-9)
+    ratio = noise / s
+    k = p.neighbours
+    if k is None:
+        # the surfel averages the noise over its k points: grow k with the
+        # squared noise-to-spacing ratio (20 when clean, 80 at ratio 0.2)
+        k = int(np.clip(round(20 * (1 + 75 * ratio * ratio)), 20, 80))
+    ridge = p.ridge
+    if ridge is None:
+        ridge = 1e-6 + 10.0 * ratio * ratio
+    # floors: contours closer than 1.5 mm, or detail finer than 1 mm of
+    # arc, do not matter for slabs 5-50 mm thick and only cost time on
+    # very dense clouds
+    sep = p.separation if p.separation is not None else max(4.0 * max(spacing90, s), 1.5)
+    pole = p.pole_spacing if p.pole_spacing is not None else max(2.5 * s, 1.0) * (1 + 4 * min(ratio, 1.0))
+    mf = p.min_feature if p.min_feature is not None else sep
+    # merged multi-view scans: where views overlap they disagree by more
+    # than their noise (registration error, grazing-angle bias), which
+    # shows as residuals with heavy tails. Without the views' directions
+    # to weigh them by, the surfels are fitted robustly, to the views
+    # that agree (bunny scans without views, 50 planes: contour ->
+    # reference p95 0.197 -> 0.175 mm)
+    robust = ROBUST_C if (k > 24 and noise_tail > HEAVY_TAILS and not weighed) else 0.0
+    vs = p.voter_spacing
+    if vs is None:
+        # clean clouds: every point votes (sparse votes leave gaps in the
+        # contours); noisy dense clouds: large neighbourhoods, fewer voters
+        # (not fewer still for the robust fit's second solve: at 3/4 of
+        # the radius the 40k-point bunny sample's sections broke open)
+        vs = s * np.sqrt(k / np.pi) / 2.0 if k > 24 else 0.0
+    return replace(p, neighbours=k, ridge=ridge, separation=sep, pole_spacing=pole, min_feature=mf,
+                   voter_spacing=float(vs)), robust
+
+
 class Slicer:
     """Holds a cloud's surfels so that any number of planes can be sliced.
 
@@ -226,47 +291,10 @@ class Slicer:
 
     # -- parameters ---------------------------------------------------------
     def _resolve(self, p: SliceParams) -> SliceParams:
-        for field in PARAM_RANGES:  # given values only: None is derived from the cloud below
-            value = getattr(p, field)
-            why = None if value is None else refusal(field, value, f"SliceParams.{field}")
-            if why:
-                raise InputError(f"{self.cloud.source}: {why}", hint=f"leave {field} out (None) for the default")
-        too_many = neighbours_refusal(p.neighbours, len(self.cloud.points), "SliceParams.neighbours")
-        if too_many:
-            raise InputError(f"{self.cloud.source}: {too_many[0]}", hint=too_many[1])
-        s = max(self.spacing, 1e-9)
-        ratio = self.noise / s
-        k = p.neighbours
-        if k is None:
-            # the surfel averages the noise over its k points: grow k with the
-            # squared noise-to-spacing ratio (20 when clean, 80 at ratio 0.2)
-            k = int(np.clip(round(20 * (1 + 75 * ratio * ratio)), 20, 80))
-        ridge = p.ridge
-        if ridge is None:
-            ridge = 1e-6 + 10.0 * ratio * ratio
-        # floors: contours closer than 1.5 mm, or detail finer than 1 mm of
-        # arc, do not matter for slabs 5-50 mm thick and only cost time on
-        # very dense clouds
-        sep = p.separation if p.separation is not None else max(4.0 * max(self.spacing90, s), 1.5)
-        pole = p.pole_spacing if p.pole_spacing is not None else max(2.5 * s, 1.0) * (1 + 4 * min(ratio, 1.0))
-        mf = p.min_feature if p.min_feature is not None else sep
-        # merged multi-view scans: where views overlap they disagree by more
-        # than their noise (registration error, grazing-angle bias), which
-        # shows as residuals with heavy tails. Without the views' directions
-        # to weigh them by, the surfels are fitted robustly, to the views
-        # that agree (bunny scans without views, 50 planes: contour ->
-        # reference p95 0.197 -> 0.175 mm)
         weighed = self.cloud.views is not None and p.incidence_power > 0
-        self.robust = ROBUST_C if (k > 24 and self.noise_tail > HEAVY_TAILS and not weighed) else 0.0
-        vs = p.voter_spacing
-        if vs is None:
-            # clean clouds: every point votes (sparse votes leave gaps in the
-            # contours); noisy dense clouds: large neighbourhoods, fewer voters
-            # (not fewer still for the robust fit's second solve: at 3/4 of
-            # the radius the 40k-point bunny sample's sections broke open)
-            vs = s * np.sqrt(k / np.pi) / 2.0 if k > 24 else 0.0
-        return replace(p, neighbours=k, ridge=ridge, separation=sep, pole_spacing=pole, min_feature=mf,
-                       voter_spacing=float(vs))
+        params, self.robust = resolve_params(p, self.spacing, self.spacing90, self.noise, self.noise_tail,
+                                             len(self.cloud.points), weighed, self.cloud.source)
+        return params
 
     @property
     def resolved(self) -> dict:

@@ -32,9 +32,22 @@ def point_spacing(points: np.ndarray, tree: cKDTree | None = None, quantile: flo
     if len(pts) < 2:
         return 0.0
     tree = tree if tree is not None else cKDTree(pts)
-    idx = _subsample(len(pts), _SUBSAMPLE)
-    d, _ = tree.query(pts[idx], k=2, workers=-1)
-    d = d[:, 1]
+    return spacing_from(nearest_distances(pts, tree, spacing_sample(len(pts))), quantile)
+
+
+def spacing_sample(n: int) -> np.ndarray:
+    """Indices of the points whose nearest-neighbour distances :func:`point_spacing` takes."""
+    return _subsample(n, _SUBSAMPLE)
+
+
+def nearest_distances(points: np.ndarray, tree: cKDTree, idx: np.ndarray) -> np.ndarray:
+    """Distance from each point ``points[idx]`` to its nearest other point of ``tree``, mm."""
+    d, _ = tree.query(points[idx], k=2, workers=-1)
+    return d[:, 1]
+
+
+def spacing_from(d: np.ndarray, quantile: float = 0.5) -> float:
+    """The ``quantile`` of the positive nearest-neighbour distances ``d`` (0 if none), mm."""
     d = d[d > 0]
     return float(np.quantile(d, quantile)) if d.size else 0.0
 
@@ -93,9 +106,19 @@ def noise_profile(points: np.ndarray, tree: cKDTree | None = None, k: int = 30) 
     if n < k + 1:
         return 0.0, 0.0
     tree = tree if tree is not None else cKDTree(pts)
-    idx = _subsample(n, 3000, seed=1)
-    _, nb = tree.query(pts[idx], k=k, workers=-1)
-    neigh = pts[nb] - pts[idx][:, None, :]
+    return noise_from(*local_fit_residuals(pts, tree, noise_sample(n), k))
+
+
+def noise_sample(n: int) -> np.ndarray:
+    """Indices of the points whose neighbourhoods :func:`noise_profile` fits."""
+    return _subsample(n, 3000, seed=1)
+
+
+def local_fit_residuals(points: np.ndarray, tree: cKDTree, idx: np.ndarray, k: int = 30):
+    """Residual RMS (corrected for 6 parameters) and residuals of a quadratic height field fitted to
+    the ``k`` nearest neighbours of each point ``points[idx]`` in its principal frame: (m,), (m, k), mm."""
+    _, nb = tree.query(points[idx], k=k, workers=-1)
+    neigh = points[nb] - points[idx][:, None, :]
     frames = local_frames(neigh)
     loc = np.einsum("nkd,ndj->nkj", neigh, frames)
     u, v, w = loc[..., 0], loc[..., 1], loc[..., 2]
@@ -105,6 +128,11 @@ def noise_profile(points: np.ndarray, tree: cKDTree | None = None, k: int = 30) 
     coef = np.linalg.solve(ata, atb[..., None])[..., 0]
     res = w - np.einsum("nki,ni->nk", a, coef)
     rms = np.sqrt((res ** 2).sum(axis=1) / (k - 6))
+    return rms, res
+
+
+def noise_from(rms: np.ndarray, res: np.ndarray) -> tuple[float, float]:
+    """:func:`noise_profile`'s two figures from the local fits' RMS and residuals."""
     r = np.abs(res.ravel())
     sigma = 1.4826 * float(np.median(r))
     tail = float(np.mean(r > 3 * sigma)) if sigma > 0 else 0.0

@@ -1,0 +1,132 @@
+"""Scale benchmark: slicing on a local Dask cluster against the in-process slicer.
+
+Every case on one torus cloud (Torus(55, 25) standing on its side, so that parts along the build
+axis have a real height), made here with a fixed seed; the same planes in both runs:
+
+* identity: the cluster's contours against the in-process ones (count, flags, control points; the
+  worst difference, mm; the target is <= 1e-6);
+* time per point: the cluster's wall time over the in-process wall time (target <= 1.3), driver
+  peak memory (the process's ``ru_maxrss``, target <= 1 GiB at 10M) and each worker's peak;
+* weak scaling: 1 worker with N points against 2 workers with 2N points (the same parts' size);
+* from the measured per-part cost, the time on paper for 1e9 points on 32 workers of 8 cores.
+
+Each run is a fresh process (so peaks belong to it). Timings on a shared machine drift: the two
+runs of a pair are measured back to back. Usage::
+
+    python bench/scale.py [--points 2000000] [--planes 500] [--part-points 400000] [--no-inprocess]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def cloud_points(n: int, seed: int = 0) -> np.ndarray:
+    from thicklayer.core.analytic import Torus
+
+    return Torus(55.0, 25.0, axis="x").sample(n, noise=0.02, seed=seed)
+
+
+def one_run(mode: str, n: int, planes: int, workers: int, part_points: int, out: str) -> None:
+    """One measured run in this process; writes its layers (npz) and figures (json) to ``out``."""
+    from thicklayer.core.io import cloud_from_array
+    from thicklayer.core.slicer import Slicer
+
+    cloud = cloud_from_array(cloud_points(n), recenter=False)
+    z = cloud.points[:, 2]
+    zs = z.min() + (np.arange(planes) + 0.5) * (z.max() - z.min()) / planes
+    t = time.perf_counter()
+    workers_peak = []
+    if mode == "inprocess":
+        layers = Slicer(cloud).slice_at(zs)
+    else:
+        import distributed
+
+        from thicklayer.distributed.cluster import slice_on_cluster
+
+        with distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                      memory_limit="3GiB", dashboard_address=":0") as lc, \
+                distributed.Client(lc) as c:
+            t = time.perf_counter()
+            layers = slice_on_cluster(cloud, zs, client=c, part_points=part_points)
+            wall = time.perf_counter() - t
+            workers_peak = list(c.run(lambda: resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024).values())
+    wall = time.perf_counter() - t if mode == "inprocess" else wall
+    flat = {}
+    for i, layer in enumerate(layers):
+        for j, c in enumerate(layer.contours):
+            flat[f"{i}_{j}"] = np.asarray(c.control_points)
+            flat[f"{i}_{j}_flags"] = np.array([c.closed, c.hole])
+    np.savez(out + ".npz", **flat)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    Path(out + ".json").write_text(json.dumps({"mode": mode, "points": n, "planes": planes, "workers": workers,
+                                               "wall_s": wall, "driver_peak_bytes": peak,
+                                               "worker_peak_bytes": workers_peak,
+                                               "contours": sum(len(x.contours) for x in layers)}))
+
+
+def run(mode, n, planes, workers, part_points, tag) -> dict:
+    out = str(ROOT / "bench" / "results" / f"scale_{tag}")
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    subprocess.run([sys.executable, __file__, "--one", mode, "--points", str(n), "--planes", str(planes),
+                    "--workers", str(workers), "--part-points", str(part_points), "--out", out], check=True)
+    return {**json.loads(Path(out + ".json").read_text()), "out": out}
+
+
+def worst_difference(a: str, b: str) -> float:
+    x, y = np.load(a + ".npz"), np.load(b + ".npz")
+    if sorted(x.files) != sorted(y.files):
+        return float("inf")
+    return max([float(np.abs(x[k].astype(float) - y[k].astype(float)).max()) for k in x.files] or [0.0])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--points", type=int, default=2_000_000)
+    ap.add_argument("--planes", type=int, default=500)
+    ap.add_argument("--part-points", type=int, default=400_000)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--no-inprocess", action="store_true")
+    ap.add_argument("--one")
+    ap.add_argument("--out")
+    a = ap.parse_args()
+    if a.one:
+        one_run(a.one, a.points, a.planes, a.workers, a.part_points, a.out)
+        return
+    gib = 1024 ** 3
+    cl = run("cluster", a.points, a.planes, a.workers, a.part_points, "cluster")
+    print(f"cluster, {a.workers} workers: {a.points:,} points, {a.planes} planes: {cl['wall_s']:.1f} s, driver peak "
+          f"{cl['driver_peak_bytes'] / gib:.2f} GiB, workers' peaks "
+          f"{', '.join(f'{w / gib:.2f}' for w in cl['worker_peak_bytes'])} GiB, {cl['contours']} contours")
+    if not a.no_inprocess:
+        ip = run("inprocess", a.points, a.planes, a.workers, a.part_points, "inprocess")
+        print(f"in-process: {ip['wall_s']:.1f} s, peak {ip['driver_peak_bytes'] / gib:.2f} GiB; "
+              f"time ratio cluster / in-process {cl['wall_s'] / ip['wall_s']:.2f} (target <= 1.3); "
+              f"worst contour difference {worst_difference(cl['out'], ip['out']):.3g} mm (target <= 1e-6)")
+    half = run("cluster", a.points // 2, a.planes // 2, 1, a.part_points, "cluster_half")
+    print(f"weak scaling: 1 worker, {a.points // 2:,} points: {half['wall_s']:.1f} s; {a.workers} workers, "
+          f"{a.points:,} points: {cl['wall_s']:.1f} s (efficiency {half['wall_s'] / cl['wall_s']:.2f})")
+    parts = max(1, a.points // a.part_points)
+    per_part = half["wall_s"] / max(1, (a.points // 2) // a.part_points)
+    cores = 32 * 8
+    n_parts = 1e9 / a.part_points
+    print(f"on paper, 1e9 points on 32 workers of 8 cores ({cores} tasks at once): {n_parts:,.0f} parts of "
+          f"{a.part_points:,} points at {per_part:.1f} s each (measured here, one core) -> "
+          f"{n_parts * per_part / cores / 60:.1f} min, plus the driver's share (reading and partitioning, "
+          f"measured here as the cluster run minus its parts: {max(0.0, cl['wall_s'] - parts * per_part / a.workers):.1f} s "
+          f"at {a.points:,} points)")
+
+
+if __name__ == "__main__":
+    main()
