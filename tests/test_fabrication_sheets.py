@@ -141,6 +141,25 @@ def test_dxf_contours_within_the_chord_tolerance_of_the_exact_b_splines(faces, s
         assert max(errors) > tol / 50  # an approximation, not needlessly fine
 
 
+@pytest.mark.parametrize("key", ["spline", "lines", "arcs"])
+def test_every_dxf_contour_is_flagged_closed(faces, sheet_files, key):
+    """CAM that reads the flag must see closed contours. Before: the SPLINEs were closed in shape (their
+    ends met) but their flags were 0, so ezdxf read them back as open; the polylines were flagged."""
+    for f, path in zip(faces, sheet_files[key]["dxf"]):
+        ents = [e for e in ezdxf.readfile(path).modelspace() if e.dxf.layer not in ("LABEL", "DOWELS")]
+        assert len(ents) == len(layered_curves(f)) > 0
+        for e in ents:
+            assert e.closed, (f.name, e.dxf.layer, e.dxftype())
+            if e.dxftype() == "SPLINE":  # AutoCAD's closed form: clamped, the last control point the first
+                assert e.dxf.flags & ezdxf.entities.Spline.PERIODIC
+                cp = np.asarray(e.control_points)
+                assert np.array_equal(cp[0], cp[-1])
+                # ezdxf's own flattening (what a CAM built on it draws) is one closed loop on the exact curve
+                pts = np.array([(v.x, v.y) for v in dxf_path.make_path(e).flattening(1e-4)])
+                (c,) = [c for (lay, c), x in zip(layered_curves(f), ents) if x is e]
+                assert curve_distance(c, pts).max() < 2e-4 and np.array_equal(pts[0], pts[-1])
+
+
 def test_arcs_are_fewer_than_segments(faces):
     c = faces[1].bottom[0]
     v, bulge = c.arcs(0.002)

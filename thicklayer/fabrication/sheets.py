@@ -18,7 +18,7 @@ side. Layers (DXF layer names, SVG group ids, the same in both):
 =================  ======================================================
 
 Curves are exact by default: DXF ``SPLINE`` entities (the clamped cubic,
-:meth:`~.curves.Curve.clamped`) and SVG cubic Beziers (one per knot span,
+:meth:`~.curves.Curve.clamped`, flagged closed and periodic) and SVG cubic Beziers (one per knot span,
 :meth:`~.curves.Curve.bezier`), which trace the builder's B-splines to
 rounding. For CAM that refuses splines, ``dxf_approx`` (mm) writes closed
 ``LWPOLYLINE`` s instead, of line segments or (``dxf_arcs``) circular arcs
@@ -129,9 +129,7 @@ def dxf_document(faces: SlabFaces, options: SheetOptions = SheetOptions(), dowel
         attrs = {"layer": layer}
         if options.dxf_approx is None:
             if c.degree == 3:
-                ctrl, knots = c.clamped()
-                msp.add_open_spline([(float(x), float(y)) for x, y in ctrl], degree=3,
-                                    knots=[float(k) for k in knots], dxfattribs=attrs)
+                closed_spline(msp, c, attrs)
             else:
                 msp.add_lwpolyline([(float(x), float(y)) for x, y in c.poles], format="xy", close=True,
                                    dxfattribs=attrs)
@@ -150,6 +148,25 @@ def dxf_document(faces: SlabFaces, options: SheetOptions = SheetOptions(), dowel
         msp.add_text(text, height=th, dxfattribs={"layer": "LABEL"}).set_placement(
             (float(box[0]), float(box[1]) - 2 * th - 1.6 * th * k))
     return doc
+
+
+def closed_spline(msp, c: Curve, attrs: dict):
+    """Add the cubic ``c`` to ``msp`` as a closed DXF ``SPLINE``, exactly.
+
+    The form AutoCAD writes for a closed smooth spline: the clamped B-spline
+    (:meth:`~.curves.Curve.clamped`, its last control point the first one) with
+    the closed and periodic flags set, so that CAM reading the flags takes it
+    as one closed contour and any reader that evaluates the knots over
+    ``[knots[3], knots[-4]]`` draws the builder's curve.
+    """
+    from ezdxf.entities import Spline
+
+    ctrl, knots = c.clamped()
+    pts = [(float(x), float(y)) for x, y in ctrl]
+    pts[-1] = pts[0]  # C(0) = C(n): the ends meet, bit-identical
+    spline = msp.add_open_spline(pts, degree=3, knots=[float(k) for k in knots], dxfattribs=attrs)
+    spline.dxf.flags = Spline.CLOSED | Spline.PERIODIC
+    return spline
 
 
 def write_dxf(path, faces: SlabFaces, options: SheetOptions = SheetOptions(), dowels: list | None = None) -> Path:
