@@ -134,6 +134,25 @@ def test_gcode_refuses_machine_settings_in_the_words_of_machine(capsys, clouds, 
     assert not (tmp_path / "g").exists()
 
 
+def test_gcode_that_cuts_nothing_says_every_reason_the_machine_limit_first(capsys, clouds, tmp_path):
+    """Before: 'no slab can be cut by this hot wire; first: slab 0 ...: a contour ends inside it', the one
+    reason of slab 0, though the towers 5 mm apart and the 20 mm travel stop every slab."""
+    rc, out, err = run(capsys, "gcode", clouds.sphere, "--layer-height", H, "--kerf", 500, "--travel-x", 20,
+                       "--travel-y", 20, "--span", 5, "-o", tmp_path / "nc", "--json")
+    line = one_error_line(err)
+    assert rc != 0 and json.loads(out)["exit_code"] == rc
+    assert "every slab: the towers are 5 mm apart (--span)" in line, line
+    why = line.split("no slab can be cut by this hot wire: ", 1)[1]
+    parts = [p.split(": ", 1) for p in why.split(" (hint: ")[0].split("; ")]
+    scopes = [scope for scope, _ in parts]
+    # the three machine limits stop all four slabs and come first; the capped ends stop slabs 0 and 3
+    assert scopes == ["every slab"] * 3 + ["slabs 0, 3"]
+    assert "--span" in parts[0][1] and "--travel-x" in parts[1][1] and "--travel-y" in parts[2][1]
+    assert "500 mm kerf" in parts[1][1] and "ends inside" in parts[3][1]
+    assert "(hint: give a --span wider than the slabs are thick)" in line
+    assert not (tmp_path / "nc").exists() or not any((tmp_path / "nc").iterdir())
+
+
 def test_output_folder_that_is_a_file(capsys, clouds, tmp_path):
     f = tmp_path / "taken"
     f.write_text("x")

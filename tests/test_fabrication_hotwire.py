@@ -258,8 +258,11 @@ def test_feed_is_set_at_the_foam_and_travel_stays_outside_the_block(programs):
         inside_now = in_block[0][k] or in_block[1][k] or in_block[0][k - 1] or in_block[1][k - 1]
         if not moves[k]["hooked"]:
             continue  # the wire is off the machine: the towers may pass over the block
-        if cutting[k]:
-            assert face_dist / minutes == pytest.approx(m.feed, rel=2e-3, abs=0.5)
+        if cutting[k]:  # at the feed, unless a tower would then outrun the travel feed (then at that)
+            tower = max(np.linalg.norm(P[k, :2] - P[k - 1, :2]), np.linalg.norm(P[k, 2:] - P[k - 1, 2:]))
+            assert face_dist / minutes <= m.feed * 1.002 + 0.5
+            assert face_dist / minutes == pytest.approx(m.feed, rel=2e-3, abs=0.5) or \
+                tower / minutes == pytest.approx(m.travel_feed, rel=2e-3, abs=0.5)
         elif inside_now:  # lead-in and lead-out: also at the foam feed
             assert face_dist / minutes <= m.feed * 1.002 + 0.5
         else:  # travel: outside the block on both faces, at the travel feed of the faster tower
@@ -321,10 +324,14 @@ def test_slabs_a_wire_cannot_cut_are_refused_with_one_line():
 
 def test_machine_limits_are_checked_and_named():
     faces = part_faces(skewed_part())
-    with pytest.raises(HotWireError) as e:
-        hotwire_program(faces[1], machine(span=1000.0, block_offset=None, travel_x=150.0))
+    with pytest.raises(HotWireError) as e:  # the outline fits, the side's slant extended to the towers not
+        hotwire_program(faces[1], machine(span=1000.0, block_offset=None, block_x=None, block_y=None,
+                                          travel_x=180.0))
     msg = str(e.value)
-    assert "\n" not in msg and faces[1].name in msg and "--span" in msg
+    assert "\n" not in msg and faces[1].name in msg and "--span" in msg and e.value.kind == "travel_x"
+    with pytest.raises(HotWireError) as e:  # the path round the 164.5 mm outline does not fit at all
+        hotwire_program(faces[1], machine(span=1000.0, block_offset=None, travel_x=150.0))
+    assert "165.5 mm wide" in str(e.value) and "--travel-x" in str(e.value) and e.value.kind == "travel_x"
     with pytest.raises(HotWireError):
         hotwire_program(faces[1], machine(span=10.0, block_offset=None))  # the block does not fit
     with pytest.raises(ValueError):
@@ -381,3 +388,86 @@ def test_twist_sets_what_a_kerf_can_keep_to(programs):
         bound = r * (1 - np.cos(np.radians(twist) / 2)) / 2
         assert prog.deviation()["max_mm"] <= bound + m.tolerance + 0.005
         assert f"turns up to {twist:.0f} deg along a ruling" in prog.text
+
+
+def move_speeds(text: str, m: Machine, faces) -> list[dict]:
+    """Per G1 move of a program (read here, from the words alone): its minutes, each axis's speed, the
+    wire's speed on the two block faces (mm/min) and whether either face's crossing is in the block at
+    either end. G93: a move takes 1 / F minutes; G94: F is the speed along the left tower's XY path (the
+    UV path where XY stands still)."""
+    moves = [mv for mv in read_gcode(text) if not mv["opens"]]
+    z_left = faces.z1 + m.block_offset
+    x0, y0, x1, y1 = outline_box(faces, m.margin)
+
+    def crossings(mv):
+        out = []
+        for z in (faces.z0, faces.z1):
+            frac = (z - (z_left - m.span)) / m.span
+            out.append(np.array([mv["U"] + frac * (mv["X"] - mv["U"]), mv["V"] + frac * (mv["Y"] - mv["V"])]))
+        return out
+
+    def in_block(p):
+        return m.block_x < p[0] < m.block_x + x1 - x0 and m.block_y < p[1] < m.block_y + y1 - y0
+
+    out, prev = [], dict(X=0.0, Y=0.0, U=0.0, V=0.0)
+    for mv in moves:
+        d = {a: mv[a] - prev[a] for a in "XYUV"}
+        if mv["mode"] == "G93":
+            minutes = 1.0 / mv["F"]
+        else:
+            xy = np.hypot(d["X"], d["Y"])
+            minutes = (xy if xy > 1e-9 else np.hypot(d["U"], d["V"])) / mv["F"]
+        face = max(np.linalg.norm(a - b) for a, b in zip(crossings(mv), crossings(prev)))
+        foam = any(in_block(p) for p in crossings(mv) + crossings(prev))
+        out.append(dict(minutes=minutes, axes={a: abs(d[a]) / minutes for a in "XYUV"}, face=face / minutes,
+                        foam=foam, line=mv))
+        prev = mv
+    return out
+
+
+LONG = dict(span=1000.0, block_offset=494.0, block_x=320.0, block_y=160.0)
+
+
+@pytest.mark.parametrize("kw", [dict(), dict(feed_mode="xy"), LONG, dict(LONG, feed=600.0, travel_feed=700.0)])
+def test_no_move_takes_an_axis_beyond_the_machine_limits(kw):
+    """Read with the reader here: no axis of any move runs faster than the travel feed (the fastest a tower
+    moves), the wire never crosses a face faster than the feed, and the header says both. Before: the
+    lead-in turned the wire from upright to the side's slant, so the towers, the slant extended to them,
+    ran at up to several times the feed, and the loop's moves were paced at the foam alone: a tower at
+    1,271 mm/min on the first two machines here, 3,705 and 7,410 mm/min on the 1 m spans."""
+    faces = part_faces(skewed_part())
+    m = machine(**kw)
+    for f in faces[:2]:
+        text = hotwire_program(f, m).text
+        speeds = move_speeds(text, m, f)
+        fastest = max(max(s["axes"].values()) for s in speeds)
+        assert fastest <= m.travel_feed * (1 + 1e-4), (f.name, fastest)
+        assert (f"(limits: the wire through the foam at most {m.feed:g} mm/min on either block face, each tower "
+                f"[X/Y, U/V] at most {m.travel_feed:g} mm/min in every move") in text
+        foam = [s for s in speeds if s["line"]["hooked"] and s["foam"]]
+        # (the coordinates are rounded to 1e-4 mm: a short move reads up to 0.2 % off, as in the test above)
+        assert len(foam) > 50 and max(s["face"] for s in foam) <= m.feed * 1.002 + 0.5
+
+
+def test_no_negative_zero_is_written():
+    """Before: the automatic placement shifts the block so that the lowest X is 0, which came out as
+    X-0.0000 (a -1e-14 rounded)."""
+    faces = part_faces(skewed_part())
+    for f in faces[:2]:
+        for m in (Machine(span=SPAN, kerf=KERF), machine(), machine(mirror_x=True, block_x=80.0)):
+            text = hotwire_program(f, m).text
+            assert not re.search(r"-0\.0*(?![0-9])", text), re.search(r".*-0\.0*(?![0-9]).*", text).group(0)
+
+
+def test_travel_refusal_names_the_bevel_farthest_from_vertical():
+    """Before: the message named the largest signed bevel (+40 here) though the -59 deg side is the one
+    the wire's line takes farthest out."""
+    from thicklayer.build import build_part
+
+    layers = [Layer(0, 0.0, [wobbly(0, 0, 30, 30, wob=0.0)]), Layer(1, 12.0, [wobbly(15, 0, 25, 25, wob=0.0)])]
+    (f,) = part_faces(build_part(layers, sides="slanted"))
+    lo, hi = f.bevel_deg
+    assert lo < -50 and 35 < hi < -lo
+    with pytest.raises(HotWireError) as e:
+        hotwire_program(f, Machine(span=1000.0, kerf=KERF, travel_x=200.0))
+    assert f"a {lo:+.0f} deg bevel" in e.value.message and e.value.kind == "travel_x"

@@ -237,7 +237,7 @@ def register(app: typer.Typer) -> None:
         """
         from ..errors import InputError
         from .faces import part_faces
-        from .hotwire import HotWireError, hotwire_program
+        from .hotwire import HotWireError, hotwire_program, machine_limits, refusal_summary
 
         t0 = time.perf_counter()
         if sides == base.Sides.curved:
@@ -252,20 +252,29 @@ def register(app: typer.Typer) -> None:
         with base.progress_bars(opts) as bars:
             cloud_, part, reg = _part(cloud, opts, sides, base.Vertical.mid, bars, base)
             holes = reg.by_slab() if reg else {}
-            programs, skipped = [], []
+            programs, skipped, refused = [], [], []
+            all_faces = part_faces(part)
             with bars.stage("gcode"):
-                for f in part_faces(part):
+                for f in all_faces:
+                    # every reason, the machine's limits first (they stop a slab whatever its shape)
+                    reasons = machine_limits(f, machine)
                     if f.wire_refusal is not None:
-                        skipped.append({"slab": f.index, "name": f.name, "why": f.wire_refusal})
-                        continue
-                    try:
-                        programs.append(hotwire_program(f, machine, holes.get(f.index, [])))
-                    except HotWireError as e:  # beyond the machine, or no lead: say so, cut the others
-                        skipped.append({"slab": f.index, "name": f.name, "why": str(e)})
+                        reasons.append(HotWireError(f.wire_refusal, kind="shape"))
+                    if not reasons:
+                        try:
+                            programs.append(hotwire_program(f, machine, holes.get(f.index, [])))
+                        except HotWireError as e:  # beyond the machine, or no lead: say so, cut the others
+                            reasons.append(e)
+                    if reasons:
+                        refused.append((f.index, reasons))
+                        skipped.append({"slab": f.index, "name": f.name, "why": str(reasons[0]),
+                                        "reasons": [str(e) for e in reasons]})
             if not programs:
-                why = skipped[0]["why"] if skipped else f"{cloud}: no slab"
-                raise HotWireError(f"no slab can be cut by this hot wire; first: {why}",
-                                   hint="cut the slabs from their sheets (thicklayer sheets)")
+                if not refused:
+                    raise HotWireError(f"{cloud}: no slab to cut")
+                why, hint = refusal_summary(refused, len(all_faces))
+                raise HotWireError(f"no slab can be cut by this hot wire: {why}",
+                                   hint=hint or "cut the slabs from their sheets (thicklayer sheets)")
             written = []
             with bars.stage("export"):
                 for p in programs:
@@ -290,7 +299,8 @@ def register(app: typer.Typer) -> None:
                   f"turns {w['twist_deg']:.0f} deg along a ruling), which a {kerf:g} mm kerf cannot follow exactly; "
                   "a thinner wire (--kerf) or thinner slabs follow it closer"
                   for w in written if w["deviation_mm"] > CUT_TOLERANCE_MM]
-        lines += [f"  skipped {s['name']}: {s['why'].split('): ', 1)[-1]}" for s in skipped]
+        lines += [f"  skipped {s['name']}: {'; '.join(r.split('): ', 1)[-1] for r in s['reasons'])}"
+                  for s in skipped]
         _finish(base, opts, summary, lines, reg, t0)
 
     @app.command("assembly")

@@ -59,6 +59,15 @@ the wire's paths on the two block faces (inverse-time ``G93`` words, or with
 same time). All moves are ``G1`` (the wire never sweeps through foam at an
 uncontrolled speed); travels go over the block at ``travel_feed``.
 
+``travel_feed`` is also the fastest a tower moves at all: where the wire's
+line is extended far past the block (a long span, a slanted side), a tower
+can have to run several times as fast as the wire at the foam (above all in
+a lead-in, where the wire turns from upright to the side's slant), and such a
+move is slowed until neither tower (X/Y, U/V) exceeds ``travel_feed``. So no
+move of the program takes a tower faster than ``travel_feed`` or the wire
+through the foam faster than ``feed``; the header says both, and how many
+moves were slowed.
+
 The program assumes the wire starts at X0 Y0 U0 V0, clear of the block, and
 ends there.
 """
@@ -82,7 +91,15 @@ FeedMode = Literal["inverse-time", "xy"]
 
 
 class HotWireError(ThickLayerError, ValueError):
-    """A slab cannot be cut by the hot wire as asked (shape, machine size or placement)."""
+    """A slab cannot be cut by the hot wire as asked (shape, machine size or placement).
+
+    ``kind`` names the reason's kind, the same for every slab it stops (``span``, ``travel_x``,
+    ``travel_y``, ``below_0``, ``shape``, ``lead``, ...): what :func:`refusal_summary` groups by.
+    """
+
+    def __init__(self, message: str, hint: str | None = None, kind: str = "other"):
+        super().__init__(message, hint=hint)
+        self.kind = kind
 
 
 @dataclass(frozen=True)
@@ -548,6 +565,7 @@ class _Writer:
         self.face_pos: np.ndarray | None = None
         self.bounds = [np.inf, -np.inf, np.inf, -np.inf]  # X min/max, Y min/max over both towers
         self.fmt = f"{{:.{machine.decimals}f}}"
+        self.slowed: list[float] = []  # foam speeds (mm/min) of cutting moves slowed for the towers' limit
 
     def tower(self, line: Line) -> np.ndarray:
         """X Y U V of a wire position (extended from the face crossings to the tower planes)."""
@@ -561,7 +579,7 @@ class _Writer:
         return np.r_[L, R]
 
     def move(self, line: Line, cutting: bool) -> None:
-        target = np.round(self.tower(line), self.m.decimals)
+        target = np.round(self.tower(line), self.m.decimals) + 0.0  # + 0.0: no negative zero (X-0.0000)
         faces = self.pl.to_machine(np.vstack([line.bottom, line.top])).ravel()
         if np.all(np.abs(target - self.pos) < 0.5 * 10 ** -self.m.decimals):
             self.face_pos = faces
@@ -571,12 +589,13 @@ class _Writer:
             self.bounds[0], self.bounds[1] = min(self.bounds[0], c), max(self.bounds[1], c)
         for c in (Y, V):
             self.bounds[2], self.bounds[3] = min(self.bounds[2], c), max(self.bounds[3], c)
+        tower = max(np.hypot(*(target[:2] - self.pos[:2])), np.hypot(*(target[2:] - self.pos[2:])))
+        minutes = tower / self.m.travel_feed  # no tower ever faster than travel_feed
         if cutting and self.face_pos is not None:
             dist = max(np.hypot(*(faces[:2] - self.face_pos[:2])), np.hypot(*(faces[2:] - self.face_pos[2:])))
-            minutes = dist / self.m.feed
-        else:
-            dist = max(np.hypot(*(target[:2] - self.pos[:2])), np.hypot(*(target[2:] - self.pos[2:])))
-            minutes = dist / self.m.travel_feed
+            if dist / self.m.feed < minutes * (1 - 1e-9):
+                self.slowed.append(dist / minutes)
+            minutes = max(minutes, dist / self.m.feed)
         minutes = max(minutes, 1e-9)
         if self.m.feed_mode == "inverse-time":
             f = 1.0 / minutes
@@ -592,6 +611,11 @@ class _Writer:
 
     def comment(self, s: str) -> None:
         self.lines.append(f"({_clean(s)})")
+
+
+def _fixed(v: float, digits: int) -> str:
+    """``v`` with ``digits`` decimals, never as a negative zero."""
+    return f"{round(float(v), digits) + 0.0:.{digits}f}"
 
 
 def _clean(s: str) -> str:
@@ -622,10 +646,10 @@ def plan_loops(faces: SlabFaces, machine: Machine, pl: Placement) -> list[Loop]:
             if found is None:
                 if hole:
                     raise HotWireError(f"{what}: found no straight lead from a start hole to the side",
-                                       hint="cut this slab from its sheet with a CNC")
+                                       hint="cut this slab from its sheet with a CNC", kind="lead")
                 raise HotWireError(f"{what}: the wire cannot reach it from outside the block without cutting "
                                    "another piece (it sits inside a hole or behind another piece)",
-                                   hint="cut this slab from its sheet with a CNC")
+                                   hint="cut this slab from its sheet with a CNC", kind="lead")
             u0, starts = found
             n = side.n
             u = np.unique(np.r_[np.mod(us[:-1] - u0, n), 0.0]) + u0  # start at u0, keep every sample
@@ -646,10 +670,88 @@ def placement(faces: SlabFaces, machine: Machine, block_x: float, block_y: float
     h = faces.thickness
     a = (machine.span - h) / 2 if machine.block_offset is None else float(machine.block_offset)
     if a < 0 or a + h > machine.span:
-        raise HotWireError(f"{faces.label}: a {h:g} mm block {a:g} mm from the left tower does not fit between "
-                           f"towers {machine.span:g} mm apart", hint="leave --block-offset unset to centre it")
+        raise HotWireError(f"{faces.label}: {_span_why(h, machine)}", hint=_span_hint(machine), kind="span")
     return Placement(float(box[0]), float(box[1]), float(box[2]), float(box[3]), machine.margin, block_x,
                      block_y, a, faces.z1, h, machine.span, machine.mirror_x, machine.lead_in)
+
+
+def _span_why(h: float, machine: Machine) -> str:
+    if machine.block_offset is None:
+        return f"the towers are {machine.span:g} mm apart (--span), too close for a {h:g} mm thick block"
+    return (f"a {h:g} mm block {machine.block_offset:g} mm from the left tower (--block-offset) does not fit "
+            f"between towers {machine.span:g} mm apart (--span)")
+
+
+def _span_hint(machine: Machine) -> str:
+    if machine.block_offset is None:
+        return "give a --span wider than the slabs are thick"
+    return "leave --block-offset unset to centre the block, or widen --span"
+
+
+def steepest_bevel(faces: SlabFaces) -> float:
+    """The bevel (degrees, signed) farthest from vertical: the one that takes the wire farthest out."""
+    lo, hi = faces.bevel_deg or (0.0, 0.0)
+    return lo if abs(lo) > abs(hi) else hi
+
+
+def machine_limits(faces: SlabFaces, machine: Machine) -> list[HotWireError]:
+    """What keeps a slab of this size off ``machine`` whatever its shape, before any cut is planned.
+
+    The block must fit between the towers, and the wire's path round the slab (its outline box grown
+    by the kerf) within each axis's travel: the tower planes lie beyond both block faces, so a tower
+    travels at least as far as the wire does at the faces. Each reason is a :class:`HotWireError`
+    whose ``kind`` (``span``, ``travel_x``, ``travel_y``) is the same for every slab it stops.
+    """
+    out = []
+    h = faces.thickness
+    a = (machine.span - h) / 2 if machine.block_offset is None else machine.block_offset
+    if a < 0 or a + h > machine.span:
+        out.append(HotWireError(f"{faces.label}: {_span_why(h, machine)}", hint=_span_hint(machine), kind="span"))
+    box = faces.bbox()
+    for axis, name in ((0, "x"), (1, "y")):
+        need = float(box[2 + axis] - box[axis]) + machine.kerf
+        travel = machine.travel_x if axis == 0 else machine.travel_y
+        if need > travel + 1e-9:
+            what = "wide" if axis == 0 else "tall"
+            out.append(HotWireError(
+                f"{faces.label}: the wire's path round the slab is {need:.1f} mm {what} (the outline, "
+                f"{need - machine.kerf:.1f} mm, and the {machine.kerf:g} mm kerf), more than the "
+                f"{travel:g} mm {name.upper()} travel (--travel-{name})",
+                hint="a machine with more travel, a thinner --kerf, or cut the slab from its sheet",
+                kind=f"travel_{name}"))
+    return out
+
+
+def refusal_summary(refused: list[tuple[int, list[HotWireError]]], slabs: int) -> tuple[str, str | None]:
+    """One line saying every distinct reason why slabs cannot be cut, and a hint.
+
+    ``refused``: per slab (index, reasons). Reasons are grouped by kind; a kind that stops every
+    one of the ``slabs`` slabs comes first (a machine limit: nothing else matters until it is
+    changed), then the others, the most common first, each with the slabs it stops.
+    """
+    groups: dict[str, list[tuple[int, HotWireError]]] = {}
+    for index, reasons in refused:
+        for e in reasons:
+            key = e.kind if e.kind != "other" else e.message
+            groups.setdefault(key, []).append((index, e))
+    machine_kinds = ("span", "travel_x", "travel_y", "below_0")
+
+    def order(item):
+        key, hits = item
+        slabs_hit = {i for i, _ in hits}
+        return (len(slabs_hit) < slabs, key not in machine_kinds, -len(slabs_hit), min(slabs_hit))
+
+    parts, hint = [], None
+    for key, hits in sorted(groups.items(), key=order):
+        _, first = hits[0]
+        idx = sorted({i for i, _ in hits})
+        scope = ("every slab" if len(idx) == slabs and slabs > 1 else
+                 f"slab{'s' if len(idx) > 1 else ''} {', '.join(str(i) for i in idx)}")
+        why = first.message.split("): ", 1)[1] if first.message.startswith("slab ") and "): " in first.message \
+            else first.message
+        parts.append(f"{scope}: {why}")
+        hint = hint or first.hint
+    return "; ".join(parts), hint
 
 
 def hotwire_program(faces: SlabFaces, machine: Machine | None = None, holes: list | None = None) -> Program:
@@ -667,10 +769,13 @@ def hotwire_program(faces: SlabFaces, machine: Machine | None = None, holes: lis
         reached by a straight lead, or the towers would leave their travel.
     """
     machine = machine or Machine()
+    limits = machine_limits(faces, machine)
+    if limits:
+        raise limits[0]
     if faces.wire_refusal is not None:
-        raise HotWireError(faces.wire_refusal)
+        raise HotWireError(faces.wire_refusal, kind="shape")
     if not faces.wire:
-        raise HotWireError(f"{faces.label}: nothing to cut")
+        raise HotWireError(f"{faces.label}: nothing to cut", kind="shape")
     pl = placement(faces, machine, machine.lead_in if machine.block_x is None else machine.block_x,
                    0.0 if machine.block_y is None else machine.block_y)
     loops = plan_loops(faces, machine, pl)
@@ -690,14 +795,15 @@ def _check_travel(faces: SlabFaces, machine: Machine, w: _Writer) -> None:
     hint = ("shorten the wire span (--span), give the block a place (--block-x, --block-y), "
             "or cut the slab from its sheet")
     if x0 < -1e-9 or y0 < -1e-9:
-        raise HotWireError(f"{faces.label}: a tower would go to X/U {x0:.1f}, Y/V {y0:.1f} mm, below 0", hint=hint)
+        raise HotWireError(f"{faces.label}: a tower would go to X/U {x0:.1f}, Y/V {y0:.1f} mm, below 0", hint=hint,
+                           kind="below_0")
     if x1 > machine.travel_x + 1e-9:
         raise HotWireError(f"{faces.label}: the towers need X/U up to {x1:.1f} mm, the machine has "
-                           f"{machine.travel_x:g} mm (a {faces.bevel_deg[1] if faces.bevel_deg else 0:.0f} deg "
-                           "bevel extended to the towers)", hint=hint)
+                           f"{machine.travel_x:g} mm (a {steepest_bevel(faces):+.0f} deg bevel extended to the "
+                           "towers)", hint=hint, kind="travel_x")
     if y1 > machine.travel_y + 1e-9:
         raise HotWireError(f"{faces.label}: the towers need Y/V up to {y1:.1f} mm, the machine has "
-                           f"{machine.travel_y:g} mm", hint=hint)
+                           f"{machine.travel_y:g} mm", hint=hint, kind="travel_y")
 
 
 def _write(faces: SlabFaces, machine: Machine, pl: Placement, loops: list[Loop], holes=None) -> _Writer:
@@ -710,11 +816,12 @@ def _write(faces: SlabFaces, machine: Machine, pl: Placement, loops: list[Loop],
     w.comment(f"machine: towers {machine.span:g} mm apart; left tower X/Y traces the top face z {faces.z1:g}, "
               f"right tower U/V the bottom face z {faces.z0:g}")
     w.comment(f"block: foam {bw:.1f} x {bh:.1f} x {faces.thickness:.6g} mm (outline + {pl.margin:g} mm), near edge at "
-              f"X {pl.block_x:.3f}, bottom at Y {pl.block_y:.3f}, top face {pl.block_offset:.3f} mm from the left "
+              f"X {_fixed(pl.block_x, 3)}, bottom at Y {_fixed(pl.block_y, 3)}, top face {pl.block_offset:.3f} mm from the left "
               f"tower, bottom face {pl.block_offset + pl.h:.3f} mm")
     w.comment(pl.header())
     w.comment(f"kerf {machine.kerf:g} mm [path {machine.kerf / 2:g} mm off the sides], feed {machine.feed:g} mm/min "
               f"at the foam, path tolerance {machine.tolerance:g} mm")
+    limits_at = len(w.lines)  # the speed limits are said here once the moves are known
     twist = max(lp.side.twist_deg() for lp in loops)
     if machine.kerf > 0 and twist > 1.0:
         r = machine.kerf / 2
@@ -726,8 +833,8 @@ def _write(faces: SlabFaces, machine: Machine, pl: Placement, loops: list[Loop],
                      f"{held:.4f} mm at nine heights"))
     for k, hole in enumerate(holes or []):
         X, Y = pl.to_machine(np.array([[hole.x, hole.y]]))[0]
-        w.comment(f"dowel hole {k}: {hole.diameter:g} mm through the block along the wire at X {X:.2f} Y {Y:.2f} "
-                  f"[slab x {hole.x:.2f} y {hole.y:.2f}]: drill it after cutting")
+        w.comment(f"dowel hole {k}: {hole.diameter:g} mm through the block along the wire at X {_fixed(X, 2)} "
+                  f"Y {_fixed(Y, 2)} [slab x {_fixed(hole.x, 2)} y {_fixed(hole.y, 2)}]: drill it after cutting")
     w.comment("start with the wire homed at X0 Y0 U0 V0, clear of the block")
     w.text("G21")
     w.text("G90")
@@ -743,8 +850,8 @@ def _write(faces: SlabFaces, machine: Machine, pl: Placement, loops: list[Loop],
             if heated:
                 w.text("M5")
                 heated = False
-            w.comment(f"{lp.label}: drill a start hole through the block from X {tt[0]:.2f} Y {tt[1]:.2f} on the "
-                      f"top face to X {tb[0]:.2f} Y {tb[1]:.2f} on the bottom face")
+            w.comment(f"{lp.label}: drill a start hole through the block from X {_fixed(tt[0], 2)} Y {_fixed(tt[1], 2)} "
+                      f"on the top face to X {_fixed(tb[0], 2)} Y {_fixed(tb[1], 2)} on the bottom face")
             w.text("M0 (unhook the wire: the towers move to the start hole)")
             _travel(w, here, start, y_safe, direct=True)
             w.text(f"M0 (thread the wire through the start hole of {_clean(lp.label)} and hook it again)")
@@ -778,6 +885,12 @@ def _write(faces: SlabFaces, machine: Machine, pl: Placement, loops: list[Loop],
         _travel(w, here, _flat(pl.to_slab(np.zeros((1, 2)))[0]), y_safe)
     w.text("G94")
     w.text("M2")
+    said = (f"limits: the wire through the foam at most {machine.feed:g} mm/min on either block face, each tower "
+            f"[X/Y, U/V] at most {machine.travel_feed:g} mm/min in every move")
+    if w.slowed:
+        said += (f"; {len(w.slowed)} cutting moves slowed to keep the towers within it [down to "
+                 f"{min(w.slowed):.0f} mm/min at the foam]")
+    w.lines.insert(limits_at, f"({_clean(said)})")
     return w
 
 
