@@ -153,6 +153,29 @@ def test_gcode_that_cuts_nothing_says_every_reason_the_machine_limit_first(capsy
     assert not (tmp_path / "nc").exists() or not any((tmp_path / "nc").iterdir())
 
 
+def test_close_gaps_help_says_what_the_commands_do(capsys, tmp_path):
+    """Before: sheets, gcode and assembly said '--close-gaps ... Default: off' but closed the gaps. Here a
+    sphere with a 25 degree wedge missing (every section open): closed by default, refused with
+    --no-close-gaps, and the help says so."""
+    import re
+
+    from thicklayer.core.analytic import Sphere
+
+    for command in ("sheets", "gcode", "assembly"):
+        rc, out, _ = run(capsys, command, "--help")
+        text = re.sub(r"[\s│]+", " ", out)
+        (said,) = re.findall(r"--close-gaps --no-close-gaps <bool> (.*?Default: \w+)", text)
+        assert rc == 0 and said.endswith("Default: on") and "refuses" in said, said
+    p = Sphere(40.0).sample(2500, seed=3)
+    a = np.degrees(np.arctan2(p[:, 1], p[:, 0]))
+    cloud = tmp_path / "wedge.xyz"
+    np.savetxt(cloud, p[(a < 0) | (a > 25)], fmt="%.7g")
+    rc, _, err = run(capsys, "sheets", cloud, "--layer-height", 30, "--no-close-gaps", "-o", tmp_path / "a")
+    assert rc == cli.EXIT_CODES["method"] and "contour is open" in one_error_line(err)
+    rc, out, err = run(capsys, "sheets", cloud, "--layer-height", 30, "-o", tmp_path / "b", "--json")
+    assert rc == 0 and json.loads(out)["slabs"] == 3, err
+
+
 def test_output_folder_that_is_a_file(capsys, clouds, tmp_path):
     f = tmp_path / "taken"
     f.write_text("x")

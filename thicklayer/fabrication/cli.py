@@ -83,6 +83,24 @@ def _folder(path: Path, base, names: list[str]) -> Path:
     return p
 
 
+#: What --close-gaps does in these commands (they build, so gaps are closed unless told not to; :func:`_part`).
+CLOSE_GAPS_HELP = ("Close contours left open by gaps in the scan (an open base, a shadow) across the gap, as "
+                   "build does: a slab needs a closed contour. --no-close-gaps refuses to build a slab on an "
+                   "open contour instead.")
+
+
+def _slicer_options(base) -> list:
+    """The slicer options as these commands take them: ``--close-gaps`` on unless ``--no-close-gaps``."""
+    from dataclasses import replace
+
+    out = []
+    for o in base.SLICER_OPTIONS:
+        if o.field == "close_gaps":
+            o = replace(o, help=CLOSE_GAPS_HELP, default="on")
+        out.append((o.field, base._slicer_annotation(o), None))
+    return out
+
+
 def _part(cloud: Path, opts, sides, vertical, bars, base):
     """Read, slice, build (and drill): (cloud, part, registration or None)."""
     opts.slicer.setdefault("close_gaps", True)
@@ -111,8 +129,10 @@ def register(app: typer.Typer) -> None:
     """Add ``sheets``, ``gcode`` and ``assembly`` to the ``thicklayer`` app."""
     from .. import cli as base
 
+    slicer = _slicer_options(base)
+
     @app.command("sheets")
-    @base.with_options(base.LAYERS, base.READING, base.SLICER, DOWELS, base.OUTPUT)
+    @base.with_options(base.LAYERS, base.READING, slicer, DOWELS, base.OUTPUT)
     def sheets_command(
         cloud: base.CloudArg,
         output: OutDir,
@@ -167,7 +187,7 @@ def register(app: typer.Typer) -> None:
         _finish(base, opts, summary, lines, reg, t0)
 
     @app.command("gcode")
-    @base.with_options(base.LAYERS, base.READING, base.SLICER, DOWELS, base.OUTPUT)
+    @base.with_options(base.LAYERS, base.READING, slicer, DOWELS, base.OUTPUT)
     def gcode_command(
         cloud: base.CloudArg,
         output: OutDir,
@@ -180,7 +200,9 @@ def register(app: typer.Typer) -> None:
                                   help="Wire speed through the foam (on the faster block face), mm/min. "
                                        "Default: 300.")] = 300.0,
         travel_feed: Annotated[float, _o("--travel-feed", panel="Cut", metavar="MM/MIN",
-                                         help="Speed of moves outside the foam, mm/min. Default: 1000.")] = 1000.0,
+                                         help="Speed of moves outside the foam, and the fastest a tower moves "
+                                              "at all: a cut that would need a tower faster is slowed, mm/min. "
+                                              "Default: 1000.")] = 1000.0,
         lead_in: Annotated[float, _o("--lead-in", panel="Cut", metavar="MM",
                                      help="Straight run before the wire enters the block (and after it leaves), "
                                           "mm. Default: 5.")] = 5.0,
@@ -304,7 +326,7 @@ def register(app: typer.Typer) -> None:
         _finish(base, opts, summary, lines, reg, t0)
 
     @app.command("assembly")
-    @base.with_options(base.LAYERS, base.READING, base.SLICER, DOWELS, base.OUTPUT)
+    @base.with_options(base.LAYERS, base.READING, slicer, DOWELS, base.OUTPUT)
     def assembly_command(
         cloud: base.CloudArg,
         output: Annotated[Path, typer.Option("--output", "-o", metavar="PART.step", show_default=False,
