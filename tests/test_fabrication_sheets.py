@@ -382,3 +382,40 @@ def test_assembly_names_and_places_every_slab(tmp_path):
             z0 = s.z0 if in_place else 0.0
             assert name == s.name and (bb.zmin, bb.zmax) == pytest.approx((z0, z0 + s.z1 - s.z0), abs=1e-6)
     assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".")]  # atomic: no temporary left
+
+
+def test_one_sheet_is_one_solid_per_physical_piece(tmp_path):
+    """A slab where contours merge inside it is built as pieces that touch on the step's plane (here: one
+    block below, two above it on its top, as the kernel makes them) and a separate piece beside them. The
+    STEP assembly and the split files hold one solid for the touching pieces and one for the separate
+    piece, as the sheet list says (solids = 2), named without suffixes. Before: 4 unfused solids, which
+    a CAD program shows as layer_000_0 ... layer_000_3, while sheets.csv said solids=2."""
+    from types import SimpleNamespace
+
+    import cadquery as cq
+
+    from thicklayer.fabrication import assembly
+    from thicklayer.fabrication.assembly import read_assembly, write_assembly, write_split
+    from thicklayer.fabrication.faces import SlabFaces
+    from thicklayer.fabrication.sheets import sheet_rows
+    from thicklayer.kernel.export import read_step
+    from thicklayer.kernel.occ import volume
+
+    def box(x, y, z, dx, dy, dz):
+        return cq.Solid.makeBox(dx, dy, dz, cq.Vector(x, y, z))
+
+    pieces = [box(0, 0, 10, 20, 10, 4), box(0, 0, 14, 6, 10, 6), box(14, 0, 14, 6, 10, 6), box(40, 0, 10, 5, 5, 10)]
+    slab = SimpleNamespace(index=0, name="layer_000", z0=10.0, z1=20.0, solids=pieces, kinds=["split", "loft"],
+                           volume=800 + 360 + 360 + 250.0, plan=SimpleNamespace(specs=["split", "loft"]))
+    (row,) = sheet_rows([SlabFaces(0, slab.name, slab.z0, slab.z1, kinds=slab.kinds)], [slab.volume])
+    write_assembly(tmp_path / "a.step", [slab])
+    (comp,) = read_assembly(tmp_path / "a.step")
+    got = cq.Shape.cast(comp["shape"]).Solids()
+    assert comp["name"] == "layer_000" and len(got) == row["solids"]
+    assert sorted(round(s.Volume(), 6) for s in got) == [250.0, 1520.0] and all(s.isValid() for s in got)
+    (path,) = write_split(tmp_path / "a.step", [slab])
+    ((name, shape),) = read_step(path)
+    assert name == "layer_000" and len(cq.Shape.cast(shape).Solids()) == 2
+    assert volume(shape, precise=True) == pytest.approx(slab.volume, rel=1e-9)
+    sheet = assembly.sheet_solids(slab)
+    assert sheet.note is None and len(sheet.solids) == 2

@@ -11,19 +11,88 @@ bottom face.
 With ``split``, every slab goes to its own file (``<stem>_<name>.step``),
 standing on z = 0 as a CAM operator loads a plate (``in_place`` keeps the
 build-frame heights instead). Every file is written atomically.
+
+A slab's product holds one solid per physical piece of the sheet (the
+``solids`` of the sheet list): where contours split or merge inside a slab the
+builder makes the pieces below and above the step as separate solids that
+touch on its plane; they are fused here into one solid (:func:`sheet_solids`),
+so a CAD program shows one body where the shop cuts one.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 from ..kernel.export import label_name, read_xcaf_step, write_step, write_xcaf_step
 
+#: A fused sheet must hold the volume of the pieces it was fused from this closely (relative, + 1 mm^3):
+#: touching pieces only share faces (adaptive integrals 7e-8 to 5e-7 apart on split slabs).
+FUSE_REL_TOL = 1e-5
+#: Within this (relative) by OCCT's quick Gauss rule the fused volume is taken as it is; the quick rule
+#: was 2e-4 to 7e-4 off the adaptive integral on the split slabs of a torus on its side. A fuse that
+#: drops or doubles a piece is off by the piece.
+QUICK_REL_TOL = 2e-3
 
-def _slab_shape(slab):
-    from ..build import _slab_shape as shape
 
-    return shape(slab)
+@dataclass
+class SheetSolids:
+    """The solids of one slab as the shop sees them: one per physical piece."""
+
+    solids: list  # TopoDS_Solid
+    note: str | None = None  # why touching pieces were left unfused, if they were
+
+    def shape(self):
+        """One solid, or a compound of the separate pieces."""
+        if len(self.solids) == 1:
+            return self.solids[0]
+        from OCP.BRep import BRep_Builder
+        from OCP.TopoDS import TopoDS_Compound
+
+        comp = TopoDS_Compound()
+        b = BRep_Builder()
+        b.MakeCompound(comp)
+        for s in self.solids:
+            b.Add(comp, s)
+        return comp
+
+
+def sheet_solids(slab) -> SheetSolids:
+    """The slab's solids with the pieces that touch (a split or merge step inside it) fused into one.
+
+    A slab whose solids are already one per solid of its plan (separate pieces) is returned as it is;
+    else all its solids are fused (OCCT, seconds per slab), and the result is kept if every solid is
+    valid and they hold the pieces' volume. If not, the pieces stay as they were and ``note`` says so.
+    """
+    from ..errors import LoftError
+    from ..kernel import occ
+
+    shapes = [s.wrapped for s in slab.solids]
+    plan = getattr(slab, "plan", None)
+    if plan is None or len(shapes) <= max(1, len(plan.specs)):
+        return SheetSolids(shapes)
+    from OCP.BRepAlgoAPI import BRepAlgoAPI_Fuse
+
+    where = f"{slab.name}: fusing its {len(shapes)} touching pieces"
+    try:
+        fused = occ.solids_of(occ._boolean(BRepAlgoAPI_Fuse(), shapes[:1], shapes[1:], slab.name))
+        if not fused or len(fused) > len(plan.specs):
+            raise LoftError(f"it made {len(fused)} solids of {len(plan.specs)} pieces")
+        for f in fused:
+            occ.check_solid(f, slab.name, "")
+        want = float(slab.volume)  # the pieces' volume, from the build
+        held = sum(occ.volume(f) for f in fused)
+        if abs(held - want) > QUICK_REL_TOL * want:  # OCCT's quick rule may be off: integrate properly
+            held = sum(occ.volume(f, precise=True) for f in fused)
+        if abs(held - want) > FUSE_REL_TOL * want + 1.0:
+            raise LoftError(f"the fused solids hold {held:.6g} mm^3, the pieces {want:.6g} mm^3")
+    except LoftError as e:
+        return SheetSolids(shapes, f"{where} failed ({e.message}): they are written as {len(shapes)} solids")
+    return SheetSolids(fused)
+
+
+def _shapes(slabs, sheets):
+    return [s.shape() for s in sheets] if sheets is not None else [sheet_solids(s).shape() for s in slabs]
 
 
 def _moved(shape, dz: float):
@@ -41,8 +110,11 @@ def _moved(shape, dz: float):
     return mk.Shape()
 
 
-def write_assembly(path, slabs, assembly_name: str = "part") -> Path:
-    """One STEP assembly: a component per slab, named and placed at its height (see the module docstring)."""
+def write_assembly(path, slabs, assembly_name: str = "part", sheets: list[SheetSolids] | None = None) -> Path:
+    """One STEP assembly: a component per slab, named and placed at its height (see the module docstring).
+
+    ``sheets``: the slabs' :func:`sheet_solids`, if already made (else they are made here).
+    """
     from OCP.gp import gp_Trsf, gp_Vec
     from OCP.TCollection import TCollection_ExtendedString
     from OCP.TDataStd import TDataStd_Name
@@ -54,8 +126,8 @@ def write_assembly(path, slabs, assembly_name: str = "part") -> Path:
     tool = XCAFDoc_DocumentTool.ShapeTool_s(doc.Main())
     top = tool.NewShape()
     TDataStd_Name.Set_s(top, TCollection_ExtendedString(assembly_name))
-    for s in slabs:
-        local = _moved(_slab_shape(s), -s.z0)
+    for s, shape in zip(slabs, _shapes(slabs, sheets)):
+        local = _moved(shape, -s.z0)
         label = tool.AddShape(local, False)
         TDataStd_Name.Set_s(label, TCollection_ExtendedString(s.name))
         t = gp_Trsf()
@@ -73,11 +145,10 @@ def split_paths(path, slabs) -> list[Path]:
     return [p.with_name(f"{p.stem}_{s.name}{p.suffix or '.step'}") for s in slabs]
 
 
-def write_split(path, slabs, in_place: bool = False) -> list[Path]:
+def write_split(path, slabs, in_place: bool = False, sheets: list[SheetSolids] | None = None) -> list[Path]:
     """One STEP file per slab (product named after the slab), standing on z = 0 unless ``in_place``."""
     out = []
-    for s, target in zip(slabs, split_paths(path, slabs)):
-        shape = _slab_shape(s)
+    for s, target, shape in zip(slabs, split_paths(path, slabs), _shapes(slabs, sheets)):
         out.append(write_step(target, [(s.name, shape if in_place else _moved(shape, -s.z0))]))
     return out
 

@@ -351,7 +351,7 @@ def register(app: typer.Typer) -> None:
         \b
           thicklayer assembly samples/bunny.ply --axis y --layer-height 12 --dowels 2 --split -o out/bunny.step
         """
-        from .assembly import split_paths, write_assembly, write_split
+        from .assembly import sheet_solids, split_paths, write_assembly, write_split
 
         t0 = time.perf_counter()
         _check_dowels(opts)
@@ -365,18 +365,19 @@ def register(app: typer.Typer) -> None:
         with base.progress_bars(opts) as bars:
             cloud_, part, reg = _part(cloud, opts, sides, vertical, bars, base)
             with bars.stage("step"):
-                files = [str(write_assembly(target, part.slabs, target.stem))]
+                sheets = [sheet_solids(s) for s in part.slabs]  # touching pieces of a slab fused into one
+                files = [str(write_assembly(target, part.slabs, target.stem, sheets))]
                 if split:
                     for p in split_paths(target, part.slabs):
                         base.preflight(p, (p.suffix,), "-o")
-                    files += [str(p) for p in write_split(target, part.slabs, in_place)]
+                    files += [str(p) for p in write_split(target, part.slabs, in_place, sheets)]
             if stl_target is not None:
                 with bars.stage("stl"):
                     base.write_atomic(stl_target, part.export_stl)
                     files.append(str(stl_target))
         summary = {"command": "assembly", "source": str(cloud), "files": files,
-                   "slabs": [{"index": s.index, "name": s.name, "z0": s.z0, "z1": s.z1, "volume_mm3": s.volume}
-                             for s in part.slabs],
+                   "slabs": [{"index": s.index, "name": s.name, "z0": s.z0, "z1": s.z1, "volume_mm3": s.volume,
+                              "solids": len(sh.solids)} for s, sh in zip(part.slabs, sheets)],
                    "registration": reg.to_dict() if reg else None,
                    "timings_s": {**part.timings, "wall": time.perf_counter() - t0}}
         lines = _built_lines(base, cloud_, part) + [
@@ -385,6 +386,7 @@ def register(app: typer.Typer) -> None:
             lines.append(f"wrote {len(part.slabs)} slab files {Path(files[1]).name} ... {Path(files[len(part.slabs)]).name}")
         if stl_target is not None:
             lines.append(f"wrote {stl_target}")
+        lines += [f"  {sh.note}" for sh in sheets if sh.note]
         _finish(base, opts, summary, lines, reg, t0)
 
 
