@@ -83,6 +83,24 @@ def _folder(path: Path, base, names: list[str]) -> Path:
     return p
 
 
+#: What --close-gaps does in these commands (they build, so gaps are closed unless told not to; :func:`_part`).
+CLOSE_GAPS_HELP = ("Close contours left open by gaps in the scan (an open base, a shadow) across the gap, as "
+                   "build does: a slab needs a closed contour. --no-close-gaps refuses to build a slab on an "
+                   "open contour instead.")
+
+
+def _slicer_options(base) -> list:
+    """The slicer options as these commands take them: ``--close-gaps`` on unless ``--no-close-gaps``."""
+    from dataclasses import replace
+
+    out = []
+    for o in base.SLICER_OPTIONS:
+        if o.field == "close_gaps":
+            o = replace(o, help=CLOSE_GAPS_HELP, default="on")
+        out.append((o.field, base._slicer_annotation(o), None))
+    return out
+
+
 def _part(cloud: Path, opts, sides, vertical, bars, base):
     """Read, slice, build (and drill): (cloud, part, registration or None)."""
     opts.slicer.setdefault("close_gaps", True)
@@ -111,8 +129,10 @@ def register(app: typer.Typer) -> None:
     """Add ``sheets``, ``gcode`` and ``assembly`` to the ``thicklayer`` app."""
     from .. import cli as base
 
+    slicer = _slicer_options(base)
+
     @app.command("sheets")
-    @base.with_options(base.LAYERS, base.READING, base.SLICER, DOWELS, base.OUTPUT)
+    @base.with_options(base.LAYERS, base.READING, slicer, DOWELS, base.OUTPUT)
     def sheets_command(
         cloud: base.CloudArg,
         output: OutDir,
@@ -167,7 +187,7 @@ def register(app: typer.Typer) -> None:
         _finish(base, opts, summary, lines, reg, t0)
 
     @app.command("gcode")
-    @base.with_options(base.LAYERS, base.READING, base.SLICER, DOWELS, base.OUTPUT)
+    @base.with_options(base.LAYERS, base.READING, slicer, DOWELS, base.OUTPUT)
     def gcode_command(
         cloud: base.CloudArg,
         output: OutDir,
@@ -180,7 +200,9 @@ def register(app: typer.Typer) -> None:
                                   help="Wire speed through the foam (on the faster block face), mm/min. "
                                        "Default: 300.")] = 300.0,
         travel_feed: Annotated[float, _o("--travel-feed", panel="Cut", metavar="MM/MIN",
-                                         help="Speed of moves outside the foam, mm/min. Default: 1000.")] = 1000.0,
+                                         help="Speed of moves outside the foam, and the fastest a tower moves "
+                                              "at all: a cut that would need a tower faster is slowed, mm/min. "
+                                              "Default: 1000.")] = 1000.0,
         lead_in: Annotated[float, _o("--lead-in", panel="Cut", metavar="MM",
                                      help="Straight run before the wire enters the block (and after it leaves), "
                                           "mm. Default: 5.")] = 5.0,
@@ -237,7 +259,7 @@ def register(app: typer.Typer) -> None:
         """
         from ..errors import InputError
         from .faces import part_faces
-        from .hotwire import HotWireError, hotwire_program
+        from .hotwire import HotWireError, hotwire_program, machine_limits, refusal_summary
 
         t0 = time.perf_counter()
         if sides == base.Sides.curved:
@@ -252,20 +274,29 @@ def register(app: typer.Typer) -> None:
         with base.progress_bars(opts) as bars:
             cloud_, part, reg = _part(cloud, opts, sides, base.Vertical.mid, bars, base)
             holes = reg.by_slab() if reg else {}
-            programs, skipped = [], []
+            programs, skipped, refused = [], [], []
+            all_faces = part_faces(part)
             with bars.stage("gcode"):
-                for f in part_faces(part):
+                for f in all_faces:
+                    # every reason, the machine's limits first (they stop a slab whatever its shape)
+                    reasons = machine_limits(f, machine)
                     if f.wire_refusal is not None:
-                        skipped.append({"slab": f.index, "name": f.name, "why": f.wire_refusal})
-                        continue
-                    try:
-                        programs.append(hotwire_program(f, machine, holes.get(f.index, [])))
-                    except HotWireError as e:  # beyond the machine, or no lead: say so, cut the others
-                        skipped.append({"slab": f.index, "name": f.name, "why": str(e)})
+                        reasons.append(HotWireError(f.wire_refusal, kind="shape"))
+                    if not reasons:
+                        try:
+                            programs.append(hotwire_program(f, machine, holes.get(f.index, [])))
+                        except HotWireError as e:  # beyond the machine, or no lead: say so, cut the others
+                            reasons.append(e)
+                    if reasons:
+                        refused.append((f.index, reasons))
+                        skipped.append({"slab": f.index, "name": f.name, "why": str(reasons[0]),
+                                        "reasons": [str(e) for e in reasons]})
             if not programs:
-                why = skipped[0]["why"] if skipped else f"{cloud}: no slab"
-                raise HotWireError(f"no slab can be cut by this hot wire; first: {why}",
-                                   hint="cut the slabs from their sheets (thicklayer sheets)")
+                if not refused:
+                    raise HotWireError(f"{cloud}: no slab to cut")
+                why, hint = refusal_summary(refused, len(all_faces))
+                raise HotWireError(f"no slab can be cut by this hot wire: {why}",
+                                   hint=hint or "cut the slabs from their sheets (thicklayer sheets)")
             written = []
             with bars.stage("export"):
                 for p in programs:
@@ -290,11 +321,12 @@ def register(app: typer.Typer) -> None:
                   f"turns {w['twist_deg']:.0f} deg along a ruling), which a {kerf:g} mm kerf cannot follow exactly; "
                   "a thinner wire (--kerf) or thinner slabs follow it closer"
                   for w in written if w["deviation_mm"] > CUT_TOLERANCE_MM]
-        lines += [f"  skipped {s['name']}: {s['why'].split('): ', 1)[-1]}" for s in skipped]
+        lines += [f"  skipped {s['name']}: {'; '.join(r.split('): ', 1)[-1] for r in s['reasons'])}"
+                  for s in skipped]
         _finish(base, opts, summary, lines, reg, t0)
 
     @app.command("assembly")
-    @base.with_options(base.LAYERS, base.READING, base.SLICER, DOWELS, base.OUTPUT)
+    @base.with_options(base.LAYERS, base.READING, slicer, DOWELS, base.OUTPUT)
     def assembly_command(
         cloud: base.CloudArg,
         output: Annotated[Path, typer.Option("--output", "-o", metavar="PART.step", show_default=False,
@@ -319,7 +351,7 @@ def register(app: typer.Typer) -> None:
         \b
           thicklayer assembly samples/bunny.ply --axis y --layer-height 12 --dowels 2 --split -o out/bunny.step
         """
-        from .assembly import split_paths, write_assembly, write_split
+        from .assembly import sheet_solids, split_paths, write_assembly, write_split
 
         t0 = time.perf_counter()
         _check_dowels(opts)
@@ -333,18 +365,19 @@ def register(app: typer.Typer) -> None:
         with base.progress_bars(opts) as bars:
             cloud_, part, reg = _part(cloud, opts, sides, vertical, bars, base)
             with bars.stage("step"):
-                files = [str(write_assembly(target, part.slabs, target.stem))]
+                sheets = [sheet_solids(s) for s in part.slabs]  # touching pieces of a slab fused into one
+                files = [str(write_assembly(target, part.slabs, target.stem, sheets))]
                 if split:
                     for p in split_paths(target, part.slabs):
                         base.preflight(p, (p.suffix,), "-o")
-                    files += [str(p) for p in write_split(target, part.slabs, in_place)]
+                    files += [str(p) for p in write_split(target, part.slabs, in_place, sheets)]
             if stl_target is not None:
                 with bars.stage("stl"):
                     base.write_atomic(stl_target, part.export_stl)
                     files.append(str(stl_target))
         summary = {"command": "assembly", "source": str(cloud), "files": files,
-                   "slabs": [{"index": s.index, "name": s.name, "z0": s.z0, "z1": s.z1, "volume_mm3": s.volume}
-                             for s in part.slabs],
+                   "slabs": [{"index": s.index, "name": s.name, "z0": s.z0, "z1": s.z1, "volume_mm3": s.volume,
+                              "solids": len(sh.solids)} for s, sh in zip(part.slabs, sheets)],
                    "registration": reg.to_dict() if reg else None,
                    "timings_s": {**part.timings, "wall": time.perf_counter() - t0}}
         lines = _built_lines(base, cloud_, part) + [
@@ -353,6 +386,7 @@ def register(app: typer.Typer) -> None:
             lines.append(f"wrote {len(part.slabs)} slab files {Path(files[1]).name} ... {Path(files[len(part.slabs)]).name}")
         if stl_target is not None:
             lines.append(f"wrote {stl_target}")
+        lines += [f"  {sh.note}" for sh in sheets if sh.note]
         _finish(base, opts, summary, lines, reg, t0)
 
 
