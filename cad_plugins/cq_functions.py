@@ -25,7 +25,6 @@ Functions
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any
 
 import cadquery as cq
@@ -35,10 +34,10 @@ from OCP.Geom import Geom_BSplineCurve
 from OCP.gp import gp_Pnt, gp_Trsf
 from OCP.TColgp import TColgp_Array1OfPnt
 
-from thicklayer.core.io import cloud_from_array, read_cloud
+from thicklayer.core.arguments import as_cloud as core_as_cloud
 from thicklayer.core.slicer import SliceParams, slice_cloud
 from thicklayer.core.types import Cloud, Contour
-from thicklayer.errors import InputError, LoftError
+from thicklayer.errors import LoftError
 from thicklayer.kernel.occ import _ints, _reals  # OCCT arrays from sequences (the kernel's helpers)
 
 #: Slab colours of :func:`assembly`, cycled (r, g, b in [0, 1]).
@@ -52,18 +51,10 @@ COLOURS = ((0.85, 0.65, 0.40), (0.55, 0.70, 0.85), (0.60, 0.80, 0.55), (0.85, 0.
 def as_cloud(cloud, units: str = "mm", axis="z") -> Cloud:
     """A :class:`~thicklayer.core.types.Cloud` from a path, an (n, 3) array (in ``units``) or a Cloud.
 
-    ``units`` and ``axis`` apply to paths and arrays; a Cloud is taken as it is.
+    ``units`` and ``axis`` apply to paths and arrays; a Cloud is taken as it is
+    (:func:`thicklayer.core.arguments.as_cloud`).
     """
-    if isinstance(cloud, Cloud):
-        return cloud
-    if isinstance(cloud, (str, Path)):
-        return read_cloud(cloud, units=units, axis=axis)
-    try:
-        arr = np.asarray(cloud, dtype=float)
-    except (TypeError, ValueError):
-        raise InputError(f"cannot use a {type(cloud).__name__} as a cloud",
-                         hint="give a file path, an (n, 3) array of points or a thicklayer Cloud") from None
-    return cloud_from_array(arr, units=units, axis=axis)
+    return core_as_cloud(cloud, units=units, axis=axis)
 
 
 def input_location(frame) -> cq.Location:
@@ -117,16 +108,19 @@ def contour_edge(contour: Contour, z: float, cloud: Cloud | None = None) -> cq.E
 
 def contour_wires(cloud, *, layer_height: float | None = None, layers: int | None = None,
                   z_values=None, units: str = "mm", axis="z", close_gaps: bool = True,
-                  params: SliceParams | None = None, closed_only: bool = False) -> list[cq.Wire]:
+                  params: SliceParams | None = None, closed_only: bool = False,
+                  z_start: float | None = None) -> list[cq.Wire]:
     """The contours of every layer as exact B-spline wires, input frame, mm.
 
     Parameters
     ----------
     cloud : str, path, (n, 3) array or Cloud
     layer_height : float, mm, optional
-        Planes at ``zmin + (i + 1/2) layer_height`` along the build axis (as ``slice_cloud``).
+        One plane per slab that :func:`slabs` makes from the same arguments, at
+        the middle of the slab's share of the part (``slice_cloud``'s planes,
+        :func:`thicklayer.core.planes.slice_heights`).
     layers : int, optional
-        Number of evenly spaced planes instead.
+        Number of slabs of equal thickness instead.
     z_values : array of float, mm, optional
         Explicit plane heights in the build frame instead.
     units, axis
@@ -138,6 +132,8 @@ def contour_wires(cloud, *, layer_height: float | None = None, layers: int | Non
         Slicer parameters (then ``close_gaps`` is theirs).
     closed_only : bool
         Leave out open contours.
+    z_start : float, mm, optional
+        Height one slab plane passes through (build frame), as for :func:`slabs`.
 
     Returns
     -------
@@ -148,7 +144,8 @@ def contour_wires(cloud, *, layer_height: float | None = None, layers: int | Non
     """
     c = as_cloud(cloud, units, axis)
     params = params or SliceParams(close_gaps=close_gaps)
-    result = slice_cloud(c, layer_height=layer_height, layers=layers, z_values=z_values, params=params)
+    result = slice_cloud(c, layer_height=layer_height, layers=layers, z_values=z_values, params=params,
+                         z_start=z_start)
     return [cq.Wire.assembleEdges([contour_edge(ct, layer.z, c)])
             for layer in result.layers for ct in layer.contours if ct.closed or not closed_only]
 
@@ -282,11 +279,11 @@ def thicklayer_slabs(self: cq.Workplane, cloud, *, layer_height: float | None = 
 def thicklayer_contours(self: cq.Workplane, cloud, *, layer_height: float | None = None,
                         layers: int | None = None, z_values=None, units: str = "mm", axis="z",
                         close_gaps: bool = True, params: SliceParams | None = None,
-                        closed_only: bool = False) -> cq.Workplane:
+                        closed_only: bool = False, z_start: float | None = None) -> cq.Workplane:
     """Workplane method: a new Workplane whose stack holds every contour as a wire (see :func:`contour_wires`)."""
     return self.newObject(contour_wires(cloud, layer_height=layer_height, layers=layers, z_values=z_values,
                                         units=units, axis=axis, close_gaps=close_gaps, params=params,
-                                        closed_only=closed_only))
+                                        closed_only=closed_only, z_start=z_start))
 
 
 #: What :func:`extend` adds to a Workplane class.

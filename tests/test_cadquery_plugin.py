@@ -153,7 +153,7 @@ def test_array_path_and_cloud_are_the_same_input(points, cloud, tmp_path):
     by_path = plugin.as_cloud(path, axis="y")
     assert np.allclose(by_path.points, cloud.points, atol=1e-5)
     assert plugin.as_cloud(cloud) is cloud
-    with pytest.raises(ValueError, match="cannot use a dict as a cloud"):
+    with pytest.raises(ValueError, match="cloud must be a thicklayer Cloud, .* got a dict"):
         plugin.as_cloud({"x": 1})
 
 

@@ -260,13 +260,15 @@ def test_a_plane_through_a_flat_face_is_named_in_a_note():
 
 
 def test_z_start_moves_the_mid_layer_planes():
+    """One plane per slab of build_part's grid, at the middle of the slab's share of the part."""
     z = plane_heights(0.0, 20.0, 5.0, z_start=2.5)
-    assert np.allclose(z, [0.0, 5.0, 10.0, 15.0, 20.0])  # slabs -2.5..2.5, ..., 17.5..22.5
+    # slabs -2.5..2.5, ..., 17.5..22.5: the end slabs hold 0..2.5 and 17.5..20 of the part
+    assert np.allclose(z, [1.25, 5.0, 10.0, 15.0, 18.75])
     assert np.allclose(plane_heights(0.0, 20.0, 5.0, z_start=0.0), plane_heights(0.0, 20.0, 5.0))
-    assert np.allclose(plane_heights(0.0, 20.0, 4.0, z_start=-30.0), [0.0, 4.0, 8.0, 12.0, 16.0, 20.0])
-    # with a count, the layers span from the lower of z_start and the bottom
-    assert np.allclose(plane_heights(0.0, 20.0, layers=2, z_start=-4.0), [2.0, 14.0])
-    with pytest.raises(InputError, match="--z-start must be a number"):
+    assert np.allclose(plane_heights(0.0, 20.0, 4.0, z_start=-30.0), [1.0, 4.0, 8.0, 12.0, 16.0, 19.0])
+    # with a count, the thinnest slabs through z_start that make that many: -4, 8, 20
+    assert np.allclose(plane_heights(0.0, 20.0, layers=2, z_start=-4.0), [4.0, 14.0])
+    with pytest.raises(InputError, match="z_start must be a finite number"):
         plane_heights(0.0, 20.0, 5.0, z_start=float("nan"))
     with pytest.raises(InputError, match="layer height 50 mm is larger"):
         plane_heights(0.0, 20.0, 50.0, z_start=1.0)
@@ -327,10 +329,10 @@ def test_robust_surfels_are_off_when_the_views_are_known():
     ("neighbours", 5000, "is more than the cloud's 2,000 points")])
 def test_slice_params_out_of_range_are_refused_from_python(field, bad, words):
     """The command line's ranges hold for Python callers (a CadQuery script) too: one InputError that
-    names the cloud and the field, before any work (before: a numpy error deep in the fit, or empty
-    layers with band -1)."""
+    names the field (and the cloud, where its size matters), before any work (before: a numpy error
+    deep in the fit, or empty layers with band -1)."""
     cloud = cloud_from_array(Sphere(20.0).sample(2000, seed=1))
-    with pytest.raises(InputError, match=rf"<array>: SliceParams\.{field} .*{words}") as err:
+    with pytest.raises(InputError, match=rf"SliceParams\.{field} .*{words}") as err:
         Slicer(cloud, SliceParams(**{field: bad}))
     assert err.value.hint
 

@@ -78,13 +78,13 @@ def section_estimates(cloud_path: Path, h: float, axis: str = "z") -> tuple[floa
     Returns the prismatoid sum ``h/6 (A0 + 4 Am + A1)`` of the section areas, the
     mid-section prism sum ``h Am`` and the number of slabs with material.
     """
-    from thicklayer.build import _planes
     from thicklayer.core.io import read_cloud
+    from thicklayer.core.planes import slab_planes
     from thicklayer.core.slicer import SliceParams, Slicer
 
     cloud = read_cloud(cloud_path, axis=axis)
     z = cloud.points[:, 2]
-    zs = _planes(float(z.min()), float(z.max()), h, None, None)
+    zs = slab_planes(float(z.min()), float(z.max()), h)
     slicer = Slicer(cloud, SliceParams(close_gaps=True))
     a = [layer.area for layer in slicer.slice_at(zs)]
     m = [layer.area for layer in slicer.slice_at(0.5 * (zs[:-1] + zs[1:]))]

@@ -43,7 +43,6 @@ Every file is written atomically.
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -237,26 +236,6 @@ def _remesh(part: Part, tolerance: float):
 
 
 # -- the entry point ---------------------------------------------------------------
-def _planes(zmin: float, zmax: float, layer_height, layers, z_start) -> np.ndarray:
-    if (layer_height is None) == (layers is None):
-        raise InputError("give exactly one of layer_height (mm) or layers (a count)")
-    if layers is not None:
-        if int(layers) != layers or layers < 1:
-            raise InputError(f"layers must be a whole number >= 1, got {layers}")
-        base = zmin if z_start is None else float(z_start)
-        h = (zmax - min(base, zmin)) / int(layers)
-    else:
-        h = float(layer_height)
-        if not (h > 0 and math.isfinite(h)):
-            raise InputError(f"layer_height must be a positive number of mm, got {layer_height}")
-    if h > zmax - zmin + 1e-9 and layers is None:
-        raise InputError(f"layer height {h:g} mm is larger than the part ({zmax - zmin:.4g} mm tall)",
-                         hint=f"use at most {zmax - zmin:.4g} mm")
-    from .core.slicer import slab_boundaries
-
-    return slab_boundaries(zmin, zmax, h, zmin if z_start is None else float(z_start))
-
-
 def build_part(source, *, layer_height: float | None = None, layers: int | None = None,
                sides: Sides = "slanted", vertical: Vertical = "mid", params: BuildParams | None = None,
                progress: ProgressFn = None, z_start: float | None = None, slice_params=None) -> Part:
@@ -264,8 +243,10 @@ def build_part(source, *, layer_height: float | None = None, layers: int | None 
 
     Parameters
     ----------
-    source : Cloud, Slicer, SliceResult or list of Layer
-        A cloud (sliced here), a :class:`~thicklayer.core.slicer.Slicer`
+    source : Cloud, (n, 3) array, path, Slicer, SliceResult or list of Layer
+        A cloud (sliced here; an array of points in mm or a scan file's path
+        is made one first, see :func:`~thicklayer.core.arguments.as_cloud`),
+        a :class:`~thicklayer.core.slicer.Slicer`
         (any object with ``slice_at(z_values) -> list[Layer]`` and a
         ``cloud``), or contours already sliced at the slab planes (their
         heights are the planes; ``sides`` "vertical" or "slanted" only, and
@@ -284,6 +265,8 @@ def build_part(source, *, layer_height: float | None = None, layers: int | None 
     progress : callable(stage, done, total), optional
     z_start : float, mm, optional
         Height one plane passes through (default: the cloud's lowest point).
+        The planes are :func:`~thicklayer.core.planes.slab_planes`, the same
+        rule as ``slice_cloud``'s (one section per slab).
     slice_params : SliceParams, optional
         For the slicer made when ``source`` is a cloud (default: defaults
         with ``close_gaps=True``, since a solid needs closed contours).
@@ -303,7 +286,13 @@ def build_part(source, *, layer_height: float | None = None, layers: int | None 
     from .kernel.slabs import build_slabs
     from .kernel.union import union
 
-    params = params or BuildParams()
+    if params is None:
+        params = BuildParams()
+    elif not isinstance(params, BuildParams):
+        raise InputError(f"params must be a BuildParams or None, got a {type(params).__name__}",
+                         hint="e.g. BuildParams(mesh_tolerance=0.05)")
+    if progress is not None and not callable(progress):
+        raise InputError(f"progress must be a function (stage, done, total) or None, got {progress!r}")
     if sides not in ("vertical", "slanted", "curved"):
         raise InputError(f"sides must be 'vertical', 'slanted' or 'curved', got {sides!r}")
     if vertical not in ("mid", "outer"):
@@ -311,9 +300,26 @@ def build_part(source, *, layer_height: float | None = None, layers: int | None 
     timings: dict[str, float] = {}
     t = time.perf_counter()
     frame: dict[str, Any] = {}
-    if isinstance(source, Cloud):
-        from .core.slicer import SliceParams, Slicer
+    from .core.planes import slab_planes
+    from .core.slicer import SliceParams, Slicer
 
+    if slice_params is not None and not isinstance(slice_params, SliceParams):
+        raise InputError(f"slice_params must be a SliceParams or None, got a {type(slice_params).__name__}")
+    if not (hasattr(source, "slice_at") or isinstance(source, SliceResult) or _layer_list(source)):
+        from .core.arguments import as_cloud
+
+        try:
+            source = as_cloud(source, name="source")
+        except InputError as exc:
+            if "must be a thicklayer Cloud" not in exc.message:
+                raise  # a path or an array the reader refused: its own message
+            raise InputError(f"source must be a Cloud, an (n, 3) array of points (mm), the path of a scan "
+                             f"file, a Slicer, a SliceResult or a list of Layer; {exc.message.split('; ')[-1]}",
+                             hint=exc.hint) from None
+    if isinstance(source, Cloud):
+        cloud = source
+        z = np.asarray(cloud.points, float)[:, 2]
+        zs = slab_planes(float(z.min()), float(z.max()), layer_height, layers, z_start)  # before any slicing
         # a solid needs closed contours: close the gaps an open scan leaves unless told otherwise
         source = Slicer(source, slice_params or SliceParams(close_gaps=True), progress)
     if hasattr(source, "slice_at"):
@@ -321,7 +327,7 @@ def build_part(source, *, layer_height: float | None = None, layers: int | None 
         frame = cloud.frame_dict() if hasattr(cloud, "frame_dict") else {}
         z = np.asarray(cloud.points, float)[:, 2]
         extent = (float(z.min()), float(z.max()))
-        zs = _planes(*extent, layer_height, layers, z_start)
+        zs = slab_planes(*extent, layer_height, layers, z_start)
 
         def sampler(z_values):
             return [layer.contours for layer in source.slice_at(np.asarray(z_values, float))]
@@ -331,8 +337,6 @@ def build_part(source, *, layer_height: float | None = None, layers: int | None 
         plane_notes = [n for layer in plane_layers for n in getattr(layer, "notes", [])]
     else:
         lays = source.layers if isinstance(source, SliceResult) else list(source)
-        if not lays or not all(isinstance(x, Layer) for x in lays):
-            raise InputError("source must be a Cloud, a Slicer, a SliceResult or a list of Layer")
         if isinstance(source, SliceResult):
             frame = dict(source.frame)
         if layer_height is not None or layers is not None or z_start is not None:
@@ -372,6 +376,11 @@ def build_part(source, *, layer_height: float | None = None, layers: int | None 
     notes = plane_notes + [n for n in planner.notes if n not in withdrawn] + [n for b in built for n in b.plan.notes] \
         + void_notes(body)
     return Part(slabs, body, zs, sides, vertical, params, timings, frame, notes)
+
+
+def _layer_list(source) -> bool:
+    """Whether ``source`` is a non-empty list or tuple of :class:`~thicklayer.core.types.Layer`."""
+    return isinstance(source, (list, tuple)) and len(source) > 0 and all(isinstance(x, Layer) for x in source)
 
 
 def void_notes(body) -> list[str]:

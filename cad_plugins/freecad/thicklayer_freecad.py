@@ -27,11 +27,11 @@ import FreeCAD
 import numpy as np
 import Part
 
-from thicklayer.build import _planes as build_planes  # pure python: the same planes as build_part
 from thicklayer.core import cubic
 from thicklayer.core.checks import check_layer_height
 from thicklayer.core.contours import point_in_polygon
 from thicklayer.core.io import cloud_from_array, read_cloud
+from thicklayer.core.planes import section_heights, slab_planes
 from thicklayer.core.slicer import SliceParams, Slicer
 from thicklayer.core.types import Cloud, Contour
 from thicklayer.errors import InputError, LoftError, ThickLayerError
@@ -297,7 +297,7 @@ def seams_matched(sections: list) -> list:
 
 def slab_bounds(zmin: float, zmax: float, s: Settings) -> np.ndarray:
     """Slab planes, as ``build_part`` puts them: ``zmin + i h`` from zmin to the first at or above zmax."""
-    return build_planes(zmin, zmax, s.layer_height, s.layers, None)
+    return slab_planes(zmin, zmax, s.layer_height, s.layers)
 
 
 class Planner:
@@ -306,7 +306,8 @@ class Planner:
     def __init__(self, slicer: Slicer, s: Settings):
         self.slicer, self.s = slicer, s
         z = slicer.cloud.points[:, 2]
-        self.bounds = slab_bounds(float(z.min()), float(z.max()), s)
+        self.extent = (float(z.min()), float(z.max()))
+        self.bounds = slab_bounds(*self.extent, s)
         self._cache: dict[float, list[Contour]] = {}
 
     def contours(self, heights, probe: bool = False) -> list[list[Contour]]:
@@ -341,8 +342,9 @@ class Planner:
         b = self.bounds
         n = len(b) - 1
         if self.s.sides == "vertical":
-            mids = self.contours(0.5 * (b[:-1] + b[1:]))
-            plans = [self._vertical(i, mids[i]) for i in range(n)]
+            zm = section_heights(b, *self.extent)  # where slice_cloud cuts: inside the part, also in an end slab
+            mids = self.contours(zm)
+            plans = [self._vertical(i, mids[i], float(zm[i])) for i in range(n)]
         else:
             planes = self.contours(b)
             m = self.s.curved_sections if self.s.sides == "curved" else 0
@@ -354,13 +356,13 @@ class Planner:
             progress("plan", n, n)
         return plans
 
-    def _vertical(self, i: int, mid: list[Contour]) -> SlabPlan:
+    def _vertical(self, i: int, mid: list[Contour], zm: float) -> SlabPlan:
         z0, z1 = float(self.bounds[i]), float(self.bounds[i + 1])
         solids = [SolidPlan([Loft([(z0, c), (z1, c)], True)]) for c in mid if not c.hole]
         for c in mid:
             if c.hole:
                 _attach_hole(solids, c, [Loft([(z0, c), (z1, c)], True)])
-        return SlabPlan(i, z0, z1, solids, [(0.5 * (z0 + z1), c) for c in mid])
+        return SlabPlan(i, z0, z1, solids, [(zm, c) for c in mid])
 
     def _slab(self, i: int, lower: list[Contour], upper: list[Contour], mids: list) -> SlabPlan:
         z0, z1 = float(self.bounds[i]), float(self.bounds[i + 1])

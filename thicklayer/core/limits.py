@@ -9,6 +9,7 @@ work, with the same words both ways.
 from __future__ import annotations
 
 import math
+import numbers
 
 #: ``field: (low, low allowed, high)`` for every numeric ``SliceParams`` field.
 PARAM_RANGES: dict[str, tuple[float, bool, float]] = {
@@ -26,36 +27,49 @@ PARAM_RANGES: dict[str, tuple[float, bool, float]] = {
     "voter_spacing": (0.0, True, math.inf),
     "incidence_power": (0.0, True, math.inf),
 }
+#: ``SliceParams`` fields that take whole numbers only.
+INTEGERS = frozenset({"neighbours"})
 
 
-def in_range(field: str, value) -> bool:
-    """True if ``value`` is a finite number within ``field``'s range."""
-    low, low_ok, high = PARAM_RANGES[field]
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
+def in_range(field: str, value, table: dict = PARAM_RANGES, integers: frozenset = INTEGERS) -> bool:
+    """True if ``value`` is a finite number (an integer for ``integers``) within ``field``'s range.
+
+    A bool or a string is not a number here (``True`` is not 1, ``"2"`` not 2).
+    """
+    low, low_ok, high = table[field][:3]
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
         return False
+    if field in integers and not isinstance(value, numbers.Integral):
+        return False
+    v = float(value)
     return math.isfinite(v) and (v >= low if low_ok else v > low) and v <= high
 
 
-def range_text(field: str, unit: str = "") -> str:
+def range_text(field: str, unit: str = "", table: dict = PARAM_RANGES) -> str:
     """What a valid value of ``field`` is, in words: 'more than 0 mm', '0 or more', 'above 0 and at most 1'."""
-    low, low_ok, high = PARAM_RANGES[field]
+    low, low_ok, high = table[field][:3]
     unit = f" {unit}" if unit else ""
     if high < math.inf:
-        return f"above {low:g} and at most {high:g}"
+        return f"from {low:g} to {high:g}{unit}" if low_ok else f"above {low:g} and at most {high:g}{unit}"
     return f"{low:g}{unit} or more" if low_ok else f"more than {low:g}{unit}"
 
 
-def refusal(field: str, value, name: str, unit: str = "") -> str | None:
-    """'``name`` must be <range>, got <value>' if ``value`` is outside ``field``'s range, else None."""
-    if in_range(field, value):
+def refusal(field: str, value, name: str, unit: str = "", table: dict = PARAM_RANGES,
+            integers: frozenset = INTEGERS) -> str | None:
+    """'``name`` must be <range>, got <value>' if ``value`` is outside ``field``'s range, else None.
+
+    A value that is not a whole number where ``field`` in ``integers`` needs
+    one: '``name`` must be an integer (<range>), got 2.5'.
+    """
+    if in_range(field, value, table, integers):
         return None
-    try:
-        got = f"{float(value):g}"
-    except (TypeError, ValueError):
-        got = repr(value)
-    return f"{name} must be {range_text(field, unit)}, got {got}"
+    number = isinstance(value, numbers.Real) and not isinstance(value, bool)
+    got = f"{float(value):g}" if number else repr(value)
+    if field in integers and not isinstance(value, numbers.Integral):
+        return f"{name} must be an integer ({range_text(field, unit, table)}), got {got}"
+    if not number:
+        return f"{name} must be a number ({range_text(field, unit, table)}), got {got}"
+    return f"{name} must be {range_text(field, unit, table)}, got {got}"
 
 
 def neighbours_refusal(k, n_points: int, name: str) -> tuple[str, str] | None:

@@ -21,9 +21,11 @@ from scipy.spatial import cKDTree
 
 from ..errors import InputError
 from ..progress import ProgressFn, default_workers, report
+from .arguments import as_cloud, check_z_values
 from .checks import check_surface_like
 from .contours import fit_layer
 from .limits import PARAM_RANGES, neighbours_refusal, refusal
+from .planes import slice_heights
 from .stats import noise_profile, point_spacing
 from .surfels import Surfels, fit_surfels, incidence_weights
 from .types import Cloud, Layer, SliceResult, Votes
@@ -97,6 +99,18 @@ class SliceParams:
     voter_spacing: float | None = None
     incidence_power: float = 2.0
 
+    def __post_init__(self):
+        """Refuse a value outside its range (:data:`~thicklayer.core.limits.PARAM_RANGES`) on construction."""
+        for name in PARAM_RANGES:
+            value = getattr(self, name)
+            why = None if value is None else refusal(name, value, f"SliceParams.{name}")
+            if why:
+                default = "None, derived from the cloud" if SliceParams.__dataclass_fields__[name].default is None \
+                    else SliceParams.__dataclass_fields__[name].default
+                raise InputError(why, hint=f"leave {name} out for the default ({default})")
+        if not isinstance(self.close_gaps, (bool, np.bool_)):
+            raise InputError(f"SliceParams.close_gaps must be True or False, got {self.close_gaps!r}")
+
 
 def voxel_subsample(points: np.ndarray, cell: float) -> np.ndarray:
     """Indices of one point per voxel of side ``cell`` (the lowest index), sorted; all if cell is tiny."""
@@ -114,56 +128,9 @@ def voxel_subsample(points: np.ndarray, cell: float) -> np.ndarray:
     return np.sort(first)
 
 
-def slab_boundaries(zmin: float, zmax: float, h: float, z0: float) -> np.ndarray:
-    """Slab boundaries ``z0 + i h`` covering [zmin, zmax] (at least one slab), mm."""
-    i0 = math.floor((zmin - z0) / h + 1e-9)
-    i1 = max(math.ceil((zmax - z0) / h - 1e-9), i0 + 1)
-    return z0 + np.arange(i0, i1 + 1, dtype=float) * h
-
-
-def plane_heights(zmin: float, zmax: float, layer_height: float | None = None,
-                  layers: int | None = None, z_start: float | None = None) -> np.ndarray:
-    """Mid-layer slicing planes: ``zmin + (i + 1/2) h`` inside [zmin, zmax].
-
-    ``z_start`` (mm, build frame) puts a slab boundary there instead of at
-    ``zmin``: the planes are the mid-heights of the slabs of
-    :func:`slab_boundaries` from ``z_start``, those inside [zmin, zmax]
-    (with ``layers``, ``h`` spans from the lower of the two).
-    """
-    if z_start is not None:
-        if not math.isfinite(z_start):
-            raise InputError(f"--z-start must be a number of mm, got {z_start}")
-        if layers is not None:
-            plane_heights(zmin, zmax, layers=layers)  # the same checks of the count
-            h = (zmax - min(z_start, zmin)) / int(layers)
-        else:
-            plane_heights(zmin, zmax, layer_height)  # the same checks of the layer height
-            h = float(layer_height)
-        z = slab_boundaries(zmin, zmax, h, z_start)[:-1] + 0.5 * h
-        z = z[(z >= zmin) & (z <= zmax)]
-        if len(z) == 0:
-            raise InputError(f"no slab of {h:g} mm from --z-start {z_start:g} has its mid-plane inside the part "
-                             f"(z {zmin:.4g} to {zmax:.4g} mm)", hint="give a thinner layer or another --z-start")
-        return z
-    extent = zmax - zmin
-    if layers is not None:
-        if int(layers) != layers or layers < 1:
-            raise InputError(f"--layers must be a whole number >= 1, got {layers}")
-        h = extent / int(layers)
-        count = int(layers)
-    elif layer_height is not None:
-        if not (layer_height > 0) or not math.isfinite(layer_height):
-            raise InputError(f"--layer-height must be a positive number of mm, got {layer_height}")
-        if layer_height > extent:
-            raise InputError(
-                f"layer height {layer_height:g} mm is larger than the part ({extent:.3g} mm along the build axis)",
-                hint=f"use at most {extent:.3g} mm, or --layers N")
-        h = float(layer_height)
-        count = int(math.floor(extent / h + 1e-9))
-        count = max(count, 1)
-    else:
-        raise InputError("give a layer height (--layer-height MM) or a layer count (--layers N)")
-    return zmin + (np.arange(count) + 0.5) * h
+#: The planes of ``slice_cloud`` (and of ``thicklayer slice``): one per slab that ``build_part`` makes,
+#: at the middle of the slab's share of the part (:func:`thicklayer.core.planes.slice_heights`).
+plane_heights = slice_heights
 
 
 #: Share of the local-fit residuals beyond 3 robust sigma (stats.noise_profile)
@@ -200,6 +167,12 @@ class Slicer:
     """
 
     def __init__(self, cloud: Cloud, params: SliceParams | None = None, progress: ProgressFn = None):
+        cloud = as_cloud(cloud)
+        if params is not None and not isinstance(params, SliceParams):
+            raise InputError(f"params must be a SliceParams or None, got a {type(params).__name__}",
+                             hint="e.g. SliceParams(close_gaps=True)")
+        if progress is not None and not callable(progress):
+            raise InputError(f"progress must be a function (stage, done, total) or None, got {progress!r}")
         self.cloud = cloud
         self.progress = progress
         self._given = params or SliceParams()
@@ -226,11 +199,7 @@ class Slicer:
 
     # -- parameters ---------------------------------------------------------
     def _resolve(self, p: SliceParams) -> SliceParams:
-        for field in PARAM_RANGES:  # given values only: None is derived from the cloud below
-            value = getattr(p, field)
-            why = None if value is None else refusal(field, value, f"SliceParams.{field}")
-            if why:
-                raise InputError(f"{self.cloud.source}: {why}", hint=f"leave {field} out (None) for the default")
+        # the given values are in range (SliceParams.__post_init__); None is derived from the cloud below
         too_many = neighbours_refusal(p.neighbours, len(self.cloud.points), "SliceParams.neighbours")
         if too_many:
             raise InputError(f"{self.cloud.source}: {too_many[0]}", hint=too_many[1])
@@ -396,10 +365,12 @@ class Slicer:
         (default: ``THICKLAYER_WORKERS`` or the CPU count, at most 4) they are
         sliced in forked worker processes; results do not depend on it.
         """
-        z_values = np.atleast_1d(np.asarray(z_values, float))
-        self.surfels  # computed once, before any fork
+        z_values = check_z_values(z_values)
         if workers is None:
             workers = default_workers()
+        elif isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+            raise InputError(f"workers must be an integer >= 1 or None, got {workers!r}")
+        self.surfels  # computed once, before any fork
         n = len(z_values)
         results = []
         use_pool = workers > 1 and n >= 4 and "fork" in mp.get_all_start_methods()
@@ -456,18 +427,35 @@ def slice_cloud(cloud: Cloud, *, layer_height: float | None = None, layers: int 
     keep_votes : bool
         Keep each layer's votes (for previews and diagnostics).
     z_start : float, mm, optional
-        A slab boundary there instead of at the cloud's bottom
-        (:func:`plane_heights`).
+        A slab boundary there instead of at the cloud's bottom.
+
+    With ``layer_height`` or ``layers`` the planes are those of
+    :func:`~thicklayer.core.planes.slice_heights`: one per slab that
+    :func:`~thicklayer.build.build_part` makes from the same arguments, at the
+    middle of the slab's share of the part.
 
     Returns
     -------
     SliceResult
+
+    Raises
+    ------
+    InputError
+        A cloud that is not a Cloud, an (n, 3) array or a path to a scan
+        file; a bad layer height, count, ``z_start`` or ``z_values``; both
+        ``z_values`` and a layer height or count.
     """
     t = time.perf_counter()
+    cloud = as_cloud(cloud)
+    if z_values is not None:
+        if layer_height is not None or layers is not None or z_start is not None:
+            raise InputError("give z_values, or layer_height / layers (and z_start), not both",
+                             hint="z_values are the planes themselves")
+        z_values = check_z_values(z_values)
+    else:
+        z = cloud.points[:, 2]
+        z_values = slice_heights(float(z.min()), float(z.max()), layer_height, layers, z_start)
     slicer = Slicer(cloud, params, progress)
-    z = cloud.points[:, 2]
-    if z_values is None:
-        z_values = plane_heights(float(z.min()), float(z.max()), layer_height, layers, z_start)
     result_layers = slicer.slice_at(z_values, keep_votes=keep_votes)
     slicer.timings["total"] = time.perf_counter() - t
     # voting/fitting are summed over worker processes (CPU time, not wall time)
