@@ -371,7 +371,11 @@ def test_hints_speak_command_line():
     assert cli.cli_terms("try sides='slanted', close_gaps=True or layer_height=5") == \
         "try --sides slanted, --close-gaps or --layer-height 5"
     assert cli.cli_terms("close_gaps=False") == "--no-close-gaps"
-    assert cli.cli_terms("z_start=3 and tolerance=0.1") == "z_start=3 and tolerance=0.1"  # no such options
+    assert cli.cli_terms("z_start=3 and tolerance=0.1") == "--z-start 3 and tolerance=0.1"  # no --tolerance here
+    # a parameter named alone, in the library's words, is said as its option; file names stay
+    assert cli.cli_terms("layer_height must be a positive number; SliceParams.band too; not noise_tail") == \
+        "--layer-height must be a positive number; --band too; not noise_tail"
+    assert cli.cli_terms("scans/layer_height.xyz: z_start_mm") == "scans/layer_height.xyz: z_start_mm"
 
 
 def test_debug_shows_the_traceback(thicklayer_cmd, tmp_path):

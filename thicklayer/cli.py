@@ -253,7 +253,8 @@ def with_options(*groups: list) -> Callable:
                         opts.slicer[name] = value
                 else:
                     setattr(opts, name, value)
-            with guard(opts):
+            with guard(opts):  # every option is checked before any file is touched
+                check_layer_options(opts)
                 for o in SLICER_OPTIONS:
                     o.check(opts.slicer.get(o.field))
                 return fn(**kwargs, opts=opts)
@@ -264,6 +265,22 @@ def with_options(*groups: list) -> Callable:
         return command
 
     return decorate
+
+
+def check_layer_options(opts: Options) -> None:
+    """Refuse a --layer-height, --layers or --z-start that is not a finite number of its range."""
+    from .errors import InputError
+    if opts.layer_height is not None and opts.layers is not None:
+        raise InputError(f"both --layer-height {opts.layer_height:g} and --layers {opts.layers} were given",
+                         hint="give one of them: the other follows from the part's height")
+    if opts.layer_height is not None and not (math.isfinite(opts.layer_height) and opts.layer_height > 0):
+        raise InputError(f"--layer-height must be a positive number of mm, got {opts.layer_height:g}",
+                         hint="the slab thickness, e.g. --layer-height 10")
+    if opts.layers is not None and opts.layers < 1:
+        raise InputError(f"--layers must be a whole number >= 1, got {opts.layers}", hint="e.g. --layers 10")
+    if opts.z_start is not None and not math.isfinite(opts.z_start):
+        raise InputError(f"--z-start must be a finite number of mm, got {opts.z_start:g}",
+                         hint="a height in the build frame, e.g. --z-start 2.5")
 
 
 # ---------------------------------------------------------------------------
@@ -288,12 +305,21 @@ def fail(message: str, code: int, opts: Options | None = None) -> None:
     raise typer.Exit(code)
 
 
-_CLI_NAMES = {"sides", "vertical", "layer_height", "layers", "units", "axis"} | {o.field for o in SLICER_OPTIONS}
+_CLI_NAMES = {"sides", "vertical", "layer_height", "layers", "z_start", "units", "axis", "mesh_tolerance"} \
+    | {o.field for o in SLICER_OPTIONS}
 _PY_SETTING = re.compile(r"\b([a-z_]+)=(?:'([^']*)'|\"([^\"]*)\"|(True|False|[\w.+-]+))")
+#: A parameter named alone (``layer_height must be ...``, ``SliceParams.band``): a name with an
+#: underscore, or any name after ``SliceParams.`` / ``BuildParams.``.
+_PY_NAME = re.compile(r"(?<![\w./\\-])(?:(?:SliceParams|BuildParams)\.([a-z_]+)|([a-z]+_[a-z_]+))(?![\w/\\-]|\.\w)")
 
 
 def cli_terms(message: str) -> str:
-    """Say the library's ``close_gaps=True`` / ``sides='slanted'`` as the options a user types."""
+    """Say the library's ``close_gaps=True`` / ``sides='slanted'`` / ``layer_height`` as the options a user types.
+
+    The library names its Python parameters; this maps those that are
+    options of the command line (``z_start=3`` -> ``--z-start 3``,
+    ``layer_height`` -> ``--layer-height``) and leaves every other word.
+    """
     def option(m: re.Match) -> str:
         name = m.group(1)
         if name not in _CLI_NAMES:
@@ -303,7 +329,11 @@ def cli_terms(message: str) -> str:
         if value in ("True", "False"):
             return flag if value == "True" else f"--no-{flag[2:]}"
         return f"{flag} {value}"
-    return _PY_SETTING.sub(option, message)
+
+    def name(m: re.Match) -> str:
+        field = m.group(1) or m.group(2)
+        return "--" + field.replace("_", "-") if field in _CLI_NAMES else m.group(0)
+    return _PY_NAME.sub(name, _PY_SETTING.sub(option, message))
 
 
 def _os_message(exc: OSError) -> str:
@@ -560,11 +590,6 @@ def _layer_height(cloud, opts: Options) -> float:
     if size < 2.0:  # io's units guess says "probably metres" below this
         raise InputError(f"{cloud.source}: the part is only {size:.3g} mm across (read as {opts.units}); "
                          "thick layers are 5-50 mm", hint="are the coordinates in metres? give --units m")
-    z = cloud.points[:, 2]
-    if opts.z_start is not None and abs(opts.z_start) > 1e6 + float(np.abs(z).max()):  # planes lost precision
-        raise InputError(f"{cloud.source}: --z-start {opts.z_start:g} mm is more than a kilometre from the part "
-                         f"(z {z.min():.4g} to {z.max():.4g} mm, build frame)",
-                         hint="give a height in or near the part: only where it falls between two planes counts")
     too_many = neighbours_refusal(opts.slicer.get("neighbours"), len(cloud), "--neighbours")
     if too_many:
         raise InputError(f"{cloud.source}: {too_many[0]}", hint=too_many[1])
@@ -643,8 +668,9 @@ def slice_command(
 ):
     """Slice a point cloud into smooth B-spline contours, one set per layer.
 
-    Each plane sits at mid-height of its slab: zmin + (i + 1/2) x layer height, in the build frame
-    (z along --axis, mm). The JSON gives, per layer, its height z and for each contour its degree,
+    One plane per slab that 'thicklayer build' makes with the same options, at mid-height of the slab
+    (zmin + (i + 1/2) x layer height), or, in an end slab the part only partly fills, at the middle of
+    the part inside it; in the build frame (z along --axis, mm). The JSON gives, per layer, its height z and for each contour its degree,
     knots and control points (x, y in mm), so that scipy.interpolate.BSpline(knots, control_points,
     degree) traces it.
 
@@ -752,15 +778,16 @@ def build_command(
           --sides curved -o out/bunny.step --stl out/bunny.stl --report out/report.json
     """
     t0 = time.perf_counter()
+    from .kernel.params import build_param_refusal
+    why = build_param_refusal("mesh_tolerance", mesh_tolerance, "--mesh-tolerance")
+    if mesh_tolerance is not None and why:
+        from .errors import InputError
+        raise InputError(why, hint="e.g. --mesh-tolerance 0.05")
     targets = {"step": preflight(output, (".step", ".stp"), "-o")}
     for key, path, suffix, flag in (("stl", stl, ".stl", "--stl"), ("3mf", three_mf, ".3mf", "--3mf"),
                                     ("report", report, ".json", "--report")):
         if path is not None:
             targets[key] = preflight(path, (suffix,), flag)
-    if mesh_tolerance is not None and not (math.isfinite(mesh_tolerance) and mesh_tolerance > 0):
-        from .errors import InputError
-        raise InputError(f"--mesh-tolerance must be a positive number of mm, got {mesh_tolerance:g}",
-                         hint="e.g. --mesh-tolerance 0.05")
     opts.slicer.setdefault("close_gaps", True)
     with progress_bars(opts) as bars:
         cloud_ = _read(cloud, opts, bars)
@@ -915,11 +942,12 @@ def preview_command(
     with progress_bars(opts) as bars:
         cloud_ = _read(cloud, opts, bars)
         h = _layer_height(cloud_, opts)
-        from .core.slicer import Slicer, plane_heights
-        slicer = Slicer(cloud_, opts.slice_params(), bars)
+        from .core.planes import slice_heights
+        from .core.slicer import Slicer
         z = cloud_.points[:, 2]
-        zs = plane_heights(float(z.min()), float(z.max()), h if opts.layers is None else None, opts.layers,
+        zs = slice_heights(float(z.min()), float(z.max()), h if opts.layers is None else None, opts.layers,
                            opts.z_start)
+        slicer = Slicer(cloud_, opts.slice_params(), bars)
         layers = slicer.slice_at(zs, keep_votes=True)
         from . import preview
         with bars.stage("drawing"):
@@ -1000,9 +1028,20 @@ def main(argv: list[str] | None = None) -> int:
     try:
         rv = command.main(args=argv, prog_name="thicklayer", standalone_mode=False)
     except CliError as exc:
+        if type(exc).__name__ == "NoArgsIsHelpError":  # plain 'thicklayer': the help is printed, no error
+            sys.stdout.flush()
+            return 0
         code = getattr(exc, "exit_code", EXIT_CODES["usage"])
         hint = f" (hint: {_usage_hint(argv, exc.format_message())})" if code == EXIT_CODES["usage"] else ""
-        sys.stderr.write(f"thicklayer: error: {_one_line(exc.format_message())}{hint}\n")
+        message = f"{_one_line(exc.format_message())}{hint}"
+        sys.stderr.write(f"thicklayer: error: {message}\n")
+        sys.stderr.flush()
+        options = argv[:argv.index("--")] if "--" in argv else argv
+        if "--json" in options:  # the error as a JSON document too, as for every other error
+            ctx = getattr(exc, "ctx", None)
+            name = ctx.info_name if ctx is not None and ctx.parent is not None else ""
+            sys.stdout.write(json.dumps({"command": name or "", "error": message, "exit_code": code}) + "\n")
+            sys.stdout.flush()
         return code
     except typer.Abort:
         sys.stderr.write("thicklayer: interrupted\n")

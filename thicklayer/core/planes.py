@@ -140,7 +140,7 @@ def slab_planes(zmin: float, zmax: float, layer_height: float | None = None, lay
             raise InputError(f"layer height {h:g} mm is larger than the part ({height:.4g} mm tall)",
                              hint=f"use at most {height:.4g} mm, or layers=N")
         if height / h > MAX_SLABS:
-            raise InputError(f"layer height {h:g} mm makes {height / h:,.0f} slabs of the part's {height:.4g} mm, "
+            raise InputError(f"layer height {h:g} mm makes {height / h:,.4g} slabs of the part's {height:.4g} mm, "
                              f"more than the {MAX_SLABS:,} thicklayer makes",
                              hint=f"use at least {height / MAX_SLABS:.3g} mm (thick-layer slabs are 5-50 mm)")
     return slab_boundaries(zmin, zmax, h, z0)

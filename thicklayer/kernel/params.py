@@ -1,12 +1,53 @@
 """Every tolerance and knob of the building step, in one place, with its unit.
 
-``BuildParams`` is what :func:`thicklayer.build.build_part` takes as ``params``.
+``BuildParams`` is what :func:`thicklayer.build.build_part` takes as ``params``;
+every field is checked on construction against :data:`BUILD_PARAM_RANGES`.
+Pure Python: the CAD kernel is not imported here.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, fields
 from typing import Any
+
+from ..core.limits import refusal
+from ..errors import InputError
+
+#: ``field: (low, low allowed, high, unit)`` for every numeric ``BuildParams`` field (the style of
+#: :data:`thicklayer.core.limits.PARAM_RANGES`). The bounds keep the work finite: a mesh tolerance of 0
+#: asks for millions of samples per row of a side, 40 bisection steps for heights below float precision.
+BUILD_PARAM_RANGES: dict[str, tuple[float, bool, float, str]] = {
+    "refit_tolerance": (0.0, False, math.inf, "mm"),
+    "max_poles": (16, True, 8192, ""),
+    "curved_sections": (1, True, 32, ""),
+    "curved_tolerance": (0.0, False, math.inf, "mm"),
+    "cap_steps": (1, True, 20, ""),
+    "outer_samples": (2, True, 100, ""),
+    "outer_margin": (0.0, True, math.inf, "mm"),
+    "volume_rel_tol": (0.0, False, math.inf, ""),
+    "split_volume_rel_tol": (0.0, False, math.inf, ""),
+    "ruled_volume_rel_tol": (0.0, False, math.inf, ""),
+    "volume_abs_tol": (0.0, True, math.inf, "mm^3"),
+    "side_tolerance": (0.0, True, math.inf, "mm"),
+    "twist_tolerance": (0.0, False, 1.0, ""),
+    "sew_tolerance": (0.0, False, 1.0, "mm"),
+    "mesh_tolerance": (0.001, True, 10.0, "mm"),
+    "kernel_timeout": (0.0, False, math.inf, "s"),
+    "union_rel_tol": (0.0, False, 1.0, ""),
+}
+#: ``BuildParams`` fields that take whole numbers only.
+BUILD_INTEGERS = frozenset({"max_poles", "curved_sections", "cap_steps", "outer_samples"})
+#: Fields for which ``None`` is a value (derived, or no limit).
+OPTIONAL = frozenset({"curved_sections", "kernel_timeout"})
+
+
+def build_param_refusal(field: str, value, name: str | None = None) -> str | None:
+    """Why ``value`` cannot be ``BuildParams.<field>`` (``name`` in the message), or None if it can."""
+    if value is None and field in OPTIONAL:
+        return None
+    unit = BUILD_PARAM_RANGES[field][3]
+    return refusal(field, value, name or f"BuildParams.{field}", unit, BUILD_PARAM_RANGES, BUILD_INTEGERS)
 
 
 @dataclass(frozen=True)
@@ -105,6 +146,16 @@ class BuildParams:
     fuse_splits: bool = False
     kernel_timeout: float | None = 120.0
     union_rel_tol: float = 1e-6
+
+    def __post_init__(self):
+        """Refuse a value outside its range (:data:`BUILD_PARAM_RANGES`), naming the field and its unit."""
+        defaults = {f.name: f.default for f in fields(self)}
+        for name in BUILD_PARAM_RANGES:
+            why = build_param_refusal(name, getattr(self, name))
+            if why:
+                raise InputError(why, hint=f"leave {name} out for the default ({defaults[name]})")
+        if not isinstance(self.fuse_splits, bool):
+            raise InputError(f"BuildParams.fuse_splits must be True or False, got {self.fuse_splits!r}")
 
     def to_dict(self) -> dict[str, Any]:
         from dataclasses import asdict
