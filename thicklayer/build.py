@@ -155,6 +155,13 @@ class Part:
     def _arrays(self, tolerance: float | None):
         from .kernel.union import manifold_arrays
 
+        if tolerance is not None:
+            from .kernel.params import build_param_refusal
+
+            why = build_param_refusal("mesh_tolerance", tolerance, "tolerance")
+            if why:
+                raise InputError(why, hint="leave tolerance out for the part's own mesh "
+                                           f"({self.params.mesh_tolerance:g} mm)")
         if tolerance is None or tolerance == self.params.mesh_tolerance:
             # the body's mesh, read once and shared by STL, 3MF and deviation
             if self._body_mesh is None or self._body_mesh[0] is not self.manifold:
@@ -172,25 +179,38 @@ class Part:
         return trimesh.Trimesh(v.copy(), f.copy(), process=False)  # the cached arrays stay as they are
 
     def export_step(self, path) -> None:
-        """STEP AP214 (mm): each slab's exact solids as one product named ``layer_000``, ... (atomic)."""
+        """STEP AP214 (mm): each slab's exact solids as one product named ``layer_000``, ... (atomic).
+
+        ``path`` must end in ``.step`` or ``.stp`` (any case); another extension is refused
+        (:class:`~thicklayer.errors.InputError`) before anything is written.
+        """
         from .kernel.export import write_step
 
+        _export_path(path, (".step", ".stp"), "export_step")
         t = time.perf_counter()
         write_step(path, [(s.name, _slab_shape(s)) for s in self.slabs])
         self.timings["step"] = time.perf_counter() - t
 
     def export_stl(self, path, tolerance: float | None = None) -> None:
-        """Binary STL of the union body; ``tolerance`` (mm) re-tessellates the slabs (atomic)."""
+        """Binary STL of the union body; ``tolerance`` (mm) re-tessellates the slabs (atomic).
+
+        ``path`` must end in ``.stl``; ``tolerance`` is in the range of ``BuildParams.mesh_tolerance``.
+        """
         from .kernel.export import write_stl
 
+        _export_path(path, (".stl",), "export_stl")
         t = time.perf_counter()
         write_stl(path, *self._arrays(tolerance))
         self.timings["stl"] = time.perf_counter() - t
 
     def export_3mf(self, path, tolerance: float | None = None) -> None:
-        """3MF (millimetre) of the union body; ``tolerance`` as for :meth:`export_stl` (atomic)."""
+        """3MF (millimetre) of the union body; ``tolerance`` as for :meth:`export_stl` (atomic).
+
+        ``path`` must end in ``.3mf``.
+        """
         from .kernel.export import write_3mf
 
+        _export_path(path, (".3mf",), "export_3mf")
         t = time.perf_counter()
         write_3mf(path, *self._arrays(tolerance))
         self.timings["3mf"] = time.perf_counter() - t
@@ -209,6 +229,21 @@ class Part:
         rep = deviation_report(pts, v, f, self.planes, [s.name for s in self.slabs], self.volume)
         self.timings["deviation"] = time.perf_counter() - t
         return rep
+
+
+def _export_path(path, suffixes: tuple[str, ...], method: str) -> None:
+    """Refuse a path whose extension is not one of ``suffixes`` (a STEP file named ``.stl``)."""
+    import os
+    from pathlib import Path
+
+    if not isinstance(path, (str, os.PathLike)):
+        raise InputError(f"{method}: the path must be a str or a path, got {path!r}")
+    suffix = Path(path).suffix
+    if suffix.lower() not in suffixes:
+        raise InputError(f"{method}({str(path)!r}): a {' or '.join(suffixes)} file was asked for, got "
+                         f"{suffix or 'no extension'!r}",
+                         hint=f"name it like {Path(path).stem or 'part'}{suffixes[0]}, or use the export_* "
+                              "method of that format")
 
 
 def _slab_shape(slab: Slab):

@@ -65,7 +65,7 @@ def refusal(field: str, value, name: str, unit: str = "", table: dict = PARAM_RA
         return None
     number = isinstance(value, numbers.Real) and not isinstance(value, bool)
     got = f"{float(value):g}" if number else repr(value)
-    if field in integers and not isinstance(value, numbers.Integral):
+    if field in integers and (isinstance(value, bool) or not isinstance(value, numbers.Integral)):
         return f"{name} must be an integer ({range_text(field, unit, table)}), got {got}"
     if not number:
         return f"{name} must be a number ({range_text(field, unit, table)}), got {got}"

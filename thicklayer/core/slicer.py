@@ -109,7 +109,8 @@ class SliceParams:
                     else SliceParams.__dataclass_fields__[name].default
                 raise InputError(why, hint=f"leave {name} out for the default ({default})")
         if not isinstance(self.close_gaps, (bool, np.bool_)):
-            raise InputError(f"SliceParams.close_gaps must be True or False, got {self.close_gaps!r}")
+            raise InputError(f"SliceParams.close_gaps must be True or False, got {self.close_gaps!r}",
+                             hint="leave close_gaps out for the default (False)")
 
 
 def voxel_subsample(points: np.ndarray, cell: float) -> np.ndarray:

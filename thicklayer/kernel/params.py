@@ -155,7 +155,8 @@ class BuildParams:
             if why:
                 raise InputError(why, hint=f"leave {name} out for the default ({defaults[name]})")
         if not isinstance(self.fuse_splits, bool):
-            raise InputError(f"BuildParams.fuse_splits must be True or False, got {self.fuse_splits!r}")
+            raise InputError(f"BuildParams.fuse_splits must be True or False, got {self.fuse_splits!r}",
+                             hint="leave fuse_splits out for the default (False)")
 
     def to_dict(self) -> dict[str, Any]:
         from dataclasses import asdict
