@@ -800,6 +800,109 @@ def test_z_start_moves_the_planes_off_a_flat_face(capsys, tmp_path, shelf_points
     s = run_json(capsys, "slice", str(path), "--layer-height", "5", "--z-start", "2.5",
                  "-o", str(tmp_path / "c.json"))
     saved = json.loads((tmp_path / "c.json").read_text())
-    # mid-planes 2.5 + (i + 1/2) 5 inside the part (z 0.0004 to 20.0)
-    assert [round(L["z"], 6) for L in saved["layers"]] == [5.0, 10.0, 15.0]
+    # one plane per slab of the build: mid-slab 2.5 + (i + 1/2) 5, and in the end slabs (-2.5..2.5,
+    # 17.5..22.5) the middle of the part inside them (z 0.0004 to 20.0)
+    zs, z = np.array(d["planes_mm"]), shelf_points[:, 2]
+    expected = 0.5 * (np.maximum(zs[:-1], z.min()) + np.minimum(zs[1:], z.max()))
+    assert [L["z"] for L in saved["layers"]] == pytest.approx(expected, abs=1e-6)
+    assert [round(L["z"], 6) for L in saved["layers"]][1:4] == [5.0, 10.0, 15.0] and len(expected) == 5
     assert len(s["notes"]) == 1 and "plane z 10.00 mm" in s["notes"][0]  # that one runs through the shelf
+
+
+# ---------------------------------------------------------------------------
+# numeric options, plain 'thicklayer', --json with a usage error
+# ---------------------------------------------------------------------------
+
+#: Where each command writes (relative to the test's folder): a folder or a file in a folder.
+OUTPUTS = {"slice": "out/c.json", "build": "out/p.step", "preview": "out", "sheets": "out", "gcode": "out",
+           "assembly": "out/p.step", "info": None}
+
+#: Options for which 0 and -1 mean nothing (a count, a length, a speed, a tolerance).
+MEANINGLESS_BELOW_ONE = {"--layer-height", "--layers", "--mesh-tolerance", "--neighbours", "--band",
+                         "--attenuation", "--separation", "--pole-spacing", "--reach", "--feed", "--travel-feed",
+                         "--span", "--travel-x", "--travel-y", "--tolerance", "--dowel-diameter", "--dxf-approx",
+                         "--plan-layers"}
+
+
+def _numeric_options() -> list[tuple[str, str, type]]:
+    """(command, option, int or float) for every numeric option of every command."""
+    import typer
+    found = []
+    for name, command in typer.main.get_command(cli.app).commands.items():
+        for p in command.params:
+            kind = {"float": float, "int": int}.get(str(p.bare_type()) if hasattr(p, "bare_type") else "")
+            if kind is not None and p.opts:
+                found.append((name, p.opts[0], kind))
+    return found
+
+
+def test_every_command_has_numeric_options_to_check():
+    got = {(c, o) for c, o, _ in _numeric_options()}
+    for command in ("build", "sheets", "gcode", "assembly", "slice", "preview"):
+        assert (command, "--z-start") in got and (command, "--layer-height") in got
+    assert ("gcode", "--kerf") in got and ("build", "--mesh-tolerance") in got
+
+
+@pytest.mark.parametrize("command, option, kind", _numeric_options())
+def test_a_number_that_is_not_finite_is_refused_before_any_work(capsys, tmp_path, command, option, kind):
+    """Every numeric option of every command, given nan or inf (a float) or -1 and 0 where they are
+    meaningless: exit 1 or 2, one error line that names the option, nothing written, and before the
+    cloud is read (the cloud here is not one: a late check would name the file instead). Before:
+    --z-start nan in build, sheets, gcode, assembly was an internal error (exit 70) after the output
+    folder had been made."""
+    cloud = tmp_path / "bad.xyz"
+    cloud.write_text("not a cloud\n")
+    base = [command, cloud] + (["-o", tmp_path / OUTPUTS[command]] if OUTPUTS[command] else [])
+    if option not in ("--layer-height", "--layers"):
+        base += ["--layer-height", "10"]
+    values = ["nan", "inf", "-inf"] if kind is float else []
+    values += ["0", "-1"] if option in MEANINGLESS_BELOW_ONE else []
+    for value in values:
+        rc, out, err = run(capsys, *base, option, value)
+        line = one_error_line(err)
+        assert rc in (cli.EXIT_CODES["input"], cli.EXIT_CODES["usage"]) and option in line, line
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.xyz"], line
+
+
+
+@pytest.mark.parametrize("command", ["build", "sheets", "gcode", "assembly", "slice", "preview"])
+def test_z_start_nan_is_an_input_error_and_leaves_no_folder(capsys, clouds, tmp_path, command):
+    """The issue's case, on a real cloud: --z-start nan is exit 1 with one line, no output folder."""
+    target = tmp_path / "new" / (OUTPUTS[command].removeprefix("out").lstrip("/") or "")
+    rc, out, err = run(capsys, command, clouds.sphere, "--layer-height", "10", "--z-start", "nan",
+                       "-o", target, "--json")
+    line = one_error_line(err)
+    assert rc == cli.EXIT_CODES["input"] and "--z-start must be a finite number of mm, got nan" in line
+    assert json.loads(out) == {"command": command, "error": line.removeprefix("thicklayer: error: "),
+                               "exit_code": rc}
+    assert not (tmp_path / "new").exists()
+
+
+def test_plain_thicklayer_shows_the_help(capsys):
+    """'thicklayer' alone printed the help and then 'thicklayer: error:  (hint: ...)', exit 2."""
+    rc, out, err = run(capsys)
+    assert rc == 0 and err == "" and "Usage: thicklayer" in out and "build" in out
+
+
+@pytest.mark.parametrize("argv, command, needle", [
+    (["build", "--json"], "build", "Missing argument 'CLOUD'"),
+    (["slice", "x.ply", "--layers", "three", "-o", "c.json", "--json"], "slice", "--layers"),
+    (["frobnicate", "--json"], "", "No such command"),
+    (["--json"], "", "No such option: --json"),
+])
+def test_a_usage_error_with_json_prints_the_json_error(capsys, argv, command, needle):
+    """The README: with --json, stdout also gets {"command", "error", "exit_code"}; a usage error
+    printed none."""
+    rc, out, err = run(capsys, *argv)
+    line = one_error_line(err)
+    assert rc == cli.EXIT_CODES["usage"] and needle in line
+    assert json.loads(out) == {"command": command, "error": line.removeprefix("thicklayer: error: "),
+                               "exit_code": rc}
+
+
+def test_library_messages_reach_the_user_as_options(capsys, clouds, tmp_path):
+    """The library names layers=1 and z_start; the command line says --layers 1 and --z-start."""
+    rc, _, err = run(capsys, "slice", clouds.sphere, "--layers", "1", "--z-start", "0", "-o", tmp_path / "c.json")
+    line = one_error_line(err)
+    assert rc == cli.EXIT_CODES["input"] and "--layers 1 cannot have a plane at --z-start 0 mm" in line
+    assert "z_start" not in line and "layers=" not in line
