@@ -82,7 +82,8 @@ def test_slice_sphere_contours_match_the_truth(capsys, clouds, tmp_path):
     assert doc["schema"] == "thicklayer.contours" and doc["units"] == "mm"
     R = clouds.R
     height = np.ptp(np.loadtxt(clouds.sphere)[:, 2])  # just under 2 R: samples miss the exact poles
-    assert len(doc["layers"]) == int(height // 10) == summary["contours"]
+    # one layer per slab that build makes: ceil(height / h), the top one mid-way up what the top slab holds
+    assert len(doc["layers"]) == int(np.ceil(height / 10)) == summary["contours"]
     for layer, s_layer in zip(doc["layers"], summary["layers"]):
         assert len(layer["contours"]) == 1
         c = layer["contours"][0]
@@ -802,9 +803,9 @@ def test_z_start_moves_the_planes_off_a_flat_face(capsys, tmp_path, shelf_points
     saved = json.loads((tmp_path / "c.json").read_text())
     # one plane per slab of the build: mid-slab 2.5 + (i + 1/2) 5, and in the end slabs (-2.5..2.5,
     # 17.5..22.5) the middle of the part inside them (z 0.0004 to 20.0)
-    zs, z = np.array(d["planes_mm"]), shelf_points[:, 2]
+    zs, z = np.array(d["planes_mm"]), np.round(shelf_points[:, 2], 5)  # as written to the file
     expected = 0.5 * (np.maximum(zs[:-1], z.min()) + np.minimum(zs[1:], z.max()))
-    assert [L["z"] for L in saved["layers"]] == pytest.approx(expected, abs=1e-6)
+    assert np.allclose([L["z"] for L in saved["layers"]], expected, rtol=0, atol=1e-5)
     assert [round(L["z"], 6) for L in saved["layers"]][1:4] == [5.0, 10.0, 15.0] and len(expected) == 5
     assert len(s["notes"]) == 1 and "plane z 10.00 mm" in s["notes"][0]  # that one runs through the shelf
 

@@ -11,7 +11,8 @@ Plane ``i`` is at ``z_start + i * h``, computed once from its integer index,
 so the face two stacked slabs share is the same plane to the last bit. Planes
 run from the last one at or below the cloud's lowest point to the first at or
 above its highest; the slabs that hold the part's ends are capped (see
-:mod:`thicklayer.kernel.plan`).
+:mod:`thicklayer.kernel.plan`). One rule, :func:`thicklayer.core.planes.slab_planes`,
+shared with ``slice_cloud`` (one section per slab), the CAD plugins and fabrication.
 
 Sides
 -----

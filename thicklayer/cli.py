@@ -277,7 +277,7 @@ def check_layer_options(opts: Options) -> None:
         raise InputError(f"--layer-height must be a positive number of mm, got {opts.layer_height:g}",
                          hint="the slab thickness, e.g. --layer-height 10")
     if opts.layers is not None and opts.layers < 1:
-        raise InputError(f"--layers must be a whole number >= 1, got {opts.layers}", hint="e.g. --layers 10")
+        raise InputError(f"--layers must be an integer >= 1, got {opts.layers}", hint="e.g. --layers 10")
     if opts.z_start is not None and not math.isfinite(opts.z_start):
         raise InputError(f"--z-start must be a finite number of mm, got {opts.z_start:g}",
                          hint="a height in the build frame, e.g. --z-start 2.5")
@@ -599,7 +599,14 @@ def _layer_height(cloud, opts: Options) -> float:
         raise InputError(f"{cloud.source}: give the slab thickness: --layer-height MM or --layers N",
                          hint=f"this part is {extent:.4g} mm tall along {_axis_name(opts.axis)}; "
                               f"try --layer-height {h:g} (about {max(1, round(extent / h))} slabs)")
-    return check_layer_height(cloud, opts.layer_height, opts.layers, axis_name=_axis_name(opts.axis))
+    h = check_layer_height(cloud, opts.layer_height, opts.layers, axis_name=_axis_name(opts.axis))
+    from .core.planes import slab_planes
+    z = cloud.points[:, 2]
+    try:  # the planes slice and build will cut (a --z-start far off, --layers 1 with a plane inside)
+        slab_planes(float(z.min()), float(z.max()), opts.layer_height, opts.layers, opts.z_start)
+    except InputError as exc:
+        raise InputError(f"{cloud.source}: {exc.message}", hint=exc.hint) from None
+    return h
 
 
 def contour_summary(contour) -> dict[str, Any]:

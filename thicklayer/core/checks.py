@@ -294,7 +294,7 @@ def check_layer_height(cloud, layer_height: float | None = None, layers: int | N
                          hint=f"use at most {extent:.4g} mm, e.g. {_suggest(extent)} mm for about 10 layers, "
                               f"or check the units of the file")
     if extent / h > MAX_LAYERS:
-        raise InputError(f"{source}: layer height {h:g} mm makes {extent / h:,.4g} slabs of the "
+        raise InputError(f"{source}: layer height {h:g} mm makes {extent / h:,.0f} slabs of the "
                          f"part's {extent:.4g} mm along {axis_name}, more than the {MAX_LAYERS:,} thicklayer makes",
                          hint=f"use at least {extent / MAX_LAYERS:.3g} mm (thick-layer slabs are 5-50 mm), "
                               f"e.g. {_suggest(extent)} mm for about 10 layers, or check the units of the file")

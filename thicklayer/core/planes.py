@@ -140,10 +140,15 @@ def slab_planes(zmin: float, zmax: float, layer_height: float | None = None, lay
             raise InputError(f"layer height {h:g} mm is larger than the part ({height:.4g} mm tall)",
                              hint=f"use at most {height:.4g} mm, or layers=N")
         if height / h > MAX_SLABS:
-            raise InputError(f"layer height {h:g} mm makes {height / h:,.4g} slabs of the part's {height:.4g} mm, "
+            raise InputError(f"layer height {h:g} mm makes {_count(height / h)} slabs of the part's {height:.4g} mm, "
                              f"more than the {MAX_SLABS:,} thicklayer makes",
                              hint=f"use at least {height / MAX_SLABS:.3g} mm (thick-layer slabs are 5-50 mm)")
     return slab_boundaries(zmin, zmax, h, z0)
+
+
+def _count(n: float) -> str:
+    """A slab count for a message: 79,916 (or 8e+301 when it has no business being written out)."""
+    return f"{n:,.0f}" if n < 1e15 else f"{n:.3g}"
 
 
 def section_heights(planes, zmin: float, zmax: float) -> np.ndarray:

@@ -150,8 +150,9 @@ class Slicer:
 
     Parameters
     ----------
-    cloud : Cloud
-        In the build frame (slicing planes are z = const).
+    cloud : Cloud, (n, 3) array of float (mm) or path of a scan file
+        In the build frame (slicing planes are z = const); an array or a path
+        is made a Cloud first (:func:`~thicklayer.core.arguments.as_cloud`).
     params : SliceParams, optional
     progress : callable(stage, done, total), optional
 
@@ -416,12 +417,13 @@ def slice_cloud(cloud: Cloud, *, layer_height: float | None = None, layers: int 
 
     Parameters
     ----------
-    cloud : Cloud
+    cloud : Cloud, (n, 3) array of float (mm) or path of a scan file
         Build frame, mm.
     layer_height : float, mm, optional
-        Planes at ``zmin + (i + 1/2) layer_height``.
+        Slab thickness: planes at ``zmin + (i + 1/2) layer_height`` (and one in
+        the top slab's share of the part).
     layers : int, optional
-        Number of evenly spaced planes (instead of ``layer_height``).
+        Number of slabs of equal thickness (instead of ``layer_height``).
     z_values : array of float, mm, optional
         Explicit plane heights (instead of both).
     params : SliceParams, optional
