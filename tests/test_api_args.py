@@ -106,6 +106,27 @@ def test_the_top_slab_of_an_ellipsoid_has_its_section(monkeypatch):
     assert zs[-2] < top.z < z.max() and top.contours and top.area > 10.0
 
 
+def test_the_cadquery_plugin_cuts_the_same_planes(monkeypatch):
+    """thicklayer_contours (contour_wires) cut where slice does: one wire per slab build makes."""
+    pytest.importorskip("cadquery")
+    from cad_plugins import cq_functions
+
+    pts = Ellipsoid(40.0, 30.0, 22.0).sample(1500, seed=2)
+    cloud = cloud_from_array(pts)
+    zs, _ = build_planes(cloud, monkeypatch, layer_height=10.0)
+    wires = cq_functions.contour_wires(pts, layer_height=10.0)
+    heights = sorted(round(w.Center().z, 6) for w in wires)  # input frame = build frame here (axis z)
+    z = cloud.points[:, 2] + cloud.offset[2]
+    assert np.allclose(heights, section_heights(zs + cloud.offset[2], z.min(), z.max()), atol=1e-6)
+
+
+def test_deviation_takes_a_cloud_or_build_frame_points():
+    part = Part([], None, np.array([0.0, 10.0]), "slanted", "mid", BuildParams(), {})
+    for bad in (None, np.zeros((4, 2)), [[0.0, 0.0, NAN]], []):
+        with pytest.raises(InputError, match=r"deviation: cloud must be a Cloud or an \(n, 3\) array"):
+            part.deviation(bad)
+
+
 def test_planes_rule_on_random_extents():
     """slab_planes covers the part with ceil(H / h) slabs (exactly N for layers=N, also with z_start, the
     thinnest such), boundaries z0 + i h; each section height is inside its slab and inside the part."""

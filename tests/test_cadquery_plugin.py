@@ -161,8 +161,8 @@ def test_array_path_and_cloud_are_the_same_input(points, cloud, tmp_path):
 @pytest.mark.slow
 def test_cadquery_example_on_the_bunny(tmp_path):
     """samples/cadquery_example.py end to end, its STEP checked against the slicer's own sections."""
-    from thicklayer.build import _planes
     from thicklayer.core.io import read_cloud
+    from thicklayer.core.planes import slab_planes
 
     p = subprocess.run([sys.executable, str(ROOT / "samples" / "cadquery_example.py"), str(tmp_path)],
                        capture_output=True, text=True, timeout=600, cwd=tmp_path)
@@ -174,7 +174,7 @@ def test_cadquery_example_on_the_bunny(tmp_path):
     assert summary["contours"] > 0
     cloud = read_cloud(ROOT / "samples" / "bunny.ply", axis="y")
     z = cloud.points[:, 2]
-    estimate = prismatoid(cloud, _planes(float(z.min()), float(z.max()), 20.0, None, None))
+    estimate = prismatoid(cloud, slab_planes(float(z.min()), float(z.max()), 20.0))
     assert sum(exact_volume(s) for s in solids) == pytest.approx(estimate, rel=0.10)
     # in the scan's frame: up is +y, so the solids span the cloud's y range
     bb = cq.Compound.makeCompound(solids).BoundingBox()

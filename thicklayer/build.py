@@ -224,12 +224,24 @@ class Part:
         """
         from .kernel.deviation import deviation_report
 
-        pts = cloud.points if isinstance(cloud, Cloud) else np.asarray(cloud, float)
+        pts = cloud.points if isinstance(cloud, Cloud) else _build_frame_points(cloud)
         t = time.perf_counter()
         v, f = self._arrays(None)
         rep = deviation_report(pts, v, f, self.planes, [s.name for s in self.slabs], self.volume)
         self.timings["deviation"] = time.perf_counter() - t
         return rep
+
+
+def _build_frame_points(points) -> np.ndarray:
+    """An (n, 3) array of finite points (mm, build frame) for :meth:`Part.deviation`, else InputError."""
+    try:
+        pts = np.asarray(points, dtype=float)
+    except (TypeError, ValueError):
+        pts = None
+    if pts is None or pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0 or not np.isfinite(pts).all():
+        raise InputError(f"deviation: cloud must be a Cloud or an (n, 3) array of finite points (mm, build frame), "
+                         f"got {type(points).__name__}" + (f" of shape {pts.shape}" if pts is not None else ""))
+    return pts
 
 
 def _export_path(path, suffixes: tuple[str, ...], method: str) -> None:
