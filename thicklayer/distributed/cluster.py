@@ -20,7 +20,8 @@ from dataclasses import asdict
 
 import numpy as np
 
-from ..core.slicer import SliceParams, plane_heights, resolve_params
+from ..core.planes import slice_heights
+from ..core.slicer import SliceParams, resolve_params
 from ..core.stats import noise_from, noise_sample, spacing_from, spacing_sample
 from ..core.types import Cloud, Layer, SliceResult
 from ..errors import InputError
@@ -152,7 +153,7 @@ def slice_cloud_on_cluster(cloud: Cloud, *, layer_height: float | None = None, l
     :func:`slice_on_cluster`): the same planes, the same contours."""
     t = time.perf_counter()
     z = cloud.points[:, 2]
-    zs = plane_heights(float(z.min()), float(z.max()), layer_height, layers, z_start)
+    zs = slice_heights(float(z.min()), float(z.max()), layer_height, layers, z_start)
     resolved: dict = {}
     out = slice_on_cluster(cloud, zs, params, progress=progress, resolved=resolved, **cluster)
     return SliceResult(out, params=resolved, frame=cloud.frame_dict(),
