@@ -336,7 +336,7 @@ def test_truncated_las(tmp_path):
         pytest.skip("shared test data not found")
     path = tmp_path / "cut.las"
     path.write_bytes(src.read_bytes()[:20000])
-    expect_error(lambda: read_cloud(path), path, "laspy cannot read it")
+    expect_error(lambda: read_cloud(path), path, "the file is truncated: the header says 1,065 points but only 581")
 
 
 def test_isolated_points_are_removed_and_noted():

@@ -671,3 +671,228 @@ def test_arrays_without_views_have_none():
     pts, nrm = random_cloud()
     cloud = cloud_from_array(pts, normals=nrm)
     assert cloud.views is None and describe_cloud(cloud)["views"] is False
+
+
+# -- misleading messages and silent misreads (issue 13, 2.7, 2.12, 2.13) ------------------------------
+
+def write_las(path, pts, scale=0.001, count=None):
+    """An uncompressed LAS 1.2 file; ``count`` overwrites the header's point count (bytes 107-111)."""
+    import struct
+
+    import laspy
+
+    head = laspy.LasHeader(point_format=3, version="1.2")
+    head.scales, head.offsets = [0.001] * 3, [0.0] * 3
+    las = laspy.LasData(head)
+    las.x, las.y, las.z = pts.T
+    las.write(str(path))
+    raw = bytearray(Path(path).read_bytes())
+    if scale != 0.001:
+        struct.pack_into("<ddd", raw, 131, scale, scale, scale)
+    if count is not None:
+        struct.pack_into("<I", raw, 107, count)
+    Path(path).write_bytes(bytes(raw))
+
+
+def test_space_separated_decimal_commas_are_refused_with_the_line(tmp_path):
+    """``9,44 -9,91 48,08``. Before: read as six columns (x = 9, y = 44, z = -9, ...), no error: `info` reported
+    a part a hundred times too big and `build` refused it as random points filling a volume."""
+    pts, _ = random_cloud(300)
+    path = tmp_path / "comma.xyz"
+    path.write_text("x y z\n" + "".join(f"{x:.2f} {y:.2f} {z:.2f}\n" for x, y, z in pts).replace(".", ","))
+    with pytest.raises(InputError) as exc:
+        read_cloud(path)
+    msg = str(exc.value)
+    assert msg.startswith(f"{path}, line 2: space-separated numbers with commas inside them")
+    assert "decimal commas are not read" in msg and "replace every ',' by '.'" in msg and "with ';'" in msg
+    # what the hint says works: the same file with points, or with ';' between the columns, reads the points
+    for text in (path.read_text().replace(",", "."), path.read_text().replace(" ", ";")):
+        path.write_text(text)
+        assert_close(read_cloud(path, recenter=False).points, np.round(pts, 2), rtol=1e-12)
+
+
+@pytest.mark.parametrize("row", ["1,234.5 2,000.25 3.5", "1,5\t2,5\t-3,5"])
+def test_commas_inside_numbers_any_white_space(tmp_path, row):
+    path = tmp_path / "c.txt"
+    path.write_text("\n".join([row] * 200) + "\n")
+    with pytest.raises(InputError, match=r"c\.txt, line 1: space-separated numbers with commas inside them"):
+        read_cloud(path)
+
+
+def test_comma_separated_with_spaces_still_reads(tmp_path):
+    """A CSV with spaces after (some of) its commas is not a decimal-comma file."""
+    pts, _ = random_cloud(200)
+    path = tmp_path / "spaced.csv"
+    path.write_text("".join(f"{x!r},{y!r}, {z!r}\n" if i % 2 else f"{x!r}, {y!r}, {z!r}\n"
+                            for i, (x, y, z) in enumerate(pts.tolist())))
+    assert_close(read_cloud(path, recenter=False).points, pts, rtol=1e-12)
+
+
+def test_decimal_comma_in_a_later_row_says_so(tmp_path):
+    pts, _ = random_cloud(200)
+    path = tmp_path / "late.xyz"
+    write_xyz(path, pts)
+    lines = path.read_text().splitlines()
+    lines[9] = "1,5 2 3"
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(InputError, match=r"late\.xyz, line 10: bad number '1,5' in column 1: a decimal comma.*point"):
+        read_cloud(path)
+
+
+def test_ply_duplicated_property_is_named(tmp_path):
+    """z mis-named x and a constant column named z. Before: 'all 500 points lie on a plane' (z read from the
+    constant column, the first x taken)."""
+    pts, _ = random_cloud()
+    path = tmp_path / "dup.ply"
+    head = "ply\nformat ascii 1.0\nelement vertex 500\n" + "".join(f"property float {c}\n" for c in "yxxz")
+    path.write_text(head + "end_header\n" + "".join(f"{y} {x} {z} 1.0\n" for x, y, z in pts))
+    with pytest.raises(InputError) as exc:
+        read_cloud(path)
+    assert str(exc.value).startswith(f"{path}, line 3: the vertex element has 2 properties named 'x'")
+    assert "give each vertex property its own name" in str(exc.value)
+
+
+@pytest.mark.parametrize("fmt", ["ascii", "binary_little_endian"])
+def test_ply_utf8_byte_order_mark_is_accepted(tmp_path, fmt):
+    """Before: 'not a PLY file (it does not start with 'ply')'."""
+    pts, _ = random_cloud()
+    plain, bom = tmp_path / "plain.ply", tmp_path / "bom.ply"
+    write_ply(plain, pts, fmt=fmt)
+    bom.write_bytes(b"\xef\xbb\xbf" + plain.read_bytes())
+    assert np.array_equal(read_cloud(bom).points, read_cloud(plain).points)
+
+
+@pytest.mark.parametrize("codec", ["utf-16", "utf-16-le", "utf-16-be", "utf-32"])
+def test_utf16_text_is_read(tmp_path, codec):
+    """Before: 'line 5001: expected 3 numbers, found 1' at the end of a 5000-line UTF-16 file (Notepad's
+    'Unicode'), a line that is not there."""
+    pts, _ = random_cloud()
+    path = tmp_path / "u.xyz"
+    path.write_bytes("x y z\n".join(["", "".join(f"{x!r} {y!r} {z!r}\n" for x, y, z in pts.tolist())]).encode(codec))
+    assert_close(read_cloud(path, recenter=False).points, pts, rtol=1e-12)
+
+
+def test_binary_data_in_a_text_file_names_its_line(tmp_path):
+    path = tmp_path / "b.xyz"
+    path.write_bytes(b"1 2 3\n4 5 6\n7 8\x009\n")
+    with pytest.raises(InputError, match=r"b\.xyz, line 3: binary data \(a NUL byte\), not text"):
+        read_cloud(path)
+
+
+@pytest.mark.parametrize("name", ["scans", "scans.ply"])
+def test_a_folder_is_named_a_folder(tmp_path, name):
+    """Before: 'scans: no file extension; cannot tell the format'."""
+    (tmp_path / name).mkdir()
+    with pytest.raises(InputError, match=r": is a folder, not a file \(hint: name the scan file itself\)"):
+        read_cloud(tmp_path / name)
+
+
+@pytest.mark.parametrize("target", ["self.conf", "other.conf"])
+def test_conf_naming_a_conf(tmp_path, target):
+    """Before: 'self.conf: unknown extension '.conf''."""
+    (tmp_path / "other.conf").write_text("bmesh self.conf 0 0 0 0 0 0 1\n")
+    path = tmp_path / "self.conf"
+    path.write_text(f"camera 0 0 0 0 0 0 1\nbmesh {target} 0 0 0 0 0 0 1\n")
+    what = "itself" if target == "self.conf" else "another .conf"
+    with pytest.raises(InputError, match=rf"self\.conf, line 2: the \.conf names {what} \('{target}'\) as a scan"):
+        read_cloud(path)
+
+
+@pytest.mark.parametrize("fmt", ["ascii", "binary_little_endian", "binary_big_endian"])
+def test_ply_with_more_vertices_than_its_header_says(tmp_path, fmt):
+    """'element vertex 250' over 500 vertices. Before: read the first 250, no word. It is refused: the header
+    and the data disagree, and half a scan makes a wrong part; the hint gives the one-line fix."""
+    pts, _ = random_cloud()
+    path = tmp_path / "more.ply"
+    write_ply(path, pts, fmt=fmt, after=False)
+    path.write_bytes(path.read_bytes().replace(b"element vertex 500", b"element vertex 250", 1))
+    with pytest.raises(InputError) as exc:
+        read_cloud(path)
+    msg = str(exc.value)
+    more = "250 more rows than its header announces" if fmt == "ascii" else "(room for 250 more vertices)"
+    assert msg.startswith(f"{path}, line 5: the file holds") and more in msg
+    assert "set 'element vertex 500' on line 5" in msg
+    # fixed as the hint says, it reads every vertex
+    path.write_bytes(path.read_bytes().replace(b"element vertex 250", b"element vertex 500", 1))
+    assert len(read_cloud(path)) == 500
+
+
+def test_ply_trailing_newline_after_binary_data_is_fine(tmp_path):
+    pts, _ = random_cloud()
+    path = tmp_path / "nl.ply"
+    write_ply(path, pts, fmt="binary_little_endian", after=False)
+    path.write_bytes(path.read_bytes() + b"\n" + b"\x00" * 40)
+    assert len(read_cloud(path)) == 500
+
+
+def test_ply_element_count_larger_than_the_file_is_refused_before_allocating(tmp_path):
+    pts, _ = random_cloud()
+    path = tmp_path / "huge.ply"
+    write_ply(path, pts, fmt="ascii", before=True)
+    path.write_bytes(path.read_bytes().replace(b"element camera 7", b"element camera 999999999999", 1))
+    with pytest.raises(InputError, match=r"huge\.ply, line 5: the file is truncated inside element 'camera': the "
+                                         r"header announces 999,999,999,999 items"):
+        read_cloud(path)
+
+
+def test_las_scale_factor_zero(tmp_path):
+    """Before: 'only 1 usable points after cleaning (removed 1,999 exact duplicate points)'."""
+    path = tmp_path / "s0.las"
+    write_las(path, random_cloud(2000)[0], scale=0.0)
+    with pytest.raises(InputError, match=r"s0\.las: the LAS header's x scale factor is 0: the coordinates cannot"):
+        read_cloud(path)
+
+
+def test_las_header_count_beyond_the_points(tmp_path):
+    """Header count 10,000,000 over 2,000 points. Before: read the 2,000 silently (laspy logged an error line)."""
+    path = tmp_path / "c.las"
+    write_las(path, random_cloud(2000)[0], count=10_000_000)
+    with pytest.raises(InputError, match=r"c\.las: the file is truncated: the header says 10,000,000 points but "
+                                         r"only 2,000 are there"):
+        read_cloud(path)
+
+
+@pytest.mark.parametrize("kwargs, needle", [
+    (dict(points=np.zeros((5, 2))), "Cloud: points must have shape (n, 3), got (5, 2)"),
+    (dict(points=np.array([[0.0, 0.0, np.nan], [1.0, 2.0, 3.0]])), "Cloud: 1 row(s) of points hold NaN or inf"),
+    (dict(points=None), "Cloud: points must be an (n, 3) array of numbers, got None"),
+    (dict(points="scan.ply"), "Cloud: points must be an (n, 3) array of numbers, got 'scan.ply'"),
+    (dict(points=np.zeros((0, 3))), "Cloud: points is empty"),
+    (dict(points=np.eye(3), rotation=2 * np.eye(3)), "Cloud: rotation must be a proper rotation matrix"),
+    (dict(points=np.eye(3), offset=[0, 0]), "Cloud: offset must be a finite (3,) array of numbers, got [0, 0]"),
+    (dict(points=np.eye(3), normals=np.eye(2)), "Cloud: normals must have shape (n, 3), got (2, 2)"),
+    (dict(points=np.eye(3), views=np.ones((2, 3))), "Cloud: 2 views for 3 points"),
+    (dict(points=np.eye(3), units="furlong"), "Cloud: units must be one of 'mm', 'cm', 'm', 'in', got 'furlong'"),
+    (dict(points=np.eye(3), source=None), "Cloud: source must be a str"),
+])
+def test_cloud_checks_its_fields(kwargs, needle):
+    """Before: Cloud() took all of these; slicing an (n, 2) or NaN cloud then raised IndexError from scipy."""
+    from thicklayer.core.types import Cloud
+
+    with pytest.raises(InputError) as exc:
+        Cloud(**kwargs)
+    assert str(exc.value).startswith(needle) and "\n" not in str(exc.value)
+
+
+def test_cloud_takes_array_likes_as_float64():
+    from thicklayer.core.types import Cloud
+
+    c = Cloud([[0, 0, 1], [0, 1, 0], [1, 0, 0]], normals=[[0, 0, 2]] * 3)
+    assert c.points.dtype == np.float64 and c.points.shape == (3, 3) and np.allclose(c.normals, [[0, 0, 1]] * 3)
+
+
+@pytest.mark.parametrize("call, needle", [
+    (lambda: read_cloud(None), "read_cloud: path must be a file name (a non-empty str or path-like), got None"),
+    (lambda: read_cloud(np.zeros((5, 3))), "read_cloud: path must be a file name"),
+    (lambda: read_cloud(""), "read_cloud: path must be a file name (a non-empty str or path-like), got ''"),
+    (lambda: read_cloud("x.xyz", outliers="no"), "x.xyz: outliers must be True or False, got 'no'"),
+    (lambda: read_cloud("x.xyz", min_points=0), "x.xyz: min_points must be an integer >= 1, got 0"),
+    (lambda: cloud_from_array(np.eye(3) + 1j), "<array>: points must be an (n, 3) array of numbers"),
+    (lambda: cloud_from_array(np.eye(3), source=3), "cloud_from_array: source must be a str"),
+    (lambda: cloud_from_array(np.eye(3), outliers=None), "<array>: outliers must be True or False, got None"),
+])
+def test_reader_arguments_in_python_terms(call, needle):
+    """Before: TypeError from pathlib (None, an array), 'is a folder' (''), a ComplexWarning, or accepted."""
+    with pytest.raises(InputError) as exc:
+        call()
+    assert str(exc.value).startswith(needle) and "--" not in str(exc.value) and "\n" not in str(exc.value)

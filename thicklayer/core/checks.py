@@ -110,6 +110,9 @@ def as_points(points, source: str = "<array>", what: str = "points") -> np.ndarr
     -------
     (n, 3) float64
     """
+    if points is None or isinstance(points, (str, bytes)) or np.iscomplexobj(points):
+        raise InputError(f"{source}: {what} must be an (n, 3) array of numbers, got {_one_line(repr(points))[:60]}",
+                         hint="pass an (n, 3) array of x, y, z coordinates")
     try:
         arr = np.asarray(points, dtype=np.float64)
     except (TypeError, ValueError) as exc:

@@ -36,7 +36,9 @@ naming the file (and the line, for text).
 
 from __future__ import annotations
 
+import logging
 import math
+import os
 import re
 import struct
 import warnings
@@ -49,6 +51,7 @@ from ..errors import InputError
 from .checks import (
     MIN_POINTS,
     OUTLIER_FACTOR,
+    _positive_int,
     as_points,
     check_points,
     isolated_points,
@@ -126,10 +129,15 @@ def read_cloud(path, units: str = "mm", axis="z", recenter="auto", min_points: i
         data (with the line number for text), too few points, flat or linear
         cloud, bad ``units``/``axis``/``recenter``.
     """
+    if isinstance(path, bytes) or not isinstance(path, (str, os.PathLike)) or not str(path).strip():
+        raise InputError(f"read_cloud: path must be a file name (a non-empty str or path-like), got {_shown(path)}",
+                         hint="e.g. read_cloud('scan.ply'); for an array of points use cloud_from_array")
     source = str(path)
     scale = _unit_scale(units, source)
     rotation = build_rotation(axis, source)
     recenter = _recenter_mode(recenter, source)
+    _positive_int(min_points, "min_points", source)
+    _flag(outliers, "outliers", source)
     raw = _read_any(Path(path), source)
     return _finish(raw.points, raw.normals, scale, units, rotation, recenter, source, min_points, raw.notes,
                    outliers, raw.views)
@@ -170,9 +178,13 @@ def cloud_from_array(points, units: str = "mm", axis="z", recenter="auto", sourc
         As for :func:`read_cloud`, and ``normals`` or ``views`` that are not
         (n, 3) numbers with one row per point.
     """
+    if not isinstance(source, str):
+        raise InputError(f"cloud_from_array: source must be a str (a name for messages), got {_shown(source)}")
     scale = _unit_scale(units, source)
     rotation = build_rotation(axis, source)
     recenter = _recenter_mode(recenter, source)
+    _positive_int(min_points, "min_points", source)
+    _flag(outliers, "outliers", source)
     pts = as_points(points, source)
     nrm = _per_point(normals, pts, source, "normals", "normal")
     vws = _per_point(views, pts, source, "views", "view direction")
@@ -344,6 +356,12 @@ def _unit_scale(units, source) -> float:
     return UNIT_SCALE[_canonical_unit(units, source)]
 
 
+def _flag(value, name: str, source: str) -> bool:
+    if not isinstance(value, (bool, np.bool_)):
+        raise InputError(f"{source}: {name} must be True or False, got {_shown(value)}")
+    return bool(value)
+
+
 def _recenter_mode(recenter, source):
     if isinstance(recenter, (bool, np.bool_)):
         return bool(recenter)
@@ -378,6 +396,11 @@ def _axis_vector(axis, source) -> np.ndarray:
     return v / np.linalg.norm(v)
 
 
+def _shown(value) -> str:
+    """``repr(value)`` on one line, clipped (for messages about a bad argument)."""
+    return _clip(" ".join(repr(value).split()))
+
+
 def _clip(text: str, n: int = 60) -> str:
     text = text.strip()
     return text if len(text) <= n else text[:n] + "..."
@@ -409,14 +432,14 @@ def _read_any(path: Path, source: str, allow_conf: bool = True) -> _Raw:
                ".asc": _read_xyz, ".pcd": _read_pcd, ".las": _read_las, ".laz": _read_las}
     if allow_conf:
         readers[".conf"] = _read_conf
+    if path.is_dir():
+        raise InputError(f"{source}: is a folder, not a file", hint="name the scan file itself")
     if ext not in readers:
         what = f"unknown extension {ext!r}" if ext else "no file extension"
         raise InputError(f"{source}: {what}; cannot tell the format",
                          hint=f"supported: {SUPPORTED}")
     if not path.exists():
         raise InputError(f"{source}: no such file", hint="check the path")
-    if path.is_dir():
-        raise InputError(f"{source}: is a folder, not a file", hint="name the scan file itself")
     try:
         return readers[ext](path, source)
     except InputError:
@@ -434,6 +457,42 @@ def _read_any(path: Path, source: str, allow_conf: bool = True) -> _Raw:
 # ---------------------------------------------------------------------------
 # text rows (shared by PLY ASCII, PCD ASCII and XYZ)
 # ---------------------------------------------------------------------------
+
+_BOMS = ((b"\xef\xbb\xbf", "utf-8"), (b"\xff\xfe\x00\x00", "utf-32-le"), (b"\x00\x00\xfe\xff", "utf-32-be"),
+         (b"\xff\xfe", "utf-16-le"), (b"\xfe\xff", "utf-16-be"))
+
+
+def _text_bytes(data: bytes, source: str, binary: bool = False) -> bytes:
+    """A file's bytes with a byte-order mark dropped and UTF-16/32 text re-encoded as UTF-8.
+
+    ``binary`` files (PLY, PCD) may hold NUL bytes after their header; a text
+    format's NUL byte is UTF-16 without a byte-order mark (every other byte
+    NUL) or not text at all, which is refused with its line.
+    """
+    codec, start = None, 0
+    for bom, name in _BOMS:
+        if data.startswith(bom):
+            codec, start = name, len(bom)
+            break
+    if codec is None and not binary and b"\x00" in data:
+        head = data[:4096]
+        if len(head) >= 4 and not any(head[1::2]) and all(head[0::2]):
+            codec = "utf-16-le"
+        elif len(head) >= 4 and not any(head[0::2]) and all(head[1::2]):
+            codec = "utf-16-be"
+        else:
+            nul = data.index(b"\x00")
+            raise malformed(source, "binary data (a NUL byte), not text", line=data.count(b"\n", 0, nul) + 1,
+                            hint="check the file, or give it the extension of its real format")
+    if codec is None or codec == "utf-8":
+        return data[start:]
+    try:
+        return data[start:].decode(codec).encode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise malformed(source, f"the file looks like {codec.upper()} text but cannot be decoded as such "
+                                f"(byte {start + exc.start:,})",
+                        hint="save it again as plain (ASCII or UTF-8) text") from None
+
 
 def _text_block(body: bytes, skip: int, n: int, first_line: int, source: str, ncols: int,
                 what: str = "vertex rows") -> np.ndarray:
@@ -475,6 +534,10 @@ def _parse_rows(rows: list[bytes], lines, source: str, ncols: int) -> np.ndarray
                 try:
                     float(tok)
                 except ValueError:
+                    if _NUMBER_TOKENS[1].fullmatch(tok):
+                        raise malformed(source, f"bad number {tok.decode('latin-1')!r} in column {j + 1}: a "
+                                                "decimal comma", line=line_of(i),
+                                        hint="write decimals with a point (replace every ',' by '.')") from None
                     raise malformed(source, f"bad number {_clip(tok.decode('latin-1'))!r} in column {j + 1}",
                                     line=line_of(i), hint=f"every column must hold numbers; if column {j + 1} is "
                                     "text (a name, a label), delete it or export x y z only") from None
@@ -506,7 +569,7 @@ class _PlyElement(NamedTuple):
 
 
 def _read_ply(path: Path, source: str) -> _Raw:
-    data = path.read_bytes()
+    data = _text_bytes(path.read_bytes(), source, binary=True)
     fmt, elements, body_start, n_header_lines, cyberware = _ply_header(data, source)
     vi = next((i for i, e in enumerate(elements) if e.name in ("vertex", "vertices")), None)
     if vi is None:
@@ -524,6 +587,11 @@ def _read_ply(path: Path, source: str) -> _Raw:
     for i in want + (nrm_idx or []):
         if len(vert.props[i]) == 3:
             raise malformed(source, f"vertex property {vert.props[i][0]!r} is a list", line=vert.line)
+        if names.count(names[i]) > 1:
+            raise malformed(source, f"the vertex element has {names.count(names[i])} properties named "
+                                    f"{names[i]!r}: which one is the coordinate is not known", line=vert.line,
+                            hint="give each vertex property its own name in the header, then read it again")
+    _ply_check_counts(elements[:vi + 1], len(data) - body_start, fmt, source)
 
     if fmt == "ascii":
         body = data[body_start:]
@@ -533,18 +601,79 @@ def _read_ply(path: Path, source: str) -> _Raw:
         else:
             table = _text_block(body, skip, vert.count, n_header_lines + 1, source, len(vert.props))
         cols = [table[:, i] for i in range(table.shape[1])]
+        _ply_ascii_extra(body, elements, vi, source)
     else:
         endian = "<" if fmt == "binary_little_endian" else ">"
         pos = body_start
         for e in elements[:vi]:
             pos = _ply_binary_skip(data, pos, e, endian, source)
         cols = _ply_binary_vertices(data, pos, vert, endian, source)
+        _ply_binary_extra(data, pos, elements, vi, endian, source)
     pts = np.column_stack([np.asarray(cols[i], dtype=np.float64) for i in want])
     nrm = None if nrm_idx is None else np.column_stack([np.asarray(cols[i], dtype=np.float64) for i in nrm_idx])
     views = None
     if cyberware or any(e.name == "range_grid" for e in elements):  # a range image, seen along its +z
         views = np.broadcast_to(np.array([0.0, 0.0, 1.0]), pts.shape)
     return _Raw(pts, nrm, [], views)
+
+
+def _ply_check_counts(elements: list, size: int, fmt: str, source: str) -> None:
+    """Refuse list elements whose count the ``size`` bytes after the header cannot hold, before the
+    readers allocate a row per item (a flipped digit can announce 10^12 items).
+
+    An item takes at least its fixed-size fields and list counts in binary, at
+    least a character and a separator per property in ASCII. Elements without
+    lists need no check here: their readers measure the data first.
+    """
+    need = 0
+    for e in elements:
+        least = max(1, 2 * len(e.props)) if fmt == "ascii" else sum(np.dtype(p[1]).itemsize for p in e.props)
+        need += e.count * least
+        if e.has_lists and need > size:
+            raise malformed(source, f"the file is truncated inside element {e.name!r}: the header announces "
+                                    f"{e.count:,} items, more than the {size:,} bytes after the header can hold",
+                            line=e.line, hint="the download or export was probably cut short, or the header is "
+                                              "wrong; export the scan again")
+
+
+def _ply_extra_hint(elements: list, vi: int, extra: int, unit: str) -> str:
+    vert = elements[vi]
+    if all(e.count == 0 for e in elements[vi + 1:]):
+        return (f"if they are vertices, set 'element vertex {vert.count + extra}' on line {vert.line}; "
+                f"otherwise cut the file after the {vert.count:,} {unit} its header announces")
+    return "the header's element counts do not match the data; export the scan again"
+
+
+def _ply_ascii_extra(body: bytes, elements: list, vi: int, source: str) -> None:
+    """Refuse an ASCII PLY with more rows than its header's elements (the data and the counts disagree)."""
+    total = sum(e.count for e in elements)
+    if body.rstrip().count(b"\n") < total:  # cheap test first: no room for an extra row
+        return
+    rest = body.split(b"\n", total)
+    extra = sum(1 for row in rest[total].split(b"\n") if row.strip()) if len(rest) > total else 0
+    if extra:
+        counts = ", ".join(f"{e.name} {e.count:,}" for e in elements)
+        raise malformed(source, f"the file holds {extra:,} more rows than its header announces ({counts})",
+                        line=elements[vi].line, hint=_ply_extra_hint(elements, vi, extra, "rows"))
+
+
+def _ply_binary_extra(data: bytes, pos: int, elements: list, vi: int, endian: str, source: str) -> None:
+    """Refuse a binary PLY with at least a vertex's worth of data past its elements.
+
+    Checked when every element after the vertices is of fixed size (the end is
+    known without walking variable-length lists); trailing white space or NUL
+    padding is allowed.
+    """
+    later = elements[vi + 1:]
+    if elements[vi].has_lists or any(e.has_lists and e.count for e in later):
+        return
+    stride = elements[vi].dtype(endian).itemsize
+    end = pos + sum(e.count * e.dtype(endian).itemsize for e in elements[vi:])
+    trailing = len(data) - end
+    if stride and trailing >= stride and data[end:].strip(b" \t\r\n\x00"):
+        raise malformed(source, f"the file holds {trailing:,} bytes after the elements its header announces "
+                                f"(room for {trailing // stride:,} more vertices)", line=elements[vi].line,
+                        hint=_ply_extra_hint(elements, vi, trailing // stride, "vertices"))
 
 
 def _ply_header(data: bytes, source: str):
@@ -689,10 +818,35 @@ def _ply_binary_vertices(data: bytes, pos: int, vert: _PlyElement, endian: str, 
 # XYZ / CSV / TXT
 # ---------------------------------------------------------------------------
 
+_EXP = rb"(?:[eE][+-]?\d+)?"
+#: A number as text: with a decimal point, with a decimal comma, with thousands separators.
+_NUMBER_TOKENS = (re.compile(rb"[+-]?(?:\d+\.?\d*|\.\d+)" + _EXP), re.compile(rb"[+-]?\d*,\d+" + _EXP),
+                  re.compile(rb"[+-]?\d{1,3}(?:,\d{3})+(?:\.\d*)?" + _EXP))
+
+
+def _refuse_commas_in_numbers(row: bytes, line: int, source: str) -> None:
+    """Refuse a row of space-separated numbers with commas inside them (``9,44 -9,91 48,08``).
+
+    Split at its commas such a row would be twice as many columns of wrong
+    numbers; decimal commas and thousands separators cannot be told apart
+    (``1,234``), so the file is refused with what to change. A comma-separated
+    row (``1.5, 2.5, 3.5``, ``1.5,2.5,3.5``) does not match.
+    """
+    tok = row.split()
+    if len(tok) < 2 or not any(b"," in t for t in tok):
+        return
+    if not all(any(p.fullmatch(t) for p in _NUMBER_TOKENS) for t in tok):
+        return
+    example = next(t for t in tok if b"," in t).decode("latin-1")
+    what = "thousands separators" if any(b"," in t and b"." in t for t in tok) else "decimal commas"
+    raise malformed(source, f"space-separated numbers with commas inside them ({example!r}): {what} are not "
+                            "read, and splitting at the commas would make wrong columns", line=line,
+                    hint="write decimals with a point (replace every ',' by '.', and drop thousands separators); "
+                         "or, to keep decimal commas, separate the columns with ';'")
+
+
 def _read_xyz(path: Path, source: str) -> _Raw:
-    data = path.read_bytes()
-    if data.startswith(b"\xef\xbb\xbf"):
-        data = data[3:]
+    data = _text_bytes(path.read_bytes(), source)
     has_comments = b"#" in data
     numbered = []
     for no, line in enumerate(data.split(b"\n"), start=1):
@@ -714,6 +868,8 @@ def _read_xyz(path: Path, source: str) -> _Raw:
     first = numbered[0][1]  # the delimiter is the first data row's
     delim = b";" if b";" in first else b"," if b"," in first else None
     decimal_comma = delim == b";" and b"," in first and b"." not in first
+    if delim == b",":
+        _refuse_commas_in_numbers(first, numbered[0][0], source)
 
     def split(line: bytes) -> bytes:
         if decimal_comma:
@@ -749,7 +905,7 @@ def _read_xyz(path: Path, source: str) -> _Raw:
 # ---------------------------------------------------------------------------
 
 def _read_pcd(path: Path, source: str) -> _Raw:
-    data = path.read_bytes()
+    data = _text_bytes(path.read_bytes(), source, binary=True)
     head: dict[str, list[str]] = {}
     head_line: dict[str, int] = {}
     pos, no = 0, 0
@@ -874,16 +1030,55 @@ def _read_las(path: Path, source: str) -> _Raw:
     except ImportError:
         raise InputError(f"{source}: reading LAS/LAZ needs the laspy package",
                          hint="pip install 'laspy[lazrs]'") from None
+    said = _LogRecords()  # laspy logs what it could not read (to stderr, by default): keep it for the message
+    logger = logging.getLogger("laspy")
+    logger.addHandler(said)
     try:
-        las = laspy.read(str(path))
+        with laspy.open(str(path)) as reader:
+            head = reader.header
+            _check_las_header(head, path.stat().st_size, source)
+            las = reader.read()
+    except InputError:
+        raise
     except Exception as exc:  # laspy raises its own and assorted errors: wrap them all
         msg = " ".join(str(exc).split()) or type(exc).__name__
         hint = ("LAZ needs a decompressor: pip install 'laspy[lazrs]'"
                 if "laz" in msg.lower() and "backend" in msg.lower() else "export the scan again")
         raise malformed(source, f"laspy cannot read it ({msg})", hint=hint) from None
+    finally:
+        logger.removeHandler(said)
+    if len(las.points) != head.point_count:
+        raise truncated(source, int(head.point_count), len(las.points), "points")
     pts = np.column_stack([np.asarray(las.x, dtype=np.float64), np.asarray(las.y, dtype=np.float64),
                            np.asarray(las.z, dtype=np.float64)])
     return _Raw(pts, None, [])
+
+
+class _LogRecords(logging.Handler):
+    """Collects log records (so that a library's log lines do not reach the terminal)."""
+
+    def __init__(self):
+        super().__init__(logging.DEBUG)
+        self.records: list[logging.LogRecord] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.records.append(record)
+
+
+def _check_las_header(head, size: int, source: str) -> None:
+    """Refuse a LAS header whose scale factors or offsets cannot give coordinates, or whose point
+    count an uncompressed file is too short to hold (before laspy allocates it)."""
+    for name, values in (("scale factor", head.scales), ("offset", head.offsets)):
+        for axis, v in zip(_XYZ, np.asarray(values, dtype=np.float64)):
+            if not math.isfinite(v) or (name == "scale factor" and v == 0.0):
+                raise malformed(source, f"the LAS header's {axis} {name} is {v:g}: the coordinates cannot be "
+                                        "recovered from it", hint="export the scan again with a usable "
+                                        "scale (e.g. 0.001)")
+    count = int(head.point_count)
+    if not head.are_points_compressed:
+        room = (size - int(head.offset_to_point_data)) // max(int(head.point_format.size), 1)
+        if count > room:
+            raise truncated(source, count, max(room, 0), "points")
 
 
 # ---------------------------------------------------------------------------
@@ -891,7 +1086,7 @@ def _read_las(path: Path, source: str) -> _Raw:
 # ---------------------------------------------------------------------------
 
 def _read_conf(path: Path, source: str) -> _Raw:
-    text = path.read_bytes().decode("latin-1")
+    text = _text_bytes(path.read_bytes(), source).decode("latin-1")
     pts, nrms, views, n_scans = [], [], [], 0
     for no, line in enumerate(text.splitlines(), start=1):
         tok = line.split("#", 1)[0].split()
@@ -911,6 +1106,11 @@ def _read_conf(path: Path, source: str) -> _Raw:
         if not (math.isfinite(qn) and qn > 0 and np.all(np.isfinite(t))):
             raise malformed(source, "the quaternion is zero or not finite", line=no)
         scan_path = path.parent / tok[1]
+        if scan_path.suffix.lower() == ".conf":
+            itself = scan_path.exists() and scan_path.resolve() == path.resolve()
+            raise malformed(source, f"the .conf names {'itself' if itself else 'another .conf'} ({tok[1]!r}) "
+                                    "as a scan", line=no,
+                            hint="a .conf lists scan files (.ply, ...); read another .conf on its own")
         if not scan_path.exists():
             raise malformed(source, f"scan {tok[1]!r} not found next to the .conf", line=no,
                             hint=f"put {tok[1]} in {path.parent}")

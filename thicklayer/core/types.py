@@ -11,6 +11,7 @@ back to where the input file had them.
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -57,6 +58,49 @@ class Cloud:
     units: str = "mm"
     notes: list[str] = field(default_factory=list)
 
+    def __post_init__(self):
+        """Check every field (array_likes become float64 arrays); :class:`~thicklayer.errors.InputError` if one
+        cannot be used. Rows are not cleaned here: :func:`~thicklayer.core.io.cloud_from_array` does that."""
+        from ..errors import InputError
+        from .checks import as_points
+        from .io import UNIT_SCALE
+
+        if not isinstance(self.source, (str, os.PathLike)):
+            raise InputError(f"Cloud: source must be a str (a file name or a label), got {_short(self.source)}")
+        self.source = str(self.source)
+        self.points = np.ascontiguousarray(as_points(self.points, "Cloud"))
+        n = len(self.points)
+        if n == 0:
+            raise InputError("Cloud: points is empty", hint="a cloud needs points; give an (n, 3) array, n >= 1")
+        _finite_rows(self.points, "points", "drop those rows, or make the cloud with cloud_from_array(points), "
+                                            "which drops them")
+        self.rotation = _fixed(self.rotation, (3, 3), "rotation")
+        r = self.rotation
+        if not (np.allclose(r @ r.T, np.eye(3), rtol=0.0, atol=1e-9) and np.linalg.det(r) > 0):
+            raise InputError("Cloud: rotation must be a proper rotation matrix (orthonormal, determinant +1)",
+                             hint="use thicklayer.core.io.build_rotation(axis), or leave it out (identity)")
+        self.offset = _fixed(self.offset, (3,), "offset")
+        for name in ("normals", "views"):
+            vec = getattr(self, name)
+            if vec is None:
+                continue
+            vec = as_points(vec, "Cloud", name)
+            if len(vec) != n:
+                raise InputError(f"Cloud: {len(vec):,} {name} for {n:,} points", hint=f"give one row of {name} "
+                                 "per point, or None")
+            _finite_rows(vec, name, f"give finite {name}, or None")
+            length = np.linalg.norm(vec, axis=1)
+            if not np.all(length > 0):
+                raise InputError(f"Cloud: {int(np.count_nonzero(length == 0)):,} of the {name} are zero vectors",
+                                 hint=f"give non-zero {name}, or None")
+            setattr(self, name, vec / length[:, None])
+        if not isinstance(self.units, str) or self.units not in UNIT_SCALE:
+            raise InputError(f"Cloud: units must be one of {', '.join(map(repr, UNIT_SCALE))}, got {_short(self.units)}",
+                             hint="the points themselves are always mm; units records what the input was in")
+        if not isinstance(self.notes, (list, tuple)) or not all(isinstance(t, str) for t in self.notes):
+            raise InputError(f"Cloud: notes must be a list of str, got {_short(self.notes)}")
+        self.notes = list(self.notes)
+
     def __len__(self) -> int:
         return len(self.points)
 
@@ -72,6 +116,32 @@ class Cloud:
             "rotation": self.rotation.tolist(),
             "offset_mm": self.offset.tolist(),
         }
+
+
+def _finite_rows(arr: np.ndarray, name: str, hint: str) -> None:
+    from ..errors import InputError
+    bad = ~np.isfinite(arr).all(axis=1)
+    if bad.any():
+        raise InputError(f"Cloud: {int(bad.sum()):,} row(s) of {name} hold NaN or inf (the first is row "
+                         f"{int(np.argmax(bad))})", hint=hint)
+
+
+def _fixed(value, shape: tuple, name: str) -> np.ndarray:
+    """``value`` as a finite float64 array of ``shape`` (a Cloud field), or InputError."""
+    from ..errors import InputError
+    try:
+        arr = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        arr = None
+    if arr is None or arr.shape != shape or not np.all(np.isfinite(arr)):
+        raise InputError(f"Cloud: {name} must be a finite {shape} array of numbers, got {_short(value)}")
+    return arr
+
+
+def _short(value) -> str:
+    """``repr(value)`` on one line, clipped (for messages)."""
+    text = " ".join(repr(value).split())
+    return text if len(text) <= 60 else text[:60] + "..."
 
 
 @dataclass
