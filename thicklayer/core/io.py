@@ -609,8 +609,8 @@ def _read_ply(path: Path, source: str) -> _Raw:
             pos = _ply_binary_skip(data, pos, e, endian, source)
         cols = _ply_binary_vertices(data, pos, vert, endian, source)
         _ply_binary_extra(data, pos, elements, vi, endian, source)
-    pts = np.column_stack([np.asarray(cols[i], dtype=np.float64) for i in want])
-    nrm = None if nrm_idx is None else np.column_stack([np.asarray(cols[i], dtype=np.float64) for i in nrm_idx])
+    pts = _float64_columns([cols[i] for i in want])
+    nrm = None if nrm_idx is None else _float64_columns([cols[i] for i in nrm_idx])
     views = None
     if cyberware or any(e.name == "range_grid" for e in elements):  # a range image, seen along its +z
         views = np.broadcast_to(np.array([0.0, 0.0, 1.0]), pts.shape)
@@ -674,6 +674,13 @@ def _ply_binary_extra(data: bytes, pos: int, elements: list, vi: int, endian: st
         raise malformed(source, f"the file holds {trailing:,} bytes after the elements its header announces "
                                 f"(room for {trailing // stride:,} more vertices)", line=elements[vi].line,
                         hint=_ply_extra_hint(elements, vi, trailing // stride, "vertices"))
+
+
+def _float64_columns(cols: list) -> np.ndarray:
+    """(n, len(cols)) float64 from binary columns; a signalling NaN (a corrupt float) casts to NaN quietly,
+    and the cleaning drops its row."""
+    with np.errstate(invalid="ignore"):
+        return np.column_stack([np.asarray(c, dtype=np.float64) for c in cols])
 
 
 def _ply_header(data: bytes, source: str):
@@ -956,11 +963,11 @@ def _read_pcd(path: Path, source: str) -> _Raw:
     else:
         raise malformed(source, f"unknown PCD DATA mode {mode!r}", line=no,
                         hint="PCD data must be ascii, binary or binary_compressed")
-    pts = np.column_stack([cols[names.index(c)] for c in _XYZ]).astype(np.float64)
+    pts = _float64_columns([cols[names.index(c)] for c in _XYZ])
     nrm = None
     for trip in _NORMAL_NAMES:
         if all(c in names for c in trip):
-            nrm = np.column_stack([cols[names.index(c)] for c in trip]).astype(np.float64)
+            nrm = _float64_columns([cols[names.index(c)] for c in trip])
             break
     notes: list[str] = []
     sensor = _pcd_viewpoint(head.get("VIEWPOINT"), head_line.get("VIEWPOINT"), notes)
@@ -1030,16 +1037,14 @@ def _read_las(path: Path, source: str) -> _Raw:
     except ImportError:
         raise InputError(f"{source}: reading LAS/LAZ needs the laspy package",
                          hint="pip install 'laspy[lazrs]'") from None
-    said = _LogRecords()  # laspy logs what it could not read (to stderr, by default): keep it for the message
+    size = path.stat().st_size
+    with open(path, "rb") as f:
+        _check_las_header(f.read(_LAS_HEADER_14), size, source)
+    said = _LogRecords()  # laspy logs what it could not read (to stderr, by default): keep it off the terminal
     logger = logging.getLogger("laspy")
     logger.addHandler(said)
     try:
-        with laspy.open(str(path)) as reader:
-            head = reader.header
-            _check_las_header(head, path.stat().st_size, source)
-            las = reader.read()
-    except InputError:
-        raise
+        las = laspy.read(str(path))
     except Exception as exc:  # laspy raises its own and assorted errors: wrap them all
         msg = " ".join(str(exc).split()) or type(exc).__name__
         hint = ("LAZ needs a decompressor: pip install 'laspy[lazrs]'"
@@ -1047,8 +1052,8 @@ def _read_las(path: Path, source: str) -> _Raw:
         raise malformed(source, f"laspy cannot read it ({msg})", hint=hint) from None
     finally:
         logger.removeHandler(said)
-    if len(las.points) != head.point_count:
-        raise truncated(source, int(head.point_count), len(las.points), "points")
+    if len(las.points) != las.header.point_count:
+        raise truncated(source, int(las.header.point_count), len(las.points), "points")
     pts = np.column_stack([np.asarray(las.x, dtype=np.float64), np.asarray(las.y, dtype=np.float64),
                            np.asarray(las.z, dtype=np.float64)])
     return _Raw(pts, None, [])
@@ -1065,20 +1070,63 @@ class _LogRecords(logging.Handler):
         self.records.append(record)
 
 
-def _check_las_header(head, size: int, source: str) -> None:
-    """Refuse a LAS header whose scale factors or offsets cannot give coordinates, or whose point
-    count an uncompressed file is too short to hold (before laspy allocates it)."""
-    for name, values in (("scale factor", head.scales), ("offset", head.offsets)):
-        for axis, v in zip(_XYZ, np.asarray(values, dtype=np.float64)):
+#: Bytes of the LAS 1.0-1.3 and of the LAS 1.4 public header block.
+_LAS_HEADER, _LAS_HEADER_14 = 227, 375
+#: Smallest point record of each LAS point data format, bytes.
+_LAS_RECORD = {0: 20, 1: 28, 2: 26, 3: 34, 4: 57, 5: 63, 6: 30, 7: 36, 8: 38, 9: 59, 10: 67}
+#: A LAZ file's points take at least 1/_LAZ_RATIO of their uncompressed size (a bound, not a measure).
+_LAZ_RATIO = 1000
+
+
+def _check_las_header(head: bytes, size: int, source: str) -> bool:
+    """Refuse a LAS/LAZ public header that cannot describe the file of ``size`` bytes, before laspy reads it.
+
+    ``head`` is the file's first bytes. Checked: the signature, the header and
+    VLR sizes against the offset to the points, the point format and record
+    length, finite non-zero scale factors and finite offsets, and a point
+    count the file can hold (a flipped byte otherwise makes laspy allocate or
+    loop for ever). Returns whether the points are compressed (LAZ).
+    """
+    if len(head) < _LAS_HEADER or not head.startswith(b"LASF"):
+        raise malformed(source, "not a LAS file (it does not start with 'LASF' and a 227-byte header)",
+                        hint="check the file, or give it the extension of its real format")
+    major, minor = head[24], head[25]
+    header_size, offset, n_vlrs = struct.unpack_from("<HII", head, 94)
+    fmt_id, record = struct.unpack_from("<BH", head, 104)
+    legacy_count = struct.unpack_from("<I", head, 107)[0]
+    fmt, compressed = fmt_id & 0x3F, bool(fmt_id & 0xC0)
+    bad = None
+    if major != 1 or minor > 4:
+        bad = f"LAS version {major}.{minor} is not 1.0-1.4"
+    elif not _LAS_HEADER <= header_size <= offset <= size:
+        bad = f"its header size ({header_size:,}) and offset to the points ({offset:,}) do not fit a {size:,}-byte file"
+    elif n_vlrs * 54 > offset - header_size:
+        bad = f"{n_vlrs:,} variable-length records cannot fit in the {offset - header_size:,} bytes before the points"
+    elif fmt not in _LAS_RECORD or record < _LAS_RECORD[fmt]:
+        bad = f"point format {fmt} with {record}-byte records is not a LAS point format"
+    if bad:
+        raise malformed(source, f"the LAS header is broken: {bad}", hint="export the scan again")
+    scales, offsets = struct.unpack_from("<3d", head, 131), struct.unpack_from("<3d", head, 155)
+    for name, values in (("scale factor", scales), ("offset", offsets)):
+        for axis, v in zip(_XYZ, values):
             if not math.isfinite(v) or (name == "scale factor" and v == 0.0):
                 raise malformed(source, f"the LAS header's {axis} {name} is {v:g}: the coordinates cannot be "
                                         "recovered from it", hint="export the scan again with a usable "
                                         "scale (e.g. 0.001)")
-    count = int(head.point_count)
-    if not head.are_points_compressed:
-        room = (size - int(head.offset_to_point_data)) // max(int(head.point_format.size), 1)
-        if count > room:
-            raise truncated(source, count, max(room, 0), "points")
+    count = legacy_count
+    if minor >= 4 and header_size >= _LAS_HEADER_14 and len(head) >= _LAS_HEADER_14:
+        count = max(count, struct.unpack_from("<Q", head, 247)[0])
+        evlr_start, n_evlrs = struct.unpack_from("<QI", head, 235)
+        if n_evlrs and (evlr_start > size or n_evlrs * 60 > size - evlr_start):
+            raise malformed(source, f"the LAS header is broken: {n_evlrs:,} extended records cannot fit after "
+                                    f"byte {evlr_start:,} of a {size:,}-byte file", hint="export the scan again")
+    room = (size - offset) // record * (_LAZ_RATIO if compressed else 1)
+    if count > room:
+        if compressed:
+            raise malformed(source, f"the file is truncated or its header is wrong: {count:,} points cannot be "
+                                    f"held in {size - offset:,} compressed bytes", hint="export the scan again")
+        raise truncated(source, count, room, "points")
+    return compressed
 
 
 # ---------------------------------------------------------------------------
