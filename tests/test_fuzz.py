@@ -294,3 +294,78 @@ def test_slicer_fuzz(pts, layers, axis):
         assert np.isfinite(layer.z)
         for c in layer.contours:
             assert np.isfinite(np.asarray(c.control_points)).all()
+
+
+# -- what the fuzzer found (each failed before its fix) ------------------------------------------------
+
+def test_found_signalling_nan_in_binary_floats(tmp_path):
+    """A flipped byte made a float32 a signalling NaN: casting it to float64 raised RuntimeWarning 'invalid
+    value encountered in cast' (an error under -W error). Now its row is dropped, with a note."""
+    data = bytearray(FILES["ply-binary-le"][1])
+    start = data.index(b"end_header\n") + len(b"end_header\n")
+    data[start + 12:start + 16] = struct.pack("<I", 0x7FA00000)  # vertex 1's x: a signalling NaN
+    path = tmp_path / "snan.ply"
+    path.write_bytes(bytes(data))
+    cloud = read_cloud(path, min_points=4, outliers=False)
+    assert len(cloud) == N - 1 and "dropped 1 rows with non-finite coordinates" in cloud.notes
+
+
+@pytest.mark.parametrize("patch, needle", [
+    ((100, struct.pack("<I", 10**9)), "the LAS header is broken: 1,000,000,000 variable-length records"),
+    ((24, b"\x07\x09"), "the LAS header is broken: LAS version 7.9 is not 1.0-1.4"),
+    ((96, struct.pack("<I", 2**31)), "the LAS header is broken: its header size (227) and offset to the points"),
+    ((104, b"\x1f"), "the LAS header is broken: point format 31"),
+])
+def test_found_las_header_garbage(tmp_path, patch, needle):
+    """Random bytes in the LAS header made laspy.open loop and allocate for minutes (3.9 GB, killed). The header
+    is checked before laspy reads the file."""
+    at, new = patch
+    data = bytearray(FILES["las"][1])
+    data[at:at + len(new)] = new
+    path = tmp_path / "g.las"
+    path.write_bytes(bytes(data))
+    with pytest.raises(ThickLayerError) as exc:
+        read_cloud(path)
+    assert str(exc.value).startswith(f"{path}: {needle}")
+
+
+def test_found_absurd_text_counts(tmp_path):
+    """'POINTS 18446744073709551617' in an ASCII PCD (or 'element vertex' in an ASCII PLY): OverflowError 'Python
+    int too large to convert to C ssize_t'. Now: truncated, with the counts."""
+    for ext, good, old, new in ((".pcd", FILES["pcd-ascii"][1], b"POINTS 120", b"POINTS 18446744073709551617"),
+                                (".ply", FILES["ply-ascii"][1], b"vertex 120", b"vertex 18446744073709551617")):
+        path = tmp_path / f"big{ext}"
+        path.write_bytes(good.replace(old, new))
+        with pytest.raises(ThickLayerError, match="the file is truncated: the header says 18,446,744,073,709,551,617"):
+            read_cloud(path)
+
+
+def test_found_huge_coordinates(tmp_path):
+    """'1e300' coordinates (a LAS scale of 1e300, a corrupt text file): RuntimeWarning 'overflow encountered in
+    matmul' in the flatness check. Now refused, with the size."""
+    path = tmp_path / "far.xyz"
+    path.write_bytes(FILES["xyz"][1] + b"1e300 2 3 0 0 1\n")
+    with pytest.raises(ThickLayerError) as exc:
+        read_cloud(path)
+    assert str(exc.value).startswith(f"{path}: 1 points lie more than 1e+12 mm from the origin (up to 1e+300 mm)")
+
+
+def test_found_conf_error_names_the_conf_line(tmp_path):
+    """A truncated scan named by a .conf: the message started with the scan, not the file the user gave."""
+    (tmp_path / "scan.ply").write_bytes(CONF_SCAN[:400])
+    path = tmp_path / "bun.conf"
+    path.write_bytes(FILES["conf"][1])
+    with pytest.raises(ThickLayerError) as exc:
+        read_cloud(path)
+    assert str(exc.value).startswith(f"{path}, line 2: {tmp_path / 'scan.ply'}: the file is truncated")
+
+
+def test_found_fewer_points_than_surfel_neighbours():
+    """A 60-point cloud (cloud_from_array takes 4 or more) sliced with the default neighbours: IndexError 'index 60
+    is out of bounds' from the surfel fit. Now an InputError that says why."""
+    from thicklayer.core.slicer import slice_cloud
+
+    d = np.random.default_rng(1).normal(size=(60, 3))
+    cloud = cloud_from_array(d / np.linalg.norm(d, axis=1, keepdims=True) * 30.0, source="tiny", min_points=4)
+    with pytest.raises(ThickLayerError, match=r"^tiny: 60 points are too few to slice: each surfel is fitted to its"):
+        slice_cloud(cloud, layers=2)

@@ -69,6 +69,11 @@ _UNIT_ALIASES = {
     "inch": "in", "inches": "in", '"': "in",
 }
 
+#: Farthest a coordinate may lie from the origin, mm (a million km; geocentric coordinates of the earth's
+#: surface are 6.4e9 mm). Beyond it the squares of coordinates that the checks and fits take lose all
+#: precision or overflow.
+MAX_COORDINATE = 1e12
+
 #: Recentre (``recenter="auto"``) when the bounding-box centre is farther than this from the origin, mm.
 RECENTER_DISTANCE = 1e4
 
@@ -301,6 +306,12 @@ def describe_cloud(cloud: Cloud) -> dict[str, Any]:
 def _finish(pts, nrm, scale, units, rotation, recenter, source, min_points, notes, outliers=True,
             views=None) -> Cloud:
     pts = np.asarray(pts, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        far = np.abs(np.where(np.isfinite(pts), pts, 0.0)) * scale > MAX_COORDINATE
+    if far.any():
+        raise InputError(f"{source}: {int(far.any(axis=1).sum()):,} points lie more than {MAX_COORDINATE:g} mm from "
+                         f"the origin (up to {np.abs(pts[far]).max():.3g} {units}): no scan is that large",
+                         hint="check the file's numbers (a corrupt export?) and its units")
     if scale != 1.0:
         pts = pts * scale
     checked = check_points(pts, source, min_points)
@@ -500,7 +511,7 @@ def _text_block(body: bytes, skip: int, n: int, first_line: int, source: str, nc
 
     ``first_line`` is the file's line number of ``body``'s first line.
     """
-    parts = body.split(b"\n", skip + n)
+    parts = body.split(b"\n", min(skip + n, body.count(b"\n") + 1))  # a header's count may be absurd
     rows = parts[skip:skip + n]
     if len(parts) <= skip + n:  # the file ends inside the block: trailing blank lines are its end
         got = len(rows)
@@ -940,8 +951,13 @@ def _read_pcd(path: Path, source: str) -> _Raw:
         raise malformed(source, f"the PCD header is incomplete or bad ({type(exc).__name__}: {exc})") from None
     if not (len(fields) == len(sizes) == len(types) == len(counts)):
         raise malformed(source, "the PCD header's FIELDS, SIZE, TYPE and COUNT differ in length")
-    if any(t not in "FIU" or s not in (1, 2, 4, 8) for t, s in zip(types, sizes)):
-        raise malformed(source, f"unsupported PCD field types {head['TYPE']} / sizes {head['SIZE']}")
+    if any(s not in ((2, 4, 8) if t == "F" else (1, 2, 4, 8) if t in ("I", "U") else ()) for t, s in zip(types, sizes)):
+        raise malformed(source, f"unsupported PCD field types {head['TYPE']} / sizes {head['SIZE']}",
+                        line=head_line.get("TYPE"), hint="PCD fields are F (float, 4 or 8 bytes), I or U (integer, "
+                                                         "1, 2, 4 or 8 bytes)")
+    if npts < 0 or any(c < 1 for c in counts):
+        raise malformed(source, f"the PCD header gives {npts:,} points and field counts {counts}: they must be "
+                                "0 or more and 1 or more", hint="export the scan again")
     names = [f.lower() for f in fields]
     missing = [c for c in _XYZ if c not in names]
     if missing:
@@ -1162,7 +1178,10 @@ def _read_conf(path: Path, source: str) -> _Raw:
         if not scan_path.exists():
             raise malformed(source, f"scan {tok[1]!r} not found next to the .conf", line=no,
                             hint=f"put {tok[1]} in {path.parent}")
-        raw = _read_any(scan_path, str(scan_path), allow_conf=False)
+        try:
+            raw = _read_any(scan_path, str(scan_path), allow_conf=False)
+        except InputError as exc:  # the scan is what is wrong; say which line of the .conf named it
+            raise InputError(f"{source}, line {no}: {exc.message}", hint=exc.hint) from None
         rot = quaternion_matrix(q / qn)
         pts.append(raw.points @ rot + t)  # p' = R(q)^-1 p + t, with row vectors
         nrms.append(None if raw.normals is None else raw.normals @ rot)

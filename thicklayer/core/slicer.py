@@ -241,6 +241,10 @@ class Slicer:
             # the surfel averages the noise over its k points: grow k with the
             # squared noise-to-spacing ratio (20 when clean, 80 at ratio 0.2)
             k = int(np.clip(round(20 * (1 + 75 * ratio * ratio)), 20, 80))
+            if k > len(self.cloud.points):  # a tiny cloud (cloud_from_array takes 4 points): no surfel fits
+                raise InputError(f"{self.cloud.source}: {len(self.cloud.points):,} points are too few to slice: "
+                                 f"each surfel is fitted to its {k} nearest points",
+                                 hint="use a denser scan (a few hundred points at least)")
         ridge = p.ridge
         if ridge is None:
             ridge = 1e-6 + 10.0 * ratio * ratio
