@@ -369,3 +369,13 @@ def test_found_fewer_points_than_surfel_neighbours():
     cloud = cloud_from_array(d / np.linalg.norm(d, axis=1, keepdims=True) * 30.0, source="tiny", min_points=4)
     with pytest.raises(ThickLayerError, match=r"^tiny: 60 points are too few to slice: each surfel is fitted to its"):
         slice_cloud(cloud, layers=2)
+
+
+def test_found_pcd_count_larger_than_the_file(tmp_path):
+    """'COUNT 1 1 99999999999 ...' in a binary PCD: 'cannot parse the file (ValueError: invalid shape in
+    fixed-type tuple: dimension does not fit into a C int.)'."""
+    path = tmp_path / "count.pcd"
+    path.write_bytes(FILES["pcd-binary"][1].replace(b"COUNT 1 1 1", b"COUNT 1 1 99999999999", 1))
+    with pytest.raises(ThickLayerError) as exc:
+        read_cloud(path)
+    assert str(exc.value).startswith(f"{path}, line 6: the PCD header's field counts 1 1 99999999999 1 1 1 make one")

@@ -958,6 +958,9 @@ def _read_pcd(path: Path, source: str) -> _Raw:
     if npts < 0 or any(c < 1 for c in counts):
         raise malformed(source, f"the PCD header gives {npts:,} points and field counts {counts}: they must be "
                                 "0 or more and 1 or more", hint="export the scan again")
+    if sum(s * c for s, c in zip(sizes, counts)) > len(data):
+        raise malformed(source, f"the PCD header's field counts {_clip(' '.join(head['COUNT']))} make one point "
+                                f"larger than the whole file", line=head_line.get("COUNT"), hint="export the scan again")
     names = [f.lower() for f in fields]
     missing = [c for c in _XYZ if c not in names]
     if missing:
