@@ -13,9 +13,15 @@ Formats (by extension, case-insensitive):
   lists such as the Stanford scans' ``range_grid``), before or after the
   vertices; CRLF line ends. A Cyberware/Stanford range image (``obj_info
   is_cyberware_data 1`` or a ``range_grid`` element) was seen along its +z:
-  every point gets the view direction (0, 0, 1).
+  every point gets the view direction (0, 0, 1). Header and data must agree:
+  more rows (ASCII) or vertex records (binary, when the elements after the
+  vertices have no lists) than the header announces are refused, since
+  either half may be the scan.
 * ``.xyz .txt .csv .asc``: whitespace, comma or semicolon separated columns
-  ``x y z [nx ny nz] ...``, optional header line, ``#`` comments.
+  ``x y z [nx ny nz] ...``, optional header line, ``#`` comments; decimal
+  commas with ``;`` between the columns. Space-separated numbers with commas
+  inside (``9,44 -9,91 48,08``) are refused with the line: decimal commas and
+  thousands separators cannot be told apart.
 * ``.pcd``: PCL's ASCII, binary and binary_compressed (LZF) data; fields in
   any order (``x y z`` and optionally ``normal_x normal_y normal_z``). A
   ``VIEWPOINT tx ty tz qw qx qy qz`` other than PCL's default ``0 0 0 1 0 0
@@ -28,6 +34,10 @@ Formats (by extension, case-insensitive):
 
 View directions (``Cloud.views``) are unit vectors, sign not significant;
 formats that do not record the viewpoint give None.
+
+Text (and the PLY/PCD headers) may be UTF-8 with or without a byte-order
+mark, UTF-16 or UTF-32. Counts in a header are checked against the file's
+size before anything is allocated for them.
 
 The module is pure numpy; laspy and lzf are imported only when such a file
 is read. Every failure is a one-line :class:`~thicklayer.errors.InputError`
