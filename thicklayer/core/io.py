@@ -13,9 +13,15 @@ Formats (by extension, case-insensitive):
   lists such as the Stanford scans' ``range_grid``), before or after the
   vertices; CRLF line ends. A Cyberware/Stanford range image (``obj_info
   is_cyberware_data 1`` or a ``range_grid`` element) was seen along its +z:
-  every point gets the view direction (0, 0, 1).
+  every point gets the view direction (0, 0, 1). Header and data must agree:
+  more rows (ASCII) or vertex records (binary, when the elements after the
+  vertices have no lists) than the header announces are refused, since
+  either half may be the scan.
 * ``.xyz .txt .csv .asc``: whitespace, comma or semicolon separated columns
-  ``x y z [nx ny nz] ...``, optional header line, ``#`` comments.
+  ``x y z [nx ny nz] ...``, optional header line, ``#`` comments; decimal
+  commas with ``;`` between the columns. Space-separated numbers with commas
+  inside (``9,44 -9,91 48,08``) are refused with the line: decimal commas and
+  thousands separators cannot be told apart.
 * ``.pcd``: PCL's ASCII, binary and binary_compressed (LZF) data; fields in
   any order (``x y z`` and optionally ``normal_x normal_y normal_z``). A
   ``VIEWPOINT tx ty tz qw qx qy qz`` other than PCL's default ``0 0 0 1 0 0
@@ -29,6 +35,10 @@ Formats (by extension, case-insensitive):
 View directions (``Cloud.views``) are unit vectors, sign not significant;
 formats that do not record the viewpoint give None.
 
+Text (and the PLY/PCD headers) may be UTF-8 with or without a byte-order
+mark, UTF-16 or UTF-32. Counts in a header are checked against the file's
+size before anything is allocated for them.
+
 The module is pure numpy; laspy and lzf are imported only when such a file
 is read. Every failure is a one-line :class:`~thicklayer.errors.InputError`
 naming the file (and the line, for text).
@@ -36,7 +46,9 @@ naming the file (and the line, for text).
 
 from __future__ import annotations
 
+import logging
 import math
+import os
 import re
 import struct
 import warnings
@@ -49,6 +61,7 @@ from ..errors import InputError
 from .checks import (
     MIN_POINTS,
     OUTLIER_FACTOR,
+    _positive_int,
     as_points,
     check_points,
     isolated_points,
@@ -65,6 +78,11 @@ _UNIT_ALIASES = {
     "metre": "m", "metres": "m", "meter": "m", "meters": "m",
     "inch": "in", "inches": "in", '"': "in",
 }
+
+#: Farthest a coordinate may lie from the origin, mm (a million km; geocentric coordinates of the earth's
+#: surface are 6.4e9 mm). Beyond it the squares of coordinates that the checks and fits take lose all
+#: precision or overflow.
+MAX_COORDINATE = 1e12
 
 #: Recentre (``recenter="auto"``) when the bounding-box centre is farther than this from the origin, mm.
 RECENTER_DISTANCE = 1e4
@@ -126,10 +144,15 @@ def read_cloud(path, units: str = "mm", axis="z", recenter="auto", min_points: i
         data (with the line number for text), too few points, flat or linear
         cloud, bad ``units``/``axis``/``recenter``.
     """
+    if isinstance(path, bytes) or not isinstance(path, (str, os.PathLike)) or not str(path).strip():
+        raise InputError(f"read_cloud: path must be a file name (a non-empty str or path-like), got {_shown(path)}",
+                         hint="e.g. read_cloud('scan.ply'); for an array of points use cloud_from_array")
     source = str(path)
     scale = _unit_scale(units, source)
     rotation = build_rotation(axis, source)
     recenter = _recenter_mode(recenter, source)
+    _positive_int(min_points, "min_points", source)
+    _flag(outliers, "outliers", source)
     raw = _read_any(Path(path), source)
     return _finish(raw.points, raw.normals, scale, units, rotation, recenter, source, min_points, raw.notes,
                    outliers, raw.views)
@@ -170,9 +193,13 @@ def cloud_from_array(points, units: str = "mm", axis="z", recenter="auto", sourc
         As for :func:`read_cloud`, and ``normals`` or ``views`` that are not
         (n, 3) numbers with one row per point.
     """
+    if not isinstance(source, str):
+        raise InputError(f"cloud_from_array: source must be a str (a name for messages), got {_shown(source)}")
     scale = _unit_scale(units, source)
     rotation = build_rotation(axis, source)
     recenter = _recenter_mode(recenter, source)
+    _positive_int(min_points, "min_points", source)
+    _flag(outliers, "outliers", source)
     pts = as_points(points, source)
     nrm = _per_point(normals, pts, source, "normals", "normal")
     vws = _per_point(views, pts, source, "views", "view direction")
@@ -289,6 +316,12 @@ def describe_cloud(cloud: Cloud) -> dict[str, Any]:
 def _finish(pts, nrm, scale, units, rotation, recenter, source, min_points, notes, outliers=True,
             views=None) -> Cloud:
     pts = np.asarray(pts, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        far = np.abs(np.where(np.isfinite(pts), pts, 0.0)) * scale > MAX_COORDINATE
+    if far.any():
+        raise InputError(f"{source}: {int(far.any(axis=1).sum()):,} points lie more than {MAX_COORDINATE:g} mm from "
+                         f"the origin (up to {np.abs(pts[far]).max():.3g} {units}): no scan is that large",
+                         hint="check the file's numbers (a corrupt export?) and its units")
     if scale != 1.0:
         pts = pts * scale
     checked = check_points(pts, source, min_points)
@@ -344,6 +377,12 @@ def _unit_scale(units, source) -> float:
     return UNIT_SCALE[_canonical_unit(units, source)]
 
 
+def _flag(value, name: str, source: str) -> bool:
+    if not isinstance(value, (bool, np.bool_)):
+        raise InputError(f"{source}: {name} must be True or False, got {_shown(value)}")
+    return bool(value)
+
+
 def _recenter_mode(recenter, source):
     if isinstance(recenter, (bool, np.bool_)):
         return bool(recenter)
@@ -378,6 +417,11 @@ def _axis_vector(axis, source) -> np.ndarray:
     return v / np.linalg.norm(v)
 
 
+def _shown(value) -> str:
+    """``repr(value)`` on one line, clipped (for messages about a bad argument)."""
+    return _clip(" ".join(repr(value).split()))
+
+
 def _clip(text: str, n: int = 60) -> str:
     text = text.strip()
     return text if len(text) <= n else text[:n] + "..."
@@ -409,14 +453,14 @@ def _read_any(path: Path, source: str, allow_conf: bool = True) -> _Raw:
                ".asc": _read_xyz, ".pcd": _read_pcd, ".las": _read_las, ".laz": _read_las}
     if allow_conf:
         readers[".conf"] = _read_conf
+    if path.is_dir():
+        raise InputError(f"{source}: is a folder, not a file", hint="name the scan file itself")
     if ext not in readers:
         what = f"unknown extension {ext!r}" if ext else "no file extension"
         raise InputError(f"{source}: {what}; cannot tell the format",
                          hint=f"supported: {SUPPORTED}")
     if not path.exists():
         raise InputError(f"{source}: no such file", hint="check the path")
-    if path.is_dir():
-        raise InputError(f"{source}: is a folder, not a file", hint="name the scan file itself")
     try:
         return readers[ext](path, source)
     except InputError:
@@ -435,13 +479,49 @@ def _read_any(path: Path, source: str, allow_conf: bool = True) -> _Raw:
 # text rows (shared by PLY ASCII, PCD ASCII and XYZ)
 # ---------------------------------------------------------------------------
 
+_BOMS = ((b"\xef\xbb\xbf", "utf-8"), (b"\xff\xfe\x00\x00", "utf-32-le"), (b"\x00\x00\xfe\xff", "utf-32-be"),
+         (b"\xff\xfe", "utf-16-le"), (b"\xfe\xff", "utf-16-be"))
+
+
+def _text_bytes(data: bytes, source: str, binary: bool = False) -> bytes:
+    """A file's bytes with a byte-order mark dropped and UTF-16/32 text re-encoded as UTF-8.
+
+    ``binary`` files (PLY, PCD) may hold NUL bytes after their header; a text
+    format's NUL byte is UTF-16 without a byte-order mark (every other byte
+    NUL) or not text at all, which is refused with its line.
+    """
+    codec, start = None, 0
+    for bom, name in _BOMS:
+        if data.startswith(bom):
+            codec, start = name, len(bom)
+            break
+    if codec is None and not binary and b"\x00" in data:
+        head = data[:4096]
+        if len(head) >= 4 and not any(head[1::2]) and all(head[0::2]):
+            codec = "utf-16-le"
+        elif len(head) >= 4 and not any(head[0::2]) and all(head[1::2]):
+            codec = "utf-16-be"
+        else:
+            nul = data.index(b"\x00")
+            raise malformed(source, "binary data (a NUL byte), not text", line=data.count(b"\n", 0, nul) + 1,
+                            hint="check the file, or give it the extension of its real format")
+    if codec is None or codec == "utf-8":
+        return data[start:]
+    try:
+        return data[start:].decode(codec).encode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise malformed(source, f"the file looks like {codec.upper()} text but cannot be decoded as such "
+                                f"(byte {start + exc.start:,})",
+                        hint="save it again as plain (ASCII or UTF-8) text") from None
+
+
 def _text_block(body: bytes, skip: int, n: int, first_line: int, source: str, ncols: int,
                 what: str = "vertex rows") -> np.ndarray:
     """Parse the ``n`` rows of ``ncols`` numbers that follow ``skip`` lines of ``body``.
 
     ``first_line`` is the file's line number of ``body``'s first line.
     """
-    parts = body.split(b"\n", skip + n)
+    parts = body.split(b"\n", min(skip + n, body.count(b"\n") + 1))  # a header's count may be absurd
     rows = parts[skip:skip + n]
     if len(parts) <= skip + n:  # the file ends inside the block: trailing blank lines are its end
         got = len(rows)
@@ -475,6 +555,10 @@ def _parse_rows(rows: list[bytes], lines, source: str, ncols: int) -> np.ndarray
                 try:
                     float(tok)
                 except ValueError:
+                    if _NUMBER_TOKENS[1].fullmatch(tok):
+                        raise malformed(source, f"bad number {tok.decode('latin-1')!r} in column {j + 1}: a "
+                                                "decimal comma", line=line_of(i),
+                                        hint="write decimals with a point (replace every ',' by '.')") from None
                     raise malformed(source, f"bad number {_clip(tok.decode('latin-1'))!r} in column {j + 1}",
                                     line=line_of(i), hint=f"every column must hold numbers; if column {j + 1} is "
                                     "text (a name, a label), delete it or export x y z only") from None
@@ -506,7 +590,7 @@ class _PlyElement(NamedTuple):
 
 
 def _read_ply(path: Path, source: str) -> _Raw:
-    data = path.read_bytes()
+    data = _text_bytes(path.read_bytes(), source, binary=True)
     fmt, elements, body_start, n_header_lines, cyberware = _ply_header(data, source)
     vi = next((i for i, e in enumerate(elements) if e.name in ("vertex", "vertices")), None)
     if vi is None:
@@ -524,6 +608,11 @@ def _read_ply(path: Path, source: str) -> _Raw:
     for i in want + (nrm_idx or []):
         if len(vert.props[i]) == 3:
             raise malformed(source, f"vertex property {vert.props[i][0]!r} is a list", line=vert.line)
+        if names.count(names[i]) > 1:
+            raise malformed(source, f"the vertex element has {names.count(names[i])} properties named "
+                                    f"{names[i]!r}: which one is the coordinate is not known", line=vert.line,
+                            hint="give each vertex property its own name in the header, then read it again")
+    _ply_check_counts(elements[:vi + 1], len(data) - body_start, fmt, source)
 
     if fmt == "ascii":
         body = data[body_start:]
@@ -533,18 +622,86 @@ def _read_ply(path: Path, source: str) -> _Raw:
         else:
             table = _text_block(body, skip, vert.count, n_header_lines + 1, source, len(vert.props))
         cols = [table[:, i] for i in range(table.shape[1])]
+        _ply_ascii_extra(body, elements, vi, source)
     else:
         endian = "<" if fmt == "binary_little_endian" else ">"
         pos = body_start
         for e in elements[:vi]:
             pos = _ply_binary_skip(data, pos, e, endian, source)
         cols = _ply_binary_vertices(data, pos, vert, endian, source)
-    pts = np.column_stack([np.asarray(cols[i], dtype=np.float64) for i in want])
-    nrm = None if nrm_idx is None else np.column_stack([np.asarray(cols[i], dtype=np.float64) for i in nrm_idx])
+        _ply_binary_extra(data, pos, elements, vi, endian, source)
+    pts = _float64_columns([cols[i] for i in want])
+    nrm = None if nrm_idx is None else _float64_columns([cols[i] for i in nrm_idx])
     views = None
     if cyberware or any(e.name == "range_grid" for e in elements):  # a range image, seen along its +z
         views = np.broadcast_to(np.array([0.0, 0.0, 1.0]), pts.shape)
     return _Raw(pts, nrm, [], views)
+
+
+def _ply_check_counts(elements: list, size: int, fmt: str, source: str) -> None:
+    """Refuse list elements whose count the ``size`` bytes after the header cannot hold, before the
+    readers allocate a row per item (a flipped digit can announce 10^12 items).
+
+    An item takes at least its fixed-size fields and list counts in binary, at
+    least a character and a separator per property in ASCII. Elements without
+    lists need no check here: their readers measure the data first.
+    """
+    need = 0
+    for e in elements:
+        least = max(1, 2 * len(e.props)) if fmt == "ascii" else sum(np.dtype(p[1]).itemsize for p in e.props)
+        need += e.count * least
+        if e.has_lists and need > size:
+            raise malformed(source, f"the file is truncated inside element {e.name!r}: the header announces "
+                                    f"{e.count:,} items, more than the {size:,} bytes after the header can hold",
+                            line=e.line, hint="the download or export was probably cut short, or the header is "
+                                              "wrong; export the scan again")
+
+
+def _ply_extra_hint(elements: list, vi: int, extra: int, unit: str) -> str:
+    vert = elements[vi]
+    if all(e.count == 0 for e in elements[vi + 1:]):
+        return (f"if they are vertices, set 'element vertex {vert.count + extra}' on line {vert.line}; "
+                f"otherwise cut the file after the {vert.count:,} {unit} its header announces")
+    return "the header's element counts do not match the data; export the scan again"
+
+
+def _ply_ascii_extra(body: bytes, elements: list, vi: int, source: str) -> None:
+    """Refuse an ASCII PLY with more rows than its header's elements (the data and the counts disagree)."""
+    total = sum(e.count for e in elements)
+    if body.rstrip().count(b"\n") < total:  # cheap test first: no room for an extra row
+        return
+    rest = body.split(b"\n", total)
+    extra = sum(1 for row in rest[total].split(b"\n") if row.strip()) if len(rest) > total else 0
+    if extra:
+        counts = ", ".join(f"{e.name} {e.count:,}" for e in elements)
+        raise malformed(source, f"the file holds {extra:,} more rows than its header announces ({counts})",
+                        line=elements[vi].line, hint=_ply_extra_hint(elements, vi, extra, "rows"))
+
+
+def _ply_binary_extra(data: bytes, pos: int, elements: list, vi: int, endian: str, source: str) -> None:
+    """Refuse a binary PLY with at least a vertex's worth of data past its elements.
+
+    Checked when every element after the vertices is of fixed size (the end is
+    known without walking variable-length lists); trailing white space or NUL
+    padding is allowed.
+    """
+    later = elements[vi + 1:]
+    if elements[vi].has_lists or any(e.has_lists and e.count for e in later):
+        return
+    stride = elements[vi].dtype(endian).itemsize
+    end = pos + sum(e.count * e.dtype(endian).itemsize for e in elements[vi:])
+    trailing = len(data) - end
+    if stride and trailing >= stride and data[end:].strip(b" \t\r\n\x00"):
+        raise malformed(source, f"the file holds {trailing:,} bytes after the elements its header announces "
+                                f"(room for {trailing // stride:,} more vertices)", line=elements[vi].line,
+                        hint=_ply_extra_hint(elements, vi, trailing // stride, "vertices"))
+
+
+def _float64_columns(cols: list) -> np.ndarray:
+    """(n, len(cols)) float64 from binary columns; a signalling NaN (a corrupt float) casts to NaN quietly,
+    and the cleaning drops its row."""
+    with np.errstate(invalid="ignore"):
+        return np.column_stack([np.asarray(c, dtype=np.float64) for c in cols])
 
 
 def _ply_header(data: bytes, source: str):
@@ -689,10 +846,35 @@ def _ply_binary_vertices(data: bytes, pos: int, vert: _PlyElement, endian: str, 
 # XYZ / CSV / TXT
 # ---------------------------------------------------------------------------
 
+_EXP = rb"(?:[eE][+-]?\d+)?"
+#: A number as text: with a decimal point, with a decimal comma, with thousands separators.
+_NUMBER_TOKENS = (re.compile(rb"[+-]?(?:\d+\.?\d*|\.\d+)" + _EXP), re.compile(rb"[+-]?\d*,\d+" + _EXP),
+                  re.compile(rb"[+-]?\d{1,3}(?:,\d{3})+(?:\.\d*)?" + _EXP))
+
+
+def _refuse_commas_in_numbers(row: bytes, line: int, source: str) -> None:
+    """Refuse a row of space-separated numbers with commas inside them (``9,44 -9,91 48,08``).
+
+    Split at its commas such a row would be twice as many columns of wrong
+    numbers; decimal commas and thousands separators cannot be told apart
+    (``1,234``), so the file is refused with what to change. A comma-separated
+    row (``1.5, 2.5, 3.5``, ``1.5,2.5,3.5``) does not match.
+    """
+    tok = row.split()
+    if len(tok) < 2 or not any(b"," in t for t in tok):
+        return
+    if not all(any(p.fullmatch(t) for p in _NUMBER_TOKENS) for t in tok):
+        return
+    example = next(t for t in tok if b"," in t).decode("latin-1")
+    what = "thousands separators" if any(b"," in t and b"." in t for t in tok) else "decimal commas"
+    raise malformed(source, f"space-separated numbers with commas inside them ({example!r}): {what} are not "
+                            "read, and splitting at the commas would make wrong columns", line=line,
+                    hint="write decimals with a point (replace every ',' by '.', and drop thousands separators); "
+                         "or, to keep decimal commas, separate the columns with ';'")
+
+
 def _read_xyz(path: Path, source: str) -> _Raw:
-    data = path.read_bytes()
-    if data.startswith(b"\xef\xbb\xbf"):
-        data = data[3:]
+    data = _text_bytes(path.read_bytes(), source)
     has_comments = b"#" in data
     numbered = []
     for no, line in enumerate(data.split(b"\n"), start=1):
@@ -714,6 +896,8 @@ def _read_xyz(path: Path, source: str) -> _Raw:
     first = numbered[0][1]  # the delimiter is the first data row's
     delim = b";" if b";" in first else b"," if b"," in first else None
     decimal_comma = delim == b";" and b"," in first and b"." not in first
+    if delim == b",":
+        _refuse_commas_in_numbers(first, numbered[0][0], source)
 
     def split(line: bytes) -> bytes:
         if decimal_comma:
@@ -749,7 +933,7 @@ def _read_xyz(path: Path, source: str) -> _Raw:
 # ---------------------------------------------------------------------------
 
 def _read_pcd(path: Path, source: str) -> _Raw:
-    data = path.read_bytes()
+    data = _text_bytes(path.read_bytes(), source, binary=True)
     head: dict[str, list[str]] = {}
     head_line: dict[str, int] = {}
     pos, no = 0, 0
@@ -777,8 +961,16 @@ def _read_pcd(path: Path, source: str) -> _Raw:
         raise malformed(source, f"the PCD header is incomplete or bad ({type(exc).__name__}: {exc})") from None
     if not (len(fields) == len(sizes) == len(types) == len(counts)):
         raise malformed(source, "the PCD header's FIELDS, SIZE, TYPE and COUNT differ in length")
-    if any(t not in "FIU" or s not in (1, 2, 4, 8) for t, s in zip(types, sizes)):
-        raise malformed(source, f"unsupported PCD field types {head['TYPE']} / sizes {head['SIZE']}")
+    if any(s not in ((2, 4, 8) if t == "F" else (1, 2, 4, 8) if t in ("I", "U") else ()) for t, s in zip(types, sizes)):
+        raise malformed(source, f"unsupported PCD field types {head['TYPE']} / sizes {head['SIZE']}",
+                        line=head_line.get("TYPE"), hint="PCD fields are F (float, 4 or 8 bytes), I or U (integer, "
+                                                         "1, 2, 4 or 8 bytes)")
+    if npts < 0 or any(c < 1 for c in counts):
+        raise malformed(source, f"the PCD header gives {npts:,} points and field counts {counts}: they must be "
+                                "0 or more and 1 or more", hint="export the scan again")
+    if sum(s * c for s, c in zip(sizes, counts)) > len(data):
+        raise malformed(source, f"the PCD header's field counts {_clip(' '.join(head['COUNT']))} make one point "
+                                f"larger than the whole file", line=head_line.get("COUNT"), hint="export the scan again")
     names = [f.lower() for f in fields]
     missing = [c for c in _XYZ if c not in names]
     if missing:
@@ -800,11 +992,11 @@ def _read_pcd(path: Path, source: str) -> _Raw:
     else:
         raise malformed(source, f"unknown PCD DATA mode {mode!r}", line=no,
                         hint="PCD data must be ascii, binary or binary_compressed")
-    pts = np.column_stack([cols[names.index(c)] for c in _XYZ]).astype(np.float64)
+    pts = _float64_columns([cols[names.index(c)] for c in _XYZ])
     nrm = None
     for trip in _NORMAL_NAMES:
         if all(c in names for c in trip):
-            nrm = np.column_stack([cols[names.index(c)] for c in trip]).astype(np.float64)
+            nrm = _float64_columns([cols[names.index(c)] for c in trip])
             break
     notes: list[str] = []
     sensor = _pcd_viewpoint(head.get("VIEWPOINT"), head_line.get("VIEWPOINT"), notes)
@@ -874,6 +1066,12 @@ def _read_las(path: Path, source: str) -> _Raw:
     except ImportError:
         raise InputError(f"{source}: reading LAS/LAZ needs the laspy package",
                          hint="pip install 'laspy[lazrs]'") from None
+    size = path.stat().st_size
+    with open(path, "rb") as f:
+        _check_las_header(f.read(_LAS_HEADER_14), size, source)
+    said = _LogRecords()  # laspy logs what it could not read (to stderr, by default): keep it off the terminal
+    logger = logging.getLogger("laspy")
+    logger.addHandler(said)
     try:
         las = laspy.read(str(path))
     except Exception as exc:  # laspy raises its own and assorted errors: wrap them all
@@ -881,9 +1079,83 @@ def _read_las(path: Path, source: str) -> _Raw:
         hint = ("LAZ needs a decompressor: pip install 'laspy[lazrs]'"
                 if "laz" in msg.lower() and "backend" in msg.lower() else "export the scan again")
         raise malformed(source, f"laspy cannot read it ({msg})", hint=hint) from None
+    finally:
+        logger.removeHandler(said)
+    if len(las.points) != las.header.point_count:
+        raise truncated(source, int(las.header.point_count), len(las.points), "points")
     pts = np.column_stack([np.asarray(las.x, dtype=np.float64), np.asarray(las.y, dtype=np.float64),
                            np.asarray(las.z, dtype=np.float64)])
     return _Raw(pts, None, [])
+
+
+class _LogRecords(logging.Handler):
+    """Collects log records (so that a library's log lines do not reach the terminal)."""
+
+    def __init__(self):
+        super().__init__(logging.DEBUG)
+        self.records: list[logging.LogRecord] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.records.append(record)
+
+
+#: Bytes of the LAS 1.0-1.3 and of the LAS 1.4 public header block.
+_LAS_HEADER, _LAS_HEADER_14 = 227, 375
+#: Smallest point record of each LAS point data format, bytes.
+_LAS_RECORD = {0: 20, 1: 28, 2: 26, 3: 34, 4: 57, 5: 63, 6: 30, 7: 36, 8: 38, 9: 59, 10: 67}
+#: A LAZ file's points take at least 1/_LAZ_RATIO of their uncompressed size (a bound, not a measure).
+_LAZ_RATIO = 1000
+
+
+def _check_las_header(head: bytes, size: int, source: str) -> bool:
+    """Refuse a LAS/LAZ public header that cannot describe the file of ``size`` bytes, before laspy reads it.
+
+    ``head`` is the file's first bytes. Checked: the signature, the header and
+    VLR sizes against the offset to the points, the point format and record
+    length, finite non-zero scale factors and finite offsets, and a point
+    count the file can hold (a flipped byte otherwise makes laspy allocate or
+    loop for ever). Returns whether the points are compressed (LAZ).
+    """
+    if len(head) < _LAS_HEADER or not head.startswith(b"LASF"):
+        raise malformed(source, "not a LAS file (it does not start with 'LASF' and a 227-byte header)",
+                        hint="check the file, or give it the extension of its real format")
+    major, minor = head[24], head[25]
+    header_size, offset, n_vlrs = struct.unpack_from("<HII", head, 94)
+    fmt_id, record = struct.unpack_from("<BH", head, 104)
+    legacy_count = struct.unpack_from("<I", head, 107)[0]
+    fmt, compressed = fmt_id & 0x3F, bool(fmt_id & 0xC0)
+    bad = None
+    if major != 1 or minor > 4:
+        bad = f"LAS version {major}.{minor} is not 1.0-1.4"
+    elif not _LAS_HEADER <= header_size <= offset <= size:
+        bad = f"its header size ({header_size:,}) and offset to the points ({offset:,}) do not fit a {size:,}-byte file"
+    elif n_vlrs * 54 > offset - header_size:
+        bad = f"{n_vlrs:,} variable-length records cannot fit in the {offset - header_size:,} bytes before the points"
+    elif fmt not in _LAS_RECORD or record < _LAS_RECORD[fmt]:
+        bad = f"point format {fmt} with {record}-byte records is not a LAS point format"
+    if bad:
+        raise malformed(source, f"the LAS header is broken: {bad}", hint="export the scan again")
+    scales, offsets = struct.unpack_from("<3d", head, 131), struct.unpack_from("<3d", head, 155)
+    for name, values in (("scale factor", scales), ("offset", offsets)):
+        for axis, v in zip(_XYZ, values):
+            if not math.isfinite(v) or (name == "scale factor" and v == 0.0):
+                raise malformed(source, f"the LAS header's {axis} {name} is {v:g}: the coordinates cannot be "
+                                        "recovered from it", hint="export the scan again with a usable "
+                                        "scale (e.g. 0.001)")
+    count = legacy_count
+    if minor >= 4 and header_size >= _LAS_HEADER_14 and len(head) >= _LAS_HEADER_14:
+        count = max(count, struct.unpack_from("<Q", head, 247)[0])
+        evlr_start, n_evlrs = struct.unpack_from("<QI", head, 235)
+        if n_evlrs and (evlr_start > size or n_evlrs * 60 > size - evlr_start):
+            raise malformed(source, f"the LAS header is broken: {n_evlrs:,} extended records cannot fit after "
+                                    f"byte {evlr_start:,} of a {size:,}-byte file", hint="export the scan again")
+    room = (size - offset) // record * (_LAZ_RATIO if compressed else 1)
+    if count > room:
+        if compressed:
+            raise malformed(source, f"the file is truncated or its header is wrong: {count:,} points cannot be "
+                                    f"held in {size - offset:,} compressed bytes", hint="export the scan again")
+        raise truncated(source, count, room, "points")
+    return compressed
 
 
 # ---------------------------------------------------------------------------
@@ -891,7 +1163,7 @@ def _read_las(path: Path, source: str) -> _Raw:
 # ---------------------------------------------------------------------------
 
 def _read_conf(path: Path, source: str) -> _Raw:
-    text = path.read_bytes().decode("latin-1")
+    text = _text_bytes(path.read_bytes(), source).decode("latin-1")
     pts, nrms, views, n_scans = [], [], [], 0
     for no, line in enumerate(text.splitlines(), start=1):
         tok = line.split("#", 1)[0].split()
@@ -911,10 +1183,18 @@ def _read_conf(path: Path, source: str) -> _Raw:
         if not (math.isfinite(qn) and qn > 0 and np.all(np.isfinite(t))):
             raise malformed(source, "the quaternion is zero or not finite", line=no)
         scan_path = path.parent / tok[1]
+        if scan_path.suffix.lower() == ".conf":
+            itself = scan_path.exists() and scan_path.resolve() == path.resolve()
+            raise malformed(source, f"the .conf names {'itself' if itself else 'another .conf'} ({tok[1]!r}) "
+                                    "as a scan", line=no,
+                            hint="a .conf lists scan files (.ply, ...); read another .conf on its own")
         if not scan_path.exists():
             raise malformed(source, f"scan {tok[1]!r} not found next to the .conf", line=no,
                             hint=f"put {tok[1]} in {path.parent}")
-        raw = _read_any(scan_path, str(scan_path), allow_conf=False)
+        try:
+            raw = _read_any(scan_path, str(scan_path), allow_conf=False)
+        except InputError as exc:  # the scan is what is wrong; say which line of the .conf named it
+            raise InputError(f"{source}, line {no}: {exc.message}", hint=exc.hint) from None
         rot = quaternion_matrix(q / qn)
         pts.append(raw.points @ rot + t)  # p' = R(q)^-1 p + t, with row vectors
         nrms.append(None if raw.normals is None else raw.normals @ rot)
