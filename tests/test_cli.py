@@ -50,6 +50,10 @@ def one_error_line(err: str) -> str:
     return lines[0]
 
 
+#: An earlier run's contours file (thicklayer replaces only files it wrote: thicklayer.outputs.is_ours).
+PREVIOUS = '{"schema": "thicklayer.contours", "layers": []}\n'
+
+
 def leftovers(folder: Path) -> list[str]:
     """Temporary files a write may have left behind."""
     return sorted(p.name for p in folder.iterdir() if p.name.startswith("."))
@@ -271,13 +275,13 @@ def test_signed_and_vector_axes_work(capsys, clouds):
 
 def test_layer_height_larger_than_the_part(capsys, clouds, tmp_path):
     out = tmp_path / "c.json"
-    out.write_text("previous result")
+    out.write_text(PREVIOUS)
     rc, _, err = run(capsys, "slice", clouds.sphere, "-o", out, "--layer-height", 500)
     line = one_error_line(err)
     assert rc == cli.EXIT_CODES["input"]
     height = np.ptp(np.loadtxt(clouds.sphere)[:, 2])
     assert "500 mm is larger than the part" in line and f"({height:.4g} mm)" in line and "hint:" in line
-    assert out.read_text() == "previous result" and leftovers(tmp_path) == []
+    assert out.read_text() == PREVIOUS and leftovers(tmp_path) == []
 
 
 @pytest.mark.parametrize("argv, needle", [
@@ -314,7 +318,7 @@ def test_output_with_wrong_extension_or_a_folder(capsys, clouds, tmp_path):
 def test_failed_write_leaves_no_partial_file(capsys, clouds, tmp_path, monkeypatch):
     """A crash half-way through writing keeps the old file and leaves no temporary file."""
     out = tmp_path / "c.json"
-    out.write_text("previous result")
+    out.write_text(PREVIOUS)
 
     def half_write(self, text, *a, **k):  # writes part of the file, then the disk fills up
         with open(self, "w") as fh:
@@ -326,7 +330,7 @@ def test_failed_write_leaves_no_partial_file(capsys, clouds, tmp_path, monkeypat
     monkeypatch.undo()
     line = one_error_line(err)
     assert rc == cli.EXIT_CODES["output"] and "No space left on device" in line
-    assert out.read_text() == "previous result" and leftovers(tmp_path) == []
+    assert out.read_text() == PREVIOUS and leftovers(tmp_path) == []
 
 
 def test_written_file_is_complete_and_readable_by_others(capsys, clouds, tmp_path):

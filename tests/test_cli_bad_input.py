@@ -81,12 +81,12 @@ def test_ctrl_c_while_writing_keeps_the_old_file_and_leaves_no_temporary(capsys,
         def pack(*a):
             raise KeyboardInterrupt
 
-    (tmp_path / "p.stl").write_text("previous part")
+    (tmp_path / "p.stl").write_text("thicklayer part, mm: an earlier run's")  # a file thicklayer may replace
     monkeypatch.setattr(export, "struct", Interrupted)
     rc, _, err = run(capsys, "build", clouds.sphere, "--layers", 3, "-o", tmp_path / "p.step",
                      "--stl", tmp_path / "p.stl", "-q")
     assert rc == cli.EXIT_CODES["interrupted"] and one_error_line(err) == "thicklayer: error: interrupted"
-    assert (tmp_path / "p.stl").read_text() == "previous part" and leftovers(tmp_path) == []
+    assert (tmp_path / "p.stl").read_text() == "thicklayer part, mm: an earlier run's" and leftovers(tmp_path) == []
 
 
 @pytest.mark.parametrize("argv, needle", [

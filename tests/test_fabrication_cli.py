@@ -99,7 +99,8 @@ def test_assembly_split_and_drilled_stl(capsys, clouds, tmp_path):
     comps = read_assembly(tmp_path / "s.step")
     assert [c["name"] for c in comps] == [x["name"] for x in s["slabs"]]
     assert [c["z"] for c in comps] == pytest.approx([x["z0"] for x in s["slabs"]])
-    assert sorted(p.name for p in tmp_path.glob("s_layer_*.step")) == [f"s_layer_00{k}.step" for k in range(4)]
+    assert sorted(p.name for p in (tmp_path / "s_slabs").glob("s_layer_*.step")) == [f"s_layer_00{k}.step"
+                                                                                       for k in range(4)]
     mesh = trimesh.load(tmp_path / "s.stl", process=False)
     holes = sum(math.pi * 9 * (h["z1_mm"] - h["z0_mm"]) for h in s["registration"]["holes"])
     assert mesh.volume == pytest.approx(sum(x["volume_mm3"] for x in s["slabs"]), rel=0.002)

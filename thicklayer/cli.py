@@ -14,8 +14,12 @@ Conventions every command follows
   to do>)``, and a non-zero exit code (see :data:`EXIT_CODES`); ``--debug``
   shows the traceback instead.
 * Output files are written atomically (a temporary file in the same folder,
-  then ``os.replace``): a failed run leaves no partial file and keeps an
-  older file of the same name intact. Missing output folders are created.
+  then ``os.replace``; a folder of files as a set), by :mod:`thicklayer.outputs`:
+  a failed or interrupted run leaves no partial file and keeps an older file of
+  the same name intact. A command never writes over its input or over a file
+  thicklayer did not write. Missing output folders are created.
+* SIGTERM (a plain ``kill``) ends a command as Ctrl-C does; no worker process
+  outlives it.
 
 Extension point
 ---------------
@@ -46,6 +50,8 @@ from pathlib import Path
 from typing import Annotated, Any, Callable
 
 import typer
+
+from . import outputs
 
 #: Command-line (usage) errors of the parser: typer's own since it vendors click, else click's.
 CliError: type[Exception] = getattr(typer, "TyperException", None)
@@ -253,7 +259,7 @@ def with_options(*groups: list) -> Callable:
                         opts.slicer[name] = value
                 else:
                     setattr(opts, name, value)
-            with guard(opts):
+            with guard(opts), outputs.outputs_of_command([kwargs.get("cloud")]):
                 for o in SLICER_OPTIONS:
                     o.check(opts.slicer.get(o.field))
                 return fn(**kwargs, opts=opts)
@@ -307,7 +313,7 @@ def cli_terms(message: str) -> str:
 
 
 def _os_message(exc: OSError) -> str:
-    name = exc.filename or ""
+    name = exc.filename or "an output file"
     what = exc.strerror or type(exc).__name__
     return f"{name}: cannot write ({what}) (hint: choose a folder you can write to, or free some space)"
 
@@ -385,6 +391,7 @@ def preflight(path: str | os.PathLike, suffixes: tuple[str, ...], what: str) -> 
                          f"{p.suffix or 'no extension'!r}", hint=f"name it like {p.stem or 'part'}{suffixes[0]}")
     if p.is_dir():
         raise InputError(f"{what} {p}: is a folder", hint=f"give a file name, e.g. {p / ('part' + suffixes[0])}")
+    outputs.check_target(p, what)  # not the input, not a file thicklayer did not write
     p.parent.mkdir(parents=True, exist_ok=True)
     try:
         fd, probe = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".probe", dir=p.parent)
@@ -397,36 +404,13 @@ def preflight(path: str | os.PathLike, suffixes: tuple[str, ...], what: str) -> 
     return p
 
 
-def write_atomic(path: str | os.PathLike, write: Callable[[Path], None]) -> Path:
-    """Write a file through a temporary sibling and ``os.replace``.
-
-    ``write(tmp)`` writes the content to ``tmp``, a fresh path in the same
-    folder that keeps the final extension (exporters choose formats by it).
-    On any failure the temporary file is removed and ``path`` is untouched.
-    The result gets the usual permissions (``0o666`` minus the umask).
-    """
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{p.stem}.", suffix=f".tmp{p.suffix}", dir=p.parent)
-    os.close(fd)
-    tmp = Path(tmp_name)
-    try:
-        write(tmp)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, p)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        raise
-    return p
+#: Write one file atomically (``write(tmp)`` fills a temporary sibling, then it replaces ``path``).
+write_atomic = outputs.atomic_write
 
 
 def write_json_atomic(path: str | os.PathLike, data: Any, indent: int | None = 1) -> Path:
     """:func:`write_atomic` for a JSON document (strict JSON: no NaN)."""
-    text = json.dumps(data, indent=indent, allow_nan=False)
-    return write_atomic(path, lambda tmp: tmp.write_text(text + "\n", encoding="utf-8"))
+    return outputs.write_json(path, data, indent=indent)
 
 
 def emit(opts: Options, summary: dict[str, Any], lines: list[str]) -> None:
@@ -768,20 +752,21 @@ def build_command(
         from .core.slicer import Slicer
         slicer = Slicer(cloud_, opts.slice_params(), bars)
         part = _build(slicer, h, opts, sides, vertical, bars)
-        with bars.stage("step"):
-            write_atomic(targets["step"], part.export_step)
-        if "stl" in targets:
-            with bars.stage("stl"):
-                write_atomic(targets["stl"], lambda tmp: part.export_stl(tmp, tolerance=mesh_tolerance))
-        if "3mf" in targets:
-            with bars.stage("3mf"):
-                write_atomic(targets["3mf"], lambda tmp: part.export_3mf(tmp, tolerance=mesh_tolerance))
-        with bars.stage("deviation"):
-            deviation = part.deviation(cloud_)
-    files = {k: str(v) for k, v in targets.items()}
-    summary = build_summary(part, deviation, slicer, cloud_, files, time.perf_counter() - t0)
-    if "report" in targets:
-        write_json_atomic(targets["report"], summary, indent=2)
+        files = {k: str(v) for k, v in targets.items()}
+        with outputs.together():  # every file in place at the end, or none
+            with bars.stage("step"):
+                part.export_step(targets["step"])
+            if "stl" in targets:
+                with bars.stage("stl"):
+                    part.export_stl(targets["stl"], tolerance=mesh_tolerance)
+            if "3mf" in targets:
+                with bars.stage("3mf"):
+                    part.export_3mf(targets["3mf"], tolerance=mesh_tolerance)
+            with bars.stage("deviation"):
+                deviation = part.deviation(cloud_)
+            summary = build_summary(part, deviation, slicer, cloud_, files, time.perf_counter() - t0)
+            if "report" in targets:
+                write_json_atomic(targets["report"], summary, indent=2)
     o = deviation.overall
     lines = [_cloud_line(cloud_),
              f"built {len(part.slabs)} slabs of {part.layer_height:.3g} mm with {sides.value} sides: "
@@ -908,7 +893,9 @@ def preview_command(
     if folder.exists() and not folder.is_dir():
         raise InputError(f"-o {folder}: exists and is not a folder", hint="give a new or existing folder")
     names = ("contours", "votes", "deviation") if part else ("contours", "votes")
-    targets = {name: preflight(folder / f"{name}.png", (".png",), "-o") for name in names}
+    pngs = outputs.FileSet(folder, "-o")
+    pngs.check()  # a new or empty folder, or an earlier preview's: not one with other files
+    targets = {name: folder / f"{name}.png" for name in names}
     if part:
         opts.slicer.setdefault("close_gaps", True)
     extra: dict[str, Any] = {}
@@ -922,26 +909,27 @@ def preview_command(
                            opts.z_start)
         layers = slicer.slice_at(zs, keep_votes=True)
         from . import preview
-        with bars.stage("drawing"):
-            write_atomic(targets["contours"], lambda tmp: preview.render_contours(
-                cloud_.points, layers, tmp, title=f"{Path(cloud).name}: {len(layers)} layers of {h:.3g} mm, "
-                                                  "contours at mid-slab"))
-            shown = preview.pick_layers(layers, count)
-            write_atomic(targets["votes"], lambda tmp: preview.render_votes(layers, tmp, count=count))
-        if part:
-            built = _build(slicer, h, opts, sides, vertical, bars)
-            with bars.stage("deviation"):
-                deviation = built.deviation(cloud_)
+        with pngs:  # the pictures replace an earlier preview's as a set
             with bars.stage("drawing"):
-                mesh = built.mesh()
-                if len(mesh.faces) > PREVIEW_MAX_FACES:
-                    mesh = built.mesh(tolerance=PREVIEW_MESH_TOLERANCE)
-                o = deviation.overall
-                write_atomic(targets["deviation"], lambda tmp: preview.render_deviation(
-                    mesh.vertices, mesh.faces, deviation.distances, tmp, points=cloud_.points,
-                    title=f"{len(built.slabs)} slabs, {sides.value} sides: median {o['median']:.2f} mm, "
-                          f"p95 {o['p95']:.2f} mm, max {o['max']:.2f} mm from the cloud"))
-            extra["deviation"] = deviation.to_dict()
+                pngs.write("contours.png", lambda tmp: preview.render_contours(
+                    cloud_.points, layers, tmp, title=f"{Path(cloud).name}: {len(layers)} layers of {h:.3g} mm, "
+                                                      "contours at mid-slab"))
+                shown = preview.pick_layers(layers, count)
+                pngs.write("votes.png", lambda tmp: preview.render_votes(layers, tmp, count=count))
+            if part:
+                built = _build(slicer, h, opts, sides, vertical, bars)
+                with bars.stage("deviation"):
+                    deviation = built.deviation(cloud_)
+                with bars.stage("drawing"):
+                    mesh = built.mesh()
+                    if len(mesh.faces) > PREVIEW_MAX_FACES:
+                        mesh = built.mesh(tolerance=PREVIEW_MESH_TOLERANCE)
+                    o = deviation.overall
+                    pngs.write("deviation.png", lambda tmp: preview.render_deviation(
+                        mesh.vertices, mesh.faces, deviation.distances, tmp, points=cloud_.points,
+                        title=f"{len(built.slabs)} slabs, {sides.value} sides: median {o['median']:.2f} mm, "
+                              f"p95 {o['p95']:.2f} mm, max {o['max']:.2f} mm from the cloud"))
+                extra["deviation"] = deviation.to_dict()
     from .core.types import SliceResult
     summary, lines = _slice_summary(SliceResult(layers))
     pictures = {k: str(v) for k, v in targets.items()}
@@ -985,11 +973,30 @@ def _usage_hint(argv: list[str], message: str = "") -> str:
 
 @functools.cache
 def _quiet_children() -> None:
-    """Worker processes forked by a command leave Ctrl-C to the command (which ends them) instead of
-    each printing its own KeyboardInterrupt traceback."""
-    import signal
+    """Worker processes forked by a command leave Ctrl-C and SIGTERM to the command (which ends them)
+    instead of each printing its own traceback, and die with it (:mod:`thicklayer.children`)."""
+    from .children import as_worker
     if hasattr(os, "register_at_fork"):
-        os.register_at_fork(after_in_child=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+        parent = [os.getpid()]
+        os.register_at_fork(before=lambda: parent.__setitem__(0, os.getpid()),
+                            after_in_child=lambda: as_worker(parent[0]))
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt():
+    """SIGTERM does what Ctrl-C does while a command runs (then the previous handler is back)."""
+    import signal
+
+    from .children import terminate_as_interrupt
+    try:
+        previous = signal.signal(signal.SIGTERM, terminate_as_interrupt)
+    except ValueError:  # not the main thread: leave SIGTERM alone
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -998,7 +1005,8 @@ def main(argv: list[str] | None = None) -> int:
     _quiet_children()
     command = typer.main.get_command(app)
     try:
-        rv = command.main(args=argv, prog_name="thicklayer", standalone_mode=False)
+        with _sigterm_as_interrupt():
+            rv = command.main(args=argv, prog_name="thicklayer", standalone_mode=False)
     except CliError as exc:
         code = getattr(exc, "exit_code", EXIT_CODES["usage"])
         hint = f" (hint: {_usage_hint(argv, exc.format_message())})" if code == EXIT_CODES["usage"] else ""

@@ -13,12 +13,14 @@ from __future__ import annotations
 
 import math
 import multiprocessing as mp
+import os
 import time
 from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..children import as_worker
 from ..errors import InputError
 from ..progress import ProgressFn, default_workers, report
 from .checks import check_surface_like
@@ -407,7 +409,8 @@ class Slicer:
             global _ACTIVE
             _ACTIVE = (self, keep_votes)
             try:
-                with mp.get_context("fork").Pool(min(workers, n)) as pool:
+                with mp.get_context("fork").Pool(min(workers, n), initializer=as_worker,
+                                                 initargs=(os.getpid(),)) as pool:
                     chunk = max(1, n // (8 * workers))
                     for i, r in enumerate(pool.imap(_slice_in_worker, z_values, chunksize=chunk)):
                         results.append(r)

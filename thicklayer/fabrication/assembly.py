@@ -8,9 +8,12 @@ component's placement lifts it back by ``z0``. So a CAD program shows the part
 stacked as built, and every slab is also a part of its own that sits on its
 bottom face.
 
-With ``split``, every slab goes to its own file (``<stem>_<name>.step``),
-standing on z = 0 as a CAM operator loads a plate (``in_place`` keeps the
-build-frame heights instead). Every file is written atomically.
+With ``split``, every slab goes to its own file (``<stem>_<name>.step`` in the
+folder ``<stem>_slabs`` beside the assembly), standing on z = 0 as a CAM
+operator loads a plate (``in_place`` keeps the build-frame heights instead).
+Every file is written atomically, and the slab files replace an earlier run's
+as a set (:class:`~thicklayer.outputs.FileSet`): a run with fewer slabs leaves
+none of the old ones, an interrupted run leaves the old set whole.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..kernel.export import label_name, read_xcaf_step, write_step, write_xcaf_step
+from ..outputs import FileSet
 
 
 def _slab_shape(slab):
@@ -67,19 +71,28 @@ def write_assembly(path, slabs, assembly_name: str = "part") -> Path:
     return write_xcaf_step(path, doc, "the assembly")
 
 
-def split_paths(path, slabs) -> list[Path]:
-    """Where :func:`write_split` puts each slab: ``<stem>_<name>.step`` beside ``path``."""
+def split_folder(path) -> Path:
+    """The folder of :func:`write_split`'s files: ``<stem>_slabs`` beside ``path``."""
     p = Path(path)
-    return [p.with_name(f"{p.stem}_{s.name}{p.suffix or '.step'}") for s in slabs]
+    return p.with_name(f"{p.stem}_slabs")
+
+
+def split_paths(path, slabs) -> list[Path]:
+    """Where :func:`write_split` puts each slab: ``<stem>_slabs/<stem>_<name>.step`` beside ``path``."""
+    p = Path(path)
+    return [split_folder(p) / f"{p.stem}_{s.name}{p.suffix or '.step'}" for s in slabs]
 
 
 def write_split(path, slabs, in_place: bool = False) -> list[Path]:
-    """One STEP file per slab (product named after the slab), standing on z = 0 unless ``in_place``."""
-    out = []
-    for s, target in zip(slabs, split_paths(path, slabs)):
-        shape = _slab_shape(s)
-        out.append(write_step(target, [(s.name, shape if in_place else _moved(shape, -s.z0))]))
-    return out
+    """One STEP file per slab (product named after the slab), standing on z = 0 unless ``in_place``.
+
+    The files replace the folder's earlier set as a set (InputError if the folder holds other files)."""
+    targets = split_paths(path, slabs)
+    with FileSet(split_folder(path)) as fs:
+        for s, target in zip(slabs, targets):
+            shape = _slab_shape(s)
+            write_step(fs.path(target.name), [(s.name, shape if in_place else _moved(shape, -s.z0))])
+    return targets
 
 
 def read_assembly(path) -> list[dict]:

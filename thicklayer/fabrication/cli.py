@@ -70,16 +70,17 @@ def _machine(**settings):
 
 
 def _folder(path: Path, base, names: list[str]) -> Path:
-    """Check an output folder before any heavy work (created if missing, writable)."""
+    """Check an output folder before any heavy work: a folder (new, empty, or an earlier run's set, whose
+    files are replaced as a set), not holding the input, with room to write beside it."""
     from ..errors import InputError
+    from ..outputs import FileSet
 
     p = Path(path)
     if p.exists() and not p.is_dir():
         raise InputError(f"-o {p}: exists and is not a folder", hint="give a new or existing folder")
     if not p.exists() and p.suffix.lower() in (".dxf", ".svg", ".nc", ".gcode", ".ngc", ".csv", ".json"):
         raise InputError(f"-o {p}: give a folder, not a file", hint=f"e.g. -o {p.with_suffix('')}")
-    for name in names:
-        base.preflight(p / name, (Path(name).suffix,), "-o")
+    FileSet(p, "-o").check()
     return p
 
 
@@ -267,11 +268,14 @@ def register(app: typer.Typer) -> None:
                 raise HotWireError(f"no slab can be cut by this hot wire; first: {why}",
                                    hint="cut the slabs from their sheets (thicklayer sheets)")
             written = []
-            with bars.stage("export"):
+            from ..outputs import FileSet
+
+            with bars.stage("export"), FileSet(folder, "-o") as programs_set:  # replaces an earlier set whole
                 for p in programs:
-                    target = base.preflight(folder / f"{p.faces.name}.nc", (".nc",), "-o")
-                    base.write_atomic(target, lambda tmp, p=p: tmp.write_text(p.text, encoding="ascii"))
-                    back = target.read_text(encoding="ascii")
+                    staged = programs_set.path(f"{p.faces.name}.nc")
+                    target = folder / staged.name
+                    base.write_atomic(staged, lambda tmp, p=p: tmp.write_text(p.text, encoding="ascii"))
+                    back = staged.read_text(encoding="ascii")
                     dev = p.deviation(back)
                     written.append({"slab": p.faces.index, "name": p.faces.name, "file": str(target),
                                     "moves": sum(1 for ln in back.splitlines() if ln.startswith("G1")),
@@ -303,7 +307,8 @@ def register(app: typer.Typer) -> None:
         sides: base.SidesOpt = base.Sides.slanted,
         vertical: base.VerticalOpt = base.Vertical.mid,
         split: Annotated[bool, typer.Option("--split", help="Also write one STEP file per slab, "
-                                            "PART_layer_000.step, ..., each standing on z = 0.")] = False,
+                                            "PART_slabs/PART_layer_000.step, ..., each standing on z = 0 (the "
+                                            "folder's files are replaced as a set).")] = False,
         in_place: Annotated[bool, typer.Option("--in-place", help="With --split: keep each slab at its "
                                                "height instead of standing it on z = 0.")] = False,
         stl: Annotated[Path | None, typer.Option("--stl", metavar="PART.stl", show_default=False,
@@ -319,7 +324,8 @@ def register(app: typer.Typer) -> None:
         \b
           thicklayer assembly samples/bunny.ply --axis y --layer-height 12 --dowels 2 --split -o out/bunny.step
         """
-        from .assembly import split_paths, write_assembly, write_split
+        from ..outputs import FileSet, together
+        from .assembly import split_folder, write_assembly, write_split
 
         t0 = time.perf_counter()
         _check_dowels(opts)
@@ -330,18 +336,19 @@ def register(app: typer.Typer) -> None:
                              hint="add --split, or drop --in-place")
         target = base.preflight(output, (".step", ".stp"), "-o")
         stl_target = base.preflight(stl, (".stl",), "--stl") if stl is not None else None
+        if split:
+            FileSet(split_folder(target), "-o").check()  # new, empty or an earlier --split's: replaced as a set
         with base.progress_bars(opts) as bars:
             cloud_, part, reg = _part(cloud, opts, sides, vertical, bars, base)
-            with bars.stage("step"):
-                files = [str(write_assembly(target, part.slabs, target.stem))]
-                if split:
-                    for p in split_paths(target, part.slabs):
-                        base.preflight(p, (p.suffix,), "-o")
-                    files += [str(p) for p in write_split(target, part.slabs, in_place)]
-            if stl_target is not None:
-                with bars.stage("stl"):
-                    base.write_atomic(stl_target, part.export_stl)
-                    files.append(str(stl_target))
+            with together():  # the assembly, the slab files and the STL in place together, or none
+                with bars.stage("step"):
+                    files = [str(write_assembly(target, part.slabs, target.stem))]
+                    if split:
+                        files += [str(p) for p in write_split(target, part.slabs, in_place)]
+                if stl_target is not None:
+                    with bars.stage("stl"):
+                        part.export_stl(stl_target)
+                        files.append(str(stl_target))
         summary = {"command": "assembly", "source": str(cloud), "files": files,
                    "slabs": [{"index": s.index, "name": s.name, "z0": s.z0, "z1": s.z1, "volume_mm3": s.volume}
                              for s in part.slabs],
@@ -350,7 +357,8 @@ def register(app: typer.Typer) -> None:
         lines = _built_lines(base, cloud_, part) + [
                  f"wrote {files[0]} ({len(part.slabs)} named slabs at their heights)"]
         if split:
-            lines.append(f"wrote {len(part.slabs)} slab files {Path(files[1]).name} ... {Path(files[len(part.slabs)]).name}")
+            lines.append(f"wrote {len(part.slabs)} slab files to {Path(files[1]).parent}: {Path(files[1]).name} ... "
+                         f"{Path(files[len(part.slabs)]).name}")
         if stl_target is not None:
             lines.append(f"wrote {stl_target}")
         _finish(base, opts, summary, lines, reg, t0)

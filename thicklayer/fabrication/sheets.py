@@ -29,7 +29,9 @@ The SVG's user unit is the millimetre (``width="...mm"`` matches the
 ``oy - y``, with ``ox``, ``oy`` written on the root as ``data-origin-x``,
 ``data-origin-y`` (and in its ``<desc>``).
 
-Every file is written atomically (a temporary file, then ``os.replace``).
+Every file is written atomically, and :func:`write_sheets` replaces a folder's
+sheets as a set (:class:`~thicklayer.outputs.FileSet`): a run with fewer slabs
+leaves no sheet of an earlier one, and an interrupted run leaves the old set.
 """
 
 from __future__ import annotations
@@ -43,7 +45,7 @@ from pathlib import Path
 from xml.sax.saxutils import escape
 
 from ..errors import InputError
-from ..kernel.export import atomic_write
+from ..outputs import FileSet, atomic_write
 from .curves import Curve
 from .faces import SlabFaces
 
@@ -266,15 +268,20 @@ def write_sheets(folder, faces_list: list[SlabFaces], volumes: list[float],
     """Every slab's ``<name>.dxf`` and ``<name>.svg``, and ``sheets.csv`` / ``sheets.json``, in ``folder``.
 
     ``dowels`` maps a slab's index to the registration holes through it.
-    Returns the written paths by kind.
+    The folder's files are replaced as a set (:class:`~thicklayer.outputs.FileSet`): it must be new,
+    empty or an earlier set (InputError otherwise). Returns the written paths by kind.
     """
     folder = Path(folder)
     out: dict[str, list[str]] = {"dxf": [], "svg": [], "list": []}
-    for f in faces_list:
-        holes = (dowels or {}).get(f.index, [])
-        out["dxf"].append(str(write_dxf(folder / f"{f.name}.dxf", f, options, holes)))
-        out["svg"].append(str(write_svg(folder / f"{f.name}.svg", f, options, holes)))
-    rows = sheet_rows(faces_list, volumes, dowels)
-    out["list"] = [str(p) for p in write_sheet_list(folder / "sheets.csv", folder / "sheets.json", rows, extra)]
+    with FileSet(folder) as fs:  # replaces an earlier set whole; refuses a folder holding other files
+        for f in faces_list:
+            holes = (dowels or {}).get(f.index, [])
+            write_dxf(fs.path(f"{f.name}.dxf"), f, options, holes)
+            write_svg(fs.path(f"{f.name}.svg"), f, options, holes)
+            out["dxf"].append(str(folder / f"{f.name}.dxf"))
+            out["svg"].append(str(folder / f"{f.name}.svg"))
+        rows = sheet_rows(faces_list, volumes, dowels)
+        write_sheet_list(fs.path("sheets.csv"), fs.path("sheets.json"), rows, extra)
+        out["list"] = [str(folder / "sheets.csv"), str(folder / "sheets.json")]
     return out
 

@@ -1,55 +1,26 @@
 """Writing parts: STEP (AP214, mm, exact B-spline slabs, one named shape per slab), STL, 3MF.
 
-Every output is written atomically: to a temporary file beside the target,
-flushed to disk, then renamed over it, so a reader never sees half a file and
-a failed export leaves any previous file as it was.
+Every output is written atomically by :func:`thicklayer.outputs.atomic_write`:
+to a temporary file beside the target, flushed to disk, then renamed over it,
+so a reader never sees half a file and a failed export leaves any previous file
+as it was. Each file carries the :data:`~thicklayer.outputs.MARKER` in its header
+(STEP originating system, STL header, 3MF ``Application`` metadata), by which
+the command line knows a file it may replace.
 """
 
 from __future__ import annotations
 
-import os
 import struct
-import tempfile
 import zipfile
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
 from ..errors import ExportError
+from ..outputs import MARKER, atomic_write
 
-
-def atomic_write(path, write: Callable[[str], None]) -> Path:
-    """Call ``write(tmp_path)``, then rename the temporary file to ``path``."""
-    path = Path(path)
-    if not path.parent.exists():
-        raise ExportError(f"{path}: folder {path.parent} does not exist", hint="create it first")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        write(tmp)
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        if os.path.getsize(tmp) == 0:
-            raise ExportError(f"{path}: the writer produced an empty file")
-        os.replace(tmp, path)
-    except ExportError:
-        _remove(tmp)
-        raise
-    except Exception as e:
-        _remove(tmp)
-        raise ExportError(f"{path}: could not write ({type(e).__name__}: {e})") from e
-    except BaseException:  # Ctrl-C: no half-written file left behind either
-        _remove(tmp)
-        raise
-    return path
-
-
-def _remove(p: str) -> None:
-    try:
-        os.remove(p)
-    except OSError:
-        pass
+__all__ = ["atomic_write", "write_step", "write_xcaf_step", "read_xcaf_step", "read_step", "write_stl",
+           "write_3mf", "read_3mf", "label_name"]
 
 
 # -- STEP -----------------------------------------------------------------------
@@ -71,12 +42,14 @@ def write_step(path, named_shapes: list[tuple[str, object]]) -> Path:
 
 def write_xcaf_step(path, doc, what: str) -> Path:
     """Write an XCAF document as STEP AP214 in mm, names kept, atomically; ``what`` names it in errors."""
+    from OCP.APIHeaderSection import APIHeaderSection_MakeHeader
     from OCP.IFSelect import IFSelect_RetDone
     from OCP.Interface import Interface_Static
     from OCP.STEPCAFControl import STEPCAFControl_Writer
     from OCP.STEPControl import STEPControl_AsIs
+    from OCP.TCollection import TCollection_HAsciiString
 
-    def write(tmp: str) -> None:
+    def write(tmp: Path) -> None:
         Interface_Static.SetCVal_s("write.step.schema", "AP214IS")
         Interface_Static.SetCVal_s("write.step.unit", "MM")
         Interface_Static.SetIVal_s("write.precision.mode", 0)
@@ -84,7 +57,10 @@ def write_xcaf_step(path, doc, what: str) -> Path:
         writer.SetNameMode(True)
         if not writer.Transfer(doc, STEPControl_AsIs):
             raise ExportError(f"{path}: the STEP translator refused {what}")
-        if writer.Write(tmp) != IFSelect_RetDone:
+        header = APIHeaderSection_MakeHeader(writer.ChangeWriter().Model())
+        header.SetOriginatingSystem(TCollection_HAsciiString(MARKER))
+        header.SetAuthorisation(TCollection_HAsciiString(MARKER))
+        if writer.Write(str(tmp)) != IFSelect_RetDone:
             raise ExportError(f"{path}: the STEP writer failed")
 
     return atomic_write(path, write)
@@ -139,9 +115,9 @@ def write_stl(path, vertices: np.ndarray, triangles: np.ndarray) -> Path:
     rec["n"] = n
     rec["v"] = np.stack([a, b, c], axis=1)
 
-    def write(tmp: str) -> None:
+    def write(tmp: Path) -> None:
         with open(tmp, "wb") as fh:
-            fh.write(b"thicklayer part, mm".ljust(80, b" "))
+            fh.write(f"{MARKER} part, mm".encode().ljust(80, b" "))
             fh.write(struct.pack("<I", len(f)))
             fh.write(rec.tobytes())
 
@@ -170,11 +146,12 @@ def write_3mf(path, vertices: np.ndarray, triangles: np.ndarray, name: str = "pa
     model = ('<?xml version="1.0" encoding="UTF-8"?>\n'
              '<model unit="millimeter" xml:lang="en-US" '
              'xmlns="http://schemas.microsoft.com/3dmanufacturing/core/2015/02">\n'
+             f'<metadata name="Application">{MARKER}</metadata>\n'
              f'<resources><object id="1" type="model" name="{name}"><mesh>'
              f'<vertices>{vx}</vertices><triangles>{tx}</triangles></mesh></object></resources>\n'
              '<build><item objectid="1"/></build>\n</model>\n')
 
-    def write(tmp: str) -> None:
+    def write(tmp: Path) -> None:
         with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
             z.writestr("[Content_Types].xml", _CONTENT_TYPES)
             z.writestr("_rels/.rels", _RELS)

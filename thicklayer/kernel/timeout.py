@@ -10,15 +10,18 @@ pickled; shapes travel as OCCT binary BRep bytes.
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 import queue
 import threading
 import traceback
 from typing import Any, Callable
 
+from ..children import as_worker
 from ..errors import LoftError, ThickLayerError
 
 
-def _serve(jobs, results) -> None:  # pragma: no cover - runs in the child
+def _serve(jobs, results, parent: int) -> None:  # pragma: no cover - runs in the child
+    as_worker(parent)
     while True:
         try:
             msg = jobs.recv()
@@ -68,14 +71,16 @@ class KernelProcess:
     def __enter__(self) -> "KernelProcess":
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is not None:  # an error or an interrupt: the child's work is not wanted, end it now
+            self._kill()
         self.close()
 
     def _start(self) -> None:
         ctx = mp.get_context("fork")
         job_r, job_w = ctx.Pipe(duplex=False)
         res_r, res_w = ctx.Pipe(duplex=False)
-        self._proc = ctx.Process(target=_serve, args=(job_r, res_w), daemon=True)
+        self._proc = ctx.Process(target=_serve, args=(job_r, res_w, os.getpid()), daemon=True)
         self._proc.start()
         job_r.close()
         res_w.close()
