@@ -230,13 +230,16 @@ def _disk_full(exc: BaseException | None, folder: Path) -> bool:
         return False
 
 
-def write_error(target: Path, exc: BaseException | None, folder: Path | None = None):
-    """The ExportError for a failed write of ``target`` (the disk full, or another reason), naming the target."""
+def write_error(target: Path, exc: BaseException | None, where: Path | None = None, full: bool | None = None):
+    """The ExportError for a failed write of ``target`` (the disk full, or another reason), naming the target.
+
+    ``where`` is the folder written in (a set's hidden folder), where the free space is looked at, unless
+    ``full`` says already whether the disk is full."""
     ExportError, _ = _errors()
-    folder = folder or target.parent
     label = _label(target)
-    if _disk_full(exc, folder):
-        return ExportError(f"{label}: cannot write (No space left on device: the disk of {folder} is full)",
+    if _disk_full(exc, where or target.parent) if full is None else full:
+        return ExportError(f"{label}: cannot write (No space left on device: the disk of "
+                           f"{Path(target).parent} is full)",
                            hint="free some space there, or write the output to another disk (another -o)")
     if isinstance(exc, OSError):
         why = exc.strerror or type(exc).__name__
@@ -311,7 +314,7 @@ def _stage(p: Path, target: Path, write: Callable[[Path], None], allow_empty: bo
     try:
         fd, name = tempfile.mkstemp(prefix=f".{p.name}.tmp-{os.getpid()}-", suffix=p.suffix, dir=p.parent)
     except OSError as e:
-        raise write_error(target, e) from None
+        raise write_error(target, e, p.parent) from None
     os.close(fd)
     tmp = Path(name)
     try:
@@ -323,15 +326,15 @@ def _stage(p: Path, target: Path, write: Callable[[Path], None], allow_empty: bo
                               hint="rerun with --debug and report it")
         os.chmod(tmp, 0o666 & ~umask())
     except ThickLayerError as e:
-        full = isinstance(e, ExportError) and _disk_full(e, p.parent)
+        full = isinstance(e, ExportError) and _disk_full(e, p.parent)  # looked at before the space is freed
         _remove(tmp)
         if full:
-            raise write_error(target, e) from e
+            raise write_error(target, e, p.parent, full=True) from e
         raise
     except Exception as e:
         full = _disk_full(e, p.parent)
         _remove(tmp)
-        raise write_error(target, e, p.parent) from e
+        raise write_error(target, e, p.parent, full=full) from e
     except BaseException:  # Ctrl-C, SIGTERM: no half-written file left behind either
         _remove(tmp)
         raise
@@ -343,7 +346,7 @@ def _replace(tmp: Path, p: Path, target: Path) -> None:
         os.replace(tmp, p)
     except OSError as e:
         _remove(tmp)
-        raise write_error(target, e) from e
+        raise write_error(target, e, p.parent) from e
     _fsync_dir(p.parent)
 
 

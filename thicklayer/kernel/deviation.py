@@ -188,10 +188,9 @@ class DeviationReport:
         return json.dumps(self.to_dict(), indent=indent)
 
     def write_json(self, path) -> None:
-        from .export import atomic_write
+        from ..outputs import write_text
 
-        text = self.to_json()
-        atomic_write(path, lambda tmp: open(tmp, "w").write(text))
+        write_text(path, self.to_json())
 
     def table(self) -> str:
         """A short text table: one line per slab, then the overall figures and the volume."""
