@@ -235,6 +235,7 @@ def test_sheets_again_with_fewer_slabs_leaves_no_old_sheet(capsys, sphere, tmp_p
     assert {oct(p.stat().st_mode & 0o777) for p in d.iterdir()} == {oct(0o664)} and hidden(tmp_path) == []
 
 
+@pytest.mark.slow  # two builds and two hot-wire read-backs: 10 to 25 s
 def test_gcode_again_with_fewer_programs_leaves_no_old_one(capsys, sphere, tmp_path):
     d = tmp_path / "nc"
     assert run(capsys, "gcode", sphere, "--layers", 4, "--span", 400, "-o", d)[0] == 0
@@ -293,16 +294,17 @@ def test_a_full_disk_names_the_output_and_says_what_to_do(capsys, sphere, tmp_pa
 
 @pytest.mark.skipif(not Path("/proc/self/fd").is_dir(), reason="needs /proc to name a descriptor's file")
 def test_a_full_disk_keeps_the_earlier_set(capsys, sphere, tmp_path, monkeypatch):
-    d = tmp_path / "nc"
-    assert run(capsys, "gcode", sphere, "--layers", 4, "--span", 400, "-o", d)[0] == 0
+    d = tmp_path / "pics"
+    assert run(capsys, "preview", sphere, "--layers", 3, "--no-part", "-o", d)[0] == 0
     before = {p.name: p.read_bytes() for p in d.iterdir()}
-    def fsync(fd):  # the second program of the new set does not fit
-        if "layer_002.nc" in os.readlink(f"/proc/self/fd/{fd}"):
+
+    def fsync(fd):  # the second picture of the new set does not fit
+        if "votes.png" in os.readlink(f"/proc/self/fd/{fd}"):
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
     monkeypatch.setattr(outputs.os, "fsync", fsync)
-    rc, _, err = run(capsys, "gcode", sphere, "--layers", 4, "--span", 400, "-o", d)
-    assert rc == cli.EXIT_CODES["output"] and f"{d}/layer_002.nc: cannot write" in error_line(err)
+    rc, _, err = run(capsys, "preview", sphere, "--layers", 4, "--no-part", "-o", d)
+    assert rc == cli.EXIT_CODES["output"] and f"{d}/votes.png: cannot write" in error_line(err)
     assert {p.name: p.read_bytes() for p in d.iterdir()} == before and hidden(tmp_path) == []
 
 
