@@ -332,3 +332,23 @@ def test_build_on_a_really_full_disk(capsys, sphere, tiny_disk):
     line = error_line(err)
     assert rc == cli.EXIT_CODES["output"] and f"-o {tiny_disk}/p.step: cannot write (No space left" in line, line
     assert "free some space" in line and ".tmp" not in line and list(tiny_disk.iterdir()) == []
+
+
+def test_ctrl_c_while_outputs_are_put_in_place_waits_for_the_last(tmp_path, monkeypatch):
+    """The renames that put a command's files in place run to the end before an interrupt acts: all new."""
+    real = os.replace
+
+    def replace(a, b):  # Ctrl-C right after the first file is in place
+        real(a, b)
+        if Path(b).name == "a.json":
+            os.kill(os.getpid(), signal.SIGINT)
+
+    monkeypatch.setattr(outputs.os, "replace", replace)
+    with pytest.raises(KeyboardInterrupt):
+        with outputs.together():
+            outputs.write_text(tmp_path / "a.json", "1")
+            outputs.write_text(tmp_path / "b.json", "2")
+            with outputs.FileSet(tmp_path / "set") as fs:
+                fs.write_text("c.txt", "3")
+    assert [(tmp_path / n).read_text() for n in ("a.json", "b.json", "set/c.txt")] == ["1", "2", "3"]
+    assert hidden(tmp_path) == []

@@ -373,13 +373,39 @@ def together() -> Iterator[None]:
             discard()
         raise
     _BATCH.reset(token)
-    for k, (commit, _discard) in enumerate(batch):
-        try:
-            commit()
-        except BaseException:
-            for _c, discard in batch[k + 1:]:
-                discard()
-            raise
+    with _signals_held():
+        for k, (commit, _discard) in enumerate(batch):
+            try:
+                commit()
+            except BaseException:
+                for _c, discard in batch[k + 1:]:
+                    discard()
+                raise
+
+
+@contextlib.contextmanager
+def _signals_held() -> Iterator[None]:
+    """Hold SIGINT and SIGTERM for the few renames that put outputs in place; they act right after."""
+    import signal
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[tuple[int, object]] = []
+    previous = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        previous[sig] = signal.signal(sig, lambda signum, frame: caught.append((signum, frame)))
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    for signum, frame in caught[:1]:
+        handler = previous[signum]
+        if callable(handler):
+            handler(signum, frame)
+        elif handler == signal.SIG_DFL:
+            signal.raise_signal(signum)
 
 
 def _remove(p: Path) -> None:
@@ -524,15 +550,17 @@ class FileSet:
             except FileNotFoundError:
                 mode = 0o777 & ~umask()
             os.chmod(tmp, mode)
-            if not folder.exists():
-                os.rename(tmp, folder)
-            elif _exchange(tmp, folder):
-                shutil.rmtree(tmp, ignore_errors=True)  # tmp now holds the old set
-            else:
-                old = Path(tempfile.mkdtemp(prefix=f".{folder.name}.old-{os.getpid()}-", dir=folder.parent))
-                os.rename(folder, old / folder.name)
-                os.rename(tmp, folder)
-                shutil.rmtree(old, ignore_errors=True)
+            with _signals_held():
+                if not folder.exists():
+                    os.rename(tmp, folder)
+                elif _exchange(tmp, folder):
+                    pass  # tmp now holds the old set
+                else:
+                    old = Path(tempfile.mkdtemp(prefix=f".{folder.name}.old-{os.getpid()}-", dir=folder.parent))
+                    os.rename(folder, old / folder.name)
+                    os.rename(tmp, folder)
+                    tmp = old
+            shutil.rmtree(tmp, ignore_errors=True)
         except OSError as e:
             raise write_error(self.folder, e, folder.parent) from e
         _fsync_dir(folder.parent)
