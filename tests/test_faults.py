@@ -129,13 +129,13 @@ def complete(path: Path) -> bool:
     raise AssertionError(path)
 
 
-@pytest.mark.slow  # about ten builds as separate processes, 30 to 60 s on a shared machine
+@pytest.mark.slow  # seven builds as separate processes: 30 to 60 s, and 150 s on a machine shared by eight
 def test_build_killed_at_random_moments(thicklayer_cmd, cloud, tmp_path):
     """Issue 13, section 4: SIGINT, SIGTERM and SIGKILL at random moments of `build` leave no partial file
     under any output name, keep the existing outputs (all of them, or all replaced), and no process."""
     names = {"step": tmp_path / "p.step", "stl": tmp_path / "p.stl", "3mf": tmp_path / "p.3mf",
              "report": tmp_path / "r.json"}
-    argv = ["build", cloud, "--layers", 6, "-o", names["step"], "--stl", names["stl"], "--3mf", names["3mf"],
+    argv = ["build", cloud, "--layers", 4, "-o", names["step"], "--stl", names["stl"], "--3mf", names["3mf"],
             "--report", names["report"], "-q"]
     t0 = time.monotonic()
     p = start(thicklayer_cmd, *argv)

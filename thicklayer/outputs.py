@@ -18,6 +18,12 @@ A set of files in a folder (:class:`FileSet`)
     behind. The folder records its files in :data:`MANIFEST`; a folder holding
     anything else is not replaced.
 
+A command's outputs together (:func:`together`)
+    Inside the block every file and set is written complete to its temporary
+    place; at the end they are all renamed into place (SIGINT and SIGTERM held
+    for those few renames), so an interrupted command leaves all its earlier
+    outputs, a finished one all new ones.
+
 Whose file it is (:func:`check_target`, :func:`outputs_of_command`)
     A command replaces only what thicklayer wrote: a file it recognises as its
     own output (a marker in the file's header, :func:`is_ours`) or a folder
@@ -242,7 +248,7 @@ def write_error(target: Path, exc: BaseException | None, where: Path | None = No
                            f"{Path(target).parent} is full)",
                            hint="free some space there, or write the output to another disk (another -o)")
     if isinstance(exc, OSError):
-        why = exc.strerror or type(exc).__name__
+        why = exc.strerror or str(exc) or type(exc).__name__
         return ExportError(f"{label}: cannot write ({why})",
                            hint="choose a folder you can write to (another -o)")
     return ExportError(f"{label}: could not write ({type(exc).__name__}: {exc})",
@@ -475,10 +481,11 @@ class FileSet:
     def check(self) -> None:
         """The checks of the entry, alone (before any heavy work): the folder, and room to write beside it."""
         _check_folder(self.folder, self.what)
-        parent = Path(os.path.abspath(self.folder)).parent
+        folder = Path(os.path.abspath(self.folder))
+        parent = folder.parent
         try:
             parent.mkdir(parents=True, exist_ok=True)
-            os.rmdir(tempfile.mkdtemp(prefix=f".{self.folder.name}.tmp-{os.getpid()}-", dir=parent))
+            os.rmdir(tempfile.mkdtemp(prefix=f".{folder.name}.tmp-{os.getpid()}-", dir=parent))
         except OSError as e:
             ExportError, _ = _errors()
             why = e.strerror or type(e).__name__
