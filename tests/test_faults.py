@@ -157,6 +157,7 @@ def test_build_killed_at_random_moments(thicklayer_cmd, cloud, tmp_path):
             alive = left_behind(p.pid)
             where = f"{sig.name} at {at:.2f} s of {full:.2f} s: exit {p.returncode}, {err!r}"
             assert alive == {}, f"{where}: left behind {alive}"
+            assert "Traceback" not in err, where  # before: the kernel's child printed a BrokenPipeError
             if sig != signal.SIGKILL:
                 assert p.returncode in (0, 130), where
                 if p.returncode == 130:
