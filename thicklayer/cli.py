@@ -899,7 +899,7 @@ def preview_command(
     if part:
         opts.slicer.setdefault("close_gaps", True)
     extra: dict[str, Any] = {}
-    with progress_bars(opts) as bars:
+    with progress_bars(opts) as bars, pngs:  # the pictures replace an earlier preview's as a set
         cloud_ = _read(cloud, opts, bars)
         h = _layer_height(cloud_, opts)
         from .core.slicer import Slicer, plane_heights
@@ -909,27 +909,26 @@ def preview_command(
                            opts.z_start)
         layers = slicer.slice_at(zs, keep_votes=True)
         from . import preview
-        with pngs:  # the pictures replace an earlier preview's as a set
+        with bars.stage("drawing"):
+            pngs.write("contours.png", lambda tmp: preview.render_contours(
+                cloud_.points, layers, tmp, title=f"{Path(cloud).name}: {len(layers)} layers of {h:.3g} mm, "
+                                                  "contours at mid-slab"))
+            shown = preview.pick_layers(layers, count)
+            pngs.write("votes.png", lambda tmp: preview.render_votes(layers, tmp, count=count))
+        if part:
+            built = _build(slicer, h, opts, sides, vertical, bars)
+            with bars.stage("deviation"):
+                deviation = built.deviation(cloud_)
             with bars.stage("drawing"):
-                pngs.write("contours.png", lambda tmp: preview.render_contours(
-                    cloud_.points, layers, tmp, title=f"{Path(cloud).name}: {len(layers)} layers of {h:.3g} mm, "
-                                                      "contours at mid-slab"))
-                shown = preview.pick_layers(layers, count)
-                pngs.write("votes.png", lambda tmp: preview.render_votes(layers, tmp, count=count))
-            if part:
-                built = _build(slicer, h, opts, sides, vertical, bars)
-                with bars.stage("deviation"):
-                    deviation = built.deviation(cloud_)
-                with bars.stage("drawing"):
-                    mesh = built.mesh()
-                    if len(mesh.faces) > PREVIEW_MAX_FACES:
-                        mesh = built.mesh(tolerance=PREVIEW_MESH_TOLERANCE)
-                    o = deviation.overall
-                    pngs.write("deviation.png", lambda tmp: preview.render_deviation(
-                        mesh.vertices, mesh.faces, deviation.distances, tmp, points=cloud_.points,
-                        title=f"{len(built.slabs)} slabs, {sides.value} sides: median {o['median']:.2f} mm, "
-                              f"p95 {o['p95']:.2f} mm, max {o['max']:.2f} mm from the cloud"))
-                extra["deviation"] = deviation.to_dict()
+                mesh = built.mesh()
+                if len(mesh.faces) > PREVIEW_MAX_FACES:
+                    mesh = built.mesh(tolerance=PREVIEW_MESH_TOLERANCE)
+                o = deviation.overall
+                pngs.write("deviation.png", lambda tmp: preview.render_deviation(
+                    mesh.vertices, mesh.faces, deviation.distances, tmp, points=cloud_.points,
+                    title=f"{len(built.slabs)} slabs, {sides.value} sides: median {o['median']:.2f} mm, "
+                          f"p95 {o['p95']:.2f} mm, max {o['max']:.2f} mm from the cloud"))
+            extra["deviation"] = deviation.to_dict()
     from .core.types import SliceResult
     summary, lines = _slice_summary(SliceResult(layers))
     pictures = {k: str(v) for k, v in targets.items()}
