@@ -158,11 +158,15 @@ def test_build_killed_at_random_moments(thicklayer_cmd, cloud, tmp_path):
             where = f"{sig.name} at {at:.2f} s of {full:.2f} s: exit {p.returncode}, {err!r}"
             assert alive == {}, f"{where}: left behind {alive}"
             assert "Traceback" not in err, where  # before: the kernel's child printed a BrokenPipeError
+            now = {k: v.read_bytes() for k, v in names.items()}
             if sig != signal.SIGKILL:
-                assert p.returncode in (0, 130), where
+                # 130 and one line; or, once the work is done and the interpreter is shutting down (its
+                # handlers gone), the signal's own default end (-2, -15) with every output new
+                assert p.returncode in (0, 130, -sig), where
                 if p.returncode == 130:
                     assert err == "thicklayer: error: interrupted\n", where
-            now = {k: v.read_bytes() for k, v in names.items()}
+                if p.returncode == -sig:
+                    assert now["report"] != first["report"] and err == "", where
             assert all(complete(v) for v in names.values()), where
             same = [k for k in names if now[k] == first[k]]
             kept += len(same) == len(names)
