@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -189,10 +188,9 @@ class DeviationReport:
         return json.dumps(self.to_dict(), indent=indent)
 
     def write_json(self, path) -> None:
-        from .export import atomic_write
+        from ..outputs import write_text
 
-        text = self.to_json()
-        atomic_write(path, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
+        write_text(path, self.to_json())
 
     def table(self) -> str:
         """A short text table: one line per slab, then the overall figures and the volume."""
