@@ -242,7 +242,11 @@ LIST_FIELDS = ["index", "name", "z0_mm", "z1_mm", "thickness_mm", "xmin_mm", "ym
 
 
 def sheet_rows(faces_list: list[SlabFaces], volumes: list[float], dowels: dict | None = None) -> list[dict]:
-    """One row per slab (no nesting): thickness, outline box, face areas, volume, bevels, cut method."""
+    """One row per slab (no nesting): thickness, outline box, face areas, volume, bevels, cut method.
+
+    ``solids`` counts the slab's separate pieces, one solid each in the STEP assembly (pieces that touch
+    where contours split or merge inside the slab are one piece, fused there: :mod:`.assembly`).
+    """
     rows = []
     for f, vol in zip(faces_list, volumes):
         box = f.bbox()
