@@ -78,7 +78,7 @@ def start(cmd: list[str], *argv) -> subprocess.Popen:
 @pytest.fixture(scope="module")
 def cloud(tmp_path_factory) -> Path:
     path = tmp_path_factory.mktemp("fault") / "sphere.xyz"
-    np.savetxt(path, Sphere(40.0).sample(12_000, seed=21), fmt="%.7g")
+    np.savetxt(path, Sphere(40.0).sample(8_000, seed=21), fmt="%.7g")
     return path
 
 
@@ -129,7 +129,7 @@ def complete(path: Path) -> bool:
     raise AssertionError(path)
 
 
-@pytest.mark.slow  # seven builds as separate processes: 30 to 60 s, and 150 s on a machine shared by eight
+@pytest.mark.slow  # seven builds as separate processes: about 60 s, and 3 min on a machine shared by eight
 def test_build_killed_at_random_moments(thicklayer_cmd, cloud, tmp_path):
     """Issue 13, section 4: SIGINT, SIGTERM and SIGKILL at random moments of `build` leave no partial file
     under any output name, keep the existing outputs (all of them, or all replaced), and no process."""
