@@ -106,7 +106,7 @@ def test_preview_command(capsys, clouds, tmp_path):
     for path in summary["pictures"].values():
         read_png(out / os.path.basename(path))
     assert summary["plan_layers"] == [0, 1, 2, 3]
-    from thicklayer.outputs import MANIFEST  # the folder's list of its files, by which a later run replaces them
+    from thicklayer.outputs import MANIFEST  # the folder's list of its files
 
     assert sorted(p.name for p in out.iterdir() if p.name != MANIFEST) == \
         sorted(os.path.basename(p) for p in summary["pictures"].values())
