@@ -191,7 +191,7 @@ SLICER_OPTIONS = [
     SlicerOption("smooth", float, "", "Fairness weight of the B-spline fit.", "0.0001"),
     SlicerOption("close_gaps", bool, "", "Close contours left open by gaps in the scan (an open base, "
                  "a shadow) across the gap; --no-close-gaps reports them open. build closes them unless "
-                 "told not to (a slab needs a closed contour).", "off"),
+                 "told not to (a slab needs a closed contour).", "off in slice and preview, on in build"),
     SlicerOption("voter_spacing", float, "mm", "Surfels are fitted, and votes cast, at one point per voxel "
                  "of this size (mm); their neighbourhoods still use every point.",
                  "derived: half the neighbourhood radius, spacing x sqrt(neighbours / pi) / 2"),
