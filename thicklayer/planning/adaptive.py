@@ -1,0 +1,813 @@
+"""Slabs where they are needed: slab boundaries from a tolerance and a stock list, on measured deviation.
+
+>>> planner = AdaptivePlanner(sampler, cloud.points, "slanted", tolerance=0.3, stock=[6, 9, 12, 18, 25])  # doctest: +SKIP
+>>> plan = planner.plan(); plan.planes, [s.thickness for s in plan.slabs]                                # doctest: +SKIP
+
+Estimate
+--------
+For a candidate slab between planes ``a < b`` the side is predicted from the
+contours the slicer gives at any height (``sampler(z_values) -> list of list
+of Contour``, e.g. :meth:`thicklayer.core.slicer.Slicer.slice_at`), and the
+cloud's points between the two planes are measured against it, exactly
+(point-to-triangle, :func:`thicklayer.kernel.deviation.point_mesh_distance`,
+and point-to-flat-face distances):
+
+* ``"slanted"``: the ruled surface between the two planes' contours. Contours
+  are paired one to one (same kind, outer or hole, overlapping or nearest),
+  each resampled by arc length, the upper one's seam at the cyclic shift
+  closest to the lower one. A contour without a partner runs to the last
+  height of the planning grid where a partner is still found and is capped
+  flat there (the kernel finds that end by bisection, :mod:`thicklayer.kernel.plan`).
+* ``"curved"``: cubic Hermite rows between the two contours, the tangents
+  from the contours one grid step either side of each plane (a C2 side
+  through the planes is that good where the sections change smoothly; the
+  build's own report checks it).
+* ``"vertical"``: the prism of the contour at the grid height nearest
+  mid-slab, with its flat faces on both planes.
+
+A slab's figure is the ``quantile`` (99th percentile) of its points'
+distances, each slab on its own (points from ``a`` up to, not including,
+``b``; the top slab takes the cloud's top point).
+
+Floor
+-----
+Points that no thickness brings within the tolerance (the inside of an open
+hollow base that the part closes, scanner outliers) are found once: the
+distances with every slab ``min_thickness`` thick. Those beyond the
+tolerance are the *floor*: counted and shown, left out of every slab's
+figure, never chased with thinner slabs.
+
+Choice
+------
+Boundaries lie on a grid ``z_start + k * step``. Without stock, from the
+bottom each slab is the thickest (``min_thickness`` to ``max_thickness``)
+whose figure is within the tolerance (bisection on the grid; a thicker slab
+leans further over, so a slab that passes stays passing when made thinner);
+this furthest-reach choice gives the fewest slabs. With ``stock`` every
+thickness is a stock thickness and the grid step their greatest common
+divisor: a breadth-first search over the reachable boundaries, by slab
+count, finds the fewest slabs and among those the lowest worst figure.
+``plan(count=n)`` instead gives the lowest worst figure with at most ``n``
+slabs (bisection on the tolerance), which is also how ``one_fewer`` (what
+the tolerance costs) is found.
+
+Verification
+------------
+The estimate is an estimate: :func:`thicklayer.build.build_part` builds the
+part at the planned planes, measures every slab with the build's deviation
+report and tightens the tolerance over each slab that fails
+(:meth:`AdaptivePlanner.penalise`) before planning again.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable, Literal
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.spatial import cKDTree
+
+from ..core.contours import point_in_polygon
+from ..errors import InputError
+from ..kernel.deviation import point_mesh_distance
+
+Sides = Literal["vertical", "slanted", "curved"]
+Sampler = Callable[[np.ndarray], list]
+
+#: Thinnest slab (mm) considered by default, which also sets the floor.
+MIN_THICKNESS = 3.0
+#: Thickest slab (mm) considered by default.
+MAX_THICKNESS = 50.0
+#: Grid step (mm) of the boundaries without stock.
+GRID_STEP = 1.0
+#: Points of the cloud the planner measures (a fixed random subsample of larger clouds).
+MAX_POINTS = 20000
+#: Arc length (mm) per sample of a contour in the predicted sides (at least 48, at most 400 samples).
+SAMPLE_ARC = 1.0
+#: Rows of a curved slab's predicted side.
+CURVED_ROWS = 8
+#: Factor on a slab's tolerance after its build failed it (times tolerance / measured).
+PENALTY_MARGIN = 0.85
+
+
+@dataclass
+class SlabChoice:
+    """One planned slab.
+
+    Attributes
+    ----------
+    index : int
+    z0, z1 : float, mm
+    thickness : float, mm
+    stock : float or None, mm
+        The stock thickness it is cut from (None without a stock list).
+    estimate : float, mm
+        Predicted ``quantile`` deviation of its points, floor aside.
+    points : int
+        Planner points between its planes.
+    floor : int
+        Of those, points beyond the tolerance even at the thinnest slab.
+    measured : float or None, mm
+        The built part's deviation (same quantile, floor aside), when verified.
+    """
+
+    index: int
+    z0: float
+    z1: float
+    thickness: float
+    stock: float | None
+    estimate: float
+    points: int
+    floor: int
+    measured: float | None = None
+
+    def to_dict(self) -> dict:
+        return {"index": self.index, "z0": self.z0, "z1": self.z1, "thickness_mm": self.thickness,
+                "stock_mm": self.stock, "estimate_mm": self.estimate, "measured_mm": self.measured,
+                "points": self.points, "floor_points": self.floor}
+
+
+@dataclass
+class AdaptivePlan:
+    """The chosen slabs and what they cost.
+
+    Attributes
+    ----------
+    planes : (n + 1,) float64, mm
+    slabs : list of SlabChoice
+    tolerance : float or None, mm
+        The tolerance planned for (None for a plan at a given count).
+    quantile : float
+        Percentile of the per-slab figure (99).
+    sides : str
+    stock : tuple of float or None, mm
+    points, floor_points : int
+        Planner points, and those beyond the tolerance at the thinnest slab (not chased).
+    one_fewer : float or None, mm
+        The lowest worst per-slab figure with one slab fewer (what the tolerance costs).
+    deciding : list of int
+        Indices of the slabs that decide the count (the thinnest, at their limit).
+    notes : list of str
+    """
+
+    planes: np.ndarray
+    slabs: list[SlabChoice]
+    tolerance: float | None
+    quantile: float
+    sides: str
+    stock: tuple[float, ...] | None
+    points: int
+    floor_points: int
+    one_fewer: float | None = None
+    deciding: list[int] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+    rounds: int = 0
+
+    @property
+    def thicknesses(self) -> np.ndarray:
+        return np.diff(self.planes)
+
+    def stock_count(self) -> dict[float, int]:
+        """How many slabs of each stock thickness (empty without stock)."""
+        out: dict[float, int] = {}
+        for s in self.slabs:
+            if s.stock is not None:
+                out[s.stock] = out.get(s.stock, 0) + 1
+        return dict(sorted(out.items()))
+
+    def to_dict(self) -> dict:
+        return {"tolerance_mm": self.tolerance, "quantile": self.quantile, "sides": self.sides,
+                "stock_mm": list(self.stock) if self.stock else None, "slabs": [s.to_dict() for s in self.slabs],
+                "planes_mm": [float(z) for z in self.planes], "points": self.points,
+                "floor_points": self.floor_points, "one_fewer_mm": self.one_fewer,
+                "deciding": self.deciding, "stock_count": {f"{k:g}": v for k, v in self.stock_count().items()},
+                "verification_rounds": self.rounds, "notes": self.notes}
+
+    def summary(self) -> list[str]:
+        """Lines for a user: the count, what decides it, what the tolerance costs, the floor."""
+        q = f"p{self.quantile:g}"
+        n = len(self.slabs)
+        th = self.thicknesses
+        lines = [f"{n} slabs, {th.min():.3g} to {th.max():.3g} mm thick"
+                 + (f" ({', '.join(f'{v} x {k:g} mm' for k, v in self.stock_count().items())})"
+                    if self.stock else "")
+                 + (f", each within {q} {self.tolerance:g} mm of the cloud" if self.tolerance is not None else "")]
+        if self.deciding:
+            lines.append("the count is decided by " + "; ".join(
+                f"slab {i} (z {self.slabs[i].z0:.4g} to {self.slabs[i].z1:.4g} mm, {self.slabs[i].thickness:.3g} mm, "
+                f"{q} {self.slabs[i].estimate:.3g} mm)" for i in self.deciding))
+        if self.one_fewer is not None:
+            lines.append(f"with one slab fewer ({n - 1}) the worst slab's {q} would be {self.one_fewer:.3g} mm")
+        if self.floor_points:
+            lines.append(f"{self.floor_points} of {self.points} points ({100 * self.floor_points / self.points:.2g} %) "
+                         f"are beyond the tolerance even at {th.min():.3g} mm slabs (an open base the part "
+                         "closes, outliers): counted, not chased")
+        measured = [s.measured for s in self.slabs if s.measured is not None]
+        if measured:
+            lines.append(f"built and measured: worst slab {q} {max(measured):.3g} mm"
+                         + (f" after {self.rounds} refinement round(s)" if self.rounds else ""))
+        return lines + self.notes
+
+
+# -- contours as polygons -------------------------------------------------------
+@dataclass
+class _Poly:
+    xy: np.ndarray        # (N, 2) arc-length samples, closed (no repeat), mm
+    hole: bool
+    area: float
+    length: float
+
+    @property
+    def centroid(self) -> np.ndarray:
+        return self.xy.mean(axis=0)
+
+
+def _resample(xy: np.ndarray, n: int) -> np.ndarray:
+    """``n`` points evenly spaced by arc length round the closed polyline ``xy``."""
+    ring = np.vstack([xy, xy[:1]])
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(ring, axis=0), axis=1))])
+    t = np.linspace(0.0, s[-1], n, endpoint=False)
+    return np.column_stack([np.interp(t, s, ring[:, 0]), np.interp(t, s, ring[:, 1])])
+
+
+def _poly(c) -> _Poly:
+    dense = c.sample(max(200, 8 * len(c.poles)))
+    length = float(np.linalg.norm(np.diff(np.vstack([dense, dense[:1]]), axis=0), axis=1).sum())
+    n = int(np.clip(length / SAMPLE_ARC, 48, 400))
+    return _Poly(_resample(dense, n), bool(c.hole), float(c.area), length)
+
+
+def _aligned(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """``q`` resampled to ``len(p)`` points, its seam at the cyclic shift closest to ``p``."""
+    q = _resample(q, len(p)) if len(q) != len(p) else q
+    a, b = p - p.mean(axis=0), q - q.mean(axis=0)
+    corr = sum(np.real(np.fft.ifft(np.conj(np.fft.fft(a[:, k])) * np.fft.fft(b[:, k]))) for k in range(2))
+    return np.roll(q, -int(np.argmax(corr)), axis=0)
+
+
+def _mean_gap(p: _Poly, q: _Poly) -> float:
+    """Symmetric mean distance between two polygons' samples, mm."""
+    return 0.5 * (float(cKDTree(q.xy).query(p.xy)[0].mean()) + float(cKDTree(p.xy).query(q.xy)[0].mean()))
+
+
+def _overlap(p: _Poly, q: _Poly) -> bool:
+    lo = np.maximum(p.xy.min(0), q.xy.min(0))
+    hi = np.minimum(p.xy.max(0), q.xy.max(0))
+    if np.any(lo > hi):
+        return False
+    step = max(1, len(p.xy) // 32)
+    return bool(point_in_polygon(p.xy[::step], q.xy).any() or point_in_polygon(q.xy[::max(1, len(q.xy) // 32)],
+                                                                                p.xy).any())
+
+
+def _match(lower: list[_Poly], upper: list[_Poly], h: float) -> list[tuple[int, int]]:
+    """One-to-one pairs (lower, upper) of the same kind that overlap or lie within ``h``, by least gap."""
+    if not lower or not upper:
+        return []
+    cost = np.full((len(lower), len(upper)), np.inf)
+    for i, p in enumerate(lower):
+        for j, q in enumerate(upper):
+            if p.hole != q.hole:
+                continue
+            g = _mean_gap(p, q)
+            if g < h or _overlap(p, q):
+                cost[i, j] = g
+    fin = np.isfinite(cost)
+    if not fin.any():
+        return []
+    r, c = linear_sum_assignment(np.where(fin, cost, 1e12))
+    return [(int(i), int(j)) for i, j in zip(r, c) if fin[i, j]]
+
+
+def _rows_triangles(rows: list[np.ndarray]) -> np.ndarray:
+    """Triangles (2 N (len(rows) - 1), 3, 3) between consecutive closed rows (N, 3) of equal length."""
+    out = []
+    for r0, r1 in zip(rows[:-1], rows[1:]):
+        r0n, r1n = np.roll(r0, -1, axis=0), np.roll(r1, -1, axis=0)
+        out.append(np.stack([r0, r0n, r1n], axis=1))
+        out.append(np.stack([r0, r1n, r1], axis=1))
+    return np.concatenate(out)
+
+
+def _lift(xy: np.ndarray, z: float) -> np.ndarray:
+    return np.column_stack([xy, np.full(len(xy), float(z))])
+
+
+def _segment_distance(pts: np.ndarray, ring: np.ndarray) -> np.ndarray:
+    """(m,) distance in the plane from points (m, 2) to the closed polyline ``ring`` (k, 2)."""
+    a, b = ring, np.roll(ring, -1, axis=0)
+    ab = b - a
+    den = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300)
+    best = np.full(len(pts), np.inf)
+    for chunk in np.array_split(np.arange(len(pts)), max(1, len(pts) * len(ring) // 2_000_000)):
+        p = pts[chunk][:, None, :]
+        t = np.clip(((p - a[None]) * ab[None]).sum(-1) / den[None], 0.0, 1.0)
+        d = p - (a[None] + t[..., None] * ab[None])
+        best[chunk] = np.sqrt((d * d).sum(-1).min(axis=1))
+    return best
+
+
+def _flat_distance(pts: np.ndarray, rings: list[np.ndarray], z: float) -> np.ndarray:
+    """(m,) distance from points (m, 3) to the flat face at height ``z`` bounded by ``rings`` (even-odd)."""
+    xy = pts[:, :2]
+    inside = np.zeros(len(pts), bool)
+    edge = np.full(len(pts), np.inf)
+    for r in rings:
+        inside ^= point_in_polygon(xy, r)
+        edge = np.minimum(edge, _segment_distance(xy, r))
+    dz = np.abs(pts[:, 2] - z)
+    return np.where(inside, dz, np.sqrt(dz * dz + edge * edge))
+
+
+# -- the planner ------------------------------------------------------------------
+def _stock_list(stock) -> tuple[float, ...] | None:
+    if stock is None:
+        return None
+    try:
+        vals = sorted({float(s) for s in stock})
+    except (TypeError, ValueError):
+        raise InputError(f"stock must be a list of thicknesses in mm, got {stock!r}",
+                         hint="for example --stock 6,9,12,18,25") from None
+    if not vals or not all(math.isfinite(v) and v > 0 for v in vals):
+        raise InputError(f"stock thicknesses must be positive numbers of mm, got {stock!r}",
+                         hint="for example --stock 6,9,12,18,25")
+    return tuple(vals)
+
+
+def _grid_step(stock: tuple[float, ...]) -> float:
+    """Greatest common divisor of the stock thicknesses, to 0.1 mm (at least 0.1 mm)."""
+    tenths = [int(round(s * 10)) for s in stock]
+    if any(abs(t - 10 * s) > 1e-6 for t, s in zip(tenths, stock)) or min(tenths) < 1:
+        raise InputError(f"stock thicknesses must be multiples of 0.1 mm, got {', '.join(f'{s:g}' for s in stock)}")
+    return math.gcd(*tenths) / 10.0
+
+
+class AdaptivePlanner:
+    """Chooses slab boundaries so that every slab is within a tolerance of the cloud.
+
+    Parameters
+    ----------
+    sampler : callable
+        ``sampler(z_values) -> list of list of Contour`` (contours at any height, build frame).
+    points : (n, 3) float64, mm
+        The cloud, build frame.
+    sides : "vertical", "slanted" or "curved"
+    tolerance : float, mm, optional
+        Each slab's ``quantile`` deviation must be within it (give it, or a count to :meth:`plan`).
+    stock : sequence of float, mm, optional
+        The only thicknesses a slab may have.
+    z_start : float, mm, optional
+        The lowest plane (default the cloud's lowest point); at or below it.
+    min_thickness, max_thickness : float, mm
+        Thinnest and thickest slab without stock; ``min_thickness`` also sets the floor.
+    step : float, mm, optional
+        Grid step of the boundaries (default ``GRID_STEP``; with stock the thicknesses' common divisor).
+    quantile : float
+        Percentile of each slab's figure (99).
+    max_points : int
+        Points measured (a fixed random subsample of larger clouds).
+    """
+
+    def __init__(self, sampler: Sampler, points, sides: Sides, tolerance: float | None = None, stock=None, *,
+                 z_start: float | None = None, min_thickness: float = MIN_THICKNESS,
+                 max_thickness: float = MAX_THICKNESS, step: float | None = None, quantile: float = 99.0,
+                 max_points: int = MAX_POINTS, seed: int = 0):
+        if sides not in ("vertical", "slanted", "curved"):
+            raise InputError(f"sides must be 'vertical', 'slanted' or 'curved', got {sides!r}")
+        if tolerance is not None and not (math.isfinite(tolerance) and tolerance > 0):
+            raise InputError(f"tolerance must be a positive number of mm, got {tolerance}")
+        if not (0 < min_thickness <= max_thickness and math.isfinite(max_thickness)):
+            raise InputError(f"thicknesses must satisfy 0 < min_thickness <= max_thickness, got {min_thickness:g} "
+                             f"and {max_thickness:g} mm")
+        if not 50 <= quantile <= 100:
+            raise InputError(f"quantile must be a percentile between 50 and 100, got {quantile}")
+        self.sampler, self.sides, self.tolerance, self.quantile = sampler, sides, tolerance, float(quantile)
+        self.stock = _stock_list(stock)
+        pts = np.asarray(points, float)
+        if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) < 10:
+            raise InputError("points must be an (n, 3) array of at least 10 points")
+        self.zmin, self.zmax = float(pts[:, 2].min()), float(pts[:, 2].max())
+        if len(pts) > max_points:
+            pts = pts[np.sort(np.random.default_rng(seed).choice(len(pts), max_points, replace=False))]
+        order = np.argsort(pts[:, 2], kind="stable")
+        self.points = pts[order]
+        self.z = self.points[:, 2]
+        if z_start is not None and not (math.isfinite(z_start) and z_start <= self.zmin + 1e-9):
+            raise InputError(f"z_start must be at or below the cloud's lowest point ({self.zmin:.4g} mm) with a "
+                             f"tolerance or stock, got {z_start}", hint="leave z_start out")
+        self.z0 = self.zmin if z_start is None else float(z_start)
+        if self.stock:
+            self.step = _grid_step(self.stock) if step is None else float(step)
+            self.kstock = [int(round(s / self.step)) for s in self.stock]
+            if any(abs(k * self.step - s) > 1e-6 for k, s in zip(self.kstock, self.stock)):
+                raise InputError(f"step {self.step:g} mm does not divide every stock thickness")
+            self.kmin_floor = max(1, int(round(min(min_thickness, self.stock[0]) / self.step)))
+        else:
+            self.step = GRID_STEP if step is None else float(step)
+            self.kmin = max(1, int(math.ceil(min_thickness / self.step - 1e-9)))
+            self.kmax = max(self.kmin, int(math.floor(max_thickness / self.step + 1e-9)))
+            self.kmin_floor = self.kmin
+        self.min_thickness = float(min_thickness)
+        self.ktop = max(1, int(math.ceil((self.zmax - self.z0) / self.step - 1e-9)))
+        self._levels: dict[int, list[_Poly]] = {}
+        self._cache: dict[tuple[int, int], float] = {}
+        self._dist: dict[tuple[int, int], np.ndarray] = {}
+        self.penalties: list[tuple[float, float, float]] = []
+        self.floor = np.zeros(len(self.points), bool)
+        self._floor_done = False
+        self.evaluations = 0
+
+    # -- grid ---------------------------------------------------------------------
+    def zk(self, k: int) -> float:
+        """Height of grid index ``k``, mm (from the integer index, so shared planes are bit-identical)."""
+        return self.z0 + k * self.step
+
+    def _need(self, ks) -> None:
+        miss = sorted({int(k) for k in ks if k not in self._levels})
+        if not miss:
+            return
+        got = self.sampler(np.array([self.zk(k) for k in miss]))
+        for k, cs in zip(miss, got):
+            self._levels[k] = [_poly(c) for c in cs if c.closed]
+
+    def level(self, k: int) -> list[_Poly]:
+        if k < 0 or self.zk(k) > self.zmax + 1e-9:
+            return []  # beyond the cloud nothing is sliced
+        self._need([k])
+        return self._levels[k]
+
+    def _span(self, i: int, j: int) -> slice:
+        lo = np.searchsorted(self.z, self.zk(i), "left")
+        hi = len(self.z) if self.zk(j) >= self.zmax else np.searchsorted(self.z, self.zk(j), "left")
+        return slice(int(lo), int(hi))
+
+    # -- the predicted side ------------------------------------------------------------
+    def _partner_walk(self, p: _Poly, k: int, stop: int, direction: int) -> tuple[_Poly, int]:
+        """Follow ``p`` (at grid index ``k``) towards ``stop`` (exclusive) while a partner is found."""
+        cur, kk = p, k
+        ks = list(range(k + direction, stop, direction))
+        self._need([x for x in ks if self.zk(x) <= self.zmax + 1e-9 and x >= 0])
+        for x in ks:
+            lev = self.level(x)
+            m = _match([cur], lev, self.step * max(1, abs(x - kk)) + 1e-9)
+            if not m:
+                break
+            cur, kk = lev[m[0][1]], x
+        return cur, kk
+
+    def _surface(self, i: int, j: int) -> tuple[np.ndarray, list[tuple[list[np.ndarray], float]]]:
+        """Triangles (t, 3, 3) and flat faces [(rings, z)] of the side predicted for slab (i, j)."""
+        a, b = self.zk(i), self.zk(j)
+        tris: list[np.ndarray] = []
+        flats: list[tuple[list[np.ndarray], float]] = []
+        if self.sides == "vertical":
+            mid = self.level((i + j) // 2 if self.zk((i + j) // 2) <= self.zmax else i)
+            if mid:
+                for p in mid:
+                    tris.append(_rows_triangles([_lift(p.xy, a), _lift(p.xy, b)]))
+                rings = [p.xy for p in mid]
+                flats += [(rings, a), (rings, b)]
+            return (np.concatenate(tris) if tris else np.zeros((0, 3, 3))), flats
+        self._need([k for k in (i - 1, i, i + 1, j - 1, j, j + 1) if k >= 0 and self.zk(k) <= self.zmax + 1e-9])
+        lo, up = self.level(i), self.level(j)
+        pairs = _match(lo, up, b - a)
+        for pi, qi in pairs:
+            p, q = lo[pi], up[qi]
+            qa = _aligned(p.xy, q.xy)
+            if self.sides == "curved":
+                rows = self._hermite(p, q, qa, i, j)
+            else:
+                rows = [_lift(p.xy, a), _lift(qa, b)]
+            tris.append(_rows_triangles(rows))
+        for plane, polys, used, k, stop, d in ((a, lo, {x for x, _ in pairs}, i, j, +1),
+                                                (b, up, {y for _, y in pairs}, j, i, -1)):
+            for n, p in enumerate(polys):
+                if n in used:
+                    continue
+                end, ke = self._partner_walk(p, k, stop, d)
+                if ke != k:
+                    tris.append(_rows_triangles([_lift(p.xy, plane), _lift(_aligned(p.xy, end.xy), self.zk(ke))]))
+                flats.append(([end.xy], self.zk(ke)))
+        return (np.concatenate(tris) if tris else np.zeros((0, 3, 3))), flats
+
+    def _hermite(self, p: _Poly, q: _Poly, qa: np.ndarray, i: int, j: int) -> list[np.ndarray]:
+        """Rows of a cubic Hermite side from ``p`` (grid i) to ``q`` (grid j), tangents from the grid."""
+        a, b = self.zk(i), self.zk(j)
+        h = b - a
+
+        def tangent(poly: _Poly, ref: np.ndarray, k: int) -> np.ndarray:
+            got = {}
+            for d in (-1, 1):
+                lev = self.level(k + d)
+                m = _match([poly], lev, 2 * self.step)
+                if m:
+                    got[d] = _aligned(ref, lev[m[0][1]].xy)
+            if len(got) == 2:
+                return (got[1] - got[-1]) / (2 * self.step)
+            if 1 in got:
+                return (got[1] - ref) / self.step
+            if -1 in got:
+                return (ref - got[-1]) / self.step
+            return None
+
+        ta, tb = tangent(p, p.xy, i), tangent(q, qa, j)
+        chord = (qa - p.xy) / h
+        ta = chord if ta is None else ta
+        tb = chord if tb is None else tb
+        rows = []
+        for t in np.linspace(0.0, 1.0, CURVED_ROWS + 1):
+            h00, h10, h01, h11 = 2 * t**3 - 3 * t**2 + 1, t**3 - 2 * t**2 + t, -2 * t**3 + 3 * t**2, t**3 - t**2
+            rows.append(_lift(h00 * p.xy + h10 * h * ta + h01 * qa + h11 * h * tb, a + t * h))
+        return rows
+
+    def distances(self, i: int, j: int) -> np.ndarray:
+        """Distances (mm) of the planner's points between grid planes i and j to the predicted slab."""
+        key = (i, j)
+        if key in self._dist:
+            return self._dist[key]
+        sl = self._span(i, j)
+        pts = self.points[sl]
+        if not len(pts):
+            return np.zeros(0)
+        self.evaluations += 1
+        tris, flats = self._surface(i, j)
+        d = np.full(len(pts), np.inf)
+        if len(tris):
+            v = tris.reshape(-1, 3)
+            d = point_mesh_distance(pts, v, np.arange(len(v)).reshape(-1, 3), workers=1)
+        for rings, z in flats:
+            d = np.minimum(d, _flat_distance(pts, rings, z))
+        if not np.isfinite(d).all():  # nothing sliced here: the distance to the nearest plane contour's plane
+            d = np.where(np.isfinite(d), d, np.minimum(np.abs(pts[:, 2] - self.zk(i)), np.abs(pts[:, 2] - self.zk(j))))
+        if len(self._dist) < 4000:
+            self._dist[key] = d
+        return d
+
+    def figure(self, i: int, j: int) -> float:
+        """The slab's ``quantile`` deviation (mm), floor points aside; 0 for a slab without points."""
+        key = (i, j)
+        if key not in self._cache:
+            d = self.distances(i, j)
+            keep = d[~self.floor[self._span(i, j)]] if len(d) else d
+            self._cache[key] = float(np.percentile(keep, self.quantile)) if len(keep) else 0.0
+        return self._cache[key]
+
+    def _scale(self, i: int, j: int) -> float:
+        a, b = self.zk(i), self.zk(j)
+        f = 1.0
+        for za, zb, s in self.penalties:
+            if za < b - 1e-9 and zb > a + 1e-9:
+                f = min(f, s)
+        return f
+
+    def _ok(self, i: int, j: int, tol: float) -> bool:
+        return self.figure(i, j) <= tol * self._scale(i, j)
+
+    # -- floor --------------------------------------------------------------------
+    def _make_floor(self, tol: float) -> None:
+        if self._floor_done:
+            return
+        k = self.kmin_floor
+        floor = np.zeros(len(self.points), bool)
+        starts = list(range(0, self.ktop, k))
+        self._need([s for s in starts] + [min(s + k, self.ktop) for s in starts])
+        for s in starts:
+            sl = self._span(s, s + k)
+            d = self.distances(s, s + k)
+            floor[sl] = d > tol
+        self.floor = floor
+        self._floor_done = True
+        self._cache.clear()
+
+    # -- choice -------------------------------------------------------------------
+    #: How a slab's figure grows with its thickness (figure ~ thickness ** power), for the first guesses.
+    POWER = {"vertical": 1.0, "slanted": 2.0, "curved": 3.0}
+
+    def _guess(self, k: int, fig: float, tol: float) -> float:
+        """Grid steps of the thickness whose figure the power law puts at ``tol``, from one at ``k`` steps."""
+        if fig <= 0:
+            return math.inf
+        return k * (tol / fig) ** (1.0 / self.POWER[self.sides])
+
+    def _reach(self, i: int, tol: float, start: int) -> int:
+        """The thickest slab (grid steps, ``kmin`` to ``kmax``) from grid index ``i`` within ``tol``.
+
+        Power-law guesses from the figures measured, then bisection of the bracket
+        (a slab that passes stays passing when made thinner). ``kmin`` if none passes.
+        """
+        lo, hi = self.kmin, max(self.kmin, min(self.kmax, self.ktop - i))
+        good, bad = lo - 1, hi + 1  # good: largest known to pass; bad: smallest known to fail
+        k = int(np.clip(start, lo, hi))
+        for _ in range(4):
+            if good >= k or k >= bad:
+                break
+            fig = self.figure(i, i + k)
+            if fig <= tol * self._scale(i, i + k):
+                good = k
+            else:
+                bad = k
+            g = self._guess(k, fig * 1.0 / self._scale(i, i + k), tol)
+            nxt = int(np.clip(math.floor(0.97 * g) if fig > tol else math.floor(1.03 * g), lo, hi))
+            if nxt == k:
+                nxt = k + 1 if fig <= tol else k - 1
+            if nxt <= good or nxt >= bad:
+                break
+            k = nxt
+        while bad - good > 1:
+            m = (good + bad) // 2
+            if self._ok(i, i + m, tol):
+                good = m
+            else:
+                bad = m
+        return max(good, lo)
+
+    def _greedy(self, tol: float) -> list[int]:
+        ks = [0]
+        prev = self.kmin
+        while ks[-1] < self.ktop:
+            i = ks[-1]
+            if self.ktop - i <= self.kmin:  # the rest fits in the thinnest slab
+                ks.append(i + self.kmin)
+                break
+            k = self._reach(i, tol, prev)
+            ks.append(i + k)
+            prev = k
+        return ks
+
+    #: Boundaries kept per slab count in the stock search (the highest reached).
+    BEAM = 6
+
+    def _search(self, tol: float, strict: bool) -> list[int] | None:
+        """Fewest stock slabs within ``tol`` (breadth-first by count), lowest worst figure among them.
+
+        Each count keeps the ``BEAM`` highest boundaries reached. From each, the stock is
+        tried thickest first (a thickness the power law puts well past the tolerance is not
+        measured); the first that passes and the next thinner are kept.
+        """
+        best: dict[int, tuple[float, int | None]] = {0: (0.0, None)}
+        frontier = [0]
+        while frontier:
+            new: dict[int, tuple[float, int]] = {}
+            finals: list[tuple[float, int, int]] = []
+            for i in frontier:
+                worst = best[i][0]
+                allowed = math.inf
+                passed = 0
+                for kstep in sorted(self.kstock, reverse=True):
+                    j = i + kstep
+                    if kstep > 1.3 * allowed or (j < self.ktop and j in best):
+                        continue
+                    fig = self.figure(i, j)
+                    if fig > tol * self._scale(i, j):
+                        allowed = min(allowed, self._guess(kstep, fig / self._scale(i, j), tol))
+                        continue
+                    w = max(worst, fig)
+                    if j >= self.ktop:
+                        finals.append((w, i, j))
+                    elif j not in new or w < new[j][0]:
+                        new[j] = (w, i)
+                    passed += 1
+                    if passed >= 2:
+                        break
+            if finals:
+                w, i, j = min(finals)
+                ks = [j, i]
+                while best[ks[-1]][1] is not None:
+                    ks.append(best[ks[-1]][1])
+                return ks[::-1]
+            for j, (w, i) in new.items():
+                best[j] = (w, i)
+            frontier = sorted(new, reverse=True)[: self.BEAM]
+        if strict:
+            self._refuse(tol, max(best))
+        return None
+
+    def _refuse(self, tol: float, k: int) -> None:
+        """A clear error: the slab from grid index ``k`` that no stock thickness brings within ``tol``."""
+        a = self.zk(k)
+        thinnest = self.stock[0]
+        fig = self.figure(k, k + self.kstock[0])
+        would = None
+        for m in range(self.kstock[0] - 1, 0, -1):
+            if m * self.step < self.min_thickness - 1e-9:
+                break
+            if self._ok(k, k + m, tol):
+                would = m * self.step
+                break
+        hint = (f"add {would:g} mm stock (or thinner), or loosen the tolerance" if would is not None
+                else f"no slab down to {self.min_thickness:g} mm meets it there: loosen the tolerance")
+        raise InputError(f"the slab from z {a:.4g} mm cannot be cut within the tolerance {tol:g} mm from the stock "
+                         f"{', '.join(f'{s:g}' for s in self.stock)} mm: even the thinnest, {thinnest:g} mm, "
+                         f"leaves p{self.quantile:g} {fig:.3g} mm there"
+                         + (f"; {would:g} mm would meet it" if would is not None else ""), hint=hint)
+
+    def _choose(self, tol: float, strict: bool = True) -> list[int] | None:
+        return self._search(tol, strict) if self.stock else self._greedy(tol)
+
+    def _result(self, ks: list[int], tol: float | None, notes: list[str]) -> AdaptivePlan:
+        zs = np.array([self.zk(k) for k in ks])
+        slabs = []
+        for n, (i, j) in enumerate(zip(ks[:-1], ks[1:])):
+            sl = self._span(i, j)
+            th = (j - i) * self.step
+            stock = None
+            if self.stock:
+                stock = min(self.stock, key=lambda s: abs(s - th))
+            slabs.append(SlabChoice(n, float(zs[n]), float(zs[n + 1]), float(zs[n + 1] - zs[n]), stock,
+                                    self.figure(i, j), sl.stop - sl.start, int(self.floor[sl].sum())))
+        return AdaptivePlan(zs, slabs, tol, self.quantile, self.sides, self.stock, len(self.points),
+                            int(self.floor.sum()), notes=notes)
+
+    def _minmax(self, count: int, lo: float, hi: float, iters: int = 8) -> tuple[list[int], float] | None:
+        """The plan of at most ``count`` slabs with the lowest worst figure, by bisection on the tolerance."""
+        got = None
+        for _ in range(iters):
+            mid = math.sqrt(lo * hi) if lo > 0 else 0.5 * hi
+            ks = self._choose(mid, strict=False)
+            if ks is not None and len(ks) - 1 <= count:
+                got, hi = (ks, mid), mid
+            else:
+                lo = mid
+            if hi - lo < 0.01 * hi:
+                break
+        if got is None:
+            ks = self._choose(hi, strict=False)
+            if ks is not None and len(ks) - 1 <= count:
+                got = (ks, hi)
+        return got
+
+    def plan(self, count: int | None = None, costs: bool = True) -> AdaptivePlan:
+        """The slabs: the fewest within the tolerance, or (``count``) the most accurate of at most that many.
+
+        ``costs``: also find the worst figure with one slab fewer (``AdaptivePlan.one_fewer``).
+        """
+        tol = self.tolerance
+        notes: list[str] = []
+        if count is None and tol is None:
+            raise InputError("give a tolerance (mm) or a slab count to plan for")
+        if count is not None:
+            if int(count) != count or count < 1:
+                raise InputError(f"the slab count must be a whole number >= 1, got {count}")
+            self._make_floor(tol if tol is not None else math.inf)
+            top = max(self.figure(0, max(self.ktop, 1)), 1e-6)
+            hi = max(top, 1e-3)
+            hi_ks = self._choose(hi * 1.0001, strict=False)
+            while hi_ks is None or len(hi_ks) - 1 > count:
+                hi *= 2
+                if hi > 1e6:
+                    raise InputError(f"no plan of {count} slabs covers the part with the "
+                                     + (f"stock {', '.join(f'{s:g}' for s in self.stock)} mm" if self.stock
+                                        else f"thicknesses {self.min_thickness:g} to {self.kmax * self.step:g} mm"),
+                                     hint="give more slabs or other stock")
+                hi_ks = self._choose(hi, strict=False)
+            got = self._minmax(count, 0.0, hi)
+            ks = got[0] if got else hi_ks
+            return self._deciding(self._result(ks, None, notes))
+        self._make_floor(tol)
+        ks = self._choose(tol, strict=True)
+        out = self._result(ks, tol, notes)
+        if costs and len(ks) > 2:
+            out.one_fewer = self._one_fewer(len(ks) - 1, tol)
+        return self._deciding(out)
+
+    def _one_fewer(self, n: int, tol: float) -> float | None:
+        """Worst figure of a plan of at most ``n - 1`` slabs: the tolerance raised by the power law
+        for ``n / (n - 1)`` thicker slabs, then further until a plan has ``n - 1`` slabs or fewer."""
+        t = tol * (n / (n - 1)) ** self.POWER[self.sides]
+        for _ in range(6):
+            got = self._choose(t, strict=False)
+            if got is not None and len(got) - 1 <= n - 1:
+                return float(max(self.figure(i, j) for i, j in zip(got[:-1], got[1:])))
+            t *= (n / (n - 1)) ** self.POWER[self.sides]
+        return None
+
+    def _deciding(self, plan: AdaptivePlan) -> AdaptivePlan:
+        """The slabs that decide the count: the thinnest three whose figure is near the limit."""
+        limit = plan.tolerance if plan.tolerance is not None else max(s.estimate for s in plan.slabs)
+        near = [s for s in plan.slabs if s.estimate >= 0.7 * limit]
+        plan.deciding = [s.index for s in sorted(near, key=lambda s: (s.thickness, -s.estimate))[:3]]
+        return plan
+
+    # -- verification -----------------------------------------------------------------
+    def measured_figures(self, planes: np.ndarray, distances: np.ndarray) -> list[float]:
+        """Per-slab ``quantile`` of measured ``distances`` (of the planner's points, in their order), floor aside."""
+        out = []
+        for a, b in zip(planes[:-1], planes[1:]):
+            lo = np.searchsorted(self.z, a, "left")
+            hi = len(self.z) if b >= self.zmax else np.searchsorted(self.z, b, "left")
+            d = distances[lo:hi][~self.floor[lo:hi]]
+            out.append(float(np.percentile(d, self.quantile)) if len(d) else 0.0)
+        return out
+
+    def penalise(self, plan: AdaptivePlan, measured: list[float], tol: float) -> bool:
+        """Tighten the tolerance over every slab whose measured figure exceeds ``tol``; False if none does."""
+        worse = False
+        for s, m in zip(plan.slabs, measured):
+            s.measured = m
+            if m > tol:
+                self.penalties.append((s.z0, s.z1, PENALTY_MARGIN * tol / m * self._scale(
+                    int(round((s.z0 - self.z0) / self.step)), int(round((s.z1 - self.z0) / self.step)))))
+                worse = True
+        return worse
