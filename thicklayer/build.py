@@ -125,10 +125,20 @@ class Part:
         self.notes = notes or []
         self._mesh_cache: dict[float, Any] = {}
         self._body_mesh: tuple | None = None
+        self.adaptive = None  # the AdaptivePlan of a build to a tolerance or stock (thicklayer.planning)
 
     @property
-    def layer_height(self) -> float:
-        return float(self.planes[1] - self.planes[0]) if len(self.planes) > 1 else 0.0
+    def layer_height(self) -> float | None:
+        """The slabs' common thickness (mm); None when they differ (see :attr:`thicknesses`)."""
+        th = self.thicknesses
+        if not len(th):
+            return 0.0
+        return float(th[0]) if np.ptp(th) <= 1e-9 * max(1.0, float(th.max())) else None
+
+    @property
+    def thicknesses(self) -> np.ndarray:
+        """(n,) float64 mm: each plane-to-plane thickness."""
+        return np.diff(np.asarray(self.planes, float))
 
     @property
     def volume(self) -> float:
@@ -257,9 +267,82 @@ def _planes(zmin: float, zmax: float, layer_height, layers, z_start) -> np.ndarr
     return slab_boundaries(zmin, zmax, h, zmin if z_start is None else float(z_start))
 
 
+def _given_planes(planes, extent: tuple[float, float], layer_height, layers, z_start) -> np.ndarray:
+    """Explicit slab boundaries, checked: increasing, finite, covering the cloud's z extent."""
+    if layer_height is not None or layers is not None or z_start is not None:
+        raise InputError("with planes given, leave layer_height, layers and z_start unset")
+    zs = np.asarray(planes, float).ravel()
+    if len(zs) < 2 or not np.isfinite(zs).all() or np.any(np.diff(zs) <= 0):
+        raise InputError("planes must be at least two finite heights (mm), increasing")
+    if zs[0] > extent[0] + 1e-9 or zs[-1] < extent[1] - 1e-9:
+        raise InputError(f"planes {zs[0]:.4g} to {zs[-1]:.4g} mm do not cover the cloud (z {extent[0]:.4g} to "
+                         f"{extent[1]:.4g} mm)", hint="start at or below its lowest point, end at or above its highest")
+    return zs
+
+
+def _build_adaptive(source, tolerance, stock, *, layer_height, layers, sides, vertical, params, progress, z_start,
+                    slice_params, planes, rounds: int) -> Part:
+    """``build_part`` to a tolerance and/or a stock list: plan, build, measure, replan the slabs that fail."""
+    from .planning.adaptive import AdaptivePlanner
+
+    if layer_height is not None or planes is not None:
+        raise InputError("give either a layer height (or planes) or a tolerance / stock list, not both",
+                         hint="layer_height alone builds equal slabs; tolerance picks the thicknesses")
+    if tolerance is not None and layers is not None:
+        raise InputError("give a tolerance or a slab count (layers) with the stock, not both",
+                         hint="tolerance: the fewest slabs that meet it; layers: the most accurate of that many")
+    if tolerance is None and layers is None:
+        raise InputError("a stock list needs a tolerance (mm) or a slab count (layers)",
+                         hint="e.g. tolerance=0.5, or layers=12")
+    if int(rounds) != rounds or rounds < 0:
+        raise InputError(f"verify_rounds must be a whole number >= 0, got {rounds}")
+    if isinstance(source, Cloud):
+        from .core.slicer import SliceParams, Slicer
+
+        source = Slicer(source, slice_params or SliceParams(close_gaps=True), progress)
+    if not hasattr(source, "slice_at"):
+        raise InputError("a tolerance or stock list needs the cloud (or a Slicer): contours at fixed planes "
+                         "cannot be measured between them")
+
+    def sampler(z_values):
+        return [layer.contours for layer in source.slice_at(np.asarray(z_values, float))]
+
+    t = time.perf_counter()
+    report(progress, "adaptive planning", 0, 1)
+    planner = AdaptivePlanner(sampler, source.cloud.points, sides, tolerance, stock, z_start=z_start)
+    plan = planner.plan(count=layers)
+    spent = time.perf_counter() - t
+    for done in range(int(rounds) + 1):
+        part = build_part(source, planes=plan.planes, sides=sides, vertical=vertical, params=params,
+                          progress=progress)
+        if tolerance is None:
+            break
+        t = time.perf_counter()
+        rep = part.deviation(planner.points)
+        part.timings.pop("deviation", None)
+        failed = planner.penalise(plan, planner.measured_figures(part.planes, rep.distances), tolerance)
+        if not failed or done == rounds:
+            if failed:
+                bad = [s for s in plan.slabs if s.measured is not None and s.measured > tolerance]
+                plan.notes.append("after {} round(s) {} still measure beyond the tolerance: {}".format(
+                    done, "slab" if len(bad) == 1 else f"{len(bad)} slabs", "; ".join(
+                        f"slab {s.index} (z {s.z0:.4g} to {s.z1:.4g} mm) p{plan.quantile:g} {s.measured:.3g} mm"
+                        for s in bad[:4])))
+            spent += time.perf_counter() - t
+            break
+        plan = planner.plan()
+        plan.rounds = done + 1
+        spent += time.perf_counter() - t
+    part.adaptive = plan
+    part.timings["adaptive_planning"] = spent
+    part.notes += plan.notes
+    return part
+
+
 def build_part(source, *, layer_height: float | None = None, layers: int | None = None,
                sides: Sides = "slanted", vertical: Vertical = "mid", params: BuildParams | None = None,
-               progress: ProgressFn = None, z_start: float | None = None, slice_params=None) -> Part:
+               progress: ProgressFn = None, z_start: float | None = None, slice_params=None,
+               tolerance: float | None = None, stock=None, planes=None, verify_rounds: int = 2) -> Part:
     """Build a thick-layer part from a point cloud.
 
     Parameters
@@ -287,6 +370,22 @@ def build_part(source, *, layer_height: float | None = None, layers: int | None 
     slice_params : SliceParams, optional
         For the slicer made when ``source`` is a cloud (default: defaults
         with ``close_gaps=True``, since a solid needs closed contours).
+    tolerance : float, mm, optional
+        Instead of ``layer_height``: unequal slabs, as few as can be, each
+        within this 99th-percentile distance of the cloud's points between
+        its planes (:mod:`thicklayer.planning.adaptive`); the build is
+        measured and slabs that fail are planned again (``verify_rounds``).
+        ``Part.adaptive`` holds the plan (thicknesses, stock, what decides the
+        count, the deviation with one slab fewer, points not chased).
+    stock : sequence of float, mm, optional
+        Every slab one of these thicknesses; with ``tolerance`` the fewest
+        slabs that meet it, with ``layers`` the most accurate of that many.
+    planes : (n + 1,) array of float, mm, optional
+        Explicit slab boundaries (increasing, from at or below the cloud's
+        lowest point to at or above its highest) instead of ``layer_height``.
+    verify_rounds : int
+        With ``tolerance``: builds after the first, each replanning the slabs
+        whose measured deviation exceeds it.
 
     Returns
     -------
@@ -304,6 +403,10 @@ def build_part(source, *, layer_height: float | None = None, layers: int | None 
     from .kernel.union import union
 
     params = params or BuildParams()
+    if tolerance is not None or stock is not None:
+        return _build_adaptive(source, tolerance, stock, layer_height=layer_height, layers=layers, sides=sides,
+                               vertical=vertical, params=params, progress=progress, z_start=z_start,
+                               slice_params=slice_params, planes=planes, rounds=verify_rounds)
     if sides not in ("vertical", "slanted", "curved"):
         raise InputError(f"sides must be 'vertical', 'slanted' or 'curved', got {sides!r}")
     if vertical not in ("mid", "outer"):
@@ -321,7 +424,8 @@ def build_part(source, *, layer_height: float | None = None, layers: int | None 
         frame = cloud.frame_dict() if hasattr(cloud, "frame_dict") else {}
         z = np.asarray(cloud.points, float)[:, 2]
         extent = (float(z.min()), float(z.max()))
-        zs = _planes(*extent, layer_height, layers, z_start)
+        zs = _planes(*extent, layer_height, layers, z_start) if planes is None else \
+            _given_planes(planes, extent, layer_height, layers, z_start)
 
         def sampler(z_values):
             return [layer.contours for layer in source.slice_at(np.asarray(z_values, float))]
@@ -335,7 +439,7 @@ def build_part(source, *, layer_height: float | None = None, layers: int | None 
             raise InputError("source must be a Cloud, a Slicer, a SliceResult or a list of Layer")
         if isinstance(source, SliceResult):
             frame = dict(source.frame)
-        if layer_height is not None or layers is not None or z_start is not None:
+        if layer_height is not None or layers is not None or z_start is not None or planes is not None:
             raise InputError("with contours given, the planes are their layers' heights: "
                              "leave layer_height, layers and z_start unset")
         zs = np.array([x.z for x in lays], float)

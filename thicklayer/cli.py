@@ -737,6 +737,14 @@ def build_command(
         "--mesh-tolerance", metavar="MM", show_default=False,
         help="Chord tolerance (mm) of the STL/3MF tessellation. Default: 0.01, the part's own "
              "mesh, which the deviation is measured on.")] = None,
+    tolerance: Annotated[float | None, typer.Option(
+        "--tolerance", metavar="MM", show_default=False, rich_help_panel="Layers",
+        help="Unequal slabs instead of --layer-height: as few as can be, each within this 99th-percentile "
+             "distance (mm) of the cloud's points between its planes, measured on the built part.")] = None,
+    stock: Annotated[str | None, typer.Option(
+        "--stock", metavar="MM,MM,...", show_default=False, rich_help_panel="Layers",
+        help="The sheet thicknesses you have (mm), e.g. 6,9,12,18,25: every slab is one of them. With "
+             "--tolerance the fewest slabs that meet it; with --layers N the most accurate N.")] = None,
 ):
     """Build a thick-layer part from a point cloud: slice, loft the slabs, unite them, write STEP
     (and STL, 3MF), and measure how far the part is from the cloud.
@@ -764,10 +772,12 @@ def build_command(
     opts.slicer.setdefault("close_gaps", True)
     with progress_bars(opts) as bars:
         cloud_ = _read(cloud, opts, bars)
-        h = _layer_height(cloud_, opts)
+        stock_mm = parse_stock(stock)
+        h = _layer_height(cloud_, opts) if tolerance is None and stock_mm is None else \
+            _adaptive_checks(cloud_, opts, tolerance, stock_mm)
         from .core.slicer import Slicer
         slicer = Slicer(cloud_, opts.slice_params(), bars)
-        part = _build(slicer, h, opts, sides, vertical, bars)
+        part = _build(slicer, h, opts, sides, vertical, bars, tolerance=tolerance, stock=stock_mm)
         with bars.stage("step"):
             write_atomic(targets["step"], part.export_step)
         if "stl" in targets:
@@ -784,8 +794,10 @@ def build_command(
         write_json_atomic(targets["report"], summary, indent=2)
     o = deviation.overall
     lines = [_cloud_line(cloud_),
-             f"built {len(part.slabs)} slabs of {part.layer_height:.3g} mm with {sides.value} sides: "
+             f"built {len(part.slabs)} slabs of {_thickness_text(part)} with {sides.value} sides: "
              f"volume {part.volume / 1e3:,.1f} cm^3" + _topology(summary)]
+    if part.adaptive is not None:
+        lines += [f"  {line}" for line in part.adaptive.summary()]
     lines += [f"wrote {files[k]} ({_size(targets[k])})" for k in ("step", "stl", "3mf") if k in targets]
     lines += [f"distance from the cloud's {o['count']:,} points to the part: median {o['median']:.3f} mm, "
               f"p95 {o['p95']:.3f} mm, max {o['max']:.3f} mm"]
@@ -819,15 +831,67 @@ def interrupt_after():
         raise KeyboardInterrupt
 
 
-def _build(slicer, h: float, opts: Options, sides: Sides, vertical: Vertical, bars):
+def _build(slicer, h: float, opts: Options, sides: Sides, vertical: Vertical, bars, tolerance=None, stock=None):
     with interrupt_after():  # load the CAD kernel whole, before any of it is used
         import cadquery  # noqa: F401
         import manifold3d  # noqa: F401
 
         from .kernel import occ  # noqa: F401
     from .build import build_part
+    if tolerance is not None or stock is not None:
+        return build_part(slicer, layers=opts.layers, tolerance=tolerance, stock=stock, sides=sides.value,
+                          vertical=vertical.value, progress=bars, z_start=opts.z_start)
     return build_part(slicer, layer_height=h if opts.layers is None else None, layers=opts.layers,
                       sides=sides.value, vertical=vertical.value, progress=bars, z_start=opts.z_start)
+
+
+def parse_stock(text: str | None) -> list[float] | None:
+    """``--stock 6,9,12`` as thicknesses in mm (None when not given); a clear error for a bad entry."""
+    if text is None:
+        return None
+    from .errors import InputError
+    out = []
+    for item in text.split(","):
+        try:
+            v = float(item)
+        except ValueError:
+            raise InputError(f"--stock: {item.strip()!r} is not a thickness in mm",
+                             hint="give thicknesses separated by commas, e.g. --stock 6,9,12,18,25") from None
+        if not (math.isfinite(v) and v > 0):
+            raise InputError(f"--stock: thicknesses must be positive numbers of mm, got {item.strip()}",
+                             hint="e.g. --stock 6,9,12,18,25")
+        out.append(v)
+    return out
+
+
+def _adaptive_checks(cloud, opts: Options, tolerance: float | None, stock: list[float] | None) -> None:
+    """--tolerance / --stock against the other layer options, and the cloud's own checks."""
+    from .errors import InputError
+    if tolerance is not None and not (math.isfinite(tolerance) and tolerance > 0):
+        raise InputError(f"--tolerance must be a positive number of mm, got {tolerance:g}", hint="e.g. --tolerance 0.5")
+    if opts.layer_height is not None:
+        raise InputError("give --layer-height (equal slabs) or --tolerance / --stock (thicknesses chosen), not both")
+    if tolerance is not None and opts.layers is not None:
+        raise InputError("give --tolerance or --layers with --stock, not both",
+                         hint="--tolerance: the fewest slabs that meet it; --layers N: the most accurate N")
+    if tolerance is None and opts.layers is None:
+        raise InputError("--stock needs --tolerance MM (the fewest slabs within it) or --layers N")
+    from dataclasses import replace
+    _layer_height(cloud, replace(opts, layers=opts.layers or 1))  # the cloud's checks (units, ...)
+
+
+def _thickness_text(part) -> str:
+    if part.layer_height is not None:
+        return f"{part.layer_height:.3g} mm"
+    th = part.thicknesses
+    return f"{th.min():.3g} to {th.max():.3g} mm"
+
+
+def _stock_of(part, slab) -> float | None:
+    plan = part.adaptive
+    if plan is None or not plan.stock:
+        return None
+    return next((c.stock for c in plan.slabs if abs(c.z0 - slab.z0) < 1e-9 and abs(c.z1 - slab.z1) < 1e-9), None)
 
 
 def _topology(summary: dict[str, Any]) -> str:
@@ -860,8 +924,10 @@ def build_summary(part, deviation, slicer, cloud, files: dict[str, str], wall: f
         "volume_mm3": part.volume,
         "bodies": bodies,
         "genus": genus,
-        "slabs": [{"index": s.index, "name": s.name, "z0": s.z0, "z1": s.z1, "volume_mm3": s.volume,
+        "slabs": [{"index": s.index, "name": s.name, "z0": s.z0, "z1": s.z1, "thickness_mm": s.z1 - s.z0,
+                   "stock_mm": _stock_of(part, s), "volume_mm3": s.volume,
                    "prismatoid_volume_mm3": s.prismatoid_volume, "kinds": list(s.kinds)} for s in part.slabs],
+        "adaptive": part.adaptive.to_dict() if part.adaptive is not None else None,
         "deviation": deviation.to_dict(),
         "slicer_params": slicer.resolved,
         "build_params": part.params.to_dict(),

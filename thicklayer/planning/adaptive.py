@@ -296,29 +296,44 @@ def _lift(xy: np.ndarray, z: float) -> np.ndarray:
 
 
 def _segment_distance(pts: np.ndarray, ring: np.ndarray) -> np.ndarray:
-    """(m,) distance in the plane from points (m, 2) to the closed polyline ``ring`` (k, 2)."""
-    a, b = ring, np.roll(ring, -1, axis=0)
-    ab = b - a
-    den = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300)
+    """(m,) distance in the plane from points (m, 2) to the closed polyline ``ring`` (k, 2).
+
+    The segments on either side of each point's 4 nearest vertices (arc-length samples: the
+    nearest segment ends at one of them).
+    """
+    k = min(4, len(ring))
+    _, idx = cKDTree(ring).query(pts, k=k)
+    idx = idx.reshape(len(pts), -1)
     best = np.full(len(pts), np.inf)
-    for chunk in np.array_split(np.arange(len(pts)), max(1, len(pts) * len(ring) // 2_000_000)):
-        p = pts[chunk][:, None, :]
-        t = np.clip(((p - a[None]) * ab[None]).sum(-1) / den[None], 0.0, 1.0)
-        d = p - (a[None] + t[..., None] * ab[None])
-        best[chunk] = np.sqrt((d * d).sum(-1).min(axis=1))
-    return best
+    for c in range(idx.shape[1]):
+        for s0 in (idx[:, c] - 1, idx[:, c]):
+            a, b = ring[s0 % len(ring)], ring[(s0 + 1) % len(ring)]
+            ab = b - a
+            t = np.clip(np.einsum("ij,ij->i", pts - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300), 0, 1)
+            d = pts - (a + t[:, None] * ab)
+            best = np.minimum(best, np.einsum("ij,ij->i", d, d))
+    return np.sqrt(best)
 
 
-def _flat_distance(pts: np.ndarray, rings: list[np.ndarray], z: float) -> np.ndarray:
-    """(m,) distance from points (m, 3) to the flat face at height ``z`` bounded by ``rings`` (even-odd)."""
-    xy = pts[:, :2]
-    inside = np.zeros(len(pts), bool)
-    edge = np.full(len(pts), np.inf)
+def _flat_distance(pts: np.ndarray, rings: list[np.ndarray], z: float, within: np.ndarray | None = None) -> np.ndarray:
+    """(m,) distance from points (m, 3) to the flat face at height ``z`` bounded by ``rings`` (even-odd).
+
+    ``within``: distances already known; points farther from the plane than those keep them.
+    """
+    out = np.full(len(pts), np.inf) if within is None else within.copy()
+    dz = np.abs(pts[:, 2] - z)
+    near = np.flatnonzero(dz < out)
+    if not len(near):
+        return out
+    xy = pts[near, :2]
+    inside = np.zeros(len(near), bool)
+    edge = np.full(len(near), np.inf)
     for r in rings:
         inside ^= point_in_polygon(xy, r)
         edge = np.minimum(edge, _segment_distance(xy, r))
-    dz = np.abs(pts[:, 2] - z)
-    return np.where(inside, dz, np.sqrt(dz * dz + edge * edge))
+    dzn = dz[near]
+    out[near] = np.minimum(out[near], np.where(inside, dzn, np.sqrt(dzn * dzn + edge * edge)))
+    return out
 
 
 # -- the planner ------------------------------------------------------------------
@@ -337,11 +352,12 @@ def _stock_list(stock) -> tuple[float, ...] | None:
 
 
 def _grid_step(stock: tuple[float, ...]) -> float:
-    """Greatest common divisor of the stock thicknesses, to 0.1 mm (at least 0.1 mm)."""
+    """Greatest common divisor of the stock thicknesses and ``GRID_STEP``, to 0.1 mm (the floor and
+    the ends need heights finer than thick stock)."""
     tenths = [int(round(s * 10)) for s in stock]
     if any(abs(t - 10 * s) > 1e-6 for t, s in zip(tenths, stock)) or min(tenths) < 1:
         raise InputError(f"stock thicknesses must be multiples of 0.1 mm, got {', '.join(f'{s:g}' for s in stock)}")
-    return math.gcd(*tenths) / 10.0
+    return math.gcd(*tenths, int(round(GRID_STEP * 10))) / 10.0
 
 
 class AdaptivePlanner:
@@ -403,7 +419,7 @@ class AdaptivePlanner:
             self.kstock = [int(round(s / self.step)) for s in self.stock]
             if any(abs(k * self.step - s) > 1e-6 for k, s in zip(self.kstock, self.stock)):
                 raise InputError(f"step {self.step:g} mm does not divide every stock thickness")
-            self.kmin_floor = max(1, int(round(min(min_thickness, self.stock[0]) / self.step)))
+            self.kmin_floor = max(1, int(math.ceil(min(min_thickness, self.stock[0]) / self.step - 1e-9)))
         else:
             self.step = GRID_STEP if step is None else float(step)
             self.kmin = max(1, int(math.ceil(min_thickness / self.step - 1e-9)))
@@ -425,15 +441,15 @@ class AdaptivePlanner:
         return self.z0 + k * self.step
 
     def _need(self, ks) -> None:
-        miss = sorted({int(k) for k in ks if k not in self._levels})
+        miss = sorted({k for k in ks if k not in self._levels})
         if not miss:
             return
         got = self.sampler(np.array([self.zk(k) for k in miss]))
         for k, cs in zip(miss, got):
             self._levels[k] = [_poly(c) for c in cs if c.closed]
 
-    def level(self, k: int) -> list[_Poly]:
-        if k < 0 or self.zk(k) > self.zmax + 1e-9:
+    def level(self, k: float) -> list[_Poly]:
+        if self.zk(k) < self.zmin - 1e-9 or self.zk(k) > self.zmax + 1e-9:
             return []  # beyond the cloud nothing is sliced
         self._need([k])
         return self._levels[k]
@@ -444,18 +460,33 @@ class AdaptivePlanner:
         return slice(int(lo), int(hi))
 
     # -- the predicted side ------------------------------------------------------------
-    def _partner_walk(self, p: _Poly, k: int, stop: int, direction: int) -> tuple[_Poly, int]:
-        """Follow ``p`` (at grid index ``k``) towards ``stop`` (exclusive) while a partner is found."""
+    #: Bisections of the height where a contour without a partner ends (as the kernel's cap_steps).
+    END_STEPS = 3
+
+    def _partner_walk(self, p: _Poly, k: int, stop: int, direction: int) -> tuple[_Poly, float]:
+        """Follow ``p`` (at grid index ``k``) towards ``stop`` while a partner is found, then bisect
+        (``END_STEPS``) between the last height seen and the first missed: where it ends."""
         cur, kk = p, k
         ks = list(range(k + direction, stop, direction))
         self._need([x for x in ks if self.zk(x) <= self.zmax + 1e-9 and x >= 0])
+        missed = stop
         for x in ks:
             lev = self.level(x)
             m = _match([cur], lev, self.step * max(1, abs(x - kk)) + 1e-9)
             if not m:
+                missed = x
                 break
             cur, kk = lev[m[0][1]], x
-        return cur, kk
+        lo, hi = float(kk), float(missed)
+        for _ in range(self.END_STEPS):
+            mid = 0.5 * (lo + hi)
+            lev = self.level(mid)
+            m = _match([cur], lev, self.step * abs(mid - lo) + 1e-9)
+            if m:
+                cur, lo = lev[m[0][1]], mid
+            else:
+                hi = mid
+        return cur, lo
 
     def _surface(self, i: int, j: int) -> tuple[np.ndarray, list[tuple[list[np.ndarray], float]]]:
         """Triangles (t, 3, 3) and flat faces [(rings, z)] of the side predicted for slab (i, j)."""
@@ -463,7 +494,7 @@ class AdaptivePlanner:
         tris: list[np.ndarray] = []
         flats: list[tuple[list[np.ndarray], float]] = []
         if self.sides == "vertical":
-            mid = self.level((i + j) // 2 if self.zk((i + j) // 2) <= self.zmax else i)
+            mid = self.level((i + j) / 2 if self.zk((i + j) / 2) <= self.zmax else i)  # the kernel's mid-height
             if mid:
                 for p in mid:
                     tris.append(_rows_triangles([_lift(p.xy, a), _lift(p.xy, b)]))
@@ -538,7 +569,7 @@ class AdaptivePlanner:
             v = tris.reshape(-1, 3)
             d = point_mesh_distance(pts, v, np.arange(len(v)).reshape(-1, 3), workers=1)
         for rings, z in flats:
-            d = np.minimum(d, _flat_distance(pts, rings, z))
+            d = _flat_distance(pts, rings, z, d)
         if not np.isfinite(d).all():  # nothing sliced here: the distance to the nearest plane contour's plane
             d = np.where(np.isfinite(d), d, np.minimum(np.abs(pts[:, 2] - self.zk(i)), np.abs(pts[:, 2] - self.zk(j))))
         if len(self._dist) < 4000:
@@ -655,9 +686,15 @@ class AdaptivePlanner:
                 worst = best[i][0]
                 allowed = math.inf
                 passed = 0
-                for kstep in sorted(self.kstock, reverse=True):
+                queue, skipped = sorted(self.kstock, reverse=True), []
+                while queue or (skipped and not passed):
+                    # none passed: measure the ones the power law ruled out, thinnest first
+                    kstep, prune = (queue.pop(0), True) if queue else (skipped.pop(), False)
                     j = i + kstep
-                    if kstep > 1.3 * allowed or (j < self.ktop and j in best):
+                    if j < self.ktop and j in best:
+                        continue
+                    if prune and kstep > 1.3 * allowed:
+                        skipped.append(kstep)
                         continue
                     fig = self.figure(i, j)
                     if fig > tol * self._scale(i, j):

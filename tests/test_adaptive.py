@@ -1,0 +1,147 @@
+"""Slabs from a tolerance and a stock list (thicklayer.planning.adaptive, build_part(tolerance=, stock=)).
+
+The planner tests use surfaces of revolution whose sections are exact circles (an analytic sampler,
+no slicer), so the deviation each slab thickness leaves is known in closed form.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from thicklayer.core.types import Contour
+from thicklayer.errors import InputError
+from thicklayer.planning.adaptive import AdaptivePlanner
+
+
+def circle(r: float, n: int = 96) -> Contour:
+    t = np.arange(n) / n * 2 * np.pi
+    # poles on a circle of radius 3 r / (2 + cos(2 pi / n)): the uniform cubic is round to ~1e-6 r
+    p = 3 * r / (2 + np.cos(2 * np.pi / n)) * np.c_[np.cos(t), np.sin(t)]
+    return Contour(3, np.arange(-3, n + 4, dtype=float), np.vstack([p, p[:3]]), True, False)
+
+
+def revolution(radius, z0: float, z1: float, n: int = 3000, seed: int = 0):
+    """(sampler, points) of the surface of revolution r = radius(z), z0 <= z <= z1."""
+    rng = np.random.default_rng(seed)
+    z = rng.uniform(z0, z1, n)
+    t = rng.uniform(0, 2 * np.pi, n)
+    r = radius(z)
+    pts = np.column_stack([r * np.cos(t), r * np.sin(t), z])
+
+    def sampler(zs):
+        return [[circle(float(radius(np.array([z]))[0]))] if z0 - 1e-9 <= z <= z1 + 1e-9 and
+                radius(np.array([z]))[0] > 0.5 else [] for z in np.asarray(zs, float)]
+
+    return sampler, pts
+
+
+def sphere_sag(R: float, chord: float) -> float:
+    """Largest distance from a sphere of radius R to a chord of it of length ``chord``."""
+    return R - math.sqrt(R * R - chord * chord / 4)
+
+
+def test_hemisphere_thicknesses_follow_the_exact_sag():
+    R, tol = 60.0, 0.3
+    sampler, pts = revolution(lambda z: np.sqrt(np.maximum(R * R - z * z, 0.0)), 0.0, R)
+    plan = AdaptivePlanner(sampler, pts, "slanted", tolerance=tol, step=0.5).plan(costs=False)
+    rad = lambda z: math.sqrt(max(R * R - z * z, 0.0))  # noqa: E731
+    sags = [sphere_sag(R, math.hypot(s.z1 - s.z0, rad(s.z1) - rad(s.z0))) for s in plan.slabs]
+    inner = plan.slabs[:-1]  # the last holds the pole (capped flat where the sections end)
+    # every slab within the tolerance by its exact sag, and none wasted: one grid step thicker
+    # (0.5 mm) would cost less than 15 % more sag, so each is at least 0.7 of the tolerance
+    assert all(sag <= tol * 1.02 for sag in sags[:-1]), sags
+    assert all(sag >= 0.7 * tol for sag in sags[:-2]), sags
+    # the estimate is the measured p99 of the points against the ruled band: just under the sag
+    for s, sag in zip(inner, sags):
+        assert 0.85 * sag <= s.estimate <= sag * 1.02 + 1e-3
+    # thinner where the surface is flatter (towards the pole), as the chord rule says
+    th = np.array([s.thickness for s in inner])
+    assert np.all(np.diff(th) <= 0.5 + 1e-9) and th[0] > 2.5 * th[-1], th
+    assert th[0] == pytest.approx(math.sqrt(8 * R * tol), abs=1.0)  # the equator: a chord of sqrt(8 R tol)
+
+
+def test_vertical_cone_slabs_follow_the_slope():
+    """Prisms on a double cone: the step a prism leaves is k h / 2 (k = dr/dz), so h = 2 tol / k."""
+    tol = 1.5
+
+    def radius(z):
+        return np.where(z < 40.0, 60.0 - 0.3 * z, 48.0 - 0.6 * (z - 40.0))
+
+    sampler, pts = revolution(radius, 0.0, 60.0, n=4000)
+    plan = AdaptivePlanner(sampler, pts, "vertical", tolerance=tol, step=0.5).plan(costs=False)
+    steep = [s.thickness for s in plan.slabs if s.z1 <= 40.0]
+    flat = [s.thickness for s in plan.slabs if s.z0 >= 40.0][:-1]
+    assert steep and flat
+    assert all(0.85 * 2 * tol / 0.3 <= h <= 1.02 * 2 * tol / 0.3 for h in steep), steep
+    assert all(0.85 * 2 * tol / 0.6 <= h <= 1.02 * 2 * tol / 0.6 for h in flat), flat
+    assert max(s.estimate for s in plan.slabs) <= tol
+
+
+def test_cylinder_takes_the_thickest_stock():
+    sampler, pts = revolution(lambda z: np.full_like(z, 40.0), 0.0, 100.0, n=3000)
+    plan = AdaptivePlanner(sampler, pts, "slanted", tolerance=0.2, stock=[6, 12, 25]).plan()
+    assert [s.stock for s in plan.slabs] == [25.0] * 4
+    assert np.allclose(plan.thicknesses, 25.0) and plan.planes[0] == pts[:, 2].min()
+    assert plan.floor_points == 0  # the top slab's side runs to where the sections end
+    assert max(s.estimate for s in plan.slabs) < 0.05  # a ruled side is the cylinder
+    assert plan.stock_count() == {25.0: 4}
+
+
+def test_stock_that_cannot_meet_the_tolerance_names_the_slab_and_a_stock_that_would():
+    R = 60.0
+    sampler, pts = revolution(lambda z: np.sqrt(np.maximum(R * R - z * z, 0.0)), 0.0, R)
+    with pytest.raises(InputError) as e:
+        AdaptivePlanner(sampler, pts, "slanted", tolerance=0.3, stock=[25, 50]).plan()
+    msg = str(e.value)
+    assert "the slab from z 0.0" in msg and "thinnest, 25 mm" in msg and "would meet it" in msg
+    would = float(msg.split("; ")[1].split(" mm")[0])
+    assert sphere_sag(R, math.hypot(would, R - math.sqrt(R * R - would * would))) <= 0.3 * 1.02  # it does
+    assert would < 25
+
+
+def test_stock_plan_at_a_count_is_the_most_accurate_and_uses_only_stock():
+    R = 60.0
+    sampler, pts = revolution(lambda z: np.sqrt(np.maximum(R * R - z * z, 0.0)), 0.0, R)
+    planner = AdaptivePlanner(sampler, pts, "slanted", stock=[6, 9, 12, 18, 25])
+    plan = planner.plan(count=5)
+    assert len(plan.slabs) <= 5 and set(plan.thicknesses.round(6)) <= {6.0, 9.0, 12.0, 18.0, 25.0}
+    worst = max(s.estimate for s in plan.slabs)
+    # no other split of 60 mm into 5 stock slabs from the bottom is better than this one by much:
+    # the equal-ish 12 x 5 gives a worse worst slab (the top is flatter)
+    equal = max(planner.figure(k, k + 12) for k in range(0, 60, 12))
+    assert worst < equal
+
+
+def test_bad_stock_and_tolerance_are_refused():
+    sampler, pts = revolution(lambda z: np.full_like(z, 40.0), 0.0, 50.0, n=500)
+    for kw, word in (({"stock": [6, -1]}, "positive"), ({"stock": ["a"]}, "list of thicknesses"),
+                     ({"tolerance": 0.0}, "tolerance"), ({"tolerance": float("nan")}, "tolerance")):
+        with pytest.raises(InputError, match=word):
+            AdaptivePlanner(sampler, pts, "slanted", **({"tolerance": 0.5} | kw))
+
+
+def test_unequal_slab_build_is_closed_valid_and_within_the_tolerance():
+    """A real build of a sphere to a tolerance: unequal slabs, one closed genus-0 body, measured within it."""
+    from thicklayer.build import build_part
+    from thicklayer.core.analytic import Sphere
+    from thicklayer.core.io import cloud_from_array
+
+    tol = 0.4
+    cloud = cloud_from_array(Sphere(30.0).sample(4000, seed=5))
+    part = build_part(cloud, tolerance=tol, sides="slanted")
+    th = part.thicknesses
+    assert np.ptp(th) > 1.0 and part.layer_height is None  # unequal
+    assert part.bodies == 1 and part.genus == 0
+    assert all(s.isValid() for slab in part.slabs for s in slab.solids)
+    assert abs(part.volume - 4 / 3 * math.pi * 30.0 ** 3) < 0.03 * 4 / 3 * math.pi * 30.0 ** 3
+    plan = part.adaptive
+    measured = [s.measured for s in plan.slabs]
+    assert all(m is not None and m <= tol for m in measured), measured
+    # and the measurement is the real deviation report's: p99 per slab of every cloud point
+    rep = part.deviation(cloud)
+    for i, s in enumerate(part.slabs):
+        d = rep.distances[rep.slab_of_point == i]
+        assert np.percentile(d, 99) <= tol * 1.1
