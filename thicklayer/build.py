@@ -304,8 +304,13 @@ def _build_adaptive(source, tolerance, stock, *, layer_height, layers, sides, ve
         raise InputError("a tolerance or stock list needs the cloud (or a Slicer): contours at fixed planes "
                          "cannot be measured between them")
 
+    from .core.slicer import Slicer
+
     def sampler(z_values):
-        return [layer.contours for layer in source.slice_at(np.asarray(z_values, float))]
+        z_values = np.asarray(z_values, float)
+        # a few heights at a time: forking workers costs more than it saves
+        kw = {"workers": 1} if isinstance(source, Slicer) and len(z_values) < 16 else {}
+        return [layer.contours for layer in source.slice_at(z_values, **kw)]
 
     t = time.perf_counter()
     report(progress, "adaptive planning", 0, 1)
@@ -320,7 +325,7 @@ def _build_adaptive(source, tolerance, stock, *, layer_height, layers, sides, ve
         t = time.perf_counter()
         rep = part.deviation(planner.points)
         part.timings.pop("deviation", None)
-        failed = planner.penalise(plan, planner.measured_figures(part.planes, rep.distances), tolerance)
+        failed = planner.verify(plan, rep.distances, tolerance)
         if not failed or done == rounds:
             if failed:
                 bad = [s for s in plan.slabs if s.measured is not None and s.measured > tolerance]
@@ -342,7 +347,7 @@ def _build_adaptive(source, tolerance, stock, *, layer_height, layers, sides, ve
 def build_part(source, *, layer_height: float | None = None, layers: int | None = None,
                sides: Sides = "slanted", vertical: Vertical = "mid", params: BuildParams | None = None,
                progress: ProgressFn = None, z_start: float | None = None, slice_params=None,
-               tolerance: float | None = None, stock=None, planes=None, verify_rounds: int = 2) -> Part:
+               tolerance: float | None = None, stock=None, planes=None, verify_rounds: int = 1) -> Part:
     """Build a thick-layer part from a point cloud.
 
     Parameters

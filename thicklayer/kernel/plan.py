@@ -299,12 +299,21 @@ class Planner:
         area = np.array([sum(-c.area if c.hole else c.area for c in cs if c.closed) for cs in planes])
         r = np.sqrt(np.maximum(area, 0.0) / np.pi)
         d4 = np.full(n + 1, np.inf)
-        if len(r) >= 5:
+        gaps = np.diff(self.zs)
+        even = np.ptp(gaps) <= 1e-9 * gaps.max()
+        if len(r) >= 5 and even:
             d4[2:-2] = np.abs(r[:-4] - 4 * r[1:-3] + 6 * r[2:-2] - 4 * r[3:-1] + r[4:])
+        elif len(r) >= 5:  # unequal slabs (thicklayer.planning.adaptive): 24 h^4 x the fourth divided difference
+            for c in range(2, len(r) - 2):
+                zz, dd = self.zs[c - 2:c + 3], r[c - 2:c + 3]
+                for order in range(1, 5):
+                    dd = (dd[1:] - dd[:-1]) / (zz[order:] - zz[:-order])
+                d4[c] = abs(float(dd[0]))
         out = []
         for i in range(n):
             near = d4[max(0, i - 1):i + 3]
-            err = 3.0 / 128.0 * (near.max() if len(near) else np.inf)
+            scale = 1.0 if even else 24.0 * gaps[i] ** 4
+            err = 3.0 / 128.0 * scale * (near.max() if len(near) else np.inf)
             m = 0 if err <= p.curved_tolerance else (1 if err <= 16 * p.curved_tolerance else 3)
             out.append([k / (m + 1) for k in range(1, m + 1)])
         return out

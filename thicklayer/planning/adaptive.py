@@ -56,7 +56,8 @@ Verification
 The estimate is an estimate: :func:`thicklayer.build.build_part` builds the
 part at the planned planes, measures every slab with the build's deviation
 report and tightens the tolerance over each slab that fails
-(:meth:`AdaptivePlanner.penalise`) before planning again.
+(:meth:`AdaptivePlanner.verify`) before planning again; in a slab already at the
+thinnest thickness the points the build leaves beyond the tolerance join the floor.
 """
 
 from __future__ import annotations
@@ -71,7 +72,7 @@ from scipy.spatial import cKDTree
 
 from ..core.contours import point_in_polygon
 from ..errors import InputError
-from ..kernel.deviation import point_mesh_distance
+from ..kernel.deviation import _point_triangle, point_mesh_distance
 
 Sides = Literal["vertical", "slanted", "curved"]
 Sampler = Callable[[np.ndarray], list]
@@ -164,6 +165,7 @@ class AdaptivePlan:
     deciding: list[int] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     rounds: int = 0
+    floor_xyz: np.ndarray = field(default=None, repr=False)  # (f, 3) mm: the floor's points (build frame)
 
     @property
     def thicknesses(self) -> np.ndarray:
@@ -201,9 +203,11 @@ class AdaptivePlan:
         if self.one_fewer is not None:
             lines.append(f"with one slab fewer ({n - 1}) the worst slab's {q} would be {self.one_fewer:.3g} mm")
         if self.floor_points:
+            where = ", ".join(f"{s.floor} in slab {s.index}" for s in sorted(self.slabs, key=lambda s: -s.floor)[:4]
+                              if s.floor)
             lines.append(f"{self.floor_points} of {self.points} points ({100 * self.floor_points / self.points:.2g} %) "
-                         f"are beyond the tolerance even at {th.min():.3g} mm slabs (an open base the part "
-                         "closes, outliers): counted, not chased")
+                         f"are beyond the tolerance even with the thinnest slabs ({where}; an end the sections "
+                         "miss, an open base the part closes, outliers): counted, not chased")
         measured = [s.measured for s in self.slabs if s.measured is not None]
         if measured:
             lines.append(f"built and measured: worst slab {q} {max(measured):.3g} mm"
@@ -289,6 +293,28 @@ def _rows_triangles(rows: list[np.ndarray]) -> np.ndarray:
         out.append(np.stack([r0, r0n, r1n], axis=1))
         out.append(np.stack([r0, r1n, r1], axis=1))
     return np.concatenate(out)
+
+
+#: Point-triangle pairs below which the distances are measured pair by pair (no search tree).
+BRUTE_PAIRS = 0
+#: Nearest triangles (by centroid) measured first per point; the search then makes it exact.
+KNEAR = 6
+
+
+def _triangle_distance(pts: np.ndarray, tris: np.ndarray) -> np.ndarray:
+    """(m,) exact distance from points (m, 3) to the nearest of the triangles (t, 3, 3), mm."""
+    m, t = len(pts), len(tris)
+    if m * t > BRUTE_PAIRS:
+        v = tris.reshape(-1, 3)
+        return point_mesh_distance(pts, v, np.arange(len(v)).reshape(-1, 3), k=KNEAR, workers=1)
+    chunk = max(1, BRUTE_PAIRS // (4 * t))
+    out = np.empty(m)
+    for s in range(0, m, chunk):
+        p = pts[s:s + chunk]
+        pp = np.repeat(p, t, axis=0)
+        tt = np.tile(tris, (len(p), 1, 1))
+        out[s:s + chunk] = np.sqrt(_point_triangle(pp, tt[:, 0], tt[:, 1], tt[:, 2]).reshape(len(p), t).min(axis=1))
+    return out
 
 
 def _lift(xy: np.ndarray, z: float) -> np.ndarray:
@@ -566,12 +592,11 @@ class AdaptivePlanner:
         tris, flats = self._surface(i, j)
         d = np.full(len(pts), np.inf)
         if len(tris):
-            v = tris.reshape(-1, 3)
-            d = point_mesh_distance(pts, v, np.arange(len(v)).reshape(-1, 3), workers=1)
+            d = _triangle_distance(pts, tris)
         for rings, z in flats:
             d = _flat_distance(pts, rings, z, d)
-        if not np.isfinite(d).all():  # nothing sliced here: the distance to the nearest plane contour's plane
-            d = np.where(np.isfinite(d), d, np.minimum(np.abs(pts[:, 2] - self.zk(i)), np.abs(pts[:, 2] - self.zk(j))))
+        # nothing sliced in the slab: no slab is built there, and its points (past an end the slicer
+        # does not see) are as far as the floor's
         if len(self._dist) < 4000:
             self._dist[key] = d
         return d
@@ -755,7 +780,7 @@ class AdaptivePlanner:
             slabs.append(SlabChoice(n, float(zs[n]), float(zs[n + 1]), float(zs[n + 1] - zs[n]), stock,
                                     self.figure(i, j), sl.stop - sl.start, int(self.floor[sl].sum())))
         return AdaptivePlan(zs, slabs, tol, self.quantile, self.sides, self.stock, len(self.points),
-                            int(self.floor.sum()), notes=notes)
+                            int(self.floor.sum()), notes=notes, floor_xyz=self.points[self.floor])
 
     def _minmax(self, count: int, lo: float, hi: float, iters: int = 8) -> tuple[list[int], float] | None:
         """The plan of at most ``count`` slabs with the lowest worst figure, by bisection on the tolerance."""
@@ -838,13 +863,37 @@ class AdaptivePlanner:
             out.append(float(np.percentile(d, self.quantile)) if len(d) else 0.0)
         return out
 
-    def penalise(self, plan: AdaptivePlan, measured: list[float], tol: float) -> bool:
-        """Tighten the tolerance over every slab whose measured figure exceeds ``tol``; False if none does."""
-        worse = False
-        for s, m in zip(plan.slabs, measured):
+    def verify(self, plan: AdaptivePlan, distances: np.ndarray, tol: float) -> bool:
+        """Take the build's measured ``distances`` (of the planner's points, in their order) into the plan.
+
+        Each slab's measured figure (floor aside) goes to ``SlabChoice.measured``. In a slab
+        already at the thinnest thickness, the points beyond ``tol`` join the floor (no thinner
+        slab is made: counted, not chased). Over every other slab that fails, the tolerance is
+        tightened (by ``PENALTY_MARGIN x tol / measured``) for the next :meth:`plan`.
+        Returns whether a slab failed that a new plan can do something about.
+        """
+        thinnest = (self.kmin_floor if self.stock else self.kmin) * self.step
+        failed = False
+        grew = False
+        for s in plan.slabs:
+            lo = int(np.searchsorted(self.z, s.z0, "left"))
+            hi = len(self.z) if s.z1 >= self.zmax else int(np.searchsorted(self.z, s.z1, "left"))
+            d = distances[lo:hi]
+            keep = ~self.floor[lo:hi]
+            m = float(np.percentile(d[keep], self.quantile)) if keep.any() else 0.0
+            if m > tol and s.thickness <= max(thinnest, min(self.stock) if self.stock else 0.0) + 1e-9:
+                self.floor[lo:hi] |= d > tol
+                grew = True
+                keep = ~self.floor[lo:hi]
+                m = float(np.percentile(d[keep], self.quantile)) if keep.any() else 0.0
+                s.floor = int(self.floor[lo:hi].sum())
             s.measured = m
             if m > tol:
-                self.penalties.append((s.z0, s.z1, PENALTY_MARGIN * tol / m * self._scale(
-                    int(round((s.z0 - self.z0) / self.step)), int(round((s.z1 - self.z0) / self.step)))))
-                worse = True
-        return worse
+                i, j = int(round((s.z0 - self.z0) / self.step)), int(round((s.z1 - self.z0) / self.step))
+                self.penalties.append((s.z0, s.z1, PENALTY_MARGIN * tol / m * self._scale(i, j)))
+                failed = True
+        if grew:
+            self._cache.clear()
+            plan.floor_points = int(self.floor.sum())
+            plan.floor_xyz = self.points[self.floor]
+        return failed
