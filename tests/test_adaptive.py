@@ -104,15 +104,15 @@ def test_stock_that_cannot_meet_the_tolerance_names_the_slab_and_a_stock_that_wo
 
 def test_stock_plan_at_a_count_is_the_most_accurate_and_uses_only_stock():
     R = 60.0
-    sampler, pts = revolution(lambda z: np.sqrt(np.maximum(R * R - z * z, 0.0)), 0.0, R)
-    planner = AdaptivePlanner(sampler, pts, "slanted", stock=[6, 9, 12, 18, 25])
+    sampler, pts = revolution(lambda z: np.sqrt(np.maximum(R * R - z * z, 0.0)), 0.0, R, n=1200)
+    planner = AdaptivePlanner(sampler, pts, "slanted", stock=[6, 12, 18, 24])
     plan = planner.plan(count=5)
-    assert len(plan.slabs) <= 5 and set(plan.thicknesses.round(6)) <= {6.0, 9.0, 12.0, 18.0, 25.0}
+    assert len(plan.slabs) <= 5 and set(plan.thicknesses.round(6)) <= {6.0, 12.0, 18.0, 24.0}
     worst = max(s.estimate for s in plan.slabs)
-    # no other split of 60 mm into 5 stock slabs from the bottom is better than this one by much:
-    # the equal-ish 12 x 5 gives a worse worst slab (the top is flatter)
+    # five slabs of 12 (the only equal split) leave a worse worst slab: the surface flattens upwards
     equal = max(planner.figure(k, k + 12) for k in range(0, 60, 12))
-    assert worst < equal
+    assert worst < 0.8 * equal
+    assert plan.thicknesses[0] > min(plan.thicknesses[1:])  # thinner towards the pole
 
 
 def test_bad_stock_and_tolerance_are_refused():
@@ -155,3 +155,21 @@ def test_unequal_slab_build_is_closed_valid_and_within_the_tolerance():
     for i in range(len(part.slabs)):
         d = rep.distances[(rep.slab_of_point == i) & ~floor]
         assert np.percentile(d, 99) <= tol * 1.001
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--tolerance", "0.5", "--layer-height", "5"], "give --layer-height (equal slabs) or --tolerance"),
+    (["--stock", "6,x"], "--stock: 'x' is not a thickness in mm"),
+    (["--stock", "6,-2", "--tolerance", "1"], "--stock: thicknesses must be positive"),
+    (["--stock", "6,9"], "--stock needs --tolerance MM"),
+    (["--tolerance", "0"], "--tolerance must be a positive number of mm"),
+    (["--tolerance", "1", "--stock", "6", "--layers", "4"], "give --tolerance or --layers with --stock"),
+])
+def test_build_refuses_bad_tolerance_and_stock_options(capsys, tmp_path, clouds, argv, needle):
+    from test_cli import leftovers, one_error_line, run
+
+    from thicklayer import cli
+
+    rc, out, err = run(capsys, "build", clouds.sphere, "-o", tmp_path / "p.step", *argv)
+    assert rc == cli.EXIT_CODES["input"], err
+    assert needle in one_error_line(err) and leftovers(tmp_path) == []
