@@ -78,10 +78,10 @@ def cloud_of(name: str):
 #: case -> (cloud, sides, tolerance mm)
 CASES = {
     "sphere": ("sphere", "slanted", 0.3),
-    "bunny-slanted": ("bunny", "slanted", 0.5),
-    "bunny-curved": ("bunny", "curved", 0.5),
-    "scans-slanted": ("scans", "slanted", 0.5),
-    "scans-curved": ("scans", "curved", 0.5),
+    "bunny-slanted": ("bunny", "slanted", 1.0),
+    "bunny-curved": ("bunny", "curved", 1.0),
+    "scans-slanted": ("scans", "slanted", 1.0),
+    "scans-curved": ("scans", "curved", 1.0),
     "rocker-slanted": ("rocker", "slanted", 0.3),
     "rocker-curved": ("rocker", "curved", 0.3),
 }

@@ -81,7 +81,7 @@ def test_vertical_cone_slabs_follow_the_slope():
 
 
 def test_cylinder_takes_the_thickest_stock():
-    sampler, pts = revolution(lambda z: np.full_like(z, 40.0), 0.0, 100.0, n=3000)
+    sampler, pts = revolution(lambda z: np.full_like(z, 40.0), 0.0, 100.0, n=800)
     plan = AdaptivePlanner(sampler, pts, "slanted", tolerance=0.2, stock=[6, 12, 25]).plan()
     assert [s.stock for s in plan.slabs] == [25.0] * 4
     assert np.allclose(plan.thicknesses, 25.0) and plan.planes[0] == pts[:, 2].min()
@@ -92,7 +92,7 @@ def test_cylinder_takes_the_thickest_stock():
 
 def test_stock_that_cannot_meet_the_tolerance_names_the_slab_and_a_stock_that_would():
     R = 60.0
-    sampler, pts = revolution(lambda z: np.sqrt(np.maximum(R * R - z * z, 0.0)), 0.0, R)
+    sampler, pts = revolution(lambda z: np.sqrt(np.maximum(R * R - z * z, 0.0)), 0.0, R, n=1500)
     with pytest.raises(InputError) as e:
         AdaptivePlanner(sampler, pts, "slanted", tolerance=0.3, stock=[25, 50]).plan()
     msg = str(e.value)

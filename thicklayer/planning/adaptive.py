@@ -623,16 +623,21 @@ class AdaptivePlanner:
 
     # -- floor --------------------------------------------------------------------
     def _make_floor(self, tol: float) -> None:
+        """The floor: points beyond ``tol`` with slabs of the thinnest thickness, in both of two
+        partitions half a slab apart (so a point near a boundary of one is mid-slab in the other)."""
         if self._floor_done:
             return
         k = self.kmin_floor
-        floor = np.zeros(len(self.points), bool)
-        starts = list(range(0, self.ktop, k))
-        self._need([s for s in starts] + [min(s + k, self.ktop) for s in starts])
-        for s in starts:
-            sl = self._span(s, s + k)
-            d = self.distances(s, s + k)
-            floor[sl] = d > tol
+        floor = np.ones(len(self.points), bool)
+        for off in sorted({0, k // 2}):
+            beyond = np.zeros(len(self.points), bool)
+            starts = list(range(-off, self.ktop, k))
+            self._need([x for x in starts + [s + k for s in starts] if 0 <= x <= self.ktop])
+            for s in starts:
+                sl = self._span(s, s + k) if s >= 0 else slice(0, self._span(0, s + k).stop)
+                d = self.distances(max(s, 0), s + k) if s >= 0 else self.distances(0, s + k)
+                beyond[sl] = d > tol
+            floor &= beyond
         self.floor = floor
         self._floor_done = True
         self._cache.clear()
