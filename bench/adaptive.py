@@ -87,11 +87,14 @@ CASES = {
 }
 
 
+def uniform_ks(planner: AdaptivePlanner, h_mm: float) -> list[int]:
+    k = int(round(h_mm / planner.step))
+    return sorted(set(list(range(0, planner.ktop, k)) + [((planner.ktop + k - 1) // k) * k]))
+
+
 def uniform_worst(planner: AdaptivePlanner, h_mm: float) -> tuple[int, float]:
     """(slabs, worst slab figure) of uniform slabs ``h_mm`` thick from the planner's first plane."""
-    k = int(round(h_mm / planner.step))
-    ks = list(range(0, planner.ktop, k)) + [((planner.ktop + k - 1) // k) * k]
-    ks = sorted(set(ks))
+    ks = uniform_ks(planner, h_mm)
     return len(ks) - 1, max(planner.figure(i, j) for i, j in zip(ks[:-1], ks[1:]))
 
 
@@ -138,12 +141,19 @@ def run_case(name: str, build: bool) -> dict:
         if h > H:
             break
         n, w = uniform_worst(planner, h)
-        sweep.append({"height_mm": h, "slabs": n, "worst_p99": w})
+        sweep.append({"height_mm": h, "slabs": n, "worst_p99": w, "pooled_p99": planner.pooled(uniform_ks(planner, h))})
     meets = [s for s in sweep if s["worst_p99"] <= tol]
     coarsest = max(meets, key=lambda s: s["height_mm"]) if meets else None
     n_a = len(plan.slabs)
     hc, nc, wc = uniform_at_count(planner, n_a)
     worst_a = max(s.estimate for s in plan.slabs)
+    ks_a = [int(round((z - planner.z0) / planner.step)) for z in plan.planes]
+    pooled_a = planner.pooled(ks_a)
+    pooled_u = planner.pooled(uniform_ks(planner, hc))
+    out.update(adaptive_pooled_p99=pooled_a, same_count_uniform_pooled_p99=pooled_u)
+    pooled_meets = [s for s in sweep if s["pooled_p99"] <= pooled_a]
+    pooled_coarsest = max(pooled_meets, key=lambda s: s["height_mm"]) if pooled_meets else None
+    out["pooled_coarsest_uniform"] = pooled_coarsest
     out.update(sweep=sweep, coarsest_uniform=coarsest, adaptive_slabs=n_a,
                adaptive_thicknesses=[float(x) for x in plan.thicknesses], adaptive_worst_est=worst_a,
                adaptive_one_fewer=plan.one_fewer, floor_points=plan.floor_points, planner_points=plan.points,
@@ -156,6 +166,7 @@ def run_case(name: str, build: bool) -> dict:
              "uniform  h mm: " + " ".join(f"{s['height_mm']:>6g}" for s in sweep),
              "        slabs: " + " ".join(f"{s['slabs']:>6d}" for s in sweep),
              "    worst p99: " + " ".join(f"{s['worst_p99']:>6.3f}" for s in sweep),
+             "   pooled p99: " + " ".join(f"{s['pooled_p99']:>6.3f}" for s in sweep),
              f"adaptive: {n_a} slabs {plan.thicknesses.min():.3g}-{plan.thicknesses.max():.3g} mm, worst p99 "
              f"(estimate) {worst_a:.3f} mm, one slab fewer {plan.one_fewer}; planned in {out['plan_s']:.1f} s "
              f"({planner.evaluations} slab estimates)"]
@@ -166,6 +177,11 @@ def run_case(name: str, build: bool) -> dict:
         lines.append(f"same p99: no uniform height from {UNIFORM_MM[0]} mm meets {tol} mm")
     lines.append(f"same count {n_a}: uniform {hc:g} mm ({nc} slabs) worst p99 {wc:.3f} mm; adaptive / uniform p99 = "
                  f"{out['ratio_p99_same_count']:.2f} (target <= 0.5)")
+    lines.append(f"pooled p99 (all planner points, floor aside): adaptive {pooled_a:.3f} mm; uniform at the same count "
+                 f"{pooled_u:.3f} mm (ratio {pooled_a / pooled_u if pooled_u else float('nan'):.2f}); coarsest uniform "
+                 "with a pooled p99 at most the adaptive one: " + (f"{pooled_coarsest['height_mm']} mm, "
+                 f"{pooled_coarsest['slabs']} slabs (ratio {n_a / pooled_coarsest['slabs']:.2f})" if pooled_coarsest
+                 else "none"))
     print("\n".join(lines), flush=True)
     if build:
         from thicklayer.build import build_part

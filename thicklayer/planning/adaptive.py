@@ -601,6 +601,12 @@ class AdaptivePlanner:
             self._dist[key] = d
         return d
 
+    def pooled(self, ks) -> float:
+        """The ``quantile`` over every planner point of the slabs between grid boundaries ``ks``, floor aside."""
+        d = [self.distances(i, j)[~self.floor[self._span(i, j)]] for i, j in zip(ks[:-1], ks[1:])]
+        d = np.concatenate(d) if d else np.zeros(0)
+        return float(np.percentile(d, self.quantile)) if len(d) else 0.0
+
     def figure(self, i: int, j: int) -> float:
         """The slab's ``quantile`` deviation (mm), floor points aside; 0 for a slab without points."""
         key = (i, j)
@@ -669,7 +675,7 @@ class AdaptivePlanner:
                 good = k
             else:
                 bad = k
-            g = self._guess(k, fig * 1.0 / self._scale(i, i + k), tol)
+            g = min(self._guess(k, fig * 1.0 / self._scale(i, i + k), tol), hi + 1.0)
             nxt = int(np.clip(math.floor(0.97 * g) if fig > tol else math.floor(1.03 * g), lo, hi))
             if nxt == k:
                 nxt = k + 1 if fig <= tol else k - 1
@@ -684,6 +690,25 @@ class AdaptivePlanner:
                 bad = m
         return max(good, lo)
 
+    #: Boundaries tried either way when no slab passes from one (a plane through a section the
+    #: slicer gets wrong: a lost contour, a hole the next plane does not have).
+    DETOUR = 4
+
+    def _detour(self, ks: list[int], tol: float) -> int | None:
+        """When no slab passes from ``ks[-1]``: a boundary a little lower (the slab below it still
+        passing) from which one does; or a thicker slab from it that passes. None if neither."""
+        i = ks[-1]
+        if len(ks) >= 2:
+            p = ks[-2]
+            for j in range(i - 1, max(p + self.kmin, i - self.DETOUR) - 1, -1):
+                if self._ok(p, j, tol) and self._ok(j, j + self.kmin, tol):
+                    ks[-1] = j
+                    return j + self._reach(j, tol, self.kmin)
+        for k in range(self.kmin + 1, min(self.kmin + self.DETOUR, self.kmax) + 1):
+            if self._ok(i, i + k, tol):
+                return i + k
+        return None
+
     def _greedy(self, tol: float) -> list[int]:
         ks = [0]
         prev = self.kmin
@@ -693,6 +718,11 @@ class AdaptivePlanner:
                 ks.append(i + self.kmin)
                 break
             k = self._reach(i, tol, prev)
+            if not self._ok(i, i + k, tol):
+                j = self._detour(ks, tol)
+                if j is not None:
+                    k = j - ks[-1]
+                    i = ks[-1]
             ks.append(i + k)
             prev = k
         return ks
