@@ -690,25 +690,6 @@ class AdaptivePlanner:
                 bad = m
         return max(good, lo)
 
-    #: Boundaries tried either way when no slab passes from one (a plane through a section the
-    #: slicer gets wrong: a lost contour, a hole the next plane does not have).
-    DETOUR = 4
-
-    def _detour(self, ks: list[int], tol: float) -> int | None:
-        """When no slab passes from ``ks[-1]``: a boundary a little lower (the slab below it still
-        passing) from which one does; or a thicker slab from it that passes. None if neither."""
-        i = ks[-1]
-        if len(ks) >= 2:
-            p = ks[-2]
-            for j in range(i - 1, max(p + self.kmin, i - self.DETOUR) - 1, -1):
-                if self._ok(p, j, tol) and self._ok(j, j + self.kmin, tol):
-                    ks[-1] = j
-                    return j + self._reach(j, tol, self.kmin)
-        for k in range(self.kmin + 1, min(self.kmin + self.DETOUR, self.kmax) + 1):
-            if self._ok(i, i + k, tol):
-                return i + k
-        return None
-
     def _greedy(self, tol: float) -> list[int]:
         ks = [0]
         prev = self.kmin
@@ -718,11 +699,6 @@ class AdaptivePlanner:
                 ks.append(i + self.kmin)
                 break
             k = self._reach(i, tol, prev)
-            if not self._ok(i, i + k, tol):
-                j = self._detour(ks, tol)
-                if j is not None:
-                    k = j - ks[-1]
-                    i = ks[-1]
             ks.append(i + k)
             prev = k
         return ks
