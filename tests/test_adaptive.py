@@ -123,6 +123,7 @@ def test_bad_stock_and_tolerance_are_refused():
             AdaptivePlanner(sampler, pts, "slanted", **({"tolerance": 0.5} | kw))
 
 
+@pytest.mark.slow  # a real build, measured and (where a slab fails) rebuilt: 37-58 s on the shared 2 cores
 def test_unequal_slab_build_is_closed_valid_and_within_the_tolerance():
     """A real build of a sphere to a tolerance: unequal slabs, one closed genus-0 body, measured within it."""
     from thicklayer.build import build_part
@@ -173,3 +174,27 @@ def test_build_refuses_bad_tolerance_and_stock_options(capsys, tmp_path, clouds,
     rc, out, err = run(capsys, "build", clouds.sphere, "-o", tmp_path / "p.step", *argv)
     assert rc == cli.EXIT_CODES["input"], err
     assert needle in one_error_line(err) and leftovers(tmp_path) == []
+
+
+@pytest.mark.slow  # a real build: 29 s on the shared 2 cores
+def test_build_with_tolerance_and_stock_on_the_command_line(capsys, tmp_path):
+    """End to end: every slab a stock thickness, each slab's thickness and stock in the report."""
+    from test_cli import run
+
+    from thicklayer.core.analytic import Sphere
+
+    src = tmp_path / "ball.xyz"
+    np.savetxt(src, Sphere(25.0).sample(1500, seed=5), fmt="%.7g")
+    report = tmp_path / "r.json"
+    rc, out, err = run(capsys, "build", src, "-o", tmp_path / "p.step", "--tolerance", "1.0", "--stock", "6,9,12",
+                       "--report", report)
+    assert rc == 0, err
+    import json
+
+    d = json.loads(report.read_text())
+    assert {s["stock_mm"] for s in d["slabs"]} <= {6.0, 9.0, 12.0}
+    assert all(abs(s["thickness_mm"] - s["stock_mm"]) < 1e-9 for s in d["slabs"])
+    assert d["layer_height_mm"] is None or len({s["thickness_mm"] for s in d["slabs"]}) == 1
+    plan = d["adaptive"]
+    assert plan["tolerance_mm"] == 1.0 and all(s["measured_mm"] <= 1.0 for s in plan["slabs"])
+    assert "x 6 mm" in out or "x 9 mm" in out or "x 12 mm" in out  # the sheets per stock, in the summary
