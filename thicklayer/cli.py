@@ -800,6 +800,11 @@ def build_command(
     if mesh_tolerance is not None and why:
         from .errors import InputError
         raise InputError(why, hint="e.g. --mesh-tolerance 0.05")
+    if tolerance is not None and not (math.isfinite(tolerance) and tolerance > 0):
+        from .errors import InputError
+        raise InputError(f"--tolerance must be a positive number of mm, got {tolerance:g}",
+                         hint="the largest deviation a slab may have, e.g. --tolerance 0.5")
+    stock_mm = parse_stock(stock)  # before any file is touched
     targets = {"step": preflight(output, (".step", ".stp"), "-o")}
     for key, path, suffix, flag in (("stl", stl, ".stl", "--stl"), ("3mf", three_mf, ".3mf", "--3mf"),
                                     ("report", report, ".json", "--report")):
@@ -808,7 +813,6 @@ def build_command(
     opts.slicer.setdefault("close_gaps", True)
     with progress_bars(opts) as bars:
         cloud_ = _read(cloud, opts, bars)
-        stock_mm = parse_stock(stock)
         h = _layer_height(cloud_, opts) if tolerance is None and stock_mm is None else \
             _adaptive_checks(cloud_, opts, tolerance, stock_mm)
         from .core.slicer import Slicer
