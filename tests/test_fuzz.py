@@ -9,10 +9,14 @@ far from the origin). The only outcomes allowed are a result or a
 names the input; anything else (an IndexError, a warning turned error, a
 MemoryError, a hang caught by the deadline) is a defect.
 
-The normal suite runs a bounded number of examples (a few seconds in all);
-``THICKLAYER_FUZZ=long`` selects the long run (see ``FUZZ_PROFILES``)::
+The normal suite runs a bounded, derandomized number of examples (a few
+seconds in all); ``THICKLAYER_FUZZ=medium`` (minutes) or ``long`` (random,
+about 40,000 examples, a quarter of an hour) select longer runs (see
+``FUZZ_PROFILES``)::
 
-    THICKLAYER_FUZZ=long python -m pytest -q -W error tests/test_fuzz.py
+    THICKLAYER_FUZZ=long python -m pytest -q -W error -p no:cacheprovider tests/test_fuzz.py
+
+What the fuzzer found is pinned at the end of this file (``test_found_*``).
 """
 
 from __future__ import annotations
