@@ -123,6 +123,7 @@ def test_output_folder_without_write_permission(capsys, clouds, tmp_path, monkey
             raise PermissionError(13, "Permission denied", str(Path(dir) / ".c.json.x.probe"))
         return real(*a, dir=dir, **k)
 
+    (tmp_path / "ro").mkdir()  # an existing folder that refuses writes (a missing one is made at write time)
     monkeypatch.setattr(tempfile, "mkstemp", no_write)
     line = refused(capsys, tmp_path, "slice", clouds.sphere, "-o", tmp_path / "ro" / "c.json", "--layers", 3,
                    code="output")

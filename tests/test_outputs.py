@@ -352,3 +352,24 @@ def test_ctrl_c_while_outputs_are_put_in_place_waits_for_the_last(tmp_path, monk
                 fs.write_text("c.txt", "3")
     assert [(tmp_path / n).read_text() for n in ("a.json", "b.json", "set/c.txt")] == ["1", "2", "3"]
     assert hidden(tmp_path) == []
+
+
+def test_a_refused_cloud_leaves_no_empty_output_folder(tmp_path):
+    """The output folder is made when a file is written, not when the path is checked: a cloud
+    refused at the door leaves nothing behind, and a good run still creates nested folders."""
+    import numpy as np
+
+    from thicklayer import cli
+    from thicklayer.core.analytic import Sphere
+
+    bad = tmp_path / "bad.xyz"
+    bad.write_text("x y z\n")
+    for args in (["build", str(bad), "--layer-height", "5", "-o", str(tmp_path / "b" / "c" / "p.step")],
+                 ["slice", str(bad), "--layer-height", "5", "-o", str(tmp_path / "s" / "c.json")]):
+        assert cli.main(args + ["-q"]) == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.xyz"]
+    good = tmp_path / "good.xyz"
+    np.savetxt(good, Sphere(20.0).sample(3000, seed=1))
+    out = tmp_path / "new" / "deeper" / "c.json"
+    assert cli.main(["slice", str(good), "--layers", "3", "-o", str(out), "-q"]) == 0
+    assert out.is_file()

@@ -422,9 +422,15 @@ def preflight(path: str | os.PathLike, suffixes: tuple[str, ...], what: str) -> 
     if p.is_dir():
         raise InputError(f"{what} {p}: is a folder", hint=f"give a file name, e.g. {p / ('part' + suffixes[0])}")
     outputs.check_target(p, what)  # not the input, not a file thicklayer did not write
-    p.parent.mkdir(parents=True, exist_ok=True)
+    # the folder is made when the file is written (outputs.atomic_write), not now: a run refused
+    # later (a bad cloud) leaves no empty folder behind. Probe the nearest folder that exists.
+    folder = p.parent
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    if not folder.is_dir():
+        raise InputError(f"{what} {p}: {folder} is a file, not a folder", hint="choose another output path")
     try:
-        fd, probe = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".probe", dir=p.parent)
+        fd, probe = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".probe", dir=folder)
     except OSError as exc:  # name the output, not the probe
         from .errors import ExportError
         raise ExportError(f"{what} {p}: cannot write in {p.parent} ({exc.strerror or type(exc).__name__})",

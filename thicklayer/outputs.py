@@ -271,7 +271,7 @@ def atomic_write(path: str | os.PathLike, write: Callable[[Path], None], *, show
     Parameters
     ----------
     path : path-like
-        The target. Its folder must exist.
+        The target. Its folder is made if it does not exist yet.
     write : callable
         ``write(tmp)`` writes the content to ``tmp`` (a :class:`~pathlib.Path` in the same folder that
         keeps the target's extension).
@@ -299,8 +299,12 @@ def atomic_write(path: str | os.PathLike, write: Callable[[Path], None], *, show
     if staged is not None and shown is None:  # a file of a FileSet: name its final place
         shown = staged / p.name
     target = Path(shown) if shown is not None else p
-    if not p.parent.is_dir():
-        raise ExportError(f"{_label(target)}: folder {p.parent} does not exist", hint="create it first")
+    if not p.parent.is_dir():  # made now, when there is something to put in it (mode 0777 minus the umask)
+        try:
+            p.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise ExportError(f"{_label(target)}: cannot make the folder {p.parent} ({e.strerror or type(e).__name__})",
+                              hint="choose a folder you can write to") from None
     if _POLICY.get() is not None and shown is None:
         check_target(p, _POLICY.get().flags.get(Path(os.path.abspath(p)), "-o"))
     tmp = _stage(p, target, write, allow_empty)
