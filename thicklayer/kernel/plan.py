@@ -590,11 +590,80 @@ class Planner:
             st["above"].insert(0, m)
         return kind
 
+    # -- contours a plane lost ------------------------------------------------------
+    def _recover_lost(self) -> None:
+        """Put back on the planes the contours the slicer lost there.
+
+        On a plane exactly at a saddle (where two loops touch: a torus on its
+        side at ``|z| = R - r``, where its two sections merge into one) the
+        slicer can find no section at all, while sections a hair below and
+        above it are clean. The contours of the plane below then vanish in
+        the slab under it and those of the plane above in the slab over it,
+        as if the part ended there: it falls apart into bodies parted by a
+        slit of the bisection's resolution, and nothing else says so.
+
+        Where an outer contour of plane ``p - 1`` that vanishes in slab
+        ``p - 1`` and one of plane ``p + 1`` that vanishes in slab ``p``
+        overlap (seen along z), the cloud is sliced at ``z_p`` minus and plus
+        the bisection's resolution. If outer sections there that no outer
+        contour of plane ``p`` overlaps are found on both sides, and they
+        overlap each other, the plane lost them: those of the side with the
+        larger material area (the union at a saddle), with the holes inside
+        them, are put on the plane (moved to ``z_p``), with a note. The
+        matching and the splits then run across the plane as on any other.
+        """
+        if self.sampler is None or self.n < 2:
+            return
+        todo = []
+        for p in range(1, self.n):
+            below = [self.secs[p - 1][k] for lo, up, _ in self._match(p - 1, False) if lo and not up for k in lo]
+            above = [self.secs[p + 1][k] for lo, up, _ in self._match(p, False) if up and not lo for k in up]
+            if below and above and overlap_matrix(below, above).max() > 0:
+                todo.append(p)
+        if not todo:
+            return
+        for frac in (0.125, 0.5, 1.0):  # as close to the plane as the slicer is clean
+            eps = [frac * min(self._resolution(p - 1), self._resolution(p)) for p in todo]
+            zq = np.array([z for p, e in zip(todo, eps) for z in (self.zs[p] - e, self.zs[p] + e)])
+            got = self.sampler(zq)
+            todo = [p for m, p in enumerate(todo) if not self._put_back(p, got[2 * m:2 * m + 2], zq[2 * m:2 * m + 2])]
+            if not todo:
+                break
+
+    def _put_back(self, p: int, got: list[list[Contour]], zq: np.ndarray) -> bool:
+        """Put the contours lost on plane ``p`` back from the slices ``got`` at ``zq`` (just below and
+        above it), if both show them (:meth:`_recover_lost`); whether they did."""
+        found = []
+        for cs, z in zip(got, zq):
+            if not cs or not all(c.closed for c in cs):
+                return False
+            label = f"layer {p} (z = {self.zs[p]:g} mm) contour lost, seen at z = {z:g} mm"
+            secs, parent = _sections(cs, z, self.n_poles, label, self.notes)
+            mine = [s for s in self.secs[p] if not s.hole]
+            new = [k for k, s in enumerate(secs) if not s.hole and _best_overlap(s, mine) is None]
+            keep = new + [k for k, s in enumerate(secs) if s.hole and parent[k] in new]
+            if not new:
+                return False
+            found.append(([secs[k] for k in keep], [parent[k] for k in keep], keep, z))
+        outs = [[s for s in f[0] if not s.hole] for f in found]
+        if not overlap_matrix(*outs).max() > 0:
+            return False
+        secs, parent, keep, z = max(found, key=lambda f: material_area(f[0]))
+        base = len(self.secs[p])
+        self.secs[p] = self.secs[p] + [s.at(self.zs[p]) for s in secs]
+        self.parent[p] = self.parent[p] + [None if q is None else base + keep.index(q) for q in parent]
+        self.notes.append(f"layer {p} (z = {self.zs[p]:g} mm): the slicer found no section for "
+                          f"{sum(not s.hole for s in secs)} contour(s) that the sections just below and "
+                          f"above it show (a saddle on the plane); those at z = {z:g} mm are used, "
+                          "moved onto the plane")
+        return True
+
     # -- main -------------------------------------------------------------------------
     def plan(self) -> list[SlabPlan]:
         """Plans of every slab, bottom to top (``self.notes`` says what was repaired or guessed)."""
         if self.sides == "vertical":
             return [self._vertical(i) for i in range(self.n)]
+        self._recover_lost()
         deg = 3 if self.sides == "curved" else 1
         comps = {hole: [self._match(i, hole) for i in range(self.n)] for hole in (False, True)}
         # cap requests
