@@ -591,70 +591,81 @@ class Planner:
         return kind
 
     # -- contours a plane lost ------------------------------------------------------
+    #: Share of the material just below and just above a plane that the plane must miss, on both
+    #: sides and in the same place, for its contours to count as lost (:meth:`_recover_lost`).
+    LOST_SHARE = 0.05
+
     def _recover_lost(self) -> None:
         """Put back on the planes the contours the slicer lost there.
 
         On a plane exactly at a saddle (where two loops touch: a torus on its
         side at ``|z| = R - r``, where its two sections merge into one) the
-        slicer can find no section at all, while sections a hair below and
-        above it are clean. The contours of the plane below then vanish in
-        the slab under it and those of the plane above in the slab over it,
-        as if the part ended there: it falls apart into bodies parted by a
-        slit of the bisection's resolution, and nothing else says so.
+        slicer can find no section, or only one of the two loops, while
+        sections a hair below and above it are clean. A contour of a
+        neighbouring plane then vanishes in the slab next to the plane, as if
+        the part ended there: it falls apart into bodies (or its ring is cut
+        open) at a slit of the bisection's resolution, and nothing else says so.
 
-        Where an outer contour of plane ``p - 1`` that vanishes in slab
-        ``p - 1`` and one of plane ``p + 1`` that vanishes in slab ``p``
-        overlap (seen along z), the cloud is sliced at ``z_p`` minus and plus
-        the bisection's resolution. If outer sections there that no outer
-        contour of plane ``p`` overlaps are found on both sides, and they
-        overlap each other, the plane lost them: those of the side with the
-        larger material area (the union at a saddle), with the holes inside
-        them, are put on the plane (moved to ``z_p``), with a note. The
-        matching and the splits then run across the plane as on any other.
+        A plane ``p`` is looked at where an outer contour of plane ``p - 1``
+        that vanishes in slab ``p - 1`` overlaps (seen along z) the material
+        of plane ``p + 1``, or one of plane ``p + 1`` that vanishes in slab
+        ``p`` that of plane ``p - 1``: the part goes on across the plane. The
+        cloud is sliced at ``z_p`` minus and plus a fraction of the bisection's
+        resolution; if the material there that plane ``p`` misses, below and
+        above, overlaps in more than ``LOST_SHARE`` of it, the plane lost
+        contours. The sections of the side with the more material (the union,
+        at a saddle) that overlap what it missed, with their holes, replace
+        the plane's outer contours they overlap (moved to ``z_p``), with a
+        note; the matching and the splits then run across the plane as on
+        any other.
         """
         if self.sampler is None or self.n < 2:
             return
         todo = []
         for p in range(1, self.n):
-            below = [self.secs[p - 1][k] for lo, up, _ in self._match(p - 1, False) if lo and not up for k in lo]
-            above = [self.secs[p + 1][k] for lo, up, _ in self._match(p, False) if up and not lo for k in up]
-            if below and above and overlap_matrix(below, above).max() > 0:
+            ends = [(self.secs[p - 1][k], p + 1) for lo, up, _ in self._match(p - 1, False) if lo and not up
+                    for k in lo]
+            ends += [(self.secs[p + 1][k], p - 1) for lo, up, _ in self._match(p, False) if up and not lo
+                     for k in up]
+            if any(not (region(sec) ^ _material(self.secs[q])).is_empty() for sec, q in ends):
                 todo.append(p)
-        if not todo:
-            return
-        for frac in (0.125, 0.5, 1.0):  # as close to the plane as the slicer is clean
+        for frac in (0.125, 0.5, 1.0):  # as close to the plane as the slicer is clean there
+            if not todo:
+                break
             eps = [frac * min(self._resolution(p - 1), self._resolution(p)) for p in todo]
             zq = np.array([z for p, e in zip(todo, eps) for z in (self.zs[p] - e, self.zs[p] + e)])
             got = self.sampler(zq)
             todo = [p for m, p in enumerate(todo) if not self._put_back(p, got[2 * m:2 * m + 2], zq[2 * m:2 * m + 2])]
-            if not todo:
-                break
 
     def _put_back(self, p: int, got: list[list[Contour]], zq: np.ndarray) -> bool:
         """Put the contours lost on plane ``p`` back from the slices ``got`` at ``zq`` (just below and
-        above it), if both show them (:meth:`_recover_lost`); whether they did."""
-        found = []
+        above it), if both show them (:meth:`_recover_lost`); whether they did (or need not)."""
+        probes = []
         for cs, z in zip(got, zq):
             if not cs or not all(c.closed for c in cs):
                 return False
-            label = f"layer {p} (z = {self.zs[p]:g} mm) contour lost, seen at z = {z:g} mm"
-            secs, parent = _sections(cs, z, self.n_poles, label, self.notes)
-            mine = [s for s in self.secs[p] if not s.hole]
-            new = [k for k, s in enumerate(secs) if not s.hole and _best_overlap(s, mine) is None]
-            keep = new + [k for k, s in enumerate(secs) if s.hole and parent[k] in new]
-            if not new:
-                return False
-            found.append(([secs[k] for k in keep], [parent[k] for k in keep], keep, z))
-        outs = [[s for s in f[0] if not s.hole] for f in found]
-        if not overlap_matrix(*outs).max() > 0:
-            return False
-        secs, parent, keep, z = max(found, key=lambda f: material_area(f[0]))
-        base = len(self.secs[p])
-        self.secs[p] = self.secs[p] + [s.at(self.zs[p]) for s in secs]
-        self.parent[p] = self.parent[p] + [None if q is None else base + keep.index(q) for q in parent]
-        self.notes.append(f"layer {p} (z = {self.zs[p]:g} mm): the slicer found no section for "
-                          f"{sum(not s.hole for s in secs)} contour(s) that the sections just below and "
-                          f"above it show (a saddle on the plane); those at z = {z:g} mm are used, "
+            secs, parent = _sections(cs, z, self.n_poles, f"layer {p} (z = {self.zs[p]:g} mm) lost contour, "
+                                     f"seen at z = {z:g} mm", self.notes)
+            probes.append((secs, parent, z))
+        here = _material(self.secs[p])
+        missed = [_material(secs) - here for secs, _, _ in probes]
+        lost = missed[0] ^ missed[1]
+        if lost.area() <= self.LOST_SHARE * min(_material(secs).area() for secs, _, _ in probes):
+            return True  # nothing lost: the part does end next to the plane
+        secs, parent, z = max(probes, key=lambda pr: material_area(pr[0]))
+        new = [k for k, s in enumerate(secs) if not s.hole and not (region(s) ^ lost).is_empty()]
+        new += [k for k, s in enumerate(secs) if s.hole and parent[k] in new]
+        put = [secs[k] for k in new]
+        gone = {k for k, s in enumerate(self.secs[p]) if not s.hole and _best_overlap(s, put) is not None}
+        gone |= {k for k, q in enumerate(self.parent[p]) if q in gone}
+        old = [k for k in range(len(self.secs[p])) if k not in gone]
+        idx = {k: n for n, k in enumerate(old)} | {k: len(old) + n for n, k in enumerate(new)}
+        self.secs[p] = [self.secs[p][k] for k in old] + [s.at(self.zs[p]) for s in put]
+        self.parent[p] = [None if self.parent[p][k] is None else idx.get(self.parent[p][k]) for k in old] + \
+            [None if parent[k] is None else idx[parent[k]] for k in new]
+        self.notes.append(f"layer {p} (z = {self.zs[p]:g} mm): the slicer lost {lost.area():.4g} mm^2 of the "
+                          f"section that the slices just below and above it show (a saddle on the plane?); "
+                          f"{len(gone)} of its contours replaced by {len(put)} sliced at z = {z:g} mm, "
                           "moved onto the plane")
         return True
 
