@@ -123,6 +123,8 @@ class Part:
         self.timings = timings
         self.frame = frame or {}
         self.notes = notes or []
+        self.warnings: list[str] = []  # what makes the part suspect (build.check_part)
+        self._deviation: tuple | None = None
         self._mesh_cache: dict[float, Any] = {}
         self._body_mesh: tuple | None = None
 
@@ -204,11 +206,16 @@ class Part:
         """
         from .kernel.deviation import deviation_report
 
+        if self._deviation is not None and self._deviation[0] is cloud and self._deviation[1] is self.manifold:
+            return self._deviation[2]  # measured once (check_part), reported again
         pts = cloud.points if isinstance(cloud, Cloud) else np.asarray(cloud, float)
         t = time.perf_counter()
         v, f = self._arrays(None)
-        rep = deviation_report(pts, v, f, self.planes, [s.name for s in self.slabs], self.volume)
+        rep = deviation_report(pts, v, f, self.planes, [s.name for s in self.slabs], self.volume,
+                               [s.index for s in self.slabs])
         self.timings["deviation"] = time.perf_counter() - t
+        if isinstance(cloud, Cloud):
+            self._deviation = (cloud, self.manifold, rep)
         return rep
 
 
@@ -259,7 +266,8 @@ def _planes(zmin: float, zmax: float, layer_height, layers, z_start) -> np.ndarr
 
 def build_part(source, *, layer_height: float | None = None, layers: int | None = None,
                sides: Sides = "slanted", vertical: Vertical = "mid", params: BuildParams | None = None,
-               progress: ProgressFn = None, z_start: float | None = None, slice_params=None) -> Part:
+               progress: ProgressFn = None, z_start: float | None = None, slice_params=None,
+               strict: bool = False) -> Part:
     """Build a thick-layer part from a point cloud.
 
     Parameters
@@ -287,6 +295,11 @@ def build_part(source, *, layer_height: float | None = None, layers: int | None 
     slice_params : SliceParams, optional
         For the slicer made when ``source`` is a cloud (default: defaults
         with ``close_gaps=True``, since a solid needs closed contours).
+    strict : bool
+        Raise :class:`~thicklayer.errors.PartCheckError` instead of returning a
+        part that :func:`check_part` finds suspect (one that leaves out a share of
+        the cloud, or whose bodies or handles are not the cloud's). Without it
+        the part comes back with ``Part.warnings`` saying so.
 
     Returns
     -------
@@ -371,7 +384,9 @@ def build_part(source, *, layer_height: float | None = None, layers: int | None 
     withdrawn = {n for b in built for n in b.plan.withdrawn}  # fuses the kernel refused (kernel.slabs)
     notes = plane_notes + [n for n in planner.notes if n not in withdrawn] + [n for b in built for n in b.plan.notes] \
         + void_notes(body)
-    return Part(slabs, body, zs, sides, vertical, params, timings, frame, notes)
+    part = Part(slabs, body, zs, sides, vertical, params, timings, frame, notes)
+    check_part(part, source if sampler is not None else None, planes, strict)
+    return part
 
 
 def void_notes(body) -> list[str]:
@@ -394,3 +409,75 @@ def void_notes(body) -> list[str]:
                          f"y {lo[1]:.4g} to {hi[1]:.4g}, z {lo[2]:.4g} to {hi[2]:.4g} mm: a hole capped in two "
                          "slabs, or a cavity the scan shows closed")
     return notes
+
+
+#: Share of the cloud a part may leave out (:func:`check_part`) before it is suspect: a few
+#: stray points (noise, a scanner's outliers) are not a missing piece.
+LEFT_OUT_SHARE = 0.01
+
+
+def check_part(part: Part, slicer, planes: list | None = None, strict: bool = False) -> list[str]:
+    """What makes a built part suspect, in ``part.warnings`` (and raised under ``strict``).
+
+    * **The share of the cloud it leaves out**: points farther from the part
+      than half a slab plus the slicer's separation (a vertical-sided slab, the
+      staircase, lies up to half a slab from a gently sloping surface; points
+      within the separation are one surface to the slicer), and points in no
+      slab of the part (beyond the end planes, or in a slab left out) farther
+      than the separation. Above ``LEFT_OUT_SHARE`` of the cloud, a part is
+      missing (a piece the contours did not catch).
+    * **Its topology against the cloud's**: the union's closed shells (bodies
+      and sealed voids, :attr:`Part.shells`) and their handles (the sum of their
+      genera) against the components and cycles of the cloud's own graph over
+      the slabs (:func:`thicklayer.core.topology.cloud_topology`, linked at the
+      slicer's separation). A part that falls apart where the cloud does not,
+      or closes a ring the cloud has open (or opens one), is named; the plane
+      contours' graph (:func:`~thicklayer.core.topology.contour_topology`)
+      tells whether the slicer's contours had already lost the connection.
+
+    ``slicer``: the Slicer the part was built from (its cloud, tree and
+    separation); None (contours given) checks nothing.
+    """
+    sep = getattr(getattr(slicer, "params", None), "separation", None)
+    if slicer is None or not hasattr(slicer, "cloud") or sep is None:
+        return []
+    from .core.topology import cloud_topology, contour_topology
+    from .errors import PartCheckError
+
+    cloud = slicer.cloud
+    pts = np.asarray(cloud.points, float)
+    sep = float(sep)
+    far = 0.5 * part.layer_height + sep
+    rep = part.deviation(cloud)
+    d = rep.distances
+    nowhere = (rep.slab_of_point < 0) | (rep.slab_of_point >= len(part.slabs))
+    left = (d > far) | (nowhere & (d > sep))
+    warnings = []
+    share = float(left.mean()) if len(d) else 0.0
+    if share > LEFT_OUT_SHARE:
+        where = pts[left, 2]
+        warnings.append(f"the part leaves out {int(left.sum()):,} of the cloud's {len(d):,} points "
+                        f"({100 * share:.1f} %, z {where.min():.4g} to {where.max():.4g} mm): farther than "
+                        f"{far:.3g} mm from it (half a slab plus the slicer's separation), or in no slab "
+                        f"({int(nowhere.sum()):,} points, {len(part.slabs)} slabs on {len(part.planes) - 1} "
+                        "plane intervals)")
+    shells = part.shells
+    bodies = sum(1 for s in shells if s["volume"] > 0)
+    handles = sum(int(s["genus"]) for s in shells)
+    want = cloud_topology(pts, part.planes, sep, tree=getattr(slicer, "tree", None))
+    if len(shells) != want.components or handles != want.handles:
+        seen = contour_topology(planes) if planes is not None else None
+        why = ""
+        if seen is not None and seen.components > want.components:
+            why = (f"; the contours on the planes make {seen.components} separate pieces: a plane lost "
+                   "(part of) a section the cloud has")
+        warnings.append(f"the part is {bodies} bod{'y' if bodies == 1 else 'ies'} with {len(shells) - bodies} "
+                        f"sealed void(s) and {handles} handle(s) (genus), but the cloud, linked at its "
+                        f"separation {sep:.3g} mm over the slabs, is {want.components} closed surface(s) with "
+                        f"{want.handles} handle(s){why}")
+    part.warnings = warnings
+    if strict and warnings:
+        raise PartCheckError("the part does not match the cloud: " + "; and ".join(warnings),
+                             hint="see the notes; try another layer height or z_start, or build without the "
+                                  "strict check to keep the part with these warnings")
+    return warnings

@@ -134,6 +134,15 @@ LAYERS = [
 ]
 
 
+#: The part's checks against its cloud (build, sheets, gcode, assembly).
+CHECKS = [
+    ("strict", Annotated[bool, _opt("--strict", panel="Checks",
+                                    help="Fail (exit 3, nothing written) instead of warning when the part "
+                                         "leaves out more than 1 % of the cloud, or falls apart into more "
+                                         "bodies (or has other handles) than the cloud shows.")], False),
+]
+
+
 @dataclass(frozen=True)
 class SlicerOption:
     """One command-line override of a :class:`~thicklayer.core.slicer.SliceParams` field."""
@@ -221,6 +230,8 @@ class Options:
     z_start: float | None = None
     slicer: dict[str, Any] = field(default_factory=dict)  # only the overrides given
     command: str = ""
+    strict: bool = False
+    warnings: list[str] = field(default_factory=list)  # the part's (build.check_part), printed by emit
 
     def slice_params(self):
         from .core.slicer import SliceParams
@@ -430,12 +441,18 @@ def write_json_atomic(path: str | os.PathLike, data: Any, indent: int | None = 1
 
 
 def emit(opts: Options, summary: dict[str, Any], lines: list[str]) -> None:
-    """Print the result: ``summary`` as JSON with ``--json``, else ``lines`` (unless ``--quiet``)."""
+    """Print the result: ``summary`` as JSON with ``--json``, else ``lines`` (unless ``--quiet``);
+    then the part's warnings, loud, on stderr (also with ``--quiet``; in the JSON as ``warnings``)."""
+    if opts.warnings:
+        summary = {**summary, "warnings": list(opts.warnings)}
     if opts.json_out:
         sys.stdout.write(json.dumps(summary, indent=2, allow_nan=False) + "\n")
     elif not opts.quiet:
         sys.stdout.write("\n".join(lines) + "\n")
     sys.stdout.flush()
+    for w in opts.warnings:
+        sys.stderr.write(f"thicklayer: WARNING: {_one_line(w)} (--strict makes this an error)\n")
+    sys.stderr.flush()
 
 
 _STAGE_LABELS = {
@@ -716,7 +733,7 @@ def info_command(cloud: CloudArg, opts: Options):
 
 
 @app.command("build")
-@with_options(LAYERS, READING, SLICER, OUTPUT)
+@with_options(LAYERS, READING, SLICER, CHECKS, OUTPUT)
 def build_command(
     cloud: CloudArg,
     output: Annotated[Path, typer.Option("--output", "-o", metavar="PART.step", show_default=False,
@@ -826,8 +843,11 @@ def _build(slicer, h: float, opts: Options, sides: Sides, vertical: Vertical, ba
 
         from .kernel import occ  # noqa: F401
     from .build import build_part
-    return build_part(slicer, layer_height=h if opts.layers is None else None, layers=opts.layers,
-                      sides=sides.value, vertical=vertical.value, progress=bars, z_start=opts.z_start)
+    part = build_part(slicer, layer_height=h if opts.layers is None else None, layers=opts.layers,
+                      sides=sides.value, vertical=vertical.value, progress=bars, z_start=opts.z_start,
+                      strict=opts.strict)
+    opts.warnings = list(part.warnings)
+    return part
 
 
 def _topology(summary: dict[str, Any]) -> str:

@@ -39,3 +39,8 @@ class LoftError(ThickLayerError, RuntimeError):
 
 class ExportError(ThickLayerError, RuntimeError):
     """An output file could not be written or read back."""
+
+
+class PartCheckError(LoftError):
+    """A part was built but fails a check against its cloud (``strict``: it leaves out a share of
+    the cloud, or its bodies or handles are not the cloud's)."""

@@ -112,7 +112,7 @@ def register(app: typer.Typer) -> None:
     from .. import cli as base
 
     @app.command("sheets")
-    @base.with_options(base.LAYERS, base.READING, base.SLICER, DOWELS, base.OUTPUT)
+    @base.with_options(base.LAYERS, base.READING, base.SLICER, DOWELS, base.CHECKS, base.OUTPUT)
     def sheets_command(
         cloud: base.CloudArg,
         output: OutDir,
@@ -167,7 +167,7 @@ def register(app: typer.Typer) -> None:
         _finish(base, opts, summary, lines, reg, t0)
 
     @app.command("gcode")
-    @base.with_options(base.LAYERS, base.READING, base.SLICER, DOWELS, base.OUTPUT)
+    @base.with_options(base.LAYERS, base.READING, base.SLICER, DOWELS, base.CHECKS, base.OUTPUT)
     def gcode_command(
         cloud: base.CloudArg,
         output: OutDir,
@@ -294,7 +294,7 @@ def register(app: typer.Typer) -> None:
         _finish(base, opts, summary, lines, reg, t0)
 
     @app.command("assembly")
-    @base.with_options(base.LAYERS, base.READING, base.SLICER, DOWELS, base.OUTPUT)
+    @base.with_options(base.LAYERS, base.READING, base.SLICER, DOWELS, base.CHECKS, base.OUTPUT)
     def assembly_command(
         cloud: base.CloudArg,
         output: Annotated[Path, typer.Option("--output", "-o", metavar="PART.step", show_default=False,

@@ -166,7 +166,8 @@ class DeviationReport:
     distances : (n,) float64, mm
         Per point.
     slab_of_point : (n,) int64
-        Slab index of each point (-1 below the first plane, len(slabs) above the last).
+        Slab index of each point (-1 below the first slab, len(slabs) above the last or in a
+        slab the part left out).
     """
 
     overall: dict[str, Any]
@@ -209,18 +210,33 @@ class DeviationReport:
 
 
 def deviation_report(points: np.ndarray, vertices: np.ndarray, triangles: np.ndarray,
-                     planes: np.ndarray, names: list[str], volume: float) -> DeviationReport:
-    """Distances of ``points`` (n, 3) to the mesh, binned per slab by the plane heights ``planes``."""
+                     planes: np.ndarray, names: list[str], volume: float,
+                     index: list[int] | None = None) -> DeviationReport:
+    """Distances of ``points`` (n, 3) to the mesh, binned per slab by the plane heights ``planes``.
+
+    ``index`` gives the plane index of each named slab (default ``0, 1, ...``): a part that left
+    out a slab (no contour to build it on) has fewer slabs than planes. ``overall`` also counts
+    ``outside_planes`` (points beyond the first or last plane) and ``outside_slabs`` (points in
+    no slab of the part: those, and the points of slabs left out).
+    """
     d = point_mesh_distance(points, vertices, triangles)
     z = np.asarray(points, float)[:, 2]
-    slab = np.searchsorted(planes, z, side="right") - 1
-    slab = np.where(z == planes[-1], len(planes) - 2, slab)
-    slab = np.clip(slab, -1, len(planes) - 1)
+    planes = np.asarray(planes, float)
+    index = list(range(len(names))) if index is None else [int(i) for i in index]
+    plane = np.searchsorted(planes, z, side="right") - 1
+    plane = np.where(z == planes[-1], len(planes) - 2, plane)
+    beyond = (plane < 0) | (plane >= len(planes) - 1)
+    at = np.full(len(planes) + 1, len(names))  # plane interval (shifted by one) -> slab, or none
+    at[0] = -1
+    at[np.array(index, int) + 1] = np.arange(len(names))
+    slab = at[np.clip(plane, -1, len(planes) - 1) + 1]
+    slab = np.where(plane < (index[0] if index else 0), -1, slab)
     per = []
-    for i, name in enumerate(names):
-        s = _stats(d[slab == i])
-        s.update(index=i, name=name, z0=float(planes[i]), z1=float(planes[i + 1]))
+    for k, (i, name) in enumerate(zip(index, names)):
+        s = _stats(d[slab == k])
+        s.update(index=k, name=name, z0=float(planes[i]), z1=float(planes[i + 1]))
         per.append(s)
     overall = _stats(d)
-    overall["outside_planes"] = int(((slab < 0) | (slab >= len(names))).sum())
+    overall["outside_planes"] = int(beyond.sum())
+    overall["outside_slabs"] = int(((slab < 0) | (slab >= len(names))).sum())
     return DeviationReport(overall, per, float(volume), d, slab)

@@ -35,7 +35,7 @@ from OCP.TopoDS import TopoDS, TopoDS_Shape
 from OCP.TopTools import TopTools_ListOfShape
 
 from ..errors import LoftError
-from .patches import PieceSpec, SidePatch, SolidSpec
+from .patches import PieceSpec, SidePatch, SolidSpec, retry_hint
 
 
 # -- geometry ----------------------------------------------------------------
@@ -180,7 +180,7 @@ def piece_solid(piece: PieceSpec, sew_tolerance: float, rel_tol: float, abs_tol:
     ``rel_tol`` (plus ``abs_tol`` mm^3): a face built inside out or a shell
     sewn wrong shows there.
     """
-    hint = "try sides='slanted', another layer height, or check the contours of this layer"
+    hint = retry_hint([piece], "another layer height, or check the contours of this layer")
     sew = BRepBuilderAPI_Sewing(sew_tolerance)
     for patch in [piece.outer, *piece.holes]:
         sew.Add(_side_face(patch, sew_tolerance))

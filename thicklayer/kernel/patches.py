@@ -307,6 +307,13 @@ class PieceSpec:
         return self.outer.volume() - sum(p.volume() for p in self.holes)
 
 
+def retry_hint(pieces: list[PieceSpec], what: str = "another layer height or z_start") -> str:
+    """What to try when a solid of these pieces fails: ``sides='slanted'`` only where a side is
+    curved (a slanted or vertical build told to use slanted sides would try the same again)."""
+    curved = any(p.outer.v_degree > 1 or any(h.v_degree > 1 for h in p.holes) for p in pieces)
+    return f"try sides='slanted' or {what}" if curved else f"try {what}"
+
+
 @dataclass
 class SolidSpec:
     """One solid of one slab: the union of ``adds``, pieces that touch only on planes.

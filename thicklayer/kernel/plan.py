@@ -639,7 +639,7 @@ class Planner:
 
     def _put_back(self, p: int, got: list[list[Contour]], zq: np.ndarray) -> bool:
         """Put the contours lost on plane ``p`` back from the slices ``got`` at ``zq`` (just below and
-        above it), if both show them (:meth:`_recover_lost`); whether they did (or need not)."""
+        above it), if both show them (:meth:`_recover_lost`); whether they did."""
         probes = []
         for cs, z in zip(got, zq):
             if not cs or not all(c.closed for c in cs):
@@ -651,7 +651,7 @@ class Planner:
         missed = [_material(secs) - here for secs, _, _ in probes]
         lost = missed[0] ^ missed[1]
         if lost.area() <= self.LOST_SHARE * min(_material(secs).area() for secs, _, _ in probes):
-            return True  # nothing lost: the part does end next to the plane
+            return False  # nothing lost here (the part may end next to the plane): look farther out
         secs, parent, z = max(probes, key=lambda pr: material_area(pr[0]))
         new = [k for k, s in enumerate(secs) if not s.hole and not (region(s) ^ lost).is_empty()]
         new += [k for k, s in enumerate(secs) if s.hole and parent[k] in new]

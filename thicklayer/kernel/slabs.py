@@ -19,6 +19,7 @@ from ..errors import LoftError
 from ..progress import ProgressFn, report
 from .mesh import spec_mesh
 from .params import BuildParams
+from .patches import retry_hint
 from .plan import SlabPlan
 from .timeout import KernelProcess
 from .union import mesh_volume
@@ -162,4 +163,4 @@ def check_slab_volume(slab: BuiltSlab, params: BuildParams, where: str) -> str |
         raise LoftError(f"{where}: slab volume {v:.6g} mm^3 differs from the prismatoid estimate "
                         f"h/6 (A0 + 4 Am + A1) = {p:.6g} mm^3 of its sections by {100 * (v / p - 1):+.1f} % "
                         "(a twisted or wrongly matched loft)",
-                        hint="try sides='slanted', another layer height or z_start")
+                        hint=retry_hint([piece for spec in slab.plan.specs for piece in spec.adds]))
