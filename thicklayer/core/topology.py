@@ -42,7 +42,7 @@ from scipy.spatial import cKDTree
 from .contours import point_in_polygon
 
 #: Neighbours per point that may link it to another (within the radius) in the cloud's graph.
-CLOUD_NEIGHBOURS = 10
+CLOUD_NEIGHBOURS = 16
 #: A piece of the cloud holding fewer points than this share of the cloud (and fewer than
 #: ``MIN_PIECE_POINTS``) is noise, not a surface: it is left out of the graph.
 MIN_SHARE = 0.002
@@ -111,8 +111,9 @@ def cloud_topology(points: np.ndarray, planes: np.ndarray, radius: float,
     size = np.bincount(piece[inside], minlength=piece.max() + 1)
     small = max(MIN_PIECE_POINTS, MIN_SHARE * int(inside.sum()))
     big = size >= min(small, size.max(initial=0))
-    # edges: pieces of neighbouring slabs that a link joins
-    cross = ~same
+    # edges: pieces of neighbouring slabs that a link joins (a link that skips a slab thinner than
+    # the radius would close a cycle around the pieces of the slab between)
+    cross = np.abs(slab[a] - slab[b]) == 1
     pa, pb = piece[a[cross]], piece[b[cross]]
     pair = big[pa] & big[pb]
     e = np.unique(np.sort(np.stack([pa[pair], pb[pair]], axis=1), axis=1), axis=0) \
@@ -151,7 +152,12 @@ def contour_topology(planes: list[list], samples: int = CONTOUR_SAMPLES) -> Topo
     planes : list of list of Contour
         Each plane's contours, bottom to top (open contours are left out: no slab is built on one).
     """
-    polys = [[(c.sample(samples), bool(c.hole)) for c in cs if c.closed] for cs in planes]
+    return polygon_topology([[(c.sample(samples), bool(c.hole)) for c in cs if c.closed] for cs in planes])
+
+
+def polygon_topology(polys: list[list[tuple[np.ndarray, bool]]]) -> Topology:
+    """:func:`contour_topology` of closed polygons: per plane, bottom to top, ``(points (k, 2) mm,
+    hole)`` of each contour."""
     total = {}
     for hole in (False, True):
         ids = [[k for k, (_, h) in enumerate(ps) if h == hole] for ps in polys]
