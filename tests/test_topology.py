@@ -142,7 +142,8 @@ def test_a_torus_with_planes_on_its_saddles_is_one_body_of_genus_one(sides):
     # planes at z = -(R - r) and +(R - r) exactly: there the two sections merge into one
     part = build_part(Cloud(pts), layer_height=(2 * (R - r)) / 6, z_start=-(R - r), sides=sides)
     assert part.bodies == 1 and part.genus == 1
-    assert part.volume == pytest.approx(2 * np.pi ** 2 * R * r * r, rel=0.03)
+    # ruled sides cut the tube's chords: 9.3 mm slabs on a 12 mm tube lose up to about 5 %
+    assert part.volume == pytest.approx(2 * np.pi ** 2 * R * r * r, rel=0.06 if sides == "slanted" else 0.03)
     assert part.warnings == []
 
 
