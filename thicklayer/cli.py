@@ -808,6 +808,9 @@ def build_command(
               f"p95 {o['p95']:.3f} mm, max {o['max']:.3f} mm"]
     if o.get("outside_planes"):
         lines.append(f"  {o['outside_planes']:,} of them lie beyond the first or last plane (not in any slab)")
+    if o.get("outside_slabs", 0) > o.get("outside_planes", 0):
+        lines.append(f"  {o['outside_slabs'] - o.get('outside_planes', 0):,} of them lie in slabs the part left out "
+                     "(no contour to build them on)")
     # what the build repaired or estimated (a cap guessed, a side made ruled, a contour not built)
     lines += [f"note: {n}" for n in part.notes]
     lines += ["", deviation.table(), ""]
