@@ -659,10 +659,11 @@ class Planner:
         gone = {k for k, s in enumerate(self.secs[p]) if not s.hole and _best_overlap(s, put) is not None}
         gone |= {k for k, q in enumerate(self.parent[p]) if q in gone}
         old = [k for k in range(len(self.secs[p])) if k not in gone]
-        idx = {k: n for n, k in enumerate(old)} | {k: len(old) + n for n, k in enumerate(new)}
+        kept = {k: n for n, k in enumerate(old)}  # new index of a kept contour of the plane
+        added = {k: len(old) + n for n, k in enumerate(new)}  # and of a section put on it
         self.secs[p] = [self.secs[p][k] for k in old] + [s.at(self.zs[p]) for s in put]
-        self.parent[p] = [None if self.parent[p][k] is None else idx.get(self.parent[p][k]) for k in old] + \
-            [None if parent[k] is None else idx[parent[k]] for k in new]
+        self.parent[p] = [None if self.parent[p][k] is None else kept.get(self.parent[p][k]) for k in old] + \
+            [None if parent[k] is None else added[parent[k]] for k in new]
         self.notes.append(f"layer {p} (z = {self.zs[p]:g} mm): the slicer lost {lost.area():.4g} mm^2 of the "
                           f"section that the slices just below and above it show (a saddle on the plane?); "
                           f"{len(gone)} of its contours replaced by {len(put)} sliced at z = {z:g} mm, "
