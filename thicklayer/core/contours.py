@@ -679,11 +679,6 @@ def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight
                 length *= float(weighty.max() - weighty.min())
                 csel &= ends
             cpos, cwt, cu = cpos_all[csel], cwt_all[csel], best_u[csel]
-            if is_closed and not closed:
-                # a gap closed on request gets its chord's share of the periodic parameter: without
-                # it the walk's two ends meet at one parameter and the fit loops back on itself there
-                # (a closed contour that crosses itself, dropped: no section at all on the plane)
-                cu = cu * (length / (length + float(np.linalg.norm(poly[-1] - poly[0]))))
             if len(cpos) < 8 or length < min_feature:
                 continue
             sel = csel[vinv]
