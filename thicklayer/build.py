@@ -30,7 +30,10 @@ Holes run through every slab; contours that split or merge between two
 planes are matched by overlap and built as pieces below and above the height
 where they change; contours that end inside a slab are capped flat where they
 vanish. See :mod:`thicklayer.kernel.plan` for the details, and
-``Part.notes`` for what a build repaired or estimated.
+``Part.notes`` for what a build repaired or estimated. The built part is
+checked against its cloud (:func:`check_part`: the share of the cloud it
+leaves out, its bodies and handles against the cloud's own connectivity);
+``Part.warnings`` says where it differs, and ``strict=True`` raises instead.
 
 Outputs
 -------

@@ -37,6 +37,11 @@ left out.
   sections lose just short of ``z_s`` ends with its side there, open (a
   cavity open to below stays open), with a note.
 
+A plane exactly at a saddle (where two loops touch) can get no section, or
+only part of one, from the slicer while the slices a hair beside it are clean:
+the lost contours are put back from there (:meth:`Planner._recover_lost`),
+else the part falls apart at a slit on that plane.
+
 A hole that starts or ends inside a piece splits the piece at that height,
 so no solid ever needs a boolean cut. Contours that cross themselves are
 replaced by their outline, and sides that would cross themselves near a cap
