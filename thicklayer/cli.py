@@ -889,6 +889,7 @@ def build_summary(part, deviation, slicer, cloud, files: dict[str, str], wall: f
         "slicer_params": slicer.resolved,
         "build_params": part.params.to_dict(),
         "notes": list(part.notes),
+        "warnings": list(getattr(part, "warnings", [])),
         "timings_s": {**part.timings, "wall": wall},
     }
 
