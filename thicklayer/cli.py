@@ -140,6 +140,15 @@ LAYERS = [
 ]
 
 
+#: The part's checks against its cloud (build, sheets, gcode, assembly).
+CHECKS = [
+    ("strict", Annotated[bool, _opt("--strict", panel="Checks",
+                                    help="Fail (exit 3, nothing written) instead of warning when the part "
+                                         "leaves out more than 1 % of the cloud, or falls apart into more "
+                                         "bodies (or has other handles) than the cloud shows.")], False),
+]
+
+
 @dataclass(frozen=True)
 class SlicerOption:
     """One command-line override of a :class:`~thicklayer.core.slicer.SliceParams` field."""
@@ -227,6 +236,8 @@ class Options:
     z_start: float | None = None
     slicer: dict[str, Any] = field(default_factory=dict)  # only the overrides given
     command: str = ""
+    strict: bool = False
+    warnings: list[str] = field(default_factory=list)  # the part's (build.check_part), printed by emit
 
     def slice_params(self):
         from .core.slicer import SliceParams
@@ -450,12 +461,18 @@ def write_json_atomic(path: str | os.PathLike, data: Any, indent: int | None = 1
 
 
 def emit(opts: Options, summary: dict[str, Any], lines: list[str]) -> None:
-    """Print the result: ``summary`` as JSON with ``--json``, else ``lines`` (unless ``--quiet``)."""
+    """Print the result: ``summary`` as JSON with ``--json``, else ``lines`` (unless ``--quiet``);
+    then the part's warnings, loud, on stderr (also with ``--quiet``; in the JSON as ``warnings``)."""
+    if opts.warnings:
+        summary = {**summary, "warnings": list(opts.warnings)}
     if opts.json_out:
         sys.stdout.write(json.dumps(summary, indent=2, allow_nan=False) + "\n")
     elif not opts.quiet:
         sys.stdout.write("\n".join(lines) + "\n")
     sys.stdout.flush()
+    for w in opts.warnings:
+        sys.stderr.write(f"thicklayer: WARNING: {_one_line(w)} (--strict makes this an error)\n")
+    sys.stderr.flush()
 
 
 _STAGE_LABELS = {
@@ -757,7 +774,7 @@ def info_command(cloud: CloudArg, opts: Options):
 
 
 @app.command("build")
-@with_options(LAYERS, READING, SLICER, OUTPUT)
+@with_options(LAYERS, READING, SLICER, CHECKS, OUTPUT)
 def build_command(
     cloud: CloudArg,
     output: Annotated[Path, typer.Option("--output", "-o", metavar="PART.step", show_default=False,
@@ -850,6 +867,9 @@ def build_command(
               f"p95 {o['p95']:.3f} mm, max {o['max']:.3f} mm"]
     if o.get("outside_planes"):
         lines.append(f"  {o['outside_planes']:,} of them lie beyond the first or last plane (not in any slab)")
+    if o.get("outside_slabs", 0) > o.get("outside_planes", 0):
+        lines.append(f"  {o['outside_slabs'] - o.get('outside_planes', 0):,} of them lie in slabs the part left out "
+                     "(no contour to build them on)")
     # what the build repaired or estimated (a cap guessed, a side made ruled, a contour not built)
     lines += [f"note: {n}" for n in part.notes]
     lines += ["", deviation.table(), ""]
@@ -886,10 +906,14 @@ def _build(slicer, h: float, opts: Options, sides: Sides, vertical: Vertical, ba
         from .kernel import occ  # noqa: F401
     from .build import build_part
     if tolerance is not None or stock is not None:
-        return build_part(slicer, layers=opts.layers, tolerance=tolerance, stock=stock, sides=sides.value,
-                          vertical=vertical.value, progress=bars, z_start=opts.z_start)
-    return build_part(slicer, layer_height=h if opts.layers is None else None, layers=opts.layers,
-                      sides=sides.value, vertical=vertical.value, progress=bars, z_start=opts.z_start)
+        part = build_part(slicer, layers=opts.layers, tolerance=tolerance, stock=stock, sides=sides.value,
+                          vertical=vertical.value, progress=bars, z_start=opts.z_start, strict=opts.strict)
+    else:
+        part = build_part(slicer, layer_height=h if opts.layers is None else None, layers=opts.layers,
+                          sides=sides.value, vertical=vertical.value, progress=bars, z_start=opts.z_start,
+                          strict=opts.strict)
+    opts.warnings = list(part.warnings)
+    return part
 
 
 def parse_stock(text: str | None) -> list[float] | None:
@@ -979,6 +1003,7 @@ def build_summary(part, deviation, slicer, cloud, files: dict[str, str], wall: f
         "slicer_params": slicer.resolved,
         "build_params": part.params.to_dict(),
         "notes": list(part.notes),
+        "warnings": list(getattr(part, "warnings", [])),
         "timings_s": {**part.timings, "wall": wall},
     }
 

@@ -133,7 +133,7 @@ def register(app: typer.Typer) -> None:
     slicer = _slicer_options(base)
 
     @app.command("sheets")
-    @base.with_options(base.LAYERS, base.READING, slicer, DOWELS, base.OUTPUT)
+    @base.with_options(base.LAYERS, base.READING, slicer, DOWELS, base.CHECKS, base.OUTPUT)
     def sheets_command(
         cloud: base.CloudArg,
         output: OutDir,
@@ -188,7 +188,7 @@ def register(app: typer.Typer) -> None:
         _finish(base, opts, summary, lines, reg, t0)
 
     @app.command("gcode")
-    @base.with_options(base.LAYERS, base.READING, slicer, DOWELS, base.OUTPUT)
+    @base.with_options(base.LAYERS, base.READING, slicer, DOWELS, base.CHECKS, base.OUTPUT)
     def gcode_command(
         cloud: base.CloudArg,
         output: OutDir,
@@ -330,7 +330,7 @@ def register(app: typer.Typer) -> None:
         _finish(base, opts, summary, lines, reg, t0)
 
     @app.command("assembly")
-    @base.with_options(base.LAYERS, base.READING, slicer, DOWELS, base.OUTPUT)
+    @base.with_options(base.LAYERS, base.READING, slicer, DOWELS, base.CHECKS, base.OUTPUT)
     def assembly_command(
         cloud: base.CloudArg,
         output: Annotated[Path, typer.Option("--output", "-o", metavar="PART.step", show_default=False,

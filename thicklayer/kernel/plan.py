@@ -37,6 +37,11 @@ left out.
   sections lose just short of ``z_s`` ends with its side there, open (a
   cavity open to below stays open), with a note.
 
+A plane exactly at a saddle (where two loops touch) can get no section, or
+only part of one, from the slicer while the slices a hair beside it are clean:
+the lost contours are put back from there (:meth:`Planner._recover_lost`),
+else the part falls apart at a slit on that plane.
+
 A hole that starts or ends inside a piece splits the piece at that height,
 so no solid ever needs a boolean cut. Contours that cross themselves are
 replaced by their outline, and sides that would cross themselves near a cap
@@ -599,11 +604,92 @@ class Planner:
             st["above"].insert(0, m)
         return kind
 
+    # -- contours a plane lost ------------------------------------------------------
+    #: Share of the material just below and just above a plane that the plane must miss, on both
+    #: sides and in the same place, for its contours to count as lost (:meth:`_recover_lost`).
+    LOST_SHARE = 0.05
+
+    def _recover_lost(self) -> None:
+        """Put back on the planes the contours the slicer lost there.
+
+        On a plane exactly at a saddle (where two loops touch: a torus on its
+        side at ``|z| = R - r``, where its two sections merge into one) the
+        slicer can find no section, or only one of the two loops, while
+        sections a hair below and above it are clean. A contour of a
+        neighbouring plane then vanishes in the slab next to the plane, as if
+        the part ended there: it falls apart into bodies (or its ring is cut
+        open) at a slit of the bisection's resolution, and nothing else says so.
+
+        A plane ``p`` is looked at where an outer contour of plane ``p - 1``
+        that vanishes in slab ``p - 1`` overlaps (seen along z) the material
+        of plane ``p + 1``, or one of plane ``p + 1`` that vanishes in slab
+        ``p`` that of plane ``p - 1``: the part goes on across the plane. The
+        cloud is sliced at ``z_p`` minus and plus a fraction of the bisection's
+        resolution; if the material there that plane ``p`` misses, below and
+        above, overlaps in more than ``LOST_SHARE`` of it, the plane lost
+        contours. The sections of the side with the more material (the union,
+        at a saddle) that overlap what it missed, with their holes, replace
+        the plane's outer contours they overlap (moved to ``z_p``), with a
+        note; the matching and the splits then run across the plane as on
+        any other.
+        """
+        if self.sampler is None or self.n < 2:
+            return
+        todo = []
+        for p in range(1, self.n):
+            ends = [(self.secs[p - 1][k], p + 1) for lo, up, _ in self._match(p - 1, False) if lo and not up
+                    for k in lo]
+            ends += [(self.secs[p + 1][k], p - 1) for lo, up, _ in self._match(p, False) if up and not lo
+                     for k in up]
+            if any(not (region(sec) ^ _material(self.secs[q])).is_empty() for sec, q in ends):
+                todo.append(p)
+        for frac in (0.125, 0.5, 1.0):  # as close to the plane as the slicer is clean there
+            if not todo:
+                break
+            eps = [frac * min(self._resolution(p - 1), self._resolution(p)) for p in todo]
+            zq = np.array([z for p, e in zip(todo, eps) for z in (self.zs[p] - e, self.zs[p] + e)])
+            got = self.sampler(zq)
+            todo = [p for m, p in enumerate(todo) if not self._put_back(p, got[2 * m:2 * m + 2], zq[2 * m:2 * m + 2])]
+
+    def _put_back(self, p: int, got: list[list[Contour]], zq: np.ndarray) -> bool:
+        """Put the contours lost on plane ``p`` back from the slices ``got`` at ``zq`` (just below and
+        above it), if both show them (:meth:`_recover_lost`); whether they did."""
+        probes = []
+        for cs, z in zip(got, zq):
+            if not cs or not all(c.closed for c in cs):
+                return False
+            secs, parent = _sections(cs, z, self.n_poles, f"layer {p} (z = {self.zs[p]:g} mm) lost contour, "
+                                     f"seen at z = {z:g} mm", self.notes)
+            probes.append((secs, parent, z))
+        here = _material(self.secs[p])
+        missed = [_material(secs) - here for secs, _, _ in probes]
+        lost = missed[0] ^ missed[1]
+        if lost.area() <= self.LOST_SHARE * min(_material(secs).area() for secs, _, _ in probes):
+            return False  # nothing lost here (the part may end next to the plane): look farther out
+        secs, parent, z = max(probes, key=lambda pr: material_area(pr[0]))
+        new = [k for k, s in enumerate(secs) if not s.hole and not (region(s) ^ lost).is_empty()]
+        new += [k for k, s in enumerate(secs) if s.hole and parent[k] in new]
+        put = [secs[k] for k in new]
+        gone = {k for k, s in enumerate(self.secs[p]) if not s.hole and _best_overlap(s, put) is not None}
+        gone |= {k for k, q in enumerate(self.parent[p]) if q in gone}
+        old = [k for k in range(len(self.secs[p])) if k not in gone]
+        kept = {k: n for n, k in enumerate(old)}  # new index of a kept contour of the plane
+        added = {k: len(old) + n for n, k in enumerate(new)}  # and of a section put on it
+        self.secs[p] = [self.secs[p][k] for k in old] + [s.at(self.zs[p]) for s in put]
+        self.parent[p] = [None if self.parent[p][k] is None else kept.get(self.parent[p][k]) for k in old] + \
+            [None if parent[k] is None else added[parent[k]] for k in new]
+        self.notes.append(f"layer {p} (z = {self.zs[p]:g} mm): the slicer lost {lost.area():.4g} mm^2 of the "
+                          f"section that the slices just below and above it show (a saddle on the plane?); "
+                          f"{len(gone)} of its contours replaced by {len(put)} sliced at z = {z:g} mm, "
+                          "moved onto the plane")
+        return True
+
     # -- main -------------------------------------------------------------------------
     def plan(self) -> list[SlabPlan]:
         """Plans of every slab, bottom to top (``self.notes`` says what was repaired or guessed)."""
         if self.sides == "vertical":
             return [self._vertical(i) for i in range(self.n)]
+        self._recover_lost()
         deg = 3 if self.sides == "curved" else 1
         comps = {hole: [self._match(i, hole) for i in range(self.n)] for hole in (False, True)}
         # cap requests
