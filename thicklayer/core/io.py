@@ -31,6 +31,11 @@ Formats (by extension, case-insensitive):
 * ``.conf``: a Stanford range-scan configuration; all its ``bmesh`` scans
   are read and merged (``p' = R(q)^-1 p + t``); each scan's view direction
   is its own +z rotated the same way.
+* ``.e57``: ASTM E57 through pye57; every scan (cartesian or spherical
+  coordinates) is put into the file's frame by its pose (``p' = R(q) p +
+  t``) and merged; each point gets the direction from its scan's origin
+  ``t`` to it. Points flagged by the scan's invalid-state field are dropped;
+  intensity and colour are ignored. The standard's unit is the metre.
 
 View directions (``Cloud.views``) are unit vectors, sign not significant;
 formats that do not record the viewpoint give None.
@@ -39,7 +44,7 @@ Text (and the PLY/PCD headers) may be UTF-8 with or without a byte-order
 mark, UTF-16 or UTF-32. Counts in a header are checked against the file's
 size before anything is allocated for them.
 
-The module is pure numpy; laspy and lzf are imported only when such a file
+The module is pure numpy; laspy, lzf and pye57 are imported only when such a file
 is read. Every failure is a one-line :class:`~thicklayer.errors.InputError`
 naming the file (and the line, for text).
 """
@@ -87,7 +92,7 @@ MAX_COORDINATE = 1e12
 #: Recentre (``recenter="auto"``) when the bounding-box centre is farther than this from the origin, mm.
 RECENTER_DISTANCE = 1e4
 
-SUPPORTED = "PLY (.ply), XYZ/CSV/TXT (.xyz .csv .txt .asc), PCD (.pcd), LAS/LAZ (.las .laz), Stanford .conf"
+SUPPORTED = "PLY (.ply), XYZ/CSV/TXT (.xyz .csv .txt .asc), PCD (.pcd), LAS/LAZ (.las .laz), E57 (.e57), Stanford .conf"
 
 _XYZ = ("x", "y", "z")
 _NORMAL_NAMES = (("nx", "ny", "nz"), ("normal_x", "normal_y", "normal_z"),
@@ -450,7 +455,8 @@ def _units_guess(extent_mm: float, declared: str) -> str:
 def _read_any(path: Path, source: str, allow_conf: bool = True) -> _Raw:
     ext = path.suffix.lower()
     readers = {".ply": _read_ply, ".xyz": _read_xyz, ".txt": _read_xyz, ".csv": _read_xyz,
-               ".asc": _read_xyz, ".pcd": _read_pcd, ".las": _read_las, ".laz": _read_las}
+               ".asc": _read_xyz, ".pcd": _read_pcd, ".las": _read_las, ".laz": _read_las,
+               ".e57": _read_e57}
     if allow_conf:
         readers[".conf"] = _read_conf
     if path.is_dir():
@@ -1156,6 +1162,118 @@ def _check_las_header(head: bytes, size: int, source: str) -> bool:
                                     f"held in {size - offset:,} compressed bytes", hint="export the scan again")
         raise truncated(source, count, room, "points")
     return compressed
+
+
+# ---------------------------------------------------------------------------
+# E57
+# ---------------------------------------------------------------------------
+
+#: An E57 file's binary header: signature, version (2 x uint32), physical length, XML offset and length,
+#: page size (4 x uint64), little endian.
+_E57_HEADER = struct.Struct("<8sIIQQQQ")
+_E57_CARTESIAN = ("cartesianX", "cartesianY", "cartesianZ")
+_E57_SPHERICAL = ("sphericalRange", "sphericalAzimuth", "sphericalElevation")
+
+
+def _read_e57(path: Path, source: str) -> _Raw:
+    try:
+        import pye57
+    except ImportError:
+        raise InputError(f"{source}: reading E57 needs the pye57 package", hint="pip install pye57") from None
+    size = path.stat().st_size
+    with open(path, "rb") as f:
+        head = f.read(_E57_HEADER.size)
+    if not head.startswith(b"ASTM-E57"):
+        raise malformed(source, "not an E57 file (it does not start with the 'ASTM-E57' signature)",
+                        hint="check the file, or give it the extension of its real format")
+    if len(head) < _E57_HEADER.size:
+        raise malformed(source, f"the file ends inside its {_E57_HEADER.size}-byte E57 header ({size:,} bytes)",
+                        hint="the file is truncated: copy or export it again")
+    length = _E57_HEADER.unpack(head)[3]
+    if length > size:
+        raise malformed(source, f"truncated: the E57 header announces {length:,} bytes, the file has {size:,}",
+                        hint="the file is truncated: copy or export it again")
+    try:
+        e57 = pye57.E57(str(path))
+    except MemoryError:
+        raise
+    except Exception as exc:  # libE57 raises its own exceptions: wrap them all
+        raise malformed(source, f"pye57 cannot read it ({_e57_message(exc)})", hint="export the scan again") from None
+    pts, views, notes, dropped = [], [], [], 0
+    try:
+        count = e57.scan_count
+        if not count:
+            raise InputError(f"{source}: the E57 file holds no scans", hint="export the scan again with its points")
+        for i in range(count):
+            local, rot, t, n_invalid, label = _e57_scan(e57, i, source)
+            world = local @ rot.T
+            views.append(world)  # from the scan's origin t to the point, before the shift
+            pts.append(world + t)
+            dropped += n_invalid
+    finally:
+        e57.close()
+    if dropped:
+        notes.append(f"dropped {dropped:,} point(s) that the E57 marks invalid")
+    merged = np.concatenate(pts)
+    notes.insert(0, f"merged {count} scan(s) ({len(merged):,} points) from {path.name}")
+    return _Raw(merged, None, notes, np.concatenate(views))
+
+
+def _e57_message(exc: BaseException) -> str:
+    """libE57's first sentence (its messages go on with a debug dump)."""
+    return " ".join(str(exc).split("****", 1)[0].split())[:200] or type(exc).__name__
+
+
+def _e57_scan(e57, i: int, source: str):
+    """Scan ``i`` of an open E57: local points (n, 3), pose rotation (3, 3) and translation, invalid count, label."""
+    label = f"scan {i}"
+    try:
+        node = e57.data3d[i]
+        if node.isDefined("name"):
+            label = f"scan {i} ({_clip(str(node['name'].value()), 40)!r})"
+        header = e57.get_header(i)
+        fields = set(header.point_fields)
+        cartesian = all(f in fields for f in _E57_CARTESIAN)
+        if not cartesian and not all(f in fields for f in _E57_SPHERICAL):
+            raise malformed(source, f"{label} has no coordinates (its fields: {', '.join(sorted(fields)) or 'none'})",
+                            hint="it needs cartesianX/Y/Z or sphericalRange/Azimuth/Elevation")
+        n = int(header.point_count)
+        if n == 0:
+            raise malformed(source, f"{label} has no points", hint="export the scan again, or without that scan")
+        rot, t = _e57_pose(node, label, source)
+        data = e57.read_scan(i, transform=False, ignore_missing_fields=True)
+    except (InputError, MemoryError):
+        raise
+    except Exception as exc:  # libE57 / pye57 errors (truncated or corrupt data)
+        raise malformed(source, f"{label}: pye57 cannot read it ({_e57_message(exc)})",
+                        hint="the file may be truncated or corrupt: export it again") from None
+    if cartesian:
+        local = np.column_stack([np.asarray(data[f], dtype=np.float64) for f in _E57_CARTESIAN])
+    else:
+        r, az, el = (np.asarray(data[f], dtype=np.float64) for f in _E57_SPHERICAL)
+        local = np.column_stack([r * np.cos(el) * np.cos(az), r * np.cos(el) * np.sin(az), r * np.sin(el)])
+    if not len(local):
+        raise malformed(source, f"{label}: all its {n:,} points are marked invalid",
+                        hint="export the scan again, or without that scan")
+    return local, rot, t, n - len(local), label
+
+
+def _e57_pose(node, label: str, source: str) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation matrix and translation of a scan's pose (identity and zero where the file gives none)."""
+    q, t = np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(3)
+    if node.isDefined("pose"):
+        pose = node["pose"]
+        if pose.isDefined("rotation"):
+            r = pose["rotation"]
+            q = np.array([float(r[k].value()) if r.isDefined(k) else 0.0 for k in "xyzw"])
+        if pose.isDefined("translation"):
+            tr = pose["translation"]
+            t = np.array([float(tr[k].value()) if tr.isDefined(k) else 0.0 for k in "xyz"])
+    qn = float(np.linalg.norm(q))
+    if not (math.isfinite(qn) and qn > 0 and np.all(np.isfinite(t))):
+        raise malformed(source, f"{label}: its pose's quaternion is zero or not finite, or its translation is "
+                                "not finite", hint="export the scan again")
+    return quaternion_matrix(q / qn), t
 
 
 # ---------------------------------------------------------------------------
