@@ -896,3 +896,51 @@ def test_reader_arguments_in_python_terms(call, needle):
     with pytest.raises(InputError) as exc:
         call()
     assert str(exc.value).startswith(needle) and "--" not in str(exc.value) and "\n" not in str(exc.value)
+
+
+# -- memory-mapped binary PLY ------------------------------------------------------
+
+_PEAK_PROBE = """
+import sys
+from pathlib import Path
+from thicklayer.core.io import _read_any
+
+def status(key):
+    for line in open("/proc/self/status"):
+        if line.startswith(key):
+            return int(line.split()[1]) * 1024
+
+base = status("VmRSS:")
+raw = _read_any(Path(sys.argv[1]), sys.argv[1])
+print(base, status("VmHWM:"), len(raw.points), *raw.points[[0, -1]].ravel().tolist())
+"""
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="needs Linux's /proc")
+def test_binary_ply_is_read_through_a_memory_map(tmp_path):
+    """A 200 MB binary PLY (float32 x y z, 16.7M vertices) is converted from the mapped file in chunks
+    whose pages go back to the page cache: the reader's peak adds at most 1.25x the float64 points
+    (24 bytes a vertex, the result itself; the rest is a chunk of 1M rows and the interpreter).
+    Before: the file read whole (12 bytes a vertex) plus three float64 columns stacked (48): 2.5x."""
+    import subprocess
+    import sys
+
+    n = 200_000_000 // 12
+    path = tmp_path / "big.ply"
+    head = (f"ply\nformat binary_big_endian 1.0\nelement vertex {n}\n"
+            "property float x\nproperty float y\nproperty float z\nend_header\n")
+    pts = np.empty((n, 3), ">f4")
+    pts[:, 0] = np.arange(n, dtype=np.float32) * np.float32(1e-3)
+    pts[:, 1] = np.float32(-2.5)
+    pts[:, 2] = np.float32(7.25)
+    with open(path, "wb") as f:
+        f.write(head.encode())
+        pts.tofile(f)
+    del pts
+    out = subprocess.run([sys.executable, "-c", _PEAK_PROBE, str(path)], capture_output=True, text=True,
+                         timeout=120, check=True).stdout.split()
+    base, peak, count = (int(v) for v in out[:3])
+    first_last = np.array(out[3:], float)
+    assert count == n
+    assert np.array_equal(first_last, [0.0, -2.5, 7.25, float(np.float32(n - 1) * np.float32(1e-3)), -2.5, 7.25])
+    assert peak - base <= 1.25 * 24 * n, f"peak {(peak - base) / 2**20:.0f} MiB for {24 * n / 2**20:.0f} MiB of points"

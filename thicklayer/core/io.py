@@ -16,7 +16,9 @@ Formats (by extension, case-insensitive):
   every point gets the view direction (0, 0, 1). Header and data must agree:
   more rows (ASCII) or vertex records (binary, when the elements after the
   vertices have no lists) than the header announces are refused, since
-  either half may be the scan.
+  either half may be the scan. The file is memory-mapped: binary vertices
+  are converted to float64 from its pages a chunk at a time, never copied
+  whole into memory.
 * ``.xyz .txt .csv .asc``: whitespace, comma or semicolon separated columns
   ``x y z [nx ny nz] ...``, optional header line, ``#`` comments; decimal
   commas with ``;`` between the columns. Space-separated numbers with commas
@@ -53,6 +55,7 @@ from __future__ import annotations
 
 import logging
 import math
+import mmap
 import os
 import re
 import struct
@@ -596,7 +599,7 @@ class _PlyElement(NamedTuple):
 
 
 def _read_ply(path: Path, source: str) -> _Raw:
-    data = _text_bytes(path.read_bytes(), source, binary=True)
+    data = _ply_data(path, source)
     fmt, elements, body_start, n_header_lines, cyberware = _ply_header(data, source)
     vi = next((i for i, e in enumerate(elements) if e.name in ("vertex", "vertices")), None)
     if vi is None:
@@ -636,8 +639,9 @@ def _read_ply(path: Path, source: str) -> _Raw:
             pos = _ply_binary_skip(data, pos, e, endian, source)
         cols = _ply_binary_vertices(data, pos, vert, endian, source)
         _ply_binary_extra(data, pos, elements, vi, endian, source)
-    pts = _float64_columns([cols[i] for i in want])
-    nrm = None if nrm_idx is None else _float64_columns([cols[i] for i in nrm_idx])
+    release = None if fmt == "ascii" or vert.has_lists else _mapped_release(data, pos, vert.dtype(endian).itemsize)
+    pts = _float64_columns([cols[i] for i in want], release)
+    nrm = None if nrm_idx is None else _float64_columns([cols[i] for i in nrm_idx], release)
     views = None
     if cyberware or any(e.name == "range_grid" for e in elements):  # a range image, seen along its +z
         views = np.broadcast_to(np.array([0.0, 0.0, 1.0]), pts.shape)
@@ -703,15 +707,57 @@ def _ply_binary_extra(data: bytes, pos: int, elements: list, vi: int, endian: st
                         hint=_ply_extra_hint(elements, vi, trailing // stride, "vertices"))
 
 
-def _float64_columns(cols: list) -> np.ndarray:
+#: Rows converted at a time by :func:`_float64_columns`.
+_CHUNK_ROWS = 1 << 20
+
+
+def _float64_columns(cols: list, release=None) -> np.ndarray:
     """(n, len(cols)) float64 from binary columns; a signalling NaN (a corrupt float) casts to NaN quietly,
-    and the cleaning drops its row."""
+    and the cleaning drops its row.
+
+    Filled in chunks of rows; ``release(a, b)``, if given, is called after rows
+    ``a..b`` are converted (see :func:`_mapped_release`).
+    """
+    n = len(cols[0]) if cols else 0
+    out = np.empty((n, len(cols)))
     with np.errstate(invalid="ignore"):
-        return np.column_stack([np.asarray(c, dtype=np.float64) for c in cols])
+        for a in range(0, n, _CHUNK_ROWS):
+            b = min(n, a + _CHUNK_ROWS)
+            for j, c in enumerate(cols):
+                out[a:b, j] = c[a:b]
+            if release is not None:
+                release(a, b)
+    return out
+
+
+def _ply_data(path: Path, source: str):
+    """A PLY file's bytes: memory-mapped, so that binary vertices are converted from the file's pages
+    without a copy of the file; read whole (and re-encoded as UTF-8) if it starts with a byte-order mark."""
+    with open(path, "rb") as f:
+        head = f.read(4)
+        if os.fstat(f.fileno()).st_size and not any(head.startswith(bom) for bom, _ in _BOMS):
+            return mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+    return _text_bytes(path.read_bytes(), source, binary=True)
+
+
+def _mapped_release(data, start: int, stride: int):
+    """``release(a, b)`` for :func:`_float64_columns`: gives the pages of rows ``a..b`` of a memory-mapped
+    element (``stride`` bytes a row from byte ``start``) back to the page cache, so that a large file is
+    never resident as a whole. None if ``data`` is not a memory map."""
+    if not isinstance(data, mmap.mmap) or not hasattr(mmap, "MADV_DONTNEED") or not stride:
+        return None
+    page = mmap.PAGESIZE
+
+    def release(a: int, b: int) -> None:
+        lo = (start + a * stride) // page * page
+        hi = min(len(data), (start + b * stride + page - 1) // page * page)
+        if hi > lo:
+            data.madvise(mmap.MADV_DONTNEED, lo, hi - lo)
+    return release
 
 
 def _ply_header(data: bytes, source: str):
-    if not data.startswith(b"ply"):
+    if data[:3] != b"ply":
         raise malformed(source, "not a PLY file (it does not start with 'ply')",
                         hint="check the file, or give it the extension of its real format")
     found = re.search(rb"\nend_header[ \t]*(\r\n|\n|\r)?", data)
