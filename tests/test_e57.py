@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 import uuid
 
 import numpy as np
@@ -248,3 +249,10 @@ def test_e57_zero_quaternion(tmp_path):
         _write_raw_scan(e57, {f"cartesian{a}": local[:, i] for i, a in enumerate("XYZ")}, "zero",
                         (0.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
     _raises(path, r"scan\.e57: scan 0 \('zero'\): its pose's quaternion is zero")
+
+
+def test_e57_without_pye57(tmp_path, monkeypatch):
+    path = tmp_path / "scan.e57"
+    make_e57(path, n=500)
+    monkeypatch.setitem(sys.modules, "pye57", None)  # import pye57 now raises ImportError
+    _raises(path, r"scan\.e57: reading E57 needs the pye57 package")
