@@ -16,7 +16,8 @@ import pytest
 
 from thicklayer.build import build_part, check_part
 from thicklayer.core.analytic import Sphere, Torus
-from thicklayer.core.slicer import SliceParams, Slicer, slab_boundaries
+from thicklayer.core.planes import slab_boundaries
+from thicklayer.core.slicer import SliceParams, Slicer
 from thicklayer.core.topology import cloud_topology, polygon_topology
 from thicklayer.core.types import Cloud
 from thicklayer.errors import PartCheckError

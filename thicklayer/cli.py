@@ -664,7 +664,7 @@ VerticalOpt = Annotated[Vertical, typer.Option("--vertical", help="For --sides v
                                                "oversize, sand to finish).")]
 
 CloudArg = Annotated[Path, typer.Argument(metavar="CLOUD", show_default=False,
-                                          help="Scan file: .ply .xyz .txt .csv .asc .pcd .las .laz or a "
+                                          help="Scan file: .ply .xyz .txt .csv .asc .pcd .las .laz .e57 or a "
                                                "Stanford .conf.")]
 
 
