@@ -486,3 +486,51 @@ def test_sparse_but_real_surface_passes():
     from thicklayer.core.analytic import Sphere
 
     check_surface_like(Sphere(40.0).sample(400, seed=4), source="sparse.xyz")   # 3 mm apart
+
+
+# -- thin closed shells (a lens, a blade, a fin) are surfaces -----------------------
+
+def _rotation(rng):
+    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+    return q * np.sign(np.diag(r))
+
+
+def _thin_shell(rng, seed):
+    """A closed thin shell: an ellipsoid of random size (50-300 mm across), thickness (1-10 mm) and
+    aspect, sampled area-uniformly or as a scaled sphere (points crowd its rim), randomly turned."""
+    from thicklayer.core.analytic import Ellipsoid
+
+    size, thick = rng.uniform(50.0, 300.0), rng.uniform(1.0, 10.0)
+    axes = np.array([size / 2, size / 2 * rng.uniform(0.3, 1.0), thick / 2])
+    n = int(rng.integers(2000, 20_000))
+    if rng.random() < 0.5:
+        pts = Ellipsoid(*axes).sample(n, seed=seed)
+    else:
+        u = rng.normal(size=(n, 3))
+        pts = u / np.linalg.norm(u, axis=1)[:, None] * axes
+    pts = pts + rng.normal(size=pts.shape) * rng.uniform(0.0, 0.02) * thick / np.sqrt(3)
+    return pts @ _rotation(rng).T + rng.uniform(-500, 500, 3), (size, thick, n)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_thin_closed_shells_pass(seed):
+    """A thin closed shell is a surface: neighbourhoods that reach across it hold both faces (two
+    parallel sheets) or wrap its rim (curved tighter than they are wide); neither is a volume."""
+    rng = np.random.default_rng(100 + seed)
+    for k in range(2):
+        pts, what = _thin_shell(rng, 10 * seed + k)
+        check_surface_like(pts, source=f"shell {what}")
+
+
+def test_the_thin_lens_of_issue_13_passes():
+    # a unit sphere scaled by 50, 50, 2 mm: refused before as "random points filling a volume"
+    # (thickness share 7.8 % at 20 points, 14.5 % at 80)
+    for seed in (0, 1):
+        u = np.random.default_rng(seed).normal(size=(20_000, 3))
+        check_surface_like(u / np.linalg.norm(u, axis=1)[:, None] * [50.0, 50.0, 2.0], source="lens.xyz")
+
+
+def test_a_thin_slab_of_random_points_is_still_refused():
+    # points filling a thin volume (no two faces, no surface): 100 x 100 x 6 mm
+    pts = np.random.default_rng(3).uniform([0, 0, 0], [100, 100, 6], (20_000, 3))
+    expect_error(lambda: check_surface_like(pts, source="slab.xyz"), "slab.xyz", "do not sample a surface")

@@ -38,3 +38,18 @@ def test_clean_quadric_has_almost_no_noise():
     pts = Sphere(40.0).sample(20000, seed=4)
     noise, _ = noise_profile(pts)
     assert noise < 1e-3 * point_spacing(pts)
+
+
+def test_a_thin_shell_has_no_noise_from_its_two_faces():
+    """A clean lens 4 mm thick: a neighbourhood that reaches across it holds both faces, whose
+    distance apart is not noise (0.52 mm, 1.4 spacings, before: the slicer took it for a noisy
+    scan and sliced it with 80-point surfels, a 2.7 mm band and 100 open contours)."""
+    from thicklayer.core.analytic import Ellipsoid
+
+    for pts in (Ellipsoid(50.0, 50.0, 2.0).sample(5000, seed=1),
+                (lambda u: u / np.linalg.norm(u, axis=1)[:, None] * [50.0, 50.0, 2.0])(
+                    np.random.default_rng(0).normal(size=(20000, 3)))):
+        noise, _ = noise_profile(pts)
+        assert noise < 0.01 * point_spacing(pts)
+    noisy = Ellipsoid(50.0, 50.0, 2.0).sample(5000, noise=0.05, seed=1)
+    assert 0.04 < noise_profile(noisy)[0] < 0.075   # the noise of each face is still measured

@@ -372,12 +372,18 @@ SURFACE_LIMIT = 0.07
 
 
 def thickness_share(points: np.ndarray, tree=None, neighbours: int = 20, sample: int = SURFACE_SAMPLE) -> float:
-    """How far a typical neighbourhood of the cloud is from flat: 0 on a surface, about 1/5 in a volume.
+    """How far a typical neighbourhood of the cloud is from a surface: 0 on a surface, about 1/5 in a volume.
 
-    For each point of a fixed-seed subsample of ``sample`` points, the
-    covariance of its ``neighbours`` nearest points (itself included); the
-    share of their spread along the least-spread direction, ``l3 / (l1 + l2
-    + l3)`` (its eigenvalues). Returns the median over the subsample.
+    For each point of a fixed-seed subsample of ``sample`` points, its
+    ``neighbours`` nearest points (itself included) are measured three ways
+    (:func:`_neighbourhood_shares`), and the flattest counts: the share of
+    their spread along the least-spread direction, ``l3 / (l1 + l2 + l3)``
+    (the covariance's eigenvalues); the share left off a quadratic height
+    field fitted to them (a surface curved tighter than the neighbourhood,
+    the rim of a thin lens, is a surface too); and, where they fall into two
+    groups clearly apart along the least-spread direction, the larger plane
+    share of the two (both faces of a thin wall). Returns the median over the
+    subsample.
 
     A smooth surface with noise ``nu`` gives about ``nu^2 / (nu^2 + r^2 / 2)``
     for a neighbourhood of radius ``r``: nearly 0 even for noisy scans.
@@ -403,11 +409,11 @@ def thickness_share(points: np.ndarray, tree=None, neighbours: int = 20, sample:
     k = min(int(neighbours), len(pts))
     if k < 4:
         return 0.0
-    return _shares(pts, tree, (k,), sample)[k]
+    return float(np.median(_shares(pts, tree, (k,), sample)[k]))
 
 
-def _shares(pts: np.ndarray, tree, sizes, sample: int = SURFACE_SAMPLE) -> dict[int, float]:
-    """Median least-spread share of the neighbourhoods of each size in ``sizes`` (one KD-tree query)."""
+def _shares(pts: np.ndarray, tree, sizes, sample: int = SURFACE_SAMPLE) -> dict[int, np.ndarray]:
+    """Thickness share of each subsampled point's neighbourhood of each size in ``sizes`` (one KD-tree query)."""
     n = len(pts)
     if tree is None:
         from scipy.spatial import cKDTree
@@ -417,15 +423,91 @@ def _shares(pts: np.ndarray, tree, sizes, sample: int = SURFACE_SAMPLE) -> dict[
     sizes = sorted({min(int(k), n) for k in sizes})
     _, nb = tree.query(pts[idx], k=sizes[-1], workers=-1)
     nb = nb.reshape(len(idx), -1)
-    out = {}
-    for k in sizes:
-        neigh = pts[nb[:, :k]]
-        c = neigh - neigh.mean(axis=1, keepdims=True)
-        ev = np.clip(np.linalg.eigvalsh(np.einsum("nki,nkj->nij", c, c)), 0.0, None)  # ascending
-        total = ev.sum(axis=1)
-        share = np.divide(ev[:, 0], total, out=np.zeros(len(ev)), where=total > 0)
-        out[k] = float(np.median(share)) if len(share) else 0.0
-    return out
+    return {k: _neighbourhood_shares(pts[nb[:, :k]]) for k in sizes}
+
+
+#: Two groups of a neighbourhood are two faces of a thin wall when the gap between them along the
+#: least-spread direction is more than this many times the larger group's spread (std) along it
+#: (a volume's points have no such gap: their 2-means split cuts through a continuum).
+SHEET_GAP = 2.0
+
+
+def two_faces(t: np.ndarray, gap: float = SHEET_GAP, fewest: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Whether each neighbourhood's points lie on two faces of a thin wall, and which on the lower.
+
+    ``t`` (m, k): the points' coordinates along each neighbourhood's normal
+    (its least-spread direction). They are split in two at the best 2-means
+    split (each group at least ``fewest`` points; default a fifth of them, and 4); the split is
+    two faces when the gap between the groups is more than ``gap`` times the
+    larger group's standard deviation along ``t``. Points spread through a
+    volume, or one noisy surface, have no such gap.
+
+    Returns
+    -------
+    lower : (m, k) bool
+        The points of the lower group (of any neighbourhood, apart or not).
+    apart : (m,) bool
+        The neighbourhoods whose two groups are two faces.
+    """
+    t = np.asarray(t, dtype=np.float64)
+    m, k = t.shape
+    fewest = max(4, k // 5) if fewest is None else max(1, int(fewest))
+    if k < 2 * fewest:
+        return np.zeros((m, k), bool), np.zeros(m, bool)
+    rows = np.arange(m)
+    order = np.argsort(t, axis=1)
+    ts = np.take_along_axis(t, order, axis=1)
+    s1, s2 = np.cumsum(ts, axis=1), np.cumsum(ts * ts, axis=1)
+    n_lo = np.arange(1, k)
+    ss_lo = s2[:, :-1] - s1[:, :-1] ** 2 / n_lo
+    ss_hi = (s2[:, -1:] - s2[:, :-1]) - (s1[:, -1:] - s1[:, :-1]) ** 2 / (k - n_lo)
+    within = np.where((n_lo >= fewest) & (k - n_lo >= fewest), ss_lo + ss_hi, np.inf)
+    b = within.argmin(axis=1)  # the lower group is ts[:, :b + 1]
+    sd = np.sqrt(np.maximum(np.maximum(ss_lo[rows, b] / (b + 1), ss_hi[rows, b] / (k - b - 1)), 0.0))
+    apart = ts[rows, b + 1] - ts[rows, b] > gap * sd
+    lower = np.argsort(order, axis=1) <= b[:, None]
+    return lower, apart
+
+
+def _plane_shares(neigh: np.ndarray, weights: np.ndarray | None = None):
+    """``l3 / (l1 + l2 + l3)`` of each (weighted) neighbourhood, its least-spread direction and its
+    centred points. ``neigh`` (m, k, 3); ``weights`` (m, k) of 0 / 1, or None (all 1)."""
+    w = np.ones(neigh.shape[:2]) if weights is None else weights
+    mean = np.einsum("mk,mki->mi", w, neigh) / np.maximum(w.sum(axis=1), 1.0)[:, None]
+    c = neigh - mean[:, None]
+    ev, vec = np.linalg.eigh(np.einsum("mk,mki,mkj->mij", w, c, c))  # ascending
+    ev = np.clip(ev, 0.0, None)
+    total = ev.sum(axis=1)
+    share = np.divide(ev[:, 0], total, out=np.zeros(len(ev)), where=total > 0)
+    return share, vec, c, total
+
+
+def _neighbourhood_shares(neigh: np.ndarray) -> np.ndarray:
+    """Thickness share of each neighbourhood ``neigh`` (m, k, 3): the least of its plane share, its
+    quadric share and (two faces of a thin wall) its two-sheet share (:func:`thickness_share`)."""
+    m, k, _ = neigh.shape
+    share, vec, c, total = _plane_shares(neigh)
+    if k < 8:
+        return share
+    # quadric: a height field w = f(u, v) of degree 2 in each of the three principal frames;
+    # the residual (per degree of freedom left) over the whole spread
+    best = share.copy()
+    for h in range(3):
+        u, v = (np.einsum("mki,mi->mk", c, vec[:, :, j]) for j in range(3) if j != h)
+        w = np.einsum("mki,mi->mk", c, vec[:, :, h])
+        a = np.stack([u * u, u * v, v * v, u, v, np.ones_like(u)], axis=-1)
+        ata = np.einsum("mki,mkj->mij", a, a) + 1e-12 * (1.0 + total)[:, None, None] * np.eye(6)
+        coef = np.linalg.solve(ata, np.einsum("mki,mk->mi", a, w)[..., None])[..., 0]
+        res = w - np.einsum("mki,mi->mk", a, coef)
+        rss = (res * res).sum(axis=1) * k / (k - 6)
+        best = np.minimum(best, np.divide(rss, total, out=np.ones(m), where=total > 0))
+    # two sheets: the points in two groups clearly apart along the least-spread direction
+    lower, apart = two_faces(np.einsum("mki,mi->mk", c, vec[:, :, 0]))
+    if apart.any():
+        low = lower[apart].astype(float)
+        faces = np.maximum(_plane_shares(neigh[apart], low)[0], _plane_shares(neigh[apart], 1.0 - low)[0])
+        best[apart] = np.minimum(best[apart], faces)
+    return best
 
 
 def check_surface_like(points: np.ndarray, tree=None, spacing: float | None = None, noise: float | None = None,
@@ -433,40 +515,40 @@ def check_surface_like(points: np.ndarray, tree=None, spacing: float | None = No
     """Refuse a cloud that does not sample a surface (random points in a volume, a blob of noise).
 
     Such a cloud is sliced without complaint into contours of nothing and
-    built into a wrong part; this check stops it. The figure is
-    :func:`thickness_share` at 20 and at 80 neighbours (the range of the
-    slicer's surfels), from one KD-tree query of ``SURFACE_SAMPLE`` points
-    (under 0.1 s on a million points, 2 cores); the cloud is refused when
-    the lower of the two exceeds ``limit``.
+    built into a wrong part; this check stops it. The figure is the
+    thickness share (:func:`thickness_share`: the flattest of a plane, a
+    quadric and two faces) of each point's neighbourhood at 20 and at 80
+    neighbours (the range of the slicer's surfels), at the scale where it is
+    flatter, and its median over ``SURFACE_SAMPLE`` points (one KD-tree
+    query); the cloud is refused when it exceeds ``limit``. A thin closed
+    shell (a lens, a blade, a fin) is a surface: neighbourhoods that reach
+    across it hold both faces, or wrap a rim curved tighter than they are
+    wide, and only the plane share called those a volume.
 
-    Measured (the lower thickness share of 20 / 80 neighbours; noise over
-    spacing from :mod:`thicklayer.core.stats` in brackets):
+    Measured (that median; the plane share alone at 20 / 80 points, as
+    this check used it before, in brackets where it differs):
 
-    * refused: random points in a 100 mm cube, 50 to 1,000,000 points,
-      0.168 to 0.202 (1.12 to 1.32); Gaussian blobs 0.198 to 0.201 (1.09 to
-      1.27); a uniform ball 0.198 (1.30); a cubic grid 0.30 (0.87); a 50 mm
-      sphere with normal noise of 3 and 10 times its clean spacing, 0.108
-      and 0.195 (1.10, 1.25);
+    * refused: random points in a 100 mm cube, 50 to 50,000 points, 0.162 to
+      0.190; a Gaussian blob 0.198, a uniform ball 0.185, a cubic grid 0.30;
+      random points filling a 100 x 100 x 6 mm slab; a 50 mm sphere with
+      normal noise of 3 and 10 times its clean spacing, 0.105 and 0.188;
     * passed: tori and ellipsoids of 5,000 to 1,000,000 points, clean and
-      with 0.1 mm noise, at most 0.0034 (0.22); the rocker arm (100,000
-      points, noise 0, 0.05, 0.1 mm) at most 0.0046 (0.35); the merged
-      Stanford bunny scans 0.0084 (0.41), single views at most 0.0026,
-      ``samples/bunny.ply`` 0.0092 (0.22); ``milk.pcd`` 0.013 (0.35);
-      ``bun0.pcd`` (397 points) 0.022 (0.31); ``simple.las`` 0.0022 (0.27);
+      with 0.1 mm noise; the rocker arm; the Stanford bunny scans, merged
+      and single; ``milk.pcd``, ``bun0.pcd``, ``simple.las`` (all at most
+      0.022 with the plane share alone); thin closed shells (ellipsoids 50
+      to 300 mm across, 1 to 10 mm thick, 2,000 to 20,000 points sampled
+      evenly or crowding the rim, noise to 2 % of the thickness, any
+      orientation) at most 0.003 over 40 random ones (the plane share
+      refused the 100 x 100 x 4 mm lens of a scaled sphere, 0.078 / 0.145);
     * in between, passed: that sphere with noise of 1 and 2 times its
-      spacing, 0.017 and 0.060 (0.67, 0.97): noisy, but flat at 80 points.
-      Sparse clouds of curved surfaces: spheres, ellipsoids and cylinders
-      of 100 points or more pass (at most 0.043), a torus (tube 25 mm) of
-      400 points or more passes (0.041); a torus of 100 or 200 points (8 to
-      11 mm apart, 0.084 and 0.082) and most 50-point clouds are refused:
-      20-point neighbourhoods that wrap around the surface are no better
-      for the surfels.
+      spacing, 0.017 and 0.060: noisy, but flat at 80 points. Sparse
+      clouds: a torus (tube 25 mm) of 200 points passes (0.014, the quadric;
+      the plane share 0.082 refused it), of 100 points is refused (0.096).
 
-    Margin: the limit 0.07 is 3.2 times the thickest real or synthetic scan
-    (``bun0.pcd``, 0.022; every cloud of 10,000 points or more is below
-    0.014, 5 times) and 2.4 times below the thinnest volume (0.168; 0.175
-    from 500 points on). Noise over spacing separates less well: surfaces
-    up to 0.41, volumes from 0.87 (the grid), 2.1 times apart.
+    Margin: the limit 0.07 is 3.2 times the thickest real scan (``bun0.pcd``,
+    0.022) and 2.3 times below the thinnest volume (0.162). Noise over
+    spacing separates less well: surfaces up to 0.41, volumes from 0.87
+    (the grid), 2.1 times apart.
 
     Parameters
     ----------
@@ -492,9 +574,13 @@ def check_surface_like(points: np.ndarray, tree=None, spacing: float | None = No
     n = len(pts)
     if n < 4:
         return
-    shares = _shares(pts, tree, SURFACE_NEIGHBOURS)
-    if min(shares.values()) <= limit:
+    per_point = _shares(pts, tree, SURFACE_NEIGHBOURS)
+    # each neighbourhood at the scale where it is flattest (a thin wall's faces are apart at 20
+    # points and one sheet at 80; a tight rim the other way round)
+    flattest = float(np.median(np.minimum.reduce(list(per_point.values()))))
+    if flattest <= limit:
         return
+    shares = {k: float(np.median(v)) for k, v in per_point.items()}
     if spacing is None or noise is None:
         from .stats import noise_profile, point_spacing
 
@@ -504,7 +590,7 @@ def check_surface_like(points: np.ndarray, tree=None, spacing: float | None = No
     measured = ", ".join(f"{100 * v:.1f} % at {k} points" for k, v in shares.items())
     raise InputError(_one_line(
         f"{source}: {n:,} points that do not sample a surface: their neighbourhoods are not flat "
-        f"(thickness share {measured}; a scanned surface: under 3 %, points filling a volume: 17 % or more; "
+        f"(thickness share {measured}, {100 * flattest:.1f} % at the flatter scale of each point; a scanned surface: under 3 %, points filling a volume: 17 % or more; "
         f"refused above {100 * limit:g} %), and the noise {noise:.3g} mm is {ratio} the point spacing "
         f"{spacing:.3g} mm"),
         hint="this looks like random points or noise filling a volume, not a scan of a part's surface: "
