@@ -326,7 +326,10 @@ def build_part(source, *, layer_height: float | None = None, layers: int | None 
         def sampler(z_values):
             return [layer.contours for layer in source.slice_at(np.asarray(z_values, float))]
 
+        getattr(source, "surfels", None)  # fitted once, before the planes are timed
+        t_planes = time.perf_counter()
         plane_layers = source.slice_at(zs)
+        section_time = (time.perf_counter() - t_planes) / len(zs)  # what the planner's sections will take
         planes = [layer.contours for layer in plane_layers]
         plane_notes = [n for layer in plane_layers for n in getattr(layer, "notes", [])]
     else:
@@ -345,11 +348,14 @@ def build_part(source, *, layer_height: float | None = None, layers: int | None 
         plane_notes = [n for x in lays for n in x.notes]
         sampler = None
         extent = None
+        section_time = None
     timings["slicing"] = time.perf_counter() - t
     t = time.perf_counter()
     report(progress, "planning", 0, 1)
-    planner = Planner(zs, planes, sides, vertical, params, sampler, extent=extent)
+    planner = Planner(zs, planes, sides, vertical, params, sampler, extent=extent, progress=progress,
+                      section_time=section_time)
     plans = planner.plan()
+    report(progress, "planning", planner.work, planner.work)  # done: the sections it sliced
     timings["planning"] = time.perf_counter() - t
     t = time.perf_counter()
     built = build_slabs(plans, params, progress)

@@ -68,6 +68,11 @@ def _edges_sq(tri: np.ndarray) -> np.ndarray:
     return e
 
 
+#: About how many triangles :func:`point_mesh_distance` splits the long ones into, at most
+#: (or twice the mesh's own count): the split only tightens the search, the distances are exact.
+SPLIT_BUDGET = 400_000
+
+
 def split_long(tri: np.ndarray, max_edge: float) -> np.ndarray:
     """Triangles (m, 3, 3) with every edge longer than ``max_edge`` halved (the same surface,
     a triangle soup): keeps the centroid search below tight for long thin triangles."""
@@ -94,7 +99,8 @@ def point_mesh_distance(points: np.ndarray, vertices: np.ndarray, triangles: np.
     """(n,) float64 mm: exact distance from each point to the nearest triangle of the mesh.
 
     Triangles with an edge longer than twice the median edge are halved until
-    none is (the same surface). A k-d tree of centroids gives each point its
+    none is (the same surface; or fewer, as far as ``SPLIT_BUDGET`` allows),
+    and searched in classes of radius. In each, a k-d tree of centroids gives each point its
     ``k`` nearest triangles and so an upper bound ``best`` of its distance. A
     triangle of radius ``r`` (its farthest corner from its centroid ``c``) is
     at least ``|p - c| - r`` away, so the triangle left out can beat ``best``
@@ -107,11 +113,39 @@ def point_mesh_distance(points: np.ndarray, vertices: np.ndarray, triangles: np.
     tri = vertices[triangles]
     e2 = _edges_sq(tri).max(axis=1)
     max_edge = 2.0 * float(np.median(np.sqrt(e2)))
+    # bounded: halving the long thin triangles of a big flat face (the cap of a thin disc) down to
+    # twice the median edge of finely tessellated sides made 11 million of them (100 s on a 100 mm
+    # lens). A triangle of longest edge L gives about (L / max_edge)^2 pieces at most: max_edge is
+    # doubled until they are fewer than SPLIT_BUDGET (or twice the mesh's own count)
+    pieces = np.maximum(e2, 1e-300)
+    while float(np.sum(np.ceil(pieces / (max_edge * max_edge)))) > max(SPLIT_BUDGET, 2 * len(tri)):
+        max_edge *= 2.0
     long = e2 > max_edge * max_edge  # split_long's own test
     if long.any():  # only the long ones are looked at again (the same soup as split_long(tri))
         tri = np.concatenate([tri[~long], split_long(tri[long], max_edge)])
+    # the centroid search is only as tight as the largest triangle radius it must allow for: the
+    # triangles are searched in classes of radius (factors of 2 above twice the median: a flat
+    # cap's big ones apart from the sides' fine ones), each with its own bound, biggest first,
+    # each point keeping the nearest found so far
+    rad = _radii(tri)
+    cls = np.floor(np.log2(np.maximum(rad / max(2.0 * float(np.median(rad)), 1e-300), 1.0))).astype(int)
+    best = None
+    for c in np.unique(cls)[::-1]:
+        best = _nearest(p, tri[cls == c], k, workers, best)
+    return best
+
+
+def _radii(tri: np.ndarray) -> np.ndarray:
+    """(m,) distance from each triangle's centroid to its farthest corner."""
     cen = tri.mean(axis=1)
-    rad = np.sqrt(np.max([np.einsum("ij,ij->i", d, d) for d in (tri[:, i] - cen for i in range(3))], axis=0))
+    return np.sqrt(np.max([np.einsum("ij,ij->i", d, d) for d in (tri[:, i] - cen for i in range(3))], axis=0))
+
+
+def _nearest(p: np.ndarray, tri: np.ndarray, k: int, workers: int, bound: np.ndarray | None = None) -> np.ndarray:
+    """Exact distance from each point to the nearest of the triangles ``tri`` (m, 3, 3), or ``bound``
+    (a distance already known, to other triangles) where that is nearer (:func:`point_mesh_distance`)."""
+    cen = tri.mean(axis=1)
+    rad = _radii(tri)
     rmax = float(rad.max())
     tree = cKDTree(cen, leafsize=32, balanced_tree=False)
     k = min(k, len(tri))
@@ -121,7 +155,7 @@ def point_mesh_distance(points: np.ndarray, vertices: np.ndarray, triangles: np.
     for j in range(idx.shape[1]):
         t = tri[idx[:, j]]
         best = np.minimum(best, _point_triangle(p, t[:, 0], t[:, 1], t[:, 2]))
-    best = np.sqrt(best)
+    best = np.sqrt(best) if bound is None else np.minimum(np.sqrt(best), bound)
     todo = np.flatnonzero(best > dc[:, -1] - rmax)
     for chunk in np.array_split(todo, max(1, len(todo) // 2048)):
         if not len(chunk):

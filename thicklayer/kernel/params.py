@@ -85,6 +85,11 @@ class BuildParams:
         (debugging only).
     union_rel_tol : float
         Union volume must match the sum of the slab mesh volumes this closely.
+    plan_timeout : float or None, s
+        Wall-clock limit for planning the slabs (mostly slicing the sections
+        between the planes that place caps and splits). Planning stops with a
+        ``LoftError`` before a batch of sections that would take it past the
+        limit, at the time each section has taken so far. ``None``: no limit.
     """
 
     refit_tolerance: float = 0.01
@@ -105,6 +110,7 @@ class BuildParams:
     fuse_splits: bool = False
     kernel_timeout: float | None = 120.0
     union_rel_tol: float = 1e-6
+    plan_timeout: float | None = 120.0
 
     def to_dict(self) -> dict[str, Any]:
         from dataclasses import asdict

@@ -45,6 +45,7 @@ or a split are made vertical; both leave a note (``Planner.notes``).
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -55,6 +56,7 @@ from scipy.sparse.csgraph import connected_components
 
 from ..core.types import Contour
 from ..errors import InputError, LoftError
+from ..progress import ProgressFn, report
 from .params import BuildParams
 from .patches import Chain, PieceSpec, SidePatch, SolidSpec, prism
 from .sections import Section, align
@@ -238,11 +240,18 @@ class Planner:
     """
 
     def __init__(self, zs, planes, sides, vertical, params: BuildParams, sampler: Sampler | None = None,
-                 extent: tuple[float, float] | None = None):
+                 extent: tuple[float, float] | None = None, progress: ProgressFn = None,
+                 section_time: float | None = None):
         self.zs = np.asarray(zs, float)
         self.extent = extent
         self.n = len(self.zs) - 1
         self.sides, self.vertical, self.params, self.sampler = sides, vertical, params, sampler
+        self.progress = progress
+        self.work = 0  # sections sliced between the planes (:meth:`_slice`)
+        self._slicing = 0.0  # s spent slicing them
+        self._each = section_time  # s per section until some are timed here (the planes' own, if given)
+        self._start = time.perf_counter()
+        self._planes_c = planes
         if sides == "curved" and sampler is None:
             raise InputError("curved sides need contours between the planes: pass the cloud or a Slicer, "
                              "not plane contours", hint="or use sides='slanted'")
@@ -254,7 +263,7 @@ class Planner:
         mids_c: list[list[list[Contour]]] = [[] for _ in range(self.n)]
         flat = [z for zz in self.mid_z for z in zz]
         if flat:
-            got = iter(sampler(np.array(flat)))
+            got = iter(self._slice(np.array(flat), "the sections between the planes"))
             mids_c = [[next(got) for _ in zz] for zz in self.mid_z]
         all_c = [c for cs in planes for c in cs] + [c for m in mids_c for cs in m for c in cs]
         from .sections import pole_count
@@ -362,6 +371,79 @@ class Planner:
                         np.array([(lo_idx[a], up_idx[b]) for a, b in pairs], int).reshape(-1, 2)))
         return out
 
+    # -- slicing between the planes ---------------------------------------------------
+    def _slice(self, z_values: np.ndarray, what: str) -> list[list[Contour]]:
+        """``sampler(z_values)``, each distinct height sliced once, counted in ``work`` and reported
+        to ``progress`` (stage ``"planning"``: sections sliced so far, of at most ``max_work``).
+
+        Bounded in time: with ``params.plan_timeout`` set, a batch that would take the planning
+        past it (at the time its sections have taken so far) is not sliced; a
+        :class:`~thicklayer.errors.LoftError` says how many sections it needed and what to try.
+        """
+        z = np.asarray(z_values, float)
+        if not len(z):
+            return []
+        _, first, inverse = np.unique(np.round(z, 9), return_index=True, return_inverse=True)
+        uniq = z[first]  # each distinct height as it was asked for
+        self._afford(len(uniq), what)
+        t = time.perf_counter()
+        got = self.sampler(uniq)
+        self._slicing += time.perf_counter() - t
+        self.work += len(uniq)
+        report(self.progress, "planning", self.work, max(self.work, self.max_work()))
+        return [got[k] for k in inverse.ravel()]
+
+    def _afford(self, count: int, what: str) -> None:
+        """Raise the planner's :class:`~thicklayer.errors.LoftError` if slicing ``count`` more
+        sections, at the time each has taken so far, would take planning past ``plan_timeout``."""
+        limit = self.params.plan_timeout
+        each = self._slicing / self.work if self.work else self._each
+        if limit is None or not each or not count:
+            return
+        spent = time.perf_counter() - self._start
+        if spent + each * count > limit:
+            raise LoftError(self._too_slow(what, count, each, spent, limit), hint=self._try_instead())
+
+    def _bisection_work(self, brackets, what: str) -> None:
+        """Before a bisection of ``cap_steps`` steps: the sections it slices at most (states that
+        share a starting bracket share their slices), checked against the time left."""
+        n, b = len(brackets), len({(round(lo, 9), round(hi, 9)) for lo, hi in brackets})
+        self._afford(sum(min(n, b * 2 ** k) for k in range(self.params.cap_steps)), what)
+
+    def max_work(self) -> int:
+        """An upper bound of the sections :meth:`plan` slices between the planes.
+
+        Per slab: its intermediate sections (``fracs``), two for the prisms of
+        vertical sides, and, for each kind of end the bisections place, ``2**cap_steps
+        - 1`` per bracket it starts from: caps ending up, caps ending down and
+        both ends of contours inside the slab start from an interval between
+        consecutive heights of the slab's sections, splits and merges from a
+        pair of them. States sharing a bracket share its slices, so the bound
+        does not grow with the number of contours.
+        """
+        tree = 2 ** self.params.cap_steps - 1
+        if self.sampler is None:
+            return 0
+        # caps up, caps down, two ends inside: one bracket per interval between the slab's heights;
+        # splits: one per pair of its heights (sections like neither side are passed over)
+        return int(sum(len(f) + 2 + (4 * (len(f) + 1) + (len(f) + 2) * (len(f) + 1) // 2) * tree
+                       for f in self.fracs))
+
+    def _too_slow(self, what: str, count: int, each: float, spent: float, limit: float) -> str:  # noqa: PLR0913
+        busiest = max(range(len(self._planes_c)), key=lambda k: len(self._planes_c[k]))
+        cs = self._planes_c[busiest]
+        crowd = (f"; the busiest plane, z = {self.zs[busiest]:g} mm, has {len(cs)} contour(s), "
+                 f"{sum(not c.closed for c in cs)} of them open") if cs else ""
+        return (f"planning the slabs: {what} need up to {count} more section(s) between the planes, at "
+                f"{each:.2g} s each; {self.work} sliced, {spent:.0f} s spent already, and the limit is "
+                f"{limit:g} s (BuildParams.plan_timeout){crowd}")
+
+    @staticmethod
+    def _try_instead() -> str:
+        return ("the planes cut the surface where it is nearly parallel to them, or the scan is too noisy there: "
+                "try a thicker layer or another layer count, another start height, or another build axis "
+                "(slice the cloud first to see its contours); or raise plan_timeout")
+
     # -- caps -------------------------------------------------------------------------
     def _resolution(self, i: int) -> float:
         """How close the bisection in slab ``i`` brackets a height, mm."""
@@ -417,21 +499,25 @@ class Planner:
             results.append((members, seen))
         return results
 
-    def _bisect(self, state, max_area: float = np.inf) -> None:
+    def _bisect(self, state) -> None:
         """``cap_steps`` bisections of each state's bracket [``lo`` (seen), ``hi`` (missed)]:
         ``last`` and ``end`` become the last section found continuing it (one that overlaps it
-        most and encloses at most ``max_area``), ``lo`` and ``hi`` the bracket's new ends."""
+        most and encloses at most the state's ``max_area``, if it has one), ``lo`` and ``hi`` the
+        bracket's new ends. All states step together; states that share a bracket share its
+        slices (:meth:`_slice`), so a slab's ends cost at most ``2**cap_steps - 1`` slices per
+        bracket they start from, however many contours end there."""
         if self.sampler is None or not state:
             return
+        self._bisection_work([(s["lo"], s["hi"]) for s in state], f"the ends of {len(state)} contour(s)")
         for _ in range(self.params.cap_steps):
             zq = np.array([0.5 * (s["lo"] + s["hi"]) for s in state])
-            for s, z, cs in zip(state, zq, self.sampler(zq)):
+            for s, z, cs in zip(state, zq, self._slice(zq, f"the ends of {len(state)} contour(s)")):
                 last = s["last"]
                 cand = [_untangled(Section.from_contour(c, z, self.n_poles, f"{s['label']}: end at z = {z:g} mm"),
                                    c, self.n_poles, self.notes)
                         for c in cs if c.closed and bool(c.hole) == last.hole]
                 hit = _best_overlap(last, cand)
-                if hit is None or hit.area > max_area:
+                if hit is None or hit.area > s.get("max_area", np.inf):
                     s["hi"] = z
                 else:
                     s["last"], s["lo"], s["end"] = hit, z, hit
@@ -483,9 +569,11 @@ class Planner:
                     self._classify(st, cand, z)
             state.append(st)
         if self.sampler is not None and state:
+            self._bisection_work([(st["lo"], st["hi"]) for st in state], "where contours split or merge")
             for _ in range(self.params.cap_steps):
                 zq = np.array([0.5 * (st["lo"] + st["hi"]) for st in state])
-                for st, z, cs, (hole, *_r) in zip(state, zq, self.sampler(zq), splits):
+                for st, z, cs, (hole, *_r) in zip(state, zq, self._slice(zq, "where contours split or merge"),
+                                                  splits):
                     cand = [_untangled(Section.from_contour(c, z, self.n_poles, f"split at z = {z:g} mm"),
                                        c, self.n_poles, self.notes)
                             for c in cs if c.closed and bool(c.hole) == hole]
@@ -760,14 +848,18 @@ class Planner:
                     tracks[tracks.index(t)] = (f, t[1] + [s])
         built, failed, fused = [], [], []
         deg = 3 if self.sides == "curved" else 1
+        ends = []
         for f_last, secs in tracks:
             f_first = f_last - len(secs) + 1
+            big = 2 * max(s.area for s in secs)
             down = {"last": secs[0], "lo": secs[0].z, "hi": self.mid_z[i][f_first - 1] if f_first else z0,
-                    "end": None, "label": secs[0].label}
+                    "end": None, "label": secs[0].label, "max_area": big}
             up = {"last": secs[-1], "lo": secs[-1].z,
                   "hi": self.mid_z[i][f_last + 1] if f_last + 1 < len(self.mid_z[i]) else z1,
-                  "end": None, "label": secs[-1].label}
-            self._bisect([down, up], max_area=2 * max(s.area for s in secs))
+                  "end": None, "label": secs[-1].label, "max_area": big}
+            ends.append((down, up))
+        self._bisect([s for pair in ends for s in pair])  # all tracks together: shared brackets, shared slices
+        for (f_last, secs), (down, up) in zip(tracks, ends):
             members = _dedupe([m for m in (down["end"], *secs, up["end"]) if m is not None])
             why = self._inside_solid(members, specs, deg, label)
             if isinstance(why, SolidSpec):
@@ -905,13 +997,13 @@ class Planner:
             if (pz0, pz1) != (z0, z1) and self.sampler is not None:
                 # the prism of the section half-way up the part's share of the slab
                 zm = 0.5 * (pz0 + pz1)
-                secs, parent = _sections(self.sampler(np.array([zm]))[0], zm, self.n_poles,
+                secs, parent = _sections(self._slice(np.array([zm]), "an end slab's prism")[0], zm, self.n_poles,
                                          f"slab {i} at z = {zm:g} mm", self.notes)
             if not self._covers(secs, i):
                 # a mid-height slice that misses a contour both planes see (a saddle exactly there):
                 # slice a little higher instead
                 z = pz0 + 0.6 * (pz1 - pz0)
-                secs, parent = _sections(self.sampler(np.array([z]))[0], z, self.n_poles,
+                secs, parent = _sections(self._slice(np.array([z]), "a prism's section")[0], z, self.n_poles,
                                          f"slab {i} at z = {z:g} mm", self.notes)
                 self.notes.append(f"{label}: the mid-height contours miss part of the slab; "
                                   f"prisms of the contours at z = {z:g} mm instead")
