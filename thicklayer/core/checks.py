@@ -376,7 +376,8 @@ def thickness_share(points: np.ndarray, tree=None, neighbours: int = 20, sample:
 
     For each point of a fixed-seed subsample of ``sample`` points, its
     ``neighbours`` nearest points (itself included) are measured three ways
-    (:func:`_neighbourhood_shares`), and the flattest counts: the share of
+    (:func:`_neighbourhood_shares`; the last two only where the first is above
+    ``SURFACE_LIMIT``), and the flattest counts: the share of
     their spread along the least-spread direction, ``l3 / (l1 + l2 + l3)``
     (the covariance's eigenvalues); the share left off a quadratic height
     field fitted to them (a surface curved tighter than the neighbourhood,
@@ -483,12 +484,20 @@ def _plane_shares(neigh: np.ndarray, weights: np.ndarray | None = None):
 
 
 def _neighbourhood_shares(neigh: np.ndarray) -> np.ndarray:
-    """Thickness share of each neighbourhood ``neigh`` (m, k, 3): the least of its plane share, its
-    quadric share and (two faces of a thin wall) its two-sheet share (:func:`thickness_share`)."""
+    """Thickness share of each neighbourhood ``neigh`` (m, k, 3): its plane share or, where that is
+    above ``SURFACE_LIMIT``, the least of it, its quadric share and (two faces of a thin wall) its
+    two-sheet share (:func:`thickness_share`)."""
+    share = _plane_shares(neigh)[0]
+    thick = share > SURFACE_LIMIT  # the others are flat already: only these are looked at again
+    if neigh.shape[1] >= 8 and thick.any():
+        share[thick] = _curved_or_two_faced(neigh[thick])
+    return share
+
+
+def _curved_or_two_faced(neigh: np.ndarray) -> np.ndarray:
+    """The least of the plane, quadric and two-sheet shares of each neighbourhood (m, k, 3)."""
     m, k, _ = neigh.shape
     share, vec, c, total = _plane_shares(neigh)
-    if k < 8:
-        return share
     # quadric: a height field w = f(u, v) of degree 2 in each of the three principal frames;
     # the residual (per degree of freedom left) over the whole spread
     best = share.copy()
@@ -538,11 +547,11 @@ def check_surface_like(points: np.ndarray, tree=None, spacing: float | None = No
       0.022 with the plane share alone); thin closed shells (ellipsoids 50
       to 300 mm across, 1 to 10 mm thick, 2,000 to 20,000 points sampled
       evenly or crowding the rim, noise to 2 % of the thickness, any
-      orientation) at most 0.003 over 40 random ones (the plane share
+      orientation) at most 0.015 over 40 random ones (the plane share
       refused the 100 x 100 x 4 mm lens of a scaled sphere, 0.078 / 0.145);
     * in between, passed: that sphere with noise of 1 and 2 times its
       spacing, 0.017 and 0.060: noisy, but flat at 80 points. Sparse
-      clouds: a torus (tube 25 mm) of 200 points passes (0.014, the quadric;
+      clouds: a torus (tube 25 mm) of 200 points passes (0.038, the quadric;
       the plane share 0.082 refused it), of 100 points is refused (0.096).
 
     Margin: the limit 0.07 is 3.2 times the thickest real scan (``bun0.pcd``,
