@@ -74,6 +74,33 @@ def noise_estimate(points: np.ndarray, tree: cKDTree | None = None, k: int = 30)
     return noise_profile(points, tree, k)[0]
 
 
+#: Share of the noise estimate's neighbourhoods that hold two faces of a thin wall (a blade, a
+#: lens) from which the cloud counts as one and only each point's own face is fitted. Thin
+#: shells: 0.3 and more; the merged bunny scans 0.013 (views that disagree), left as they were.
+THIN_WALL_SHARE = 0.1
+
+
+def _own_face(neigh: np.ndarray) -> np.ndarray | None:
+    """Which points of each neighbourhood (n, k, 3; relative to its point, first) lie on the point's
+    own face, where the cloud is a thin wall (``THIN_WALL_SHARE``); None where it is not.
+
+    A neighbourhood that reaches across a thin wall holds both faces, whose distance apart is no
+    noise. It is split (:func:`~thicklayer.core.checks.two_faces`) along the normal of its 10
+    nearest points, which lie on its own face (the principal frame of a neighbourhood holding both
+    faces can tilt off them); one that would keep fewer than 9 points is left whole.
+    """
+    from .checks import two_faces
+
+    near = neigh[:, :10] - neigh[:, :10].mean(axis=1, keepdims=True)
+    normal = np.linalg.eigh(np.einsum("nki,nkj->nij", near, near))[1][:, :, 0]
+    lower, apart = two_faces(np.einsum("nkd,nd->nk", neigh, normal), fewest=3)
+    keep = np.where(apart[:, None], lower == lower[:, :1], True)
+    keep[keep.sum(axis=1) < 9] = True
+    if not np.mean(~keep.all(axis=1)) >= THIN_WALL_SHARE:
+        return None
+    return keep
+
+
 def noise_profile(points: np.ndarray, tree: cKDTree | None = None, k: int = 30) -> tuple[float, float]:
     """The noise estimate of :func:`noise_estimate` and how heavy its tails are.
 
@@ -98,29 +125,27 @@ def noise_profile(points: np.ndarray, tree: cKDTree | None = None, k: int = 30) 
     neigh = pts[nb] - pts[idx][:, None, :]
     frames = local_frames(neigh)
     loc = np.einsum("nkd,ndj->nkj", neigh, frames)
-    # a thin wall (a blade, a lens): a neighbourhood that reaches across it holds both faces, whose
-    # distance apart is no noise; only the face of the point itself is fitted
-    from .checks import two_faces
-
-    # (split along the normal of its 10 nearest points, which lie on its own face: the principal
-    # frame of a neighbourhood that holds both faces can tilt off them)
-    near = neigh[:, :10] - neigh[:, :10].mean(axis=1, keepdims=True)
-    normal = np.linalg.eigh(np.einsum("nki,nkj->nij", near, near))[1][:, :, 0]
-    lower, apart = two_faces(np.einsum("nkd,nd->nk", neigh, normal), fewest=3)
-    keep = np.where(apart[:, None], lower == lower[:, :1], True)
-    keep[keep.sum(axis=1) < 9] = True  # too few on its face for the fit: as it was
-    split = ~keep.all(axis=1)
-    if split.any():
-        wts = keep[split].astype(float)
-        loc[split] = np.einsum("nkd,ndj->nkj", neigh[split], local_frames(neigh[split], wts))
-    wt = keep.astype(float)
-    u, v, w = loc[..., 0], loc[..., 1], loc[..., 2]
-    a = np.stack([u * u, u * v, v * v, u, v, np.ones_like(u)], axis=-1)
-    ata = np.einsum("nk,nki,nkj->nij", wt, a, a) + 1e-12 * np.eye(6)
-    atb = np.einsum("nk,nki,nk->ni", wt, a, w)
-    coef = np.linalg.solve(ata, atb[..., None])[..., 0]
-    res = (w - np.einsum("nki,ni->nk", a, coef)) * wt
-    rms = np.sqrt((res ** 2).sum(axis=1) / (keep.sum(axis=1) - 6))
+    keep = _own_face(neigh)
+    if keep is None:
+        u, v, w = loc[..., 0], loc[..., 1], loc[..., 2]
+        a = np.stack([u * u, u * v, v * v, u, v, np.ones_like(u)], axis=-1)
+        ata = np.einsum("nki,nkj->nij", a, a) + 1e-12 * np.eye(6)
+        atb = np.einsum("nki,nk->ni", a, w)
+        coef = np.linalg.solve(ata, atb[..., None])[..., 0]
+        res = w - np.einsum("nki,ni->nk", a, coef)
+        rms = np.sqrt((res ** 2).sum(axis=1) / (k - 6))
+        keep = np.ones(res.shape, bool)
+    else:
+        split = ~keep.all(axis=1)
+        loc[split] = np.einsum("nkd,ndj->nkj", neigh[split], local_frames(neigh[split], keep[split].astype(float)))
+        wt = keep.astype(float)
+        u, v, w = loc[..., 0], loc[..., 1], loc[..., 2]
+        a = np.stack([u * u, u * v, v * v, u, v, np.ones_like(u)], axis=-1)
+        ata = np.einsum("nk,nki,nkj->nij", wt, a, a) + 1e-12 * np.eye(6)
+        atb = np.einsum("nk,nki,nk->ni", wt, a, w)
+        coef = np.linalg.solve(ata, atb[..., None])[..., 0]
+        res = (w - np.einsum("nki,ni->nk", a, coef)) * wt
+        rms = np.sqrt((res ** 2).sum(axis=1) / (keep.sum(axis=1) - 6))
     r = np.abs(res[keep])
     sigma = 1.4826 * float(np.median(r))
     tail = float(np.mean(r > 3 * sigma)) if sigma > 0 else 0.0
