@@ -176,12 +176,12 @@ def _slice(client, cloud: Cloud, z_values: np.ndarray, given: SliceParams, part_
     stats = run.map(sample_stats, lambda p: (_positions(p, s_sorted), _positions(p, n_sorted)), progress,
                     "statistics")
     d = np.concatenate([s[0] for s in stats])
-    rms = np.concatenate([s[1] for s in stats])
-    res = np.concatenate([s[2] for s in stats])
-    if len(d) != len(s_idx) or len(rms) != len(n_idx):
+    fits = [s[1] for s in stats if s[1] is not None]
+    fits = {key: np.concatenate([f[key] for f in fits]) for key in fits[0]} if fits else None
+    if len(d) != len(s_idx) or (0 if fits is None else len(fits["rms"])) != len(n_idx):
         raise RuntimeError("a sample point was answered for by no part, or by two")  # a bug, not an input
     spacing, spacing90 = spacing_from(d, 0.5), spacing_from(d, 0.9)
-    noise, tail = noise_from(rms, res)
+    noise, tail = noise_from(fits) if fits is not None else (0.0, 0.0)
     weighed = cloud.views is not None and given.incidence_power > 0
     params, robust = resolve_params(given, spacing, spacing90, noise, tail, n, weighed, cloud.source)
     cell, origin = params.voter_spacing, pts.min(axis=0)

@@ -116,11 +116,11 @@ def sample_stats(part: Part, spacing_at: np.ndarray, noise_at: np.ndarray, k: in
     z = part.points[:, 2]
     if len(spacing_at):
         part.check_reach(float((z[spacing_at] - d).min()), float((z[spacing_at] + d).max()))
-    rms, res = local_fit_residuals(part.points, tree, noise_at, k) if len(noise_at) else (np.empty(0), np.empty((0, k)))
+    fits = local_fit_residuals(part.points, tree, noise_at, k) if len(noise_at) else None
     if len(noise_at):
         r = tree.query(part.points[noise_at], k=k)[0][:, -1]
         part.check_reach(float((z[noise_at] - r).min()), float((z[noise_at] + r).max()))
-    return d, rms, res
+    return d, fits
 
 
 def core_voxels(part: Part, cell: float, origin: np.ndarray) -> int:
