@@ -34,12 +34,13 @@ BUILD_PARAM_RANGES: dict[str, tuple[float, bool, float, str]] = {
     "sew_tolerance": (0.0, False, 1.0, "mm"),
     "mesh_tolerance": (0.001, True, 10.0, "mm"),
     "kernel_timeout": (0.0, False, math.inf, "s"),
+    "plan_timeout": (0.0, False, math.inf, "s"),
     "union_rel_tol": (0.0, False, 1.0, ""),
 }
 #: ``BuildParams`` fields that take whole numbers only.
 BUILD_INTEGERS = frozenset({"max_poles", "curved_sections", "cap_steps", "outer_samples"})
 #: Fields for which ``None`` is a value (derived, or no limit).
-OPTIONAL = frozenset({"curved_sections", "kernel_timeout"})
+OPTIONAL = frozenset({"curved_sections", "kernel_timeout", "plan_timeout"})
 
 
 def build_param_refusal(field: str, value, name: str | None = None) -> str | None:
