@@ -97,8 +97,8 @@ def test_export_tolerance_option(sphere_part, tmp_path):
 
 def test_exports_are_atomic(sphere_part, tmp_path, monkeypatch):
     part, _ = sphere_part
-    with pytest.raises(ExportError, match="does not exist"):
-        part.export_stl(tmp_path / "missing" / "part.stl")
+    part.export_stl(tmp_path / "missing" / "part.stl")  # a missing folder is made when the file is written
+    assert (tmp_path / "missing" / "part.stl").stat().st_size > 84
     target = tmp_path / "keep.stl"
     target.write_bytes(b"old")
     from thicklayer.kernel import export

@@ -33,6 +33,7 @@ keep its module import light (no CAD kernel at import time).
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import functools
 import importlib
 import importlib.util
@@ -200,7 +201,7 @@ SLICER_OPTIONS = [
     SlicerOption("smooth", float, "", "Fairness weight of the B-spline fit.", "0.0001"),
     SlicerOption("close_gaps", bool, "", "Close contours left open by gaps in the scan (an open base, "
                  "a shadow) across the gap; --no-close-gaps reports them open. build closes them unless "
-                 "told not to (a slab needs a closed contour).", "off in slice and preview, on in build"),
+                 "told not to (a slab needs a closed contour).", "off"),
     SlicerOption("voter_spacing", float, "mm", "Surfels are fitted, and votes cast, at one point per voxel "
                  "of this size (mm); their neighbourhoods still use every point.",
                  "derived: half the neighbourhood radius, spacing x sqrt(neighbours / pi) / 2"),
@@ -220,6 +221,14 @@ def _slicer_annotation(o: SlicerOption):
 
 
 SLICER = [(o.field, _slicer_annotation(o), None) for o in SLICER_OPTIONS]
+#: What --close-gaps does in the commands that build (build, sheets, gcode, assembly): on unless told not to.
+CLOSE_GAPS_BUILD_HELP = ("Close contours left open by gaps in the scan (an open base, a shadow) across the gap: a "
+                         "slab needs a closed contour. --no-close-gaps refuses to build a slab on an open contour "
+                         "instead.")
+#: The slicer options of the commands that build: --close-gaps on by default.
+BUILDING_SLICER = [(o.field, _slicer_annotation(dataclasses.replace(o, help=CLOSE_GAPS_BUILD_HELP, default="on")
+                                                if o.field == "close_gaps" else o), None)
+                   for o in SLICER_OPTIONS]
 
 
 @dataclass
@@ -439,7 +448,9 @@ def preflight(path: str | os.PathLike, suffixes: tuple[str, ...], what: str) -> 
     while not folder.exists() and folder != folder.parent:
         folder = folder.parent
     if not folder.is_dir():
-        raise InputError(f"{what} {p}: {folder} is a file, not a folder", hint="choose another output path")
+        from .errors import ExportError
+        raise ExportError(f"{what} {p}: cannot write in {p.parent} ({folder} is a file, not a folder)",
+                          hint="choose another output path")
     try:
         fd, probe = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".probe", dir=folder)
     except OSError as exc:  # name the output, not the probe
@@ -774,7 +785,7 @@ def info_command(cloud: CloudArg, opts: Options):
 
 
 @app.command("build")
-@with_options(LAYERS, READING, SLICER, CHECKS, OUTPUT)
+@with_options(LAYERS, READING, BUILDING_SLICER, CHECKS, OUTPUT)
 def build_command(
     cloud: CloudArg,
     output: Annotated[Path, typer.Option("--output", "-o", metavar="PART.step", show_default=False,

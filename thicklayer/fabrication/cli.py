@@ -84,24 +84,6 @@ def _folder(path: Path, base, names: list[str]) -> Path:
     return p
 
 
-#: What --close-gaps does in these commands (they build, so gaps are closed unless told not to; :func:`_part`).
-CLOSE_GAPS_HELP = ("Close contours left open by gaps in the scan (an open base, a shadow) across the gap, as "
-                   "build does: a slab needs a closed contour. --no-close-gaps refuses to build a slab on an "
-                   "open contour instead.")
-
-
-def _slicer_options(base) -> list:
-    """The slicer options as these commands take them: ``--close-gaps`` on unless ``--no-close-gaps``."""
-    from dataclasses import replace
-
-    out = []
-    for o in base.SLICER_OPTIONS:
-        if o.field == "close_gaps":
-            o = replace(o, help=CLOSE_GAPS_HELP, default="on")
-        out.append((o.field, base._slicer_annotation(o), None))
-    return out
-
-
 def _part(cloud: Path, opts, sides, vertical, bars, base):
     """Read, slice, build (and drill): (cloud, part, registration or None)."""
     opts.slicer.setdefault("close_gaps", True)
@@ -130,7 +112,7 @@ def register(app: typer.Typer) -> None:
     """Add ``sheets``, ``gcode`` and ``assembly`` to the ``thicklayer`` app."""
     from .. import cli as base
 
-    slicer = _slicer_options(base)
+    slicer = base.BUILDING_SLICER
 
     @app.command("sheets")
     @base.with_options(base.LAYERS, base.READING, slicer, DOWELS, base.CHECKS, base.OUTPUT)
