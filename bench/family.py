@@ -25,9 +25,10 @@ ends are not scored). Every cloud is closed, so every open contour counts
 against the slicer; a true loop is *missing* when more than 10 % of it lies
 over ``MISSING_MM`` from every contour.
 
-The peer (Open3D Screened Poisson, :mod:`peer_poisson`) does not depend on
-the slicer's code: its figures are cached in ``bench/results/family-peer.json``
-per (seed, case, size) and reused.
+Neither the cases nor the peer (Open3D Screened Poisson, :mod:`peer_poisson`)
+depend on the slicer's code: the cases are kept in
+``bench/results/family-cases/`` and the peer's figures in
+``bench/results/family-peer.json``, per (seed, case, size), and reused.
 
     python bench/family.py --seed 1 --cases 60            # the full family
     python bench/family.py --quick --cases 24 --no-peer   # small clouds, fewer planes
@@ -39,6 +40,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import pickle
 import platform
 import time
 
@@ -49,7 +51,7 @@ from scipy.spatial.transform import Rotation
 from thicklayer.core.analytic import Ellipsoid, Torus, densify, polyline_distance
 
 #: chord tolerance of the tessellation the CAD clouds are sampled from, mm
-TESS_TOL_MM = 0.002
+TESS_TOL_MM = 0.005
 #: spacing of the truth polylines along the OCCT section edges, mm
 TRUTH_SPACING_MM = 0.02
 #: a true loop is missing when more than 10 % of it is farther than this from every contour, mm
@@ -152,7 +154,7 @@ def transformed(shape, rot: np.ndarray):
 
 def sample_solid(shape, n: int, noise: float, rng: np.random.Generator) -> np.ndarray:
     """``n`` area-uniform points on a fine tessellation of ``shape`` (within ``TESS_TOL_MM`` of it), mm."""
-    verts, tris = shape.tessellate(TESS_TOL_MM, 0.02)
+    verts, tris = shape.tessellate(TESS_TOL_MM, 0.05)
     v = np.array([p.toTuple() for p in verts], float)
     t = np.array(tris, np.int64)
     a, b, c = v[t[:, 0]], v[t[:, 1]], v[t[:, 2]]
@@ -389,8 +391,16 @@ def main(argv=None) -> dict:
           f"contours (every cloud is closed); miss: true loops over {MISSING_MM} mm from every contour "
           "over 10 % of their length, and scored planes without contour")
     print(HEAD, flush=True)
+    case_dir = RESULTS / "family-cases"
     for i in idx:
-        case = make_case(args.seed, i, args.quick)
+        # the cases do not depend on the slicer: made once per (seed, case, size)
+        f = case_dir / f"{args.seed}-{i}-{size}.pkl"
+        if f.exists():
+            case = pickle.loads(f.read_bytes())
+        else:
+            case = make_case(args.seed, i, args.quick)
+            case_dir.mkdir(parents=True, exist_ok=True)
+            f.write_bytes(pickle.dumps(case))
         e = {k: case[k] for k in ("index", "kind", "cad", "desc", "orient", "n", "noise", "size")}
         e["planes"] = len(case["z"])
         layers, sec, _ = thicklayer_slice(case["points"], case["z"])
