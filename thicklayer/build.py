@@ -627,7 +627,9 @@ def check_part(part: Part, slicer, planes: list | None = None, strict: bool = Fa
     cloud = slicer.cloud
     pts = np.asarray(cloud.points, float)
     sep = float(sep)
-    far = 0.5 * part.layer_height + sep
+    # half a slab: unequal slabs (a tolerance or a stock list) take the thickest, the lenient figure
+    thickest = part.layer_height or max((s.z1 - s.z0 for s in part.slabs), default=0.0)
+    far = 0.5 * thickest + sep
     rep = part.deviation(cloud)
     d = rep.distances
     nowhere = (rep.slab_of_point < 0) | (rep.slab_of_point >= len(part.slabs))
