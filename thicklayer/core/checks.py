@@ -342,8 +342,8 @@ def isolated_points(pts: np.ndarray, k: int = 6, factor: float = OUTLIER_FACTOR)
         Threshold relative to the median of the mean distances.
 
     Such points carry no surface, but one of them below the part moves the
-    part's lowest plane (the Stanford bunny's merged scans have one 10 mm
-    below the base).
+    part's lowest plane (merged range scans can hold one 10 mm below the
+    part).
     """
     from scipy.spatial import cKDTree
 
@@ -545,9 +545,9 @@ def check_surface_like(points: np.ndarray, tree=None, spacing: float | None = No
       random points filling a 100 x 100 x 6 mm slab; a 50 mm sphere with
       normal noise of 3 and 10 times its clean spacing, 0.105 and 0.188;
     * passed: tori and ellipsoids of 5,000 to 1,000,000 points, clean and
-      with 0.1 mm noise; the rocker arm; the Stanford bunny scans, merged
-      and single; ``milk.pcd``, ``bun0.pcd``, ``simple.las`` (all at most
-      0.022 with the plane share alone); thin closed shells (ellipsoids 50
+      with 0.1 mm noise; real scans: a mechanical part, merged and single
+      range scans of a sculpture, PCD and LAS files from 397 points up (all
+      at most 0.022 with the plane share alone); thin closed shells (ellipsoids 50
       to 300 mm across, 1 to 10 mm thick, 2,000 to 20,000 points sampled
       evenly or crowding the rim, noise to 2 % of the thickness, any
       orientation) at most 0.015 over 40 random ones (the plane share
@@ -557,8 +557,8 @@ def check_surface_like(points: np.ndarray, tree=None, spacing: float | None = No
       clouds: a torus (tube 25 mm) of 200 points passes (0.038, the quadric;
       the plane share 0.082 refused it), of 100 points is refused (0.096).
 
-    Margin: the limit 0.07 is 3.2 times the thickest real scan (``bun0.pcd``,
-    0.022) and 2.3 times below the thinnest volume (0.162). Noise over
+    Margin: the limit 0.07 is 3.2 times the thickest real scan (a sparse PCD
+    of 397 points, 0.022) and 2.3 times below the thinnest volume (0.162). Noise over
     spacing separates less well: surfaces up to 0.41, volumes from 0.87
     (the grid), 2.1 times apart.
 

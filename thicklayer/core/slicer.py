@@ -153,7 +153,7 @@ plane_heights = slice_heights
 
 #: Share of the local-fit residuals beyond 3 robust sigma (stats.noise_profile)
 #: above which a noisy cloud counts as merged views that disagree. Gaussian
-#: noise: 0.0027; the merged Stanford bunny scans: 0.039.
+#: noise: 0.0027; merged range scans of a sculpture (ten views): 0.039.
 HEAVY_TAILS = 0.01
 #: Cauchy constant of the robust surfel fit, in robust sigma (95 % efficiency
 #: under Gaussian noise; a view 5 sigma off the consensus keeps 18 % weight).
@@ -198,15 +198,15 @@ def resolve_params(p: SliceParams, spacing: float, spacing90: float, noise: floa
     # than their noise (registration error, grazing-angle bias), which
     # shows as residuals with heavy tails. Without the views' directions
     # to weigh them by, the surfels are fitted robustly, to the views
-    # that agree (bunny scans without views, 50 planes: contour ->
-    # reference p95 0.197 -> 0.175 mm)
+    # that agree (merged range scans without their views, 50 planes:
+    # contour -> reference p95 0.197 -> 0.175 mm)
     robust = ROBUST_C if (k > 24 and noise_tail > HEAVY_TAILS and not weighed) else 0.0
     vs = p.voter_spacing
     if vs is None:
         # clean clouds: every point votes (sparse votes leave gaps in the
         # contours); noisy dense clouds: large neighbourhoods, fewer voters
         # (not fewer still for the robust fit's second solve: at 3/4 of
-        # the radius the 40k-point bunny sample's sections broke open)
+        # the radius the sections of a 40k-point merged scan broke open)
         vs = s * np.sqrt(k / np.pi) / 2.0 if k > 24 else 0.0
     return replace(p, neighbours=k, ridge=ridge, separation=sep, pole_spacing=pole, min_feature=mf,
                    voter_spacing=float(vs)), robust
@@ -314,7 +314,7 @@ class Slicer:
         if self._band is None:  # once: every plane's votes_at asks for it
             # large neighbourhoods (noisy clouds) are there to average the noise;
             # the votes need not come from that far: farther votes extrapolate
-            # the surfel more (measured on the bunny scans: p95 0.224 -> 0.213 mm)
+            # the surfel more (merged range scans: p95 0.224 -> 0.213 mm)
             scale = 1.0 if self.params.neighbours <= 24 else 0.7
             self._band = scale * float(np.median(self.surfels.radius))
         return self._band
