@@ -68,17 +68,22 @@ def _pcd_head(n: int, mode: str, fields: str = "x y z") -> bytes:
             f"COUNT {' '.join(['1'] * k)}\nWIDTH {n}\nHEIGHT 1\nPOINTS {n}\nDATA {mode}\n").encode()
 
 
-def _las(scale: float = 0.001, count: int | None = None, cut: int | None = None) -> bytes:
-    """An uncompressed LAS 1.2 of PTS; ``scale`` and ``count`` overwrite the header's, ``cut`` truncates."""
+def las_bytes(pts: np.ndarray) -> bytes:
+    """An uncompressed LAS 1.2 (point format 3, scale 0.001 mm, offset 0) of the points ``pts``."""
     import laspy
 
     head = laspy.LasHeader(point_format=3, version="1.2")
     head.scales, head.offsets = [0.001] * 3, [0.0] * 3
     las = laspy.LasData(head)
-    las.x, las.y, las.z = PTS.T
+    las.x, las.y, las.z = pts.T
     with tempfile.TemporaryDirectory() as d:
         las.write(str(Path(d) / "c.las"))
-        raw = bytearray((Path(d) / "c.las").read_bytes())
+        return (Path(d) / "c.las").read_bytes()
+
+
+def _las(scale: float = 0.001, count: int | None = None, cut: int | None = None) -> bytes:
+    """An uncompressed LAS 1.2 of PTS; ``scale`` and ``count`` overwrite the header's, ``cut`` truncates."""
+    raw = bytearray(las_bytes(PTS))
     if scale != 0.001:
         struct.pack_into("<ddd", raw, 131, scale, scale, scale)
     if count is not None:

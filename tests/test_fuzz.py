@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from bad_inputs import las_bytes
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -104,18 +105,6 @@ def _pcd(mode: str) -> bytes:
     return out + struct.pack("<II", len(comp), len(raw)) + comp
 
 
-def _las() -> bytes:
-    import laspy
-
-    head = laspy.LasHeader(point_format=3, version="1.2")
-    head.scales, head.offsets = [0.001] * 3, [0.0] * 3
-    las = laspy.LasData(head)
-    las.x, las.y, las.z = PTS.T
-    with tempfile.TemporaryDirectory() as d:
-        las.write(str(Path(d) / "c.las"))
-        return (Path(d) / "c.las").read_bytes()
-
-
 def _text(delim: str, header: bool) -> bytes:
     rows = "".join(delim.join(f"{v:.6g}" for v in row) + "\n" for row in np.hstack([PTS, NRM]))
     return ((delim.join(["x", "y", "z", "nx", "ny", "nz"]) + "\n" if header else "") + rows).encode()
@@ -131,7 +120,7 @@ FILES: dict[str, tuple[str, bytes]] = {
     "xyz": (".xyz", _text(" ", False)),
     "csv-header": (".csv", _text(",", True)),
     "txt-semicolon": (".txt", _text(";", True)),
-    "las": (".las", _las()),
+    "las": (".las", las_bytes(PTS)),
     "conf": (".conf", b"camera 0 0 0 0 0 0 1\nbmesh scan.ply 1.5 -2 0.25 0 0 0.3826834 0.9238795\n"
                       b"bmesh scan.ply 0 0 0 0 0 0 1\n"),
 }

@@ -75,15 +75,11 @@ def whole_number(value, name: str, low: int = 1) -> int:
     """``value`` as an int >= ``low`` (an integral float is accepted; a bool is not), else InputError."""
     if isinstance(value, (bool, np.bool_)):
         raise InputError(f"{name} must be a whole number >= {low}, got {value!r}")
-    if isinstance(value, numbers.Integral):
-        n = int(value)
-    elif isinstance(value, numbers.Real) and math.isfinite(float(value)) and float(value).is_integer():
-        n = int(value)
-    else:
+    whole = isinstance(value, numbers.Integral) or (
+        isinstance(value, numbers.Real) and math.isfinite(float(value)) and float(value).is_integer())
+    if not whole or int(value) < low:
         raise InputError(f"{name} must be a whole number >= {low}, got {value!r}", hint=f"give a whole number, e.g. {name}=10")
-    if n < low:
-        raise InputError(f"{name} must be a whole number >= {low}, got {value!r}", hint=f"give a whole number, e.g. {name}=10")
-    return n
+    return int(value)
 
 
 def check_z_values(z_values, name: str = "z_values") -> np.ndarray:
