@@ -130,6 +130,7 @@ class Part:
         self._deviation: tuple | None = None
         self._mesh_cache: dict[float, Any] = {}
         self._body_mesh: tuple | None = None
+        self._shells: tuple | None = None
         self.adaptive = None  # the AdaptivePlan of a build to a tolerance or stock (thicklayer.planning)
 
     @property
@@ -161,7 +162,9 @@ class Part:
         surfaces of its bodies (positive volume) and of its sealed voids (negative)."""
         from .kernel.union import mesh_shells
 
-        return mesh_shells(*self._arrays(None))
+        if self._shells is None or self._shells[0] is not self.manifold:  # found once per body
+            self._shells = (self.manifold, mesh_shells(*self._arrays(None)))
+        return self._shells[1]
 
     @property
     def bodies(self) -> int:
@@ -557,9 +560,9 @@ def build_part(source, *, layer_height: float | None = None, layers: int | None 
                  params.union_rel_tol, [(s.z0, s.z1) for s in slabs])
     timings["union"] = time.perf_counter() - t
     withdrawn = {n for b in built for n in b.plan.withdrawn}  # fuses the kernel refused (kernel.slabs)
-    notes = plane_notes + [n for n in planner.notes if n not in withdrawn] + [n for b in built for n in b.plan.notes] \
-        + void_notes(body)
+    notes = plane_notes + [n for n in planner.notes if n not in withdrawn] + [n for b in built for n in b.plan.notes]
     part = Part(slabs, body, zs, sides, vertical, params, timings, frame, notes)
+    part.notes += void_notes(body, part.shells)  # the shells once, for the notes, the checks and the summary
     check_part(part, source if sampler is not None else None, planes, strict)
     return part
 
@@ -569,7 +572,7 @@ def _layer_list(source) -> bool:
     return isinstance(source, (list, tuple)) and len(source) > 0 and all(isinstance(x, Layer) for x in source)
 
 
-def void_notes(body) -> list[str]:
+def void_notes(body, shells: list[dict] | None = None) -> list[str]:
     """One note per sealed void of the union body (an inner shell, of negative volume).
 
     A void no hole leads to is what two caps of one hole make, one in each
@@ -577,11 +580,12 @@ def void_notes(body) -> list[str]:
     the slab under it), and a print or a cut part would trap it. A scan of
     a closed hollow object has one by right; either way the note says where
     it is. (A tenth of a second on a body of three million triangles.)
+    ``shells``: the body's :func:`~thicklayer.kernel.union.mesh_shells`, if already found.
     """
     from .kernel.union import body_shells
 
     notes = []
-    for shell in body_shells(body):
+    for shell in body_shells(body) if shells is None else shells:
         v = shell["volume"]
         if v < 0:
             lo, hi = shell["bounds"]
