@@ -71,11 +71,20 @@ class _Run:
 
     def __init__(self, client, cloud: Cloud, cuts: np.ndarray, halo: float, cell: float):
         self.client, self.cloud, self.cuts, self.halo, self.cell = client, cloud, cuts, halo, cell
+        self._made: tuple[float, list[Part]] | None = None
+
+    def parts(self) -> list[Part]:
+        """The parts at the current halo (made again only when the halo changed). They travel with each
+        task rather than being scattered once: a worker lost with scattered data would take the data
+        with it, while a task's own arguments let the scheduler rerun it elsewhere."""
+        if self._made is None or self._made[0] != self.halo:
+            self._made = (self.halo, make_parts(self.cloud, self.cuts, self.halo))
+        return self._made[1]
 
     def map(self, fn, args_of, progress: ProgressFn = None, stage: str = "parts"):
         """``fn(part, *args_of(part))`` for every part, results in part order; halos widened as asked."""
         while True:
-            parts = make_parts(self.cloud, self.cuts, self.halo)
+            parts = self.parts()
             futures = [self.client.submit(guarded, fn, p, *args_of(p), pure=False) for p in parts]
             out = []
             for i, f in enumerate(futures):
