@@ -742,30 +742,27 @@ def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight
 
 
 def _drop_beyond_ends(contours: list[Contour], crossed) -> list[Contour]:
-    """No contours on a plane that runs past the end of the scanned surface, nor holes past a cavity's end.
+    """No contour that runs past the end of the scanned surface.
 
-    Past a flat end face (the plane 0.1-0.5 mm below a drum's base) every
-    scanned point near the contour is on one side of the plane: the wall's
-    surfels extrapolate the section by up to half the vote band, and a part
-    built on it overshoots the face (+3 % on a 30 mm drum cut off its grid).
-    When along every outer (or open) contour of the plane fewer than
-    ``CROSSED_SHARE`` of the points have the scan on both sides, the plane
-    has none. One such outer contour among others is kept: on the bunny's
-    tilted, wavy base a 24 mm^2 sliver below most of the scan is of that
-    kind, and the builder's base slab depends on it. A hole of that kind
-    (above a cavity's ceiling: a cup's, 0.65 mm) is dropped, with anything
-    inside it.
+    Past a flat end face (the plane 0.1-0.5 mm below a drum's base, or just
+    above a plate's top beside a boss that goes on up) every scanned point
+    near the contour is on one side of the plane: the wall's surfels
+    extrapolate the section by up to half the vote band, and a part built on
+    it overshoots the face (+3 % on a 30 mm drum cut off its grid). A contour
+    along which fewer than ``CROSSED_SHARE`` of the points have the scan on
+    both sides is dropped: a hole of that kind (above a cavity's ceiling)
+    with anything inside it; an outer one alone (what it enclosed is nested
+    again).
     """
     share = [float(crossed(c.sample(64)).mean()) for c in contours]  # a share to 1 in 64 is enough
-    outer = [i for i, c in enumerate(contours) if not c.hole]
-    if outer and all(share[i] < CROSSED_SHARE for i in outer):
-        return []
-    gone = {i for i, c in enumerate(contours) if c.hole and share[i] < CROSSED_SHARE}
+    gone = {i for i, c in enumerate(contours) if share[i] < CROSSED_SHARE}
     if not gone:
         return contours
+    holes = {i for i in gone if contours[i].hole}
     grew = True
     while grew:
-        more = {i for i, c in enumerate(contours) if c.parent in gone} - gone
+        more = {i for i, c in enumerate(contours) if c.parent in holes} - holes
+        holes |= more
         gone |= more
         grew = bool(more)
     return nest([c for i, c in enumerate(contours) if i not in gone])

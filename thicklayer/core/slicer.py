@@ -25,7 +25,8 @@ from ..errors import InputError
 from ..progress import ProgressFn, default_workers, report
 from .arguments import as_cloud, check_z_values
 from .checks import check_surface_like
-from .contours import fit_layer
+from .contours import fit_layer, nest
+from .implicit import ImplicitSurface, plane_anchors, reconcile
 from .limits import PARAM_RANGES, neighbours_refusal, refusal
 from .planes import slice_heights
 from .stats import noise_profile, point_spacing
@@ -77,6 +78,12 @@ class SliceParams:
         needs large neighbourhoods but not a surfel at every point. Default:
         half the neighbourhood radius, ``s sqrt(k / pi) / 2``, when k > 24;
         0 (every point) otherwise.
+    implicit_check : bool
+        Check every plane's voted contours against the zero level of the
+        surfels' implicit surface (:mod:`thicklayer.core.implicit`): drop a
+        contour that does not lie on the surface, and take the zero-level
+        loop where the votes miss it or leave it open (near-horizontal or
+        sharp geometry). On by default.
     incidence_power : float
         Where the cloud records the scanner's view direction at each point
         (``Cloud.views``: merged range scans), every point's weight in the
@@ -100,6 +107,7 @@ class SliceParams:
     close_gaps: bool = False
     voter_spacing: float | None = None
     incidence_power: float = 2.0
+    implicit_check: bool = True
 
     def __post_init__(self):
         """Refuse a value outside its range (:data:`~thicklayer.core.limits.PARAM_RANGES`) on construction."""
@@ -110,9 +118,11 @@ class SliceParams:
                 default = "None, derived from the cloud" if SliceParams.__dataclass_fields__[name].default is None \
                     else SliceParams.__dataclass_fields__[name].default
                 raise InputError(why, hint=f"leave {name} out for the default ({default})")
-        if not isinstance(self.close_gaps, (bool, np.bool_)):
-            raise InputError(f"SliceParams.close_gaps must be True or False, got {self.close_gaps!r}",
-                             hint="leave close_gaps out for the default (False)")
+        for flag in ("close_gaps", "implicit_check"):
+            if not isinstance(getattr(self, flag), (bool, np.bool_)):
+                default = SliceParams.__dataclass_fields__[flag].default
+                raise InputError(f"SliceParams.{flag} must be True or False, got {getattr(self, flag)!r}",
+                                 hint=f"leave {flag} out for the default ({default})")
 
 
 def voxel_subsample(points: np.ndarray, cell: float, origin: np.ndarray | None = None,
@@ -261,6 +271,7 @@ class Slicer:
         self._band: float | None = None
         self._point_weights: np.ndarray | None = None
         self._surfel_area: float | None = None
+        self._implicit: ImplicitSurface | None = None
         self.voters = voxel_subsample(pts, self.params.voter_spacing)
         order = np.argsort(pts[self.voters, 2], kind="stable")
         self._order = order
@@ -293,6 +304,16 @@ class Slicer:
                                         point_weights=self.point_weights, robust=self.robust)
             self.timings["surfels"] = time.perf_counter() - t
         return self._surfels
+
+    @property
+    def implicit(self) -> ImplicitSurface:
+        """The surfels' implicit surface (oriented once, before any fork)."""
+        if self._implicit is None:
+            t = time.perf_counter()
+            self._implicit = ImplicitSurface.from_surfels(self.surfels, self.spacing, self.noise,
+                                                          float(self.params.voter_spacing))
+            self.timings["implicit"] = time.perf_counter() - t
+        return self._implicit
 
     @property
     def point_weights(self) -> np.ndarray | None:
@@ -391,8 +412,23 @@ class Slicer:
                              min_weight=p.min_weight, pole_spacing=p.pole_spacing,
                              close_gaps=p.close_gaps, smooth=p.smooth, support=self._support(z),
                              crossed=self._crossed(z))
+        if p.implicit_check:
+            contours = self._reconciled(contours, z)
         t2 = time.perf_counter()
         return contours, (votes if keep_votes else None), notes, t1 - t0, t2 - t1
+
+    def _reconciled(self, contours, z: float):
+        """The plane's voted contours checked against the implicit surface (:func:`reconcile`)."""
+        p = self.params
+        s = max(self.spacing, 1e-9)
+        tol = max(3.0 * self.noise, 0.25 * s)
+        cell = s
+        anchors = plane_anchors(self.implicit, self._participants(z), z)
+        kept, dropped, taken = reconcile(contours, self.implicit, z, anchors, cell=cell, tol=tol,
+                                         pad=max(2.0 * cell, float(p.voter_spacing)) + cell,
+                                         match=max(4.0 * tol, 2.0 * cell), min_feature=p.min_feature,
+                                         pole_spacing=p.pole_spacing, smooth=p.smooth, crossed=self._crossed(z))
+        return nest(kept) if (dropped or taken) else contours
 
     def slice_at(self, z_values, keep_votes: bool = False, workers: int | None = None) -> list[Layer]:
         """Contours at the heights ``z_values`` (mm, build frame).
@@ -407,6 +443,8 @@ class Slicer:
         elif isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
             raise InputError(f"workers must be an integer >= 1 or None, got {workers!r}")
         self.surfels  # computed once, before any fork
+        if self.params.implicit_check:
+            self.implicit
         n = len(z_values)
         results = []
         use_pool = workers > 1 and n >= 4 and "fork" in mp.get_all_start_methods()

@@ -66,12 +66,17 @@ class Surfels:
 
     def value(self, i: np.ndarray, x: np.ndarray) -> np.ndarray:
         """F_i(x) for points x (m, 3) and surfel indices i (m,)."""
-        y = x - self.points[i]
-        return np.einsum("mi,mij,mj->m", y, self.A[i], y) + 2 * np.einsum("mi,mi->m", self.b[i], y) + self.c[i]
+        return self.value_gradient(i, x)[0]
 
     def gradient(self, i: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """grad F_i(x), (m, 3)."""
+        return self.value_gradient(i, x)[1]
+
+    def value_gradient(self, i: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(F_i(x), grad F_i(x))`` for points x (m, 3) and surfel indices i (m,)."""
         y = x - self.points[i]
-        return 2 * (np.einsum("mij,mj->mi", self.A[i], y) + self.b[i])
+        ay_b = np.einsum("mij,mj->mi", self.A[i], y) + self.b[i]  # A y + b
+        return np.einsum("mi,mi->m", y, ay_b + self.b[i]) + self.c[i], 2 * ay_b
 
 
 def fit_surfels(points: np.ndarray, k: int = 20, attenuation: float = 0.7, ridge: float = 1e-6,
