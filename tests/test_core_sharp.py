@@ -97,8 +97,6 @@ def test_tilted_cube_sections_keep_to_the_faces(tilted_cube):
         assert c2t < 0.4 and t2c < 0.4, (layer.z, c2t, t2c)
 
 
-@pytest.mark.xfail(strict=True, reason="issue 14: on some planes (here z -20, -10 and 20) the contour still "
-                   "breaks open where the votes of two faces meet at a sharp corner of the section")
 def test_tilted_cube_sections_are_closed(tilted_cube):
     pts, rot, half = tilted_cube
     sl = Slicer(cloud_from_array(pts, recenter=False))
@@ -147,8 +145,9 @@ def test_lbracket_upright_section():
     assert c2t < 0.5 and t2c < 0.6, (c2t, t2c)
 
 
-@pytest.mark.xfail(strict=True, reason="issue 14: planes within one band of the foot's top face: the walls' "
-                   "votes still run on past the face (an open piece along the foot's outline above it)")
+@pytest.mark.xfail(strict=True, reason="issue 14: planes within one band of the foot's top face: closed now "
+                   "(core.implicit), but 0.3 mm under the face the section is 1.3 mm off near the corner: the "
+                   "face's surfels bend the votes and the implicit surface alike")
 def test_lbracket_planes_near_its_flat_faces():
     # planes 0.3 mm under the foot's top face (the whole footprint) and 0.3 mm
     # over it (the upright alone), both within one band of that face
@@ -165,9 +164,9 @@ def test_lbracket_planes_near_its_flat_faces():
         assert c2t < 0.5 and t2c < 0.8, (layer.z, c2t, t2c)
 
 
-@pytest.mark.xfail(strict=True, reason="issue 14: a plane 0.1 mm inside a flat cap gets the wall's section 0.50 mm "
-                   "inside the true radius (the cap's surfels bend the wall's votes); one-sided surfels took it "
-                   "to 0.22 mm but opened other contours, so they are not in")
+@pytest.mark.xfail(strict=True, reason="issue 14: a plane 0.1 mm inside a flat cap gets one closed circle, but "
+                   "0.50 mm inside the true radius: the rim's surfels, fitted across the edge, bend the wall's "
+                   "votes, and the implicit surface there follows them")
 def test_cylinder_cap_cut_just_below():
     # a capped cylinder cut 0.1 mm below its flat top and above its flat
     # bottom: the circle of the wall, nothing else. The surfels of the rim

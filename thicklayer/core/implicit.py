@@ -57,6 +57,8 @@ STEEP_SHARE = 0.9
 ON_SURFACE_SHARE = 0.5
 #: a zero-level loop is taken as followed by the voted contours when this share of it lies near them
 COVERED_SHARE = 0.9
+#: ... and when no more than this share of theirs strays from it
+STRAY_SHARE = 0.02
 
 
 def orient(surfels: Surfels, k: int = ORIENT_NEIGHBOURS) -> np.ndarray:
@@ -360,15 +362,17 @@ def walk_loop(graph, members: np.ndarray) -> np.ndarray:
 
 
 def reconcile(contours: list[Contour], imp: ImplicitSurface, z: float, anchors_xy: np.ndarray, *,
-              cell: float, pad: float, tol: float, match: float, min_feature: float, pole_spacing: float,
-              smooth: float, crossed=None) -> tuple[list[Contour], int, int]:
+              cell: float, pad: float, tol: float, match: float, deviation: float, min_feature: float,
+              pole_spacing: float, smooth: float, crossed=None) -> tuple[list[Contour], int, int]:
     """The voted ``contours`` of the plane ``z`` checked against the implicit surface's zero level.
 
     ``anchors_xy``: where the surface meets the plane (:func:`plane_anchors`; the
-    zero level is looked for within ``pad`` of them, mm); ``cell``: its grid (mm); ``tol``: how far from the surface a
-    point still lies on it (mm); ``match``: how near a voted contour must pass to
-    follow a zero-level loop (mm); ``crossed``: see ``Slicer._crossed`` (a loop is
-    taken only where the scan is on both sides of the plane). Returns the
+    zero level is looked for within ``pad`` of them, mm); ``cell``: its grid (mm);
+    ``tol``: how far from the surface a point still lies on it (mm); ``match``: how
+    near a voted contour must pass to follow a zero-level loop (mm); ``deviation``:
+    how far it may stray from a trusted loop it follows before the loop is taken
+    instead (mm); ``crossed``: see ``Slicer._crossed`` (a loop is taken only where
+    the scan is on both sides of the plane). Returns the
     contours (not yet nested), and how many were dropped and how many loops taken.
     """
     pts, near, slope, pieces, graph = zero_level(imp, z, anchors_xy, cell, reach=pad)
@@ -405,7 +409,11 @@ def reconcile(contours: list[Contour], imp: ImplicitSurface, z: float, anchors_x
             coverage = 0.0
         pieces_of_it = [i for i, share in enumerate(near_loop) if share >= 0.5]
         broken = any(not kept[i].closed for i in pieces_of_it)
-        if coverage >= COVERED_SHARE and not broken:
+        # a voted contour that follows the loop but strays from it in places (votes bent
+        # by the surfels of a face just past the plane, or cutting a corner)
+        strays = any(float((tree.query(kept_samples[i])[0] > deviation).mean()) > STRAY_SHARE
+                     for i in pieces_of_it)
+        if coverage >= COVERED_SHARE and not broken and not strays:
             continue
         if crossed is not None and float(crossed(loop).mean()) < 0.5:
             continue

@@ -426,7 +426,8 @@ class Slicer:
         anchors = plane_anchors(self.implicit, self._participants(z), z)
         kept, dropped, taken = reconcile(contours, self.implicit, z, anchors, cell=cell, tol=tol,
                                          pad=max(2.0 * cell, float(p.voter_spacing)) + cell,
-                                         match=max(4.0 * tol, 2.0 * cell), min_feature=p.min_feature,
+                                         match=max(4.0 * tol, 2.0 * cell), deviation=max(3.0 * tol, cell),
+                                         min_feature=p.min_feature,
                                          pole_spacing=p.pole_spacing, smooth=p.smooth, crossed=self._crossed(z))
         return nest(kept) if (dropped or taken) else contours
 
