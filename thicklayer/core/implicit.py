@@ -59,6 +59,8 @@ ON_SURFACE_SHARE = 0.5
 COVERED_SHARE = 0.9
 #: ... and when no more than this share of theirs strays from it
 STRAY_SHARE = 0.02
+#: anchors (places the surface meets the plane) away from every voted contour that may be noise
+ALONE_ANCHORS = 3
 
 
 def orient(surfels: Surfels, k: int = ORIENT_NEIGHBOURS) -> np.ndarray:
@@ -375,9 +377,8 @@ def reconcile(contours: list[Contour], imp: ImplicitSurface, z: float, anchors_x
     the scan is on both sides of the plane). Returns the
     contours (not yet nested), and how many were dropped and how many loops taken.
     """
-    pts, near, slope, pieces, graph = zero_level(imp, z, anchors_xy, cell, reach=pad)
     samples = [c.sample(max(64, int(c.length() / cell))) for c in contours]
-    kept, kept_samples, dropped = [], [], 0
+    kept, kept_samples, dropped, strayed = [], [], 0, False
     for c, s in zip(contours, samples):
         _, _, d, _ = imp.evaluate(np.column_stack([s, np.full(len(s), float(z))]))
         # samples beyond every surfel's reach (a gap closed on request) do not count
@@ -386,8 +387,12 @@ def reconcile(contours: list[Contour], imp: ImplicitSurface, z: float, anchors_x
         if seen.mean() < 0.2 or float((d <= tol).sum()) < ON_SURFACE_SHARE * seen.sum():
             dropped += 1
             continue
+        strayed |= float((d[seen] > deviation).mean()) > STRAY_SHARE
         kept.append(c)
         kept_samples.append(s)
+    if not dropped and not strayed and all(c.closed for c in kept) and _all_followed(anchors_xy, kept_samples, match):
+        return kept, 0, 0  # every place the surface meets the plane is on a closed contour that keeps to it
+    pts, near, slope, pieces, graph = zero_level(imp, z, anchors_xy, cell, reach=pad)
     taken = 0
     for members, closed in pieces:
         if not closed:
@@ -432,3 +437,13 @@ def reconcile(contours: list[Contour], imp: ImplicitSurface, z: float, anchors_x
         kept_samples.append(c.sample(max(64, int(c.length() / cell))))
         taken += 1
     return kept, dropped, taken
+
+
+def _all_followed(anchors_xy: np.ndarray, samples: list[np.ndarray], match: float) -> bool:
+    """Whether (nearly) every anchor lies within ``match`` of a contour sample."""
+    if len(anchors_xy) == 0:
+        return True
+    if not samples:
+        return False
+    far = cKDTree(np.vstack(samples)).query(anchors_xy, distance_upper_bound=match)[0] > match
+    return int(far.sum()) <= max(ALONE_ANCHORS, 0.002 * len(anchors_xy))
