@@ -47,6 +47,8 @@ FACE_ANGLE = 35.0
 #: a second face counts where at least this many of the blended surfels belong to it
 EDGE_NEIGHBOURS = 2
 PRUNE_ROUNDS = 64
+#: how hard a bent quadric gives way to its tangent plane (trust 1 / (1 + (BEND |A| sigma)^2))
+BEND = 1.0
 #: neighbours per surfel in the orientation graph
 ORIENT_NEIGHBOURS = 10
 #: a zero-level loop is trusted where the surface's in-plane slope |grad_xy f| exceeds this (6 deg)
@@ -148,7 +150,7 @@ class ImplicitSurface:
         self.offset = self.signs * self.surfels.c / size
         # a quadric bent within the blend's reach is a model of a crease (a pair of
         # planes fits an edge exactly, with no residual to show for it), not of a face
-        bend = np.linalg.norm(self.surfels.A, axis=(1, 2)) * self.sigma
+        bend = BEND * np.linalg.norm(self.surfels.A, axis=(1, 2)) * self.sigma
         self.trust = 1.0 / (1.0 + bend ** 2)
 
     @classmethod
@@ -401,7 +403,7 @@ def reconcile(contours: list[Contour], imp: ImplicitSurface, z: float, anchors_x
         ext = loop.max(0) - loop.min(0)
         if np.hypot(*ext) < min_feature:
             continue
-        if float((near[members] <= tol).mean()) < 0.98 or float((slope[members] >= MIN_SLOPE).mean()) < STEEP_SHARE:
+        if float((near[members] <= tol + cell).mean()) < 0.98 or float((slope[members] >= MIN_SLOPE).mean()) < STEEP_SHARE:
             continue
         tree = cKDTree(loop)
         near_loop = [float((tree.query(s, distance_upper_bound=match)[0] <= match).mean()) for s in kept_samples]
