@@ -81,13 +81,15 @@ def contour_edge(contour: Contour, z: float, cloud: Cloud | None = None) -> cq.E
 
     A closed contour becomes a periodic ``Geom_BSplineCurve`` on its distinct
     poles (``contour.poles``) and the knots of its domain, each of multiplicity
-    1; an open one a clamped curve on all its control points. No
+    1; an open one, or a closed one with sharp corners (clamped, its seam at
+    a corner), a clamped curve on all its control points. No
     re-approximation: the edge is the contour's own spline. With ``cloud`` the
     poles are first moved to the input frame (a rigid motion, exact for a
     B-spline); without it the edge is in the build frame.
     """
     k = int(contour.degree)
-    xy = contour.poles
+    # open, or closed with corners (clamped, seam at a corner): all the control points
+    xy = contour.poles if contour.periodic else np.asarray(contour.control_points, float)
     p3 = np.column_stack([xy, np.full(len(xy), float(z))])
     if cloud is not None:
         p3 = cloud.to_input_frame(p3)
@@ -95,11 +97,11 @@ def contour_edge(contour: Contour, z: float, cloud: Cloud | None = None) -> cq.E
     for i, (x, y, zz) in enumerate(p3):
         poles.SetValue(i + 1, gp_Pnt(float(x), float(y), float(zz)))
     t = np.asarray(contour.knots, float)
-    if contour.closed:
+    if contour.periodic:
         knots, mults = t[k:k + len(p3) + 1], np.ones(len(p3) + 1, int)
     else:
         knots, mults = np.unique(t, return_counts=True)
-    curve = Geom_BSplineCurve(poles, _reals(knots), _ints(mults), k, bool(contour.closed))
+    curve = Geom_BSplineCurve(poles, _reals(knots), _ints(mults), k, bool(contour.periodic))
     mk = BRepBuilderAPI_MakeEdge(curve)
     if not mk.IsDone():
         raise LoftError(f"could not make an edge of the contour at z = {z:g} mm")

@@ -144,14 +144,14 @@ def bspline_curve(contour: Contour, z: float, cloud: Cloud | None) -> Part.BSpli
     poles rigidly to the input frame moves the curve exactly.
     """
     k = int(contour.degree)
-    poles2 = contour.poles
+    poles2 = contour.poles if contour.periodic else np.asarray(contour.control_points, float)
     n = len(poles2)
     p3 = np.column_stack([poles2, np.full(n, float(z))])
     if cloud is not None:
         p3 = cloud.to_input_frame(p3)
     poles = [FreeCAD.Vector(*map(float, p)) for p in p3]
     curve = Part.BSplineCurve()
-    if contour.closed:
+    if contour.periodic:
         knots = [float(v) for v in np.asarray(contour.knots, float)[k:k + n + 1]]
         curve.buildFromPolesMultsKnots(poles, [1] * (n + 1), knots, True, k)
     else:

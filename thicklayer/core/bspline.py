@@ -192,33 +192,61 @@ def _solve(u, pts, w, degree, n_poles, periodic, smooth):
     return knots, poles
 
 
-def _closest_params(knots, poles_full, degree, pts, domain, periodic, samples_per_span=6, seeds=None):
+def _closest_params(knots, poles_full, degree, pts, domain, periodic, samples_per_span=6, seeds=None,
+                    uniform=True):
     """Closest-point parameters of ``pts`` on the curve (dense seed + 2 Newton steps).
 
     ``seeds`` (parameters near the answer, e.g. those of the previous fit)
     replace the dense seed on the uniform periodic cubic, where Newton from
-    a close seed converges to the same foot point.
+    a close seed converges to the same foot point. ``uniform`` False: a
+    periodic curve whose knots are not ``-3 .. n+3`` (the general path).
     """
-    if periodic and degree == 3:
+    if periodic and degree == 3 and uniform:
         return _closest_periodic_cubic(np.asarray(poles_full)[:-3], pts, samples_per_span, seeds=seeds)
     a, b = domain
     spl = BSpline(knots, poles_full, degree)
     ns = max(64, int((b - a) * samples_per_span))
     us = np.linspace(a, b, ns, endpoint=not periodic)
-    _, j = cKDTree(spl(us)).query(pts)
-    u = us[j]
-    d1, d2 = spl.derivative(1), spl.derivative(2)
-    for _ in range(2):
-        uu = np.mod(u - a, b - a) + a if periodic else np.clip(u, a, b)
+    vals, mults = np.unique(np.asarray(knots, float), return_counts=True)
+    brk = vals[(mults >= degree) & (vals > a) & (vals < b)]
+    ends = np.asarray(poles_full, float)[[0, -1]]
+    kinked = not periodic and (brk.size > 0 or bool(np.allclose(ends[0], ends[1], rtol=0.0, atol=1e-12)))
+    if not kinked:
+        _, j = cKDTree(spl(us)).query(pts)
+        return _newton_feet(spl, pts, us[j], np.full(len(pts), a), np.full(len(pts), b), a, b, periodic)
+    # C0 corners (knots of multiplicity >= degree) or a clamped closed seam:
+    # a foot stays on the smooth piece of its seed (Newton across a corner
+    # follows the wrong side's tangent), and a seed at a corner or at the
+    # seam belongs to either side: the better of the pieces on both sides
+    # of the nearest two samples
+    edges = np.concatenate([[a], brk, [b]])
+    _, j = cKDTree(spl(us)).query(pts, k=2)
+    best_u, best_d = None, None
+    for seed in (us[j[:, 0]], us[j[:, 1]]):
+        for side in ("right", "left"):
+            k = np.clip(np.searchsorted(edges, seed, side=side) - 1, 0, len(edges) - 2)
+            u, d = _newton_feet(spl, pts, seed, edges[k], edges[k + 1], a, b, False)
+            if best_u is None:
+                best_u, best_d = u, d
+            else:
+                better = d < best_d
+                best_u, best_d = np.where(better, u, best_u), np.where(better, d, best_d)
+    return best_u, best_d
+
+
+def _newton_feet(spl, pts, u, lo, hi, a, b, periodic, steps=2):
+    """Newton foot-point steps from ``u``, kept within [lo, hi] (or taken mod the period); (u, distance)."""
+    for _ in range(steps):
+        uu = np.mod(u - a, b - a) + a if periodic else np.clip(u, lo, hi)
         r = spl(uu) - pts
-        t1, t2 = d1(uu), d2(uu)
+        # derivatives at the parameters, not derivative splines (scipy makes none at a triple knot)
+        t1, t2 = spl(uu, 1), spl(uu, 2)
         f = np.einsum("ij,ij->i", r, t1)
         fp = np.einsum("ij,ij->i", t1, t1) + np.einsum("ij,ij->i", r, t2)
         step = np.where(np.abs(fp) > 1e-12, f / np.where(np.abs(fp) > 1e-12, fp, 1.0), 0.0)
         u = uu - np.clip(step, -0.5, 0.5)
-    u = np.mod(u - a, b - a) + a if periodic else np.clip(u, a, b)
-    dist = np.linalg.norm(spl(u) - pts, axis=1)
-    return u, dist
+    u = np.mod(u - a, b - a) + a if periodic else np.clip(u, lo, hi)
+    return u, np.linalg.norm(spl(u) - pts, axis=1)
 
 
 def fit_bspline(points: np.ndarray, params: np.ndarray | None = None, weights: np.ndarray | None = None,
@@ -312,8 +340,13 @@ def curve_distance(contour: Contour, pts: np.ndarray, seeds: np.ndarray | None =
     a, b = contour.domain
     s = None if seeds is None else a + np.asarray(seeds, float) * (b - a)
     _, d = _closest_params(np.asarray(contour.knots, float), np.asarray(contour.control_points, float),
-                           contour.degree, np.asarray(pts, float), contour.domain, contour.closed, seeds=s)
+                           contour.degree, np.asarray(pts, float), contour.domain, contour.periodic, seeds=s,
+                           uniform=_uniform(contour))
     return d
+
+
+def _uniform(contour: Contour) -> bool:
+    return cubic.is_uniform_periodic(contour.degree, contour.knots, contour.closed, len(contour.control_points))
 
 
 def arc_length_params(contour: Contour, pts: np.ndarray, samples: int = 4000,
@@ -328,6 +361,7 @@ def arc_length_params(contour: Contour, pts: np.ndarray, samples: int = 4000,
     s = np.concatenate([[0.0], np.cumsum(seg)])
     s0 = None if seeds is None else a + np.asarray(seeds, float) * (b - a)
     u, _ = _closest_params(np.asarray(contour.knots, float), np.asarray(contour.control_points, float),
-                           contour.degree, np.asarray(pts, float), contour.domain, contour.closed, seeds=s0)
+                           contour.degree, np.asarray(pts, float), contour.domain, contour.periodic, seeds=s0,
+                           uniform=_uniform(contour))
     out = np.interp(u, us, s) / s[-1]
     return np.mod(out, 1.0) if contour.closed else out

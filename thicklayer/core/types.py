@@ -184,7 +184,10 @@ class Contour:
     ``[knots[degree], knots[-degree-1]]`` traces the whole contour. A closed
     contour is a periodic B-spline written out with its first ``degree``
     control points repeated at the end (so it is C^(degree-1) at the seam);
-    an open one is clamped.
+    an open one is clamped. A contour with sharp corners has a knot of
+    multiplicity ``degree`` at each (C0 there, C^(degree-1) elsewhere,
+    :mod:`thicklayer.core.corners`); closed, it is clamped with its seam at
+    a corner and its last control point equal to its first.
 
     Guarantees: outer contours run counter-clockwise seen from +z, holes
     clockwise. ``closed`` is False only when the scan left a gap wider than
@@ -228,6 +231,25 @@ class Contour:
             return cubic.span_coefficients(cp[:-3])
         return None
 
+    @property
+    def periodic(self) -> bool:
+        """True for a closed contour written as a periodic B-spline (unclamped ends), False for a
+        clamped one (open, or closed with its seam at a corner)."""
+        k = self.degree
+        t = np.asarray(self.knots, float)
+        return bool(self.closed and t[0] < t[k])
+
+    def corner_params(self) -> np.ndarray:
+        """Parameters of the interior knots of multiplicity ``degree`` or more (the C0 corners),
+        and for a clamped closed contour its seam (the domain's start)."""
+        k = self.degree
+        a, b = self.domain
+        vals, mults = np.unique(np.asarray(self.knots, float), return_counts=True)
+        inner = vals[(mults >= k) & (vals > a) & (vals < b)]
+        if self.closed and not self.periodic:
+            inner = np.concatenate([[a], inner])
+        return inner
+
     def bspline(self) -> BSpline:
         return BSpline(np.asarray(self.knots, float), np.asarray(self.control_points, float), self.degree, extrapolate=False)
 
@@ -245,26 +267,44 @@ class Contour:
         a, b = self.domain
         if endpoint is None:
             endpoint = not self.closed
-        return self.evaluate(np.linspace(a, b, n, endpoint=endpoint))
+        u = np.linspace(a, b, n, endpoint=endpoint)
+        if self._uniform_spans() is None and n > 1:
+            # a corner is sampled exactly: the nearest sample moves onto it
+            for c in self.corner_params():
+                u[int(np.argmin(np.abs(u - c)))] = c
+        return self.evaluate(u)
 
     @property
     def poles(self) -> np.ndarray:
         """Distinct control points: for a closed contour, without the wrapped copies."""
         cp = np.asarray(self.control_points, float)
-        return cp[: -self.degree] if self.closed else cp
+        if not self.closed:
+            return cp
+        return cp[: -self.degree] if self.periodic else cp[:-1]
 
     def signed_area(self, n: int = 2000) -> float:
         """Enclosed area, mm^2 (positive when counter-clockwise).
 
-        Exact for the uniform periodic cubics the slicer makes; otherwise the
-        shoelace area of ``n`` samples.
+        Exact: span by span for the uniform periodic cubics, otherwise Gauss
+        quadrature of Green's theorem on every knot span (exact for degree
+        up to 3; ``n`` is kept for the callers that pass it).
         """
         coeffs = self._uniform_spans()
         if coeffs is not None:
             return cubic.signed_area(coeffs)
-        p = self.sample(n, endpoint=False)
-        x, y = p[:, 0], p[:, 1]
-        return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+        a, b = self.domain
+        t = np.unique(np.clip(np.asarray(self.knots, float), a, b))
+        x, wq = np.polynomial.legendre.leggauss(max(3, self.degree))
+        mid, half = 0.5 * (t[1:] + t[:-1]), 0.5 * np.diff(t)
+        u = (mid[:, None] + half[:, None] * x[None, :]).ravel()
+        spl = self.bspline()
+        p, d = spl(u), spl(u, 1)
+        f = (p[:, 0] * d[:, 1] - p[:, 1] * d[:, 0]).reshape(len(mid), -1)
+        area = 0.5 * float(((f @ wq) * half).sum())
+        if not self.closed:  # closed by the chord from its end back to its start
+            (x0, y0), (x1, y1) = self.evaluate(np.array([a, b]))
+            area += 0.5 * float(x1 * y0 - y1 * x0)
+        return area
 
     @property
     def area(self) -> float:

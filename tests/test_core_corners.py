@@ -1,0 +1,179 @@
+"""Contours with sharp corners: knots of full multiplicity (core/corners.py) and their consumers."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from thicklayer.core.bspline import arc_length_params, curve_distance
+from thicklayer.core.corners import fit_cornered
+from thicklayer.core.types import Contour, Layer, SliceResult
+
+
+def profile(vertices, radii, spacing):
+    """Dense points (by arc length) of a closed polygon whose vertex i is rounded by radius radii[i]
+    (0: sharp); returns (points, their arc-length fractions, the sharp corners' fractions and points)."""
+    v = np.asarray(vertices, float)
+    n = len(v)
+    starts, ends = [], []
+    for i in range(n):
+        p, a, b = v[i], v[i - 1], v[(i + 1) % n]
+        r = radii[i]
+        if r == 0:
+            starts.append(p)
+            ends.append(p)
+            continue
+        da, db = (a - p) / np.linalg.norm(a - p), (b - p) / np.linalg.norm(b - p)
+        half = 0.5 * np.arccos(np.clip(da @ db, -1, 1))
+        t = r / np.tan(half)
+        bis = (da + db) / np.linalg.norm(da + db)
+        centre = p + bis * r / np.sin(half)
+        ends.append(p + da * t)
+        starts.append(p + db * t)
+    out = []
+    corners = []
+    for i in range(n):
+        # arc (or sharp vertex) at i, then line i -> i+1
+        if radii[i] == 0:
+            corners.append((sum(len(o) for o in out), v[i]))
+        else:
+            p, a, b = v[i], v[i - 1], v[(i + 1) % n]
+            da, db = (a - p) / np.linalg.norm(a - p), (b - p) / np.linalg.norm(b - p)
+            half = 0.5 * np.arccos(np.clip(da @ db, -1, 1))
+            bis = (da + db) / np.linalg.norm(da + db)
+            centre = p + bis * radii[i] / np.sin(half)
+            e0, e1 = ends[i] - centre, starts[i] - centre
+            a0, a1 = np.arctan2(e0[1], e0[0]), np.arctan2(e1[1], e1[0])
+            turn = np.mod(a1 - a0 + np.pi, 2 * np.pi) - np.pi
+            m = max(2, int(np.ceil(abs(turn) * radii[i] / spacing)))
+            ang = a0 + turn * np.arange(m) / m
+            out.append(centre + radii[i] * np.stack([np.cos(ang), np.sin(ang)], 1))
+        q0, q1 = starts[i], ends[(i + 1) % n]
+        m = max(1, int(np.ceil(np.linalg.norm(q1 - q0) / spacing)))
+        out.append(q0 + (q1 - q0) * (np.arange(m) / m)[:, None])
+    pts = np.vstack(out)
+    seg = np.linalg.norm(np.diff(np.vstack([pts, pts[:1]]), axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    frac = s[:-1] / s[-1]
+    idx = [k for k, _ in corners]
+    return pts, frac, frac[idx], np.array([p for _, p in corners])
+
+
+def hausdorff(contour: Contour, truth: np.ndarray) -> float:
+    """Both ways, against the dense truth polyline (closed)."""
+    from thicklayer.core.analytic import polyline_distance
+    d1 = polyline_distance(contour.sample(20000), [(truth, True)])
+    d2 = curve_distance(contour, truth)
+    return float(max(np.max(d1[0] if isinstance(d1, tuple) else d1), d2.max()))
+
+
+SHAPES = {
+    "square": ([[0, 0], [40, 0], [40, 40], [0, 40]], [0, 0, 0, 0]),
+    "L": ([[0, 0], [60, 0], [60, 20], [25, 20], [25, 45], [0, 45]], [0, 0, 0, 0, 0, 0]),
+    "rectangle with fillets": ([[0, 0], [80, 0], [80, 30], [0, 30]], [6.0, 0, 3.0, 0]),
+}
+
+
+def _placed(name, seed):
+    rng = np.random.default_rng(seed)
+    verts, radii = SHAPES[name]
+    scale = rng.uniform(0.5, 3.0)
+    ang = rng.uniform(0, 2 * np.pi)
+    rot = np.array([[np.cos(ang), -np.sin(ang)], [np.sin(ang), np.cos(ang)]])
+    v = (np.asarray(verts, float) * scale) @ rot.T + rng.uniform(-50, 50, 2)
+    return v, [r * scale for r in radii]
+
+
+@pytest.mark.parametrize("name", list(SHAPES))
+@pytest.mark.parametrize("seed", [0, 1])
+def test_fit_keeps_the_corners(name, seed):
+    v, radii = _placed(name, seed)
+    truth, _, _, _ = profile(v, radii, 0.01)
+    pts, frac, cf, cp = profile(v, radii, 0.4)
+    rng = np.random.default_rng(seed + 10)
+    # start anywhere: the data's parameter origin is not at a corner
+    shift = rng.uniform(0, 1)
+    u = np.mod(frac - shift, 1.0)
+    n_poles = int(np.linalg.norm(np.diff(np.vstack([pts, pts[:1]]), axis=0), axis=1).sum() / 3)
+    c = fit_cornered(pts, u, np.mod(cf - shift, 1.0), n_poles=n_poles, closed=True)
+    assert c.closed and not c.periodic
+    got = c.evaluate(c.corner_params())
+    err = np.linalg.norm(got[:, None] - cp[None], axis=2).min(axis=0)
+    assert err.max() < 0.02, err
+    assert hausdorff(c, truth) < 0.05
+    # the exact area (Gauss on the knot spans) against the truth's shoelace area
+    x, y = truth[:, 0], truth[:, 1]
+    area = 0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+    assert abs(abs(c.signed_area()) - area) < 1e-3 * area
+    # sampling puts a sample on every corner
+    samp = c.sample(500)
+    assert np.linalg.norm(samp[:, None] - cp[None], axis=2).min(axis=0).max() < 0.02
+    # foot points never cross a corner: distances of the data are small everywhere
+    assert curve_distance(c, pts).max() < 0.05
+    s = arc_length_params(c, pts)
+    assert s.min() >= 0 and s.max() <= 1
+
+
+def test_fit_with_noise_and_held_corners():
+    v, radii = _placed("L", 3)
+    pts, frac, cf, cp = profile(v, radii, 0.3)
+    rng = np.random.default_rng(4)
+    noisy = pts + rng.normal(0, 0.05, pts.shape)
+    c = fit_cornered(noisy, frac, cf, n_poles=60)
+    got = c.evaluate(c.corner_params())
+    assert np.linalg.norm(got - cp, axis=1).max() < 0.1
+    held = fit_cornered(noisy, frac, cf, n_poles=60, corner_points=cp)
+    assert np.linalg.norm(held.evaluate(held.corner_params()) - cp, axis=1).max() < 1e-9
+
+
+def test_open_cornered_fit():
+    # an open polyline with one corner: a clamped curve with one C0 knot
+    a, b, d = np.array([0.0, 0.0]), np.array([30.0, 0.0]), np.array([30.0, 20.0])
+    p1 = a + (b - a) * np.linspace(0, 1, 150, endpoint=False)[:, None]
+    p2 = b + (d - b) * np.linspace(0, 1, 100)[:, None]
+    pts = np.vstack([p1, p2])
+    u = np.r_[np.linspace(0, 0.6, 150, endpoint=False), np.linspace(0.6, 1, 100)]
+    c = fit_cornered(pts, u, [0.6], closed=False, n_poles=20)
+    assert not c.closed
+    assert np.linalg.norm(c.evaluate(c.corner_params()) - b, axis=1).max() < 0.01
+    assert np.linalg.norm(c.evaluate(np.array(c.domain)) - [a, d], axis=1).max() < 0.01
+
+
+def test_json_round_trip_and_reversal():
+    v, radii = _placed("rectangle with fillets", 2)
+    pts, frac, cf, cp = profile(v, radii, 0.4)
+    c = fit_cornered(pts, frac, cf, n_poles=60)
+    res = SliceResult([Layer(0, 1.5, [c])])
+    back = SliceResult.from_dict(json.loads(res.to_json()))
+    b = back.layers[0].contours[0]
+    assert not b.periodic and b.closed
+    assert np.abs(b.sample(777) - c.sample(777)).max() == 0.0
+    assert len(b.poles) == len(c.control_points) - 1
+    r = c.reversed()
+    assert abs(r.signed_area() + c.signed_area()) < 1e-9
+    assert np.linalg.norm(r.evaluate(r.corner_params())[:, None] - cp[None], axis=2).min(axis=0).max() < 0.02
+
+
+def test_step_of_a_cornered_prism(tmp_path):
+    """Built through the kernel (slanted sides between two equal cornered sections), written to STEP,
+    read back by OCCT: volume within 0.1 % of the exact prism."""
+    from OCP.STEPControl import STEPControl_Reader
+
+    from thicklayer.build import build_part
+    from thicklayer.kernel.occ import volume
+    from thicklayer.kernel.params import BuildParams
+
+    verts = np.array([[0, 0], [60, 0], [60, 20], [25, 20], [25, 45], [0, 45]], float)
+    pts, frac, cf, _ = profile(verts, [0] * 6, 0.1)
+    c = fit_cornered(pts, frac, cf, n_poles=60)
+    part = build_part([Layer(0, 0.0, [c]), Layer(1, 10.0, [c])], sides="slanted",
+                      params=BuildParams(refit_tolerance=0.05))
+    path = tmp_path / "l.step"
+    part.export_step(path)
+    reader = STEPControl_Reader()
+    reader.ReadFile(str(path))
+    reader.TransferRoots()
+    exact = 10.0 * (60 * 20 + 25 * 25)
+    assert abs(volume(reader.OneShape(), precise=True) - exact) < 1e-3 * exact
