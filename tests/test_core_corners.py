@@ -177,3 +177,96 @@ def test_step_of_a_cornered_prism(tmp_path):
     reader.TransferRoots()
     exact = 10.0 * (60 * 20 + 25 * 25)
     assert abs(volume(reader.OneShape(), precise=True) - exact) < 1e-3 * exact
+
+
+# -- detection in fit_layer ----------------------------------------------------------------
+def _votes(pts, rng, noise, bands=3):
+    """Votes along an ordered closed outline: ``bands`` jittered copies of every point, tangents from
+    the outline, Gaussian noise ``noise`` (mm) across it."""
+    from thicklayer.core.types import Votes
+    t = np.roll(pts, -1, axis=0) - np.roll(pts, 1, axis=0)
+    t /= np.linalg.norm(t, axis=1)[:, None]
+    nrm = np.stack([-t[:, 1], t[:, 0]], 1)
+    pos = np.vstack([pts + nrm * rng.normal(0, noise, len(pts))[:, None] for _ in range(bands)]) \
+        if noise > 0 else np.vstack([pts] * bands)
+    tan = np.vstack([t] * bands)
+    n = len(pos)
+    return Votes(pos, tan, rng.uniform(0.3, 1.0, n), np.arange(n))
+
+
+def _layer(pts, spacing, rng, noise):
+    from thicklayer.core.contours import fit_layer
+    sep = max(4 * spacing, 1.5)
+    return fit_layer(_votes(pts, rng, noise), separation=sep, min_feature=sep, min_weight=0.5,
+                     pole_spacing=max(2.5 * spacing, 1.0))
+
+
+STAR = [[np.cos(a) * (1.0 if k % 2 == 0 else 0.45), np.sin(a) * (1.0 if k % 2 == 0 else 0.45)]
+        for k, a in enumerate(np.linspace(0, 2 * np.pi, 10, endpoint=False))]
+SHARP = {"square": [[0, 0], [1, 0], [1, 1], [0, 1]],
+         "L": [[0, 0], [1, 0], [1, 0.35], [0.4, 0.35], [0.4, 0.8], [0, 0.8]],
+         "star": STAR}
+
+
+@pytest.mark.parametrize("name", list(SHARP))
+@pytest.mark.parametrize("seed", range(3))
+def test_fit_layer_finds_the_corners(name, seed):
+    rng = np.random.default_rng(100 + seed)
+    size = rng.uniform(30, 300)
+    ang = rng.uniform(0, 2 * np.pi)
+    rot = np.array([[np.cos(ang), -np.sin(ang)], [np.sin(ang), np.cos(ang)]])
+    v = np.asarray(SHARP[name], float) * size @ rot.T + rng.uniform(-20, 20, 2)
+    spacing = rng.uniform(0.15, 0.5)
+    # a corner is told from a fillet of two point spacings only where the votes scatter well under
+    # the tolerance (a quarter of that fillet's distance from its sides: 0.036 mm at the star's
+    # 63 degree inner corners at the 1.5 mm separation floor); noisier sides keep them smooth
+    noise = [0.0, 0.004, 0.008][seed]
+    truth, _, _, cp = profile(v, [0] * len(v), 0.01)
+    cs = _layer(_resampled(truth, spacing, rng), spacing, rng, noise)
+    assert len(cs) == 1 and cs[0].closed
+    got = cs[0].evaluate(cs[0].corner_params())
+    err = np.linalg.norm(got[:, None] - cp[None], axis=2).min(axis=0)
+    assert len(got) == len(cp), (len(got), len(cp))
+    assert err.max() < 0.1, err
+    assert curve_distance(cs[0], truth).max() < 0.1
+
+
+def _resampled(dense, spacing, rng):
+    """Points along the closed polyline ``dense``, ``spacing`` apart on average, unevenly (jittered by
+    up to 0.4 spacing along it, never off it)."""
+    seg = np.linalg.norm(np.diff(np.vstack([dense, dense[:1]]), axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    m = int(s[-1] / spacing)
+    at = np.mod((np.arange(m) + rng.uniform(-0.4, 0.4, m)) * s[-1] / m, s[-1])
+    closed = np.vstack([dense, dense[:1]])
+    return np.stack([np.interp(at, s, closed[:, 0]), np.interp(at, s, closed[:, 1])], 1)
+
+
+def _ellipse(a, b, spacing):
+    m = int(np.pi * (a + b) / spacing)
+    t = np.linspace(0, 2 * np.pi, 20 * m, endpoint=False)
+    p = np.stack([a * np.cos(t), b * np.sin(t)], 1)
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+    k = np.searchsorted(s, np.arange(m) * s[-1] / m)
+    return p[np.clip(k, 0, len(p) - 1)]
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_no_corner_on_smooth_curves(seed):
+    """Circles, ellipses (down to a 6:1 aspect) and polygons with fillets of two point spacings or
+    more: no corner anywhere (a false corner is a defect), at any size, turn, density and noise."""
+    rng = np.random.default_rng(200 + seed)
+    spacing = rng.uniform(0.15, 0.5)
+    noise = [0.0, 0.02, 0.1, 0.2][seed]
+    size = rng.uniform(30, 300)
+    shapes = [_ellipse(size / 2, size / 2, spacing), _ellipse(size / 2, size / 2 / rng.uniform(1.5, 6), spacing)]
+    for name in SHARP:
+        v = np.asarray(SHARP[name], float) * size
+        r = rng.uniform(2, 4) * spacing
+        shapes.append(_resampled(profile(v, [r] * len(v), 0.01)[0], spacing, rng))
+    ang = rng.uniform(0, 2 * np.pi)
+    rot = np.array([[np.cos(ang), -np.sin(ang)], [np.sin(ang), np.cos(ang)]])
+    for pts in shapes:
+        cs = _layer(pts @ rot.T, spacing, rng, noise)
+        assert len(cs) == 1
+        assert cs[0].periodic and cs[0].corner_params().size == 0

@@ -39,6 +39,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from .bspline import arc_length_params, curve_distance, fit_bspline
+from .corners import contour_corners, fit_cornered
 from .types import Contour, Votes
 
 #: a vote lighter than this is no evidence of where an open contour ends (see fit_layer)
@@ -694,9 +695,16 @@ def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight
             # request they are not (the gap has no parameter length): search
             seeded = bool(closed)
             cu = arc_length_params(coarse, cpos, seeds=cu if seeded else None)
+            # sharp corners of a closed contour: fitted with a C0 knot at each (core/corners.py)
+            corners = contour_corners(cpos, cu, is_closed, separation, votes=pos) if is_closed else None
             c = None
             for sm in (smooth, smooth * 100, smooth * 1e4):
-                if is_closed:
+                if corners is not None:
+                    c = fit_cornered(cpos, corners[2], corners[0], weights=cwt, n_poles=n_poles, closed=True, smooth=sm,
+                                     iterations=1, with_residuals=False, corner_points=corners[1],
+                                     clear=1.5 * pole_spacing / 6)
+                    cu_fit = cu  # (no seeds on a cornered curve: its feet are searched)
+                elif is_closed:
                     c, cu_fit = fit_bspline(cpos, params=cu, weights=cwt, n_poles=n_poles, closed=True,
                                             smooth=sm, iterations=1, with_residuals=False, seeded=seeded,
                                             return_params=True)

@@ -23,6 +23,7 @@ import numpy as np
 from scipy.interpolate import BSpline
 from scipy.sparse import coo_matrix, csr_matrix
 from scipy.sparse.linalg import splu
+from scipy.spatial import cKDTree
 
 from ..errors import ContourError
 from .bspline import _closest_params
@@ -56,7 +57,7 @@ def _fairness(n: int, corner_poles: np.ndarray) -> csr_matrix:
 def fit_cornered(points: np.ndarray, params: np.ndarray, corners: np.ndarray, *,
                  weights: np.ndarray | None = None, n_poles: int | None = None, closed: bool = True,
                  smooth: float = 1e-4, iterations: int = 2, with_residuals: bool = True,
-                 corner_points: np.ndarray | None = None) -> Contour:
+                 corner_points: np.ndarray | None = None, clear: float = 0.0) -> Contour:
     """Weighted least-squares cubic with a C0 corner at each of ``corners``.
 
     Parameters
@@ -71,6 +72,10 @@ def fit_cornered(points: np.ndarray, params: np.ndarray, corners: np.ndarray, *,
     corner_points : (k, 2) float64, optional
         Where the corners are (e.g. the intersection of the sides' lines):
         the corner poles are held there instead of being fitted.
+    clear : float, mm
+        With ``corner_points``: data within this of a corner are left out
+        (cell averages of data straddling the corner lie inside it and
+        would bend the sides beside it).
 
     Returns
     -------
@@ -79,13 +84,16 @@ def fit_cornered(points: np.ndarray, params: np.ndarray, corners: np.ndarray, *,
         running from it, the last control point equal to the first.
     """
     pts = np.asarray(points, float)
-    n = len(pts)
-    w = np.ones(n) if weights is None else np.asarray(weights, float)
+    w = np.ones(len(pts)) if weights is None else np.asarray(weights, float)
     u = np.asarray(params, float)
     cs = np.asarray(corners, float).ravel()
     order = np.argsort(np.mod(cs, 1.0) if closed else cs)
     cs = cs[order]
     cpts = None if corner_points is None else np.asarray(corner_points, float).reshape(-1, 2)[order]
+    if cpts is not None and clear > 0:
+        far = cKDTree(cpts).query(pts)[0] > clear
+        pts, w, u = pts[far], w[far], u[far]
+    n = len(pts)
     if closed and cs.size == 0:
         raise ContourError("fit_cornered: a closed curve needs at least one corner (fit_bspline fits one without)")
     if n < 2 * DEGREE + 2:
@@ -172,3 +180,215 @@ def fit_cornered(points: np.ndarray, params: np.ndarray, corners: np.ndarray, *,
             uu, dist = _closest_params(knots, poles, DEGREE, pts, domain, False)
     return Contour(degree=DEGREE, knots=knots, control_points=poles, closed=closed,
                    residuals=dist if with_residuals else np.zeros(0), weights=w.copy())
+
+
+# -- detection -----------------------------------------------------------------
+#: a corner turns the contour by more than this, degrees
+MIN_TURN_DEG = 30.0
+
+
+def _window_lines(x, y, s, lo, hi):
+    """Principal lines of the points with ``lo <= s < hi`` (per row): count, mean, unit direction
+    along increasing ``s``, and the RMS distance of the points to the line."""
+    cx = np.concatenate([[0.0], np.cumsum(x)])
+    cy = np.concatenate([[0.0], np.cumsum(y)])
+    cxx = np.concatenate([[0.0], np.cumsum(x * x)])
+    cxy = np.concatenate([[0.0], np.cumsum(x * y)])
+    cyy = np.concatenate([[0.0], np.cumsum(y * y)])
+    i0 = np.searchsorted(s, lo, side="left")
+    i1 = np.searchsorted(s, hi, side="left")
+    cnt = (i1 - i0).astype(float)
+    safe = np.maximum(cnt, 1.0)
+    mx, my = (cx[i1] - cx[i0]) / safe, (cy[i1] - cy[i0]) / safe
+    vxx = (cxx[i1] - cxx[i0]) / safe - mx * mx
+    vxy = (cxy[i1] - cxy[i0]) / safe - mx * my
+    vyy = (cyy[i1] - cyy[i0]) / safe - my * my
+    ang = 0.5 * np.arctan2(2 * vxy, vxx - vyy)
+    d = np.stack([np.cos(ang), np.sin(ang)], 1)
+    # orient along the walk: from the window's first point to its last
+    last = np.clip(i1 - 1, 0, len(x) - 1)
+    first = np.clip(i0, 0, len(x) - 1)
+    run = np.stack([x[last] - x[first], y[last] - y[first]], 1)
+    d = np.where(((d * run).sum(1) < 0)[:, None], -d, d)
+    half = 0.5 * (vxx + vyy)
+    lam = half - np.sqrt(np.maximum(0.25 * (vxx - vyy) ** 2 + vxy * vxy, 0.0))
+    rms = np.sqrt(np.maximum(lam, 0.0))
+    return cnt, np.stack([mx, my], 1), d, rms
+
+
+def find_corners(points: np.ndarray, closed: bool, *, window: float, max_radius: float,
+                 votes: np.ndarray | None = None, min_turn_deg: float = MIN_TURN_DEG) -> tuple[np.ndarray, np.ndarray]:
+    """Sharp corners of an ordered chain of points (e.g. cell averages of votes along a contour).
+
+    A corner is where the two sides, fitted by lines on ``window`` of arc
+    on either side (leaving out two point spacings around the candidate),
+    turn by more than ``min_turn_deg`` and every datum (of ``votes``,
+    default the chain) within ``window`` of the lines' intersection lies on
+    the two sides, to a quarter of the distance ``r (1 - cos(turn / 2))``
+    from the middle of a fillet of radius ``max_radius`` to them: a fillet
+    of that radius or more leaves them by more (its samples, a point
+    spacing apart, by about half that distance or more). Where the data
+    scatter more than that tolerance a corner cannot be told from such a
+    fillet, and none is found. A fillet of a larger radius, a circle or an ellipse has
+    no corner; a corner too close to another for ``window`` is tried again
+    with the window halved (down to four point spacings; the data are
+    checked within ``2 max_radius`` of the corner at least).
+
+    Returns
+    -------
+    (k,) indices of the chain points nearest the corners (in chain order),
+    the corners (k, 2): the intersections of the side lines, and the unit
+    directions (k, 2) of the sides coming in and going out.
+    """
+    p = np.asarray(points, float)
+    n = len(p)
+    none = np.zeros(0, int), np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2))
+    if n < 12:
+        return none
+    seg = np.linalg.norm(np.diff(np.vstack([p, p[:1]]) if closed else p, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    length = s[-1]
+    s = s[:n]
+    h = float(np.median(seg))
+    if closed:  # three laps: windows wrap around the seam
+        ext = np.vstack([p, p, p])
+        es = np.concatenate([s - length, s, s + length])
+    else:
+        ext, es = p, s
+    x, y = ext[:, 0], ext[:, 1]
+    data = cKDTree(p if votes is None else np.asarray(votes, float))
+    min_turn = np.deg2rad(min_turn_deg)
+    found_i: list[int] = []
+    found_x: list[np.ndarray] = []
+    found_d: list[tuple[np.ndarray, np.ndarray]] = []
+    w = float(window)
+    gap = 2.0 * h
+    while w >= 4 * h:
+        lc, lm, ld, lr = _window_lines(x, y, es, s - w, s - gap)
+        rc, rm, rd, rr = _window_lines(x, y, es, s + gap, s + w)
+        turn = np.arccos(np.clip((ld * rd).sum(1), -1.0, 1.0))
+        # the middle of a fillet of max_radius is r (1 - cos(turn / 2)) off its two sides
+        # (its samples, a spacing apart, about half that): the data may leave the sides by a
+        # quarter of it (capped at its value at a right angle: on a short noisy window a
+        # sharper turn is as likely the noise's)
+        tol = 0.25 * max_radius * (1.0 - np.cos(0.5 * np.minimum(turn, 0.5 * np.pi)))
+        ok = (lc >= 4) & (rc >= 4) & (turn > min_turn) & (np.maximum(lr, rr) <= tol)
+        if not closed:
+            ok &= (s - w >= 0) & (s + w <= length)
+        for run in _runs(ok, closed):
+            # where both sides are straightest: the windows clear of the corner's cells
+            i = run[np.argmin(np.maximum(lr, rr)[run] - 1e-9 * turn[run])]
+            corner = _intersection(lm[i], ld[i], rm[i], rd[i])
+            if corner is None:
+                continue
+            # every datum near the corner lies on the two sides (a fillet's leave them)
+            # (within two fillet radii at least: on a shorter window lines that cut across a
+            # fillet's arc pass close to all of it)
+            near = data.query_ball_point(corner, max(w, 2.0 * max_radius))
+            if len(near) < 8 or _two_rays(corner, -ld[i], rd[i], data.data[near]).max() > tol[i]:
+                continue
+            # with data along both sides, not only beside the corner
+            q = data.data[near] - corner
+            if min(np.count_nonzero(q @ -ld[i] > 0.5 * w), np.count_nonzero(q @ rd[i] > 0.5 * w)) < 3:
+                continue
+            # and it lies ahead of the left side and behind the right one
+            if (corner - lm[i]) @ ld[i] <= 0 or (corner - rm[i]) @ rd[i] >= 0:
+                continue
+            if any(np.linalg.norm(corner - c) < w for c in found_x):
+                continue  # found with a larger window already
+            found_i.append(int(np.argmin(np.linalg.norm(p - corner, axis=1))))
+            found_x.append(corner)
+            found_d.append((ld[i], rd[i]))
+        w *= 0.5
+    if not found_i:
+        return none
+    order = np.argsort(found_i)
+    d_in = np.asarray([d[0] for d in found_d])[order]
+    d_out = np.asarray([d[1] for d in found_d])[order]
+    return np.asarray(found_i)[order], np.asarray(found_x)[order], d_in, d_out
+
+
+def _two_rays(x: np.ndarray, d0: np.ndarray, d1: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Distances from the points ``q`` to the union of the rays from ``x`` along ``d0`` and ``d1``."""
+    out = []
+    for d in (d0, d1):
+        t = np.maximum((q - x) @ d, 0.0)
+        out.append(np.linalg.norm(q - x - t[:, None] * d[None, :], axis=1))
+    return np.minimum(out[0], out[1])
+
+
+def _runs(mask: np.ndarray, closed: bool) -> list[np.ndarray]:
+    """Index runs of True in ``mask`` (a run across the seam joined when ``closed``)."""
+    idx = np.flatnonzero(mask)
+    if idx.size == 0:
+        return []
+    runs = np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1)
+    if closed and len(runs) > 1 and runs[0][0] == 0 and runs[-1][-1] == len(mask) - 1:
+        runs = [np.concatenate([runs[-1], runs[0]])] + runs[1:-1]
+    return runs
+
+
+def _intersection(p0, d0, p1, d1):
+    a = np.array([[d0[0], -d1[0]], [d0[1], -d1[1]]])
+    det = np.linalg.det(a)
+    if abs(det) < 1e-9:
+        return None
+    t = np.linalg.solve(a, p1 - p0)
+    return p0 + t[0] * d0
+
+
+def _polyline_distance(x: np.ndarray, q: np.ndarray) -> float:
+    """Distance from the point ``x`` to the open polyline ``q``."""
+    if len(q) < 2:
+        return float(np.linalg.norm(q - x, axis=1).min()) if len(q) else np.inf
+    a, b = q[:-1], q[1:]
+    ab = b - a
+    t = np.clip(((x - a) * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-300), 0.0, 1.0)
+    return float(np.linalg.norm(a + t[:, None] * ab - x, axis=1).min())
+
+
+def contour_corners(cells: np.ndarray, params: np.ndarray, closed: bool, separation: float,
+                    votes: np.ndarray | None = None):
+    """The corners of one contour's data before its fit (the hook of
+    :func:`~thicklayer.core.contours.fit_layer`), or None without any.
+
+    ``cells`` are the contour's vote cell averages with their ``params``
+    (arc-length fractions) along it, ``votes`` its votes. Sides are fitted
+    on two separations of arc each; a fillet of radius ``separation / 2``
+    or more (the separation is four point spacings or more: two spacings or
+    more) is no corner.
+
+    Returns
+    -------
+    (corner parameters, corner points, cell parameters) or None
+        The cells within two separations of a corner get the parameter of
+        their foot on the side they lie on (a smooth first fit rounds the
+        corner, and its parameters put cells beside the corner on the wrong
+        side of it).
+    """
+    if not closed:
+        return None
+    order = np.argsort(params, kind="stable")
+    chain = cells[order]
+    window = 2.0 * separation
+    idx, pts, d_in, d_out = find_corners(chain, True, window=window, max_radius=separation / 2.0, votes=votes)
+    if idx.size == 0:
+        return None
+    u = np.asarray(params, float)[order][idx]
+    # two corners on one cell (a corner found twice, or sides too short to tell): the first
+    keep = np.concatenate([[True], np.diff(u) > 1e-6])
+    if keep.size > 1 and np.mod(u[0] - u[-1], 1.0) <= 1e-6:
+        keep[-1] = False
+    u, pts, d_in, d_out = u[keep], pts[keep], d_in[keep], d_out[keep]
+    length = float(np.linalg.norm(np.diff(np.vstack([chain, chain[:1]]), axis=0), axis=1).sum())
+    cu = np.asarray(params, float).copy()
+    for uc, x, da, db in zip(u, pts, d_in, d_out):
+        du = np.mod(cu - uc + 0.5, 1.0) - 0.5
+        q = cells - x
+        near = (np.abs(du) * length <= window) & (np.linalg.norm(q, axis=1) <= window)
+        ta, tb = q[near] @ -da, q[near] @ db
+        ea = np.linalg.norm(q[near] + np.maximum(ta, 0)[:, None] * da, axis=1)
+        eb = np.linalg.norm(q[near] - np.maximum(tb, 0)[:, None] * db, axis=1)
+        on_b = eb < ea
+        cu[near] = np.mod(uc + np.where(on_b, np.maximum(tb, 0), -np.maximum(ta, 0)) / length, 1.0)
+    return u, pts, cu
