@@ -270,3 +270,89 @@ def test_no_corner_on_smooth_curves(seed):
         cs = _layer(pts @ rot.T, spacing, rng, noise)
         assert len(cs) == 1
         assert cs[0].periodic and cs[0].corner_params().size == 0
+
+
+# -- prismatic parts: a sharp-cornered profile extruded along the build axis ----------------------
+def prism_cloud(poly, height, n, rng):
+    """Area-uniform points on the closed prism of the counter-clockwise polygon ``poly`` from z 0 to
+    ``height``; and the polygon's area."""
+    from thicklayer.core.contours import point_in_polygon
+    e = np.roll(poly, -1, axis=0) - poly
+    x, y = poly[:, 0], poly[:, 1]
+    area = 0.5 * (x @ np.roll(y, -1) - y @ np.roll(x, -1))
+    side = np.linalg.norm(e, axis=1) * height
+    counts = rng.multinomial(n, np.r_[side, 2 * area] / (side.sum() + 2 * area))
+    out = []
+    for k in range(len(poly)):
+        t, z = rng.uniform(size=(2, counts[k]))
+        out.append(np.c_[poly[k] + t[:, None] * e[k], z * height])
+    m = counts[-1]
+    caps = np.zeros((0, 2))
+    while len(caps) < m:
+        q = rng.uniform(poly.min(0), poly.max(0), (2 * m, 2))
+        caps = np.vstack([caps, q[point_in_polygon(q, poly)]])
+    out.append(np.c_[caps[:m], np.where(rng.uniform(size=m) < 0.5, height, 0.0)])
+    return np.vstack(out), area
+
+
+PROFILES = {"L": np.array([[0, 0], [1, 0], [1, 0.33], [0.42, 0.33], [0.42, 0.75], [0, 0.75]]),
+            "star": np.array(STAR)}
+
+
+def _prism(name, seed, n=20000):
+    rng = np.random.default_rng(300 + seed)
+    size = rng.uniform(30, 120)
+    ang = rng.uniform(0, 2 * np.pi)
+    rot = np.array([[np.cos(ang), -np.sin(ang)], [np.sin(ang), np.cos(ang)]])
+    poly = PROFILES[name] * size @ rot.T
+    height = rng.uniform(10, 30)
+    pts, area = prism_cloud(poly, height, n, rng)
+    return pts, poly, area, height
+
+
+_STAR_XFAIL = pytest.mark.xfail(strict=True, reason="issue 14 (sharp-edge surfels): at the star's 45 degree tips "
+                                "the votes are not clean enough: one plane breaks open into two pieces (seed 1), "
+                                "on another a few heavy votes lie 2 mm off a side beside a tip and that corner "
+                                "stays rounded (seed 0)")
+
+
+@pytest.mark.parametrize("name,seed", [("L", 0), ("L", 1), pytest.param("star", 0, marks=_STAR_XFAIL),
+                                       pytest.param("star", 1, marks=_STAR_XFAIL)])
+def test_prism_sections_keep_their_corners(name, seed):
+    """Sliced (not built): every section of the prism has every corner within 0.05 mm, lies within
+    0.05 mm of the true outline and encloses its area to 0.1 %."""
+    from thicklayer.core.slicer import slice_cloud
+    pts, poly, area, height = _prism(name, seed)
+    res = slice_cloud(pts, z_values=[0.3 * height, 0.7 * height])
+    truth, _, _, _ = profile(poly, [0] * len(poly), 0.01)
+    for layer in res.layers:
+        cs = [c for c in layer.contours]
+        assert len(cs) == 1 and cs[0].closed
+        c = cs[0]
+        got = c.evaluate(c.corner_params())
+        assert len(got) == len(poly)
+        assert np.linalg.norm(got[:, None] - poly[None], axis=2).min(axis=0).max() < 0.05
+        assert curve_distance(c, truth).max() < 0.05
+        from thicklayer.core.analytic import polyline_distance
+        d = polyline_distance(c.sample(20000), [(truth, True)])
+        assert float(np.max(d[0] if isinstance(d, tuple) else d)) < 0.05
+        assert abs(c.area - area) < 1e-3 * area
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="issue 14: the kernel refits every section into its shared uniform "
+                   "periodic space (kernel/sections.py refit), which rounds the corners by about 0.06 mm "
+                   "at the largest pole count; a cornered section needs its own knots there")
+def test_prism_built_with_vertical_sides():
+    """Built with vertical sides: volume within 0.1 % and the surface within 0.05 mm of the true solid."""
+    from thicklayer.build import build_part
+    pts, poly, area, height = _prism("star", 0)
+    part = build_part(pts, layers=2, sides="vertical")
+    exact = area * height
+    assert abs(part.volume - exact) < 1e-3 * exact
+    v, _ = part.mesh()[:2] if isinstance(part.mesh(), tuple) else (np.asarray(part.mesh().vertices), None)
+    truth, _, _, _ = profile(poly, [0] * len(poly), 0.01)
+    from thicklayer.core.analytic import polyline_distance
+    side = (v[:, 2] > 1e-3) & (v[:, 2] < height - 1e-3)
+    d = polyline_distance(v[side, :2], [(truth, True)])
+    assert float(np.max(d[0] if isinstance(d, tuple) else d)) < 0.05

@@ -695,19 +695,20 @@ def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight
             # request they are not (the gap has no parameter length): search
             seeded = bool(closed)
             cu = arc_length_params(coarse, cpos, seeds=cu if seeded else None)
-            # sharp corners of a closed contour: fitted with a C0 knot at each (core/corners.py)
-            corners = contour_corners(cpos, cu, is_closed, separation, votes=pos) if is_closed else None
             c = None
+            corners = None
             for sm in (smooth, smooth * 100, smooth * 1e4):
-                if corners is not None:
-                    c = fit_cornered(cpos, corners[2], corners[0], weights=cwt, n_poles=n_poles, closed=True, smooth=sm,
-                                     iterations=1, with_residuals=False, corner_points=corners[1],
-                                     clear=1.5 * pole_spacing / 6)
-                    cu_fit = cu  # (no seeds on a cornered curve: its feet are searched)
-                elif is_closed:
+                if is_closed:
                     c, cu_fit = fit_bspline(cpos, params=cu, weights=cwt, n_poles=n_poles, closed=True,
                                             smooth=sm, iterations=1, with_residuals=False, seeded=seeded,
                                             return_params=True)
+                    if sm == smooth:
+                        corners = _sharp_corners(c, cpos, cu_fit, cwt, pos, w, separation)
+                    if corners is not None:
+                        c = fit_cornered(cpos, corners[2], corners[0], weights=cwt, n_poles=n_poles, closed=True,
+                                         smooth=sm, iterations=1, with_residuals=False, corner_points=corners[1],
+                                         clear=1.5 * pole_spacing / 6)
+                        cu_fit = corners[2]  # (no seeds on a cornered curve: its feet are searched)
                 else:
                     c, cu_fit = _fit_open(cpos, cu, cwt, n_poles, sm), None
                 # the curve must stay with its votes: where data are thin an
@@ -747,6 +748,22 @@ def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight
             contours.append(c)
     contours = nest(contours)
     return contours if crossed is None else _drop_beyond_ends(contours, crossed)
+
+
+def _sharp_corners(smooth_fit: Contour, cpos: np.ndarray, cu: np.ndarray, cwt: np.ndarray, votes: np.ndarray,
+                   w: np.ndarray, separation: float):
+    """The sharp corners of a closed contour (:func:`~thicklayer.core.corners.contour_corners`) from its
+    cells ordered along its first smooth fit, or None.
+
+    Judged on the votes (and cells, ``cwt`` their mean vote weights) of some
+    weight: surfels fitted across an edge leave it by a few tenths of a mm
+    and weigh a hundredth of the others or less.
+    The smooth fit orders the cells (a coarse one rounds a sharp tip so much
+    that the cells beside it come out of order).
+    """
+    u = arc_length_params(smooth_fit, cpos, seeds=cu)
+    return contour_corners(cpos, u, True, separation, votes=votes[w >= 0.1 * np.median(w)],
+                           heavy=cwt >= 0.1 * np.median(cwt), length=smooth_fit.length())
 
 
 def _drop_beyond_ends(contours: list[Contour], crossed) -> list[Contour]:

@@ -217,7 +217,8 @@ def _window_lines(x, y, s, lo, hi):
 
 
 def find_corners(points: np.ndarray, closed: bool, *, window: float, max_radius: float,
-                 votes: np.ndarray | None = None, min_turn_deg: float = MIN_TURN_DEG) -> tuple[np.ndarray, np.ndarray]:
+                 votes: np.ndarray | None = None, arc: np.ndarray | None = None, length: float | None = None,
+                 min_turn_deg: float = MIN_TURN_DEG):
     """Sharp corners of an ordered chain of points (e.g. cell averages of votes along a contour).
 
     A corner is where the two sides, fitted by lines on ``window`` of arc
@@ -234,6 +235,10 @@ def find_corners(points: np.ndarray, closed: bool, *, window: float, max_radius:
     with the window halved (down to four point spacings; the data are
     checked within ``2 max_radius`` of the corner at least).
 
+    ``arc`` (with ``length``, the whole curve's): the points' arc-length
+    positions along the curve, increasing, when the chain's own cumulative
+    chord would not do (where the points zig-zag beside a sharp tip).
+
     Returns
     -------
     (k,) indices of the chain points nearest the corners (in chain order),
@@ -246,10 +251,13 @@ def find_corners(points: np.ndarray, closed: bool, *, window: float, max_radius:
     if n < 12:
         return none
     seg = np.linalg.norm(np.diff(np.vstack([p, p[:1]]) if closed else p, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    length = s[-1]
-    s = s[:n]
-    h = float(np.median(seg))
+    if arc is None:
+        s = np.concatenate([[0.0], np.cumsum(seg)])
+        length = s[-1]
+        s = s[:n]
+    else:
+        s = np.asarray(arc, float)
+    h = float(np.median(np.diff(s)))
     if closed:  # three laps: windows wrap around the seam
         ext = np.vstack([p, p, p])
         es = np.concatenate([s - length, s, s + length])
@@ -262,8 +270,10 @@ def find_corners(points: np.ndarray, closed: bool, *, window: float, max_radius:
     found_x: list[np.ndarray] = []
     found_d: list[tuple[np.ndarray, np.ndarray]] = []
     w = float(window)
-    gap = 2.0 * h
     while w >= 4 * h:
+        # a quarter of the window is left out on each side of a candidate: the
+        # points nearest a corner are averages across it (or out of order)
+        gap = max(2.0 * h, 0.25 * w)
         lc, lm, ld, lr = _window_lines(x, y, es, s - w, s - gap)
         rc, rm, rd, rr = _window_lines(x, y, es, s + gap, s + w)
         turn = np.arccos(np.clip((ld * rd).sum(1), -1.0, 1.0))
@@ -348,13 +358,17 @@ def _polyline_distance(x: np.ndarray, q: np.ndarray) -> float:
 
 
 def contour_corners(cells: np.ndarray, params: np.ndarray, closed: bool, separation: float,
-                    votes: np.ndarray | None = None):
+                    votes: np.ndarray | None = None, heavy: np.ndarray | None = None,
+                    length: float | None = None):
     """The corners of one contour's data before its fit (the hook of
     :func:`~thicklayer.core.contours.fit_layer`), or None without any.
 
     ``cells`` are the contour's vote cell averages with their ``params``
-    (arc-length fractions) along it, ``votes`` its votes. Sides are fitted
-    on two separations of arc each; a fillet of radius ``separation / 2``
+    (arc-length fractions) along it, ``votes`` its votes; only the cells
+    ``heavy`` (a mask; default all) are used to find the corners; with the
+    curve's ``length`` their arc-length positions are ``params * length``,
+    otherwise their cumulative chord in parameter order. Sides are
+    fitted on two separations of arc each; a fillet of radius ``separation / 2``
     or more (the separation is four point spacings or more: two spacings or
     more) is no corner.
 
@@ -368,10 +382,13 @@ def contour_corners(cells: np.ndarray, params: np.ndarray, closed: bool, separat
     """
     if not closed:
         return None
-    order = np.argsort(params, kind="stable")
+    heavy = np.ones(len(cells), bool) if heavy is None else np.asarray(heavy, bool)
+    order = np.flatnonzero(heavy)[np.argsort(params[heavy], kind="stable")]
     chain = cells[order]
     window = 2.0 * separation
-    idx, pts, d_in, d_out = find_corners(chain, True, window=window, max_radius=separation / 2.0, votes=votes)
+    arc = None if length is None else np.asarray(params, float)[order] * length
+    idx, pts, d_in, d_out = find_corners(chain, True, window=window, max_radius=separation / 2.0, votes=votes,
+                                         arc=arc, length=length)
     if idx.size == 0:
         return None
     u = np.asarray(params, float)[order][idx]
@@ -380,7 +397,8 @@ def contour_corners(cells: np.ndarray, params: np.ndarray, closed: bool, separat
     if keep.size > 1 and np.mod(u[0] - u[-1], 1.0) <= 1e-6:
         keep[-1] = False
     u, pts, d_in, d_out = u[keep], pts[keep], d_in[keep], d_out[keep]
-    length = float(np.linalg.norm(np.diff(np.vstack([chain, chain[:1]]), axis=0), axis=1).sum())
+    if length is None:
+        length = float(np.linalg.norm(np.diff(np.vstack([chain, chain[:1]]), axis=0), axis=1).sum())
     cu = np.asarray(params, float).copy()
     for uc, x, da, db in zip(u, pts, d_in, d_out):
         du = np.mod(cu - uc + 0.5, 1.0) - 0.5
