@@ -341,18 +341,34 @@ def test_prism_sections_keep_their_corners(name, seed):
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason="issue 14: the kernel refits every section into its shared uniform "
-                   "periodic space (kernel/sections.py refit), which rounds the corners by about 0.06 mm "
-                   "at the largest pole count; a cornered section needs its own knots there")
+                   "periodic space (kernel/sections.py refit), which rounds the corners: the cloud lies up to "
+                   "0.075 mm off the built L prism at the largest pole count (its sections are within 0.05 mm); "
+                   "a cornered section needs its own knots there")
 def test_prism_built_with_vertical_sides():
-    """Built with vertical sides: volume within 0.1 % and the surface within 0.05 mm of the true solid."""
+    """Built with vertical sides: volume within 0.1 % (it is: 7e-8 relative) and the surface within
+    0.05 mm of the true solid."""
     from thicklayer.build import build_part
-    pts, poly, area, height = _prism("star", 0)
+    pts, poly, area, height = _prism("L", 0)
     part = build_part(pts, layers=2, sides="vertical")
     exact = area * height
     assert abs(part.volume - exact) < 1e-3 * exact
-    v, _ = part.mesh()[:2] if isinstance(part.mesh(), tuple) else (np.asarray(part.mesh().vertices), None)
-    truth, _, _, _ = profile(poly, [0] * len(poly), 0.01)
-    from thicklayer.core.analytic import polyline_distance
-    side = (v[:, 2] > 1e-3) & (v[:, 2] < height - 1e-3)
-    d = polyline_distance(v[side, :2], [(truth, True)])
-    assert float(np.max(d[0] if isinstance(d, tuple) else d)) < 0.05
+    # the cloud lies on the true solid: its distance to the built surface is the part's error
+    assert part.deviation(pts).overall["max"] < 0.05
+
+
+def test_cadquery_edge_of_a_cornered_contour():
+    """The CadQuery plugin's edge is the contour's own spline, knots with multiplicities: its length
+    is the L's perimeter and it passes through the corners."""
+    pytest.importorskip("cadquery")
+    from cad_plugins.cq_functions import contour_edge
+
+    verts = np.array([[0, 0], [60, 0], [60, 20], [25, 20], [25, 45], [0, 45]], float)
+    pts, frac, cf, _ = profile(verts, [0] * 6, 0.1)
+    c = fit_cornered(pts, frac, cf, n_poles=60)
+    edge = contour_edge(c, 5.0)
+    assert edge.isValid() and edge.IsClosed()
+    assert abs(edge.Length() - c.length(200000)) < 1e-4  # the contour's own curve
+    assert abs(edge.Length() - 2 * (60 + 45)) < 0.01
+    import cadquery as cq
+    for x, y in c.evaluate(c.corner_params()):  # (within 0.001 mm of the L's)
+        assert edge.distance(cq.Vertex.makeVertex(x, y, 5.0)) < 1e-6
