@@ -221,16 +221,21 @@ def _closest_params(knots, poles_full, degree, pts, domain, periodic, samples_pe
     # of the nearest two samples
     edges = np.concatenate([[a], brk, [b]])
     _, j = cKDTree(spl(us)).query(pts, k=2)
-    best_u, best_d = None, None
-    for seed in (us[j[:, 0]], us[j[:, 1]]):
-        for side in ("right", "left"):
-            k = np.clip(np.searchsorted(edges, seed, side=side) - 1, 0, len(edges) - 2)
-            u, d = _newton_feet(spl, pts, seed, edges[k], edges[k + 1], a, b, False)
-            if best_u is None:
-                best_u, best_d = u, d
-            else:
-                better = d < best_d
-                best_u, best_d = np.where(better, u, best_u), np.where(better, d, best_d)
+    seed = us[j[:, 0]]
+    k = np.clip(np.searchsorted(edges, seed, side="right") - 1, 0, len(edges) - 2)
+    best_u, best_d = _newton_feet(spl, pts, seed, edges[k], edges[k + 1], a, b, False)
+    # (only the seeds within two samples of a corner or the seam can belong to either side)
+    step = (b - a) / max(ns - 1, 1)
+    near = np.flatnonzero((np.abs(edges[None, :] - seed[:, None]).min(axis=1) <= 2 * step)
+                          | (np.abs(edges[None, :] - us[j[:, 1]][:, None]).min(axis=1) <= 2 * step))
+    if near.size:
+        q, bu, bd = pts[near], best_u[near], best_d[near]
+        for sd, side in ((us[j[near, 0]], "left"), (us[j[near, 1]], "right"), (us[j[near, 1]], "left")):
+            k = np.clip(np.searchsorted(edges, sd, side=side) - 1, 0, len(edges) - 2)
+            u, d = _newton_feet(spl, q, sd, edges[k], edges[k + 1], a, b, False)
+            better = d < bd
+            bu, bd = np.where(better, u, bu), np.where(better, d, bd)
+        best_u[near], best_d[near] = bu, bd
     return best_u, best_d
 
 

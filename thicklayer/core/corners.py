@@ -289,8 +289,8 @@ def find_corners(points: np.ndarray, closed: bool, *, window: float, max_radius:
             # where both sides are straightest: the windows clear of the corner's cells
             i = run[np.argmin(np.maximum(lr, rr)[run] - 1e-9 * turn[run])]
             corner = _intersection(lm[i], ld[i], rm[i], rd[i])
-            if corner is None:
-                continue
+            if corner is None or any(np.linalg.norm(corner - c) < w for c in found_x):
+                continue  # (or found with a larger window already)
             # every datum near the corner lies on the two sides (a fillet's leave them)
             # (within two fillet radii at least: on a shorter window lines that cut across a
             # fillet's arc pass close to all of it)
@@ -304,8 +304,6 @@ def find_corners(points: np.ndarray, closed: bool, *, window: float, max_radius:
             # and it lies ahead of the left side and behind the right one
             if (corner - lm[i]) @ ld[i] <= 0 or (corner - rm[i]) @ rd[i] >= 0:
                 continue
-            if any(np.linalg.norm(corner - c) < w for c in found_x):
-                continue  # found with a larger window already
             found_i.append(int(np.argmin(np.linalg.norm(p - corner, axis=1))))
             found_x.append(corner)
             found_d.append((ld[i], rd[i]))
