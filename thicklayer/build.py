@@ -80,9 +80,13 @@ class Slab:
     prismatoid_volume : float, mm^3
         ``h/6 (A0 + 4 Am + A1)`` of the slab's sections, which ``volume`` was checked against.
     name : str
-        ``layer_000``, ... (the STEP product name).
+        ``layer_000``, ... (the STEP product name); when the part's slabs differ in thickness,
+        ``layer_000_12mm``, ... (:func:`thicklayer.planning.adaptive.slab_name`), so that every
+        file cut from it says its thickness.
     kinds : list of str
         How each solid was made: ``loft``, ``cap``, ``split`` or ``prism``.
+    stock : float or None, mm
+        The stock thickness it is cut from (a build with a stock list), else None.
     """
 
     index: int
@@ -96,6 +100,7 @@ class Slab:
     mesh_vertices: np.ndarray = field(default=None, repr=False)
     mesh_triangles: np.ndarray = field(default=None, repr=False)
     plan: Any = field(default=None, repr=False)
+    stock: float | None = None
 
 
 class Part:
@@ -379,6 +384,8 @@ def _build_adaptive(source, tolerance, stock, *, layer_height, layers, sides, ve
         plan.rounds = done + 1
         spent += time.perf_counter() - t
     part.adaptive = plan
+    for slab in part.slabs:  # the stock each slab is cut from, in every output made from it
+        slab.stock = plan.stock_of(slab.z0, slab.z1)
     part.timings["adaptive_planning"] = spent
     part.notes += plan.notes
     return part
@@ -556,6 +563,11 @@ def build_part(source, *, layer_height: float | None = None, layers: int | None 
     slabs = [Slab(b.plan.index, b.plan.z0, b.plan.z1, [cq.Solid(s) for s in b.shapes], b.volume,
                   b.plan.prismatoid, f"layer_{k:03d}", [s.kind for s in b.plan.specs],
                   b.vertices, b.triangles, b.plan) for k, b in enumerate(built)]
+    if np.ptp(np.diff(zs)) > 1e-9 * max(1.0, float(np.max(np.diff(zs)))):  # unequal: each name says its thickness
+        from .planning.adaptive import slab_name
+
+        for k, s in enumerate(slabs):
+            s.name = slab_name(k, s.z1 - s.z0)
     body = union([(s.mesh_vertices, s.mesh_triangles) for s in slabs], [s.name for s in slabs],
                  params.union_rel_tol, [(s.z0, s.z1) for s in slabs])
     timings["union"] = time.perf_counter() - t

@@ -77,6 +77,8 @@ class SlabFaces:
     wire_refusal : str or None
         Why the slab cannot be cut by a hot wire in one pass, or None.
     kinds : list of str
+    stock : float or None, mm
+        The stock thickness the slab is cut from (a build with a stock list), else None.
     """
 
     index: int
@@ -90,10 +92,19 @@ class SlabFaces:
     wire: list[WirePiece] = field(default_factory=list)
     wire_refusal: str | None = None
     kinds: list[str] = field(default_factory=list)
+    stock: float | None = None
 
     @property
     def thickness(self) -> float:
         return self.z1 - self.z0
+
+    @property
+    def material(self) -> str:
+        """What the slab is cut from, for labels and headers: ``12 mm thick, from the 12 mm stock``."""
+        from ..planning.adaptive import thickness_text
+
+        out = f"{thickness_text(self.thickness)} mm thick"
+        return out if self.stock is None else out + f", from the {thickness_text(self.stock)} mm stock"
 
     @property
     def label(self) -> str:
@@ -131,7 +142,8 @@ def slab_faces(slab) -> SlabFaces:
     if plan is None:
         raise InputError(f"slab {slab.index} ({slab.name}): it carries no plan to read its faces from",
                          hint="build the part with thicklayer.build.build_part")
-    out = SlabFaces(slab.index, slab.name, float(slab.z0), float(slab.z1), kinds=list(slab.kinds))
+    out = SlabFaces(slab.index, slab.name, float(slab.z0), float(slab.z1), kinds=list(slab.kinds),
+                    stock=getattr(slab, "stock", None))
     z0, z1 = out.z0, out.z1
     bevels: list[np.ndarray] = []
     refusal = None

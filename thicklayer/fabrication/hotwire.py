@@ -812,7 +812,8 @@ def _write(faces: SlabFaces, machine: Machine, pl: Placement, loops: list[Loop],
     bh = (pl.ymax - pl.ymin) + 2 * pl.margin
     lo = faces.bevel_deg or (0.0, 0.0)
     w.comment(f"thicklayer hot-wire cut: {faces.label}, thickness {faces.thickness:.6g} mm, "
-              f"bevel {lo[0]:+.1f} to {lo[1]:+.1f} deg")
+              + ("" if faces.stock is None else f"from the {faces.stock:.6g} mm stock, ")
+              + f"bevel {lo[0]:+.1f} to {lo[1]:+.1f} deg")
     w.comment(f"machine: towers {machine.span:g} mm apart; left tower X/Y traces the top face z {faces.z1:g}, "
               f"right tower U/V the bottom face z {faces.z0:g}")
     w.comment(f"block: foam {bw:.1f} x {bh:.1f} x {faces.thickness:.6g} mm (outline + {pl.margin:g} mm), near edge at "

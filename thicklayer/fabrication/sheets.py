@@ -14,8 +14,14 @@ side. Layers (DXF layer names, SVG group ids, the same in both):
 ``INSIDE``         where a piece ends inside the slab (a cap, a split step),
                    with its height in the label
 ``DOWELS``         registration holes through the slab (circles)
-``LABEL``          the slab's name, index, planes, thickness and bevel range
+``LABEL``          the slab's name, index, planes, thickness (and stock) and
+                   bevel range
 =================  ======================================================
+
+Slabs of unequal thickness (a build to a tolerance or a stock list) are
+named with it (``layer_003_12mm``: the files, the SVG title, the label); the
+sheet list gives each slab's thickness and stock, and ``sheets.json`` its
+``by_thickness`` groups (how many sheets of which thickness and stock).
 
 Curves are exact by default: DXF ``SPLINE`` entities (the clamped cubic,
 :meth:`~.curves.Curve.clamped`, flagged closed and periodic) and SVG cubic Beziers (one per knot span,
@@ -102,7 +108,8 @@ def label_lines(faces: SlabFaces, dowels: list | None = None) -> list[str]:
     """The text written on the sheet (the same in DXF and SVG)."""
     lo, hi = faces.bevel_deg or (0.0, 0.0)
     lines = [f"{faces.name}  slab {faces.index}  z {faces.z0:.6g} to {faces.z1:.6g} mm  "
-             f"thickness {faces.thickness:.6g} mm",
+             f"thickness {faces.thickness:.6g} mm" + ("" if faces.stock is None else
+                                                       f"  stock {faces.stock:.6g} mm"),
              f"bevel {lo:+.1f} to {hi:+.1f} deg from vertical (+: top face overhangs)  "
              "red: bottom face, blue: top face, seen from above"]
     for z in sorted({round(e.curve.z, 6) for e in faces.inside}):
@@ -238,7 +245,7 @@ def write_svg(path, faces: SlabFaces, options: SheetOptions = SheetOptions(), do
 
 
 # -- the sheet list ------------------------------------------------------------------------
-LIST_FIELDS = ["index", "name", "z0_mm", "z1_mm", "thickness_mm", "xmin_mm", "ymin_mm", "xmax_mm", "ymax_mm",
+LIST_FIELDS = ["index", "name", "z0_mm", "z1_mm", "thickness_mm", "stock_mm", "xmin_mm", "ymin_mm", "xmax_mm", "ymax_mm",
                "width_mm", "depth_mm", "bottom_area_mm2", "top_area_mm2", "volume_mm3", "solids", "kinds",
                "bevel_min_deg", "bevel_max_deg", "dowel_holes", "hot_wire"]
 
@@ -255,6 +262,7 @@ def sheet_rows(faces_list: list[SlabFaces], volumes: list[float], dowels: dict |
         lo, hi = f.bevel_deg or (0.0, 0.0)
         rows.append({
             "index": f.index, "name": f.name, "z0_mm": f.z0, "z1_mm": f.z1, "thickness_mm": f.thickness,
+            "stock_mm": f.stock,
             "xmin_mm": float(box[0]), "ymin_mm": float(box[1]), "xmax_mm": float(box[2]), "ymax_mm": float(box[3]),
             "width_mm": float(box[2] - box[0]), "depth_mm": float(box[3] - box[1]),
             "bottom_area_mm2": f.face_area(False), "top_area_mm2": f.face_area(True), "volume_mm3": float(vol),
@@ -263,6 +271,16 @@ def sheet_rows(faces_list: list[SlabFaces], volumes: list[float], dowels: dict |
             "hot_wire": "yes" if f.wire_refusal is None else "no",
         })
     return rows
+
+
+def thickness_groups(faces_list: list[SlabFaces]) -> list[dict]:
+    """The sheets a shop needs, grouped: per thickness (and stock, when a stock list chose them),
+    thinnest first, how many slabs and which ones."""
+    groups: dict[tuple, list[SlabFaces]] = {}
+    for f in faces_list:
+        groups.setdefault((round(f.thickness, 6), f.stock), []).append(f)
+    return [{"thickness_mm": t, "stock_mm": st, "slabs": len(fs), "names": [f.name for f in fs]}
+            for (t, st), fs in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][1] or 0.0))]
 
 
 def write_sheet_list(csv_path, json_path, rows: list[dict], extra: dict | None = None) -> list[Path]:
@@ -302,7 +320,8 @@ def write_sheets(folder, faces_list: list[SlabFaces], volumes: list[float],
             out["dxf"].append(str(folder / f"{f.name}.dxf"))
             out["svg"].append(str(folder / f"{f.name}.svg"))
         rows = sheet_rows(faces_list, volumes, dowels)
-        write_sheet_list(fs.path("sheets.csv"), fs.path("sheets.json"), rows, extra)
+        write_sheet_list(fs.path("sheets.csv"), fs.path("sheets.json"), rows,
+                         {"by_thickness": thickness_groups(faces_list), **(extra or {})})
         out["list"] = [str(folder / "sheets.csv"), str(folder / "sheets.json")]
     return out
 

@@ -171,6 +171,12 @@ class AdaptivePlan:
     def thicknesses(self) -> np.ndarray:
         return np.diff(self.planes)
 
+    def stock_of(self, z0: float, z1: float) -> float | None:
+        """The stock thickness of the planned slab between ``z0`` and ``z1`` (mm), None without stock."""
+        if not self.stock:
+            return None
+        return next((s.stock for s in self.slabs if abs(s.z0 - z0) < 1e-9 and abs(s.z1 - z1) < 1e-9), None)
+
     def stock_count(self) -> dict[float, int]:
         """How many slabs of each stock thickness (empty without stock)."""
         out: dict[float, int] = {}
@@ -213,6 +219,20 @@ class AdaptivePlan:
             lines.append(f"built and measured: worst slab {q} {max(measured):.3g} mm"
                          + (f" after {self.rounds} refinement round(s)" if self.rounds else ""))
         return lines + self.notes
+
+
+def thickness_text(mm: float) -> str:
+    """A thickness for a name or a label: to 0.01 mm, no trailing zeros (``12``, ``12.5``)."""
+    return f"{round(float(mm), 2):g}"
+
+
+def slab_name(index: int, thickness: float) -> str:
+    """The name of slab ``index`` of a part whose slabs differ in thickness: ``layer_003_12mm``.
+
+    It names the STEP product and every file cut from the slab (sheets, G-code), so a shop
+    sorting unequal slabs reads each one's thickness off its name.
+    """
+    return f"layer_{int(index):03d}_{thickness_text(thickness)}mm"
 
 
 # -- contours as polygons -------------------------------------------------------
