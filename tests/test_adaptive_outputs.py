@@ -127,3 +127,84 @@ def test_step_assembly_names_say_each_slabs_thickness(tmp_path):
     for c, z0, z1 in zip(comps, part.planes[:-1], part.planes[1:]):
         bb = cq.Shape.cast(c["shape"]).BoundingBox()
         assert named_mm(c["product"]) == pytest.approx(z1 - z0) == pytest.approx(bb.zmax - bb.zmin, abs=1e-6)
+
+
+# -- the fabrication commands take --tolerance and --stock as build does --------------------------
+@pytest.mark.parametrize("command", ["sheets", "gcode", "assembly"])
+@pytest.mark.parametrize("argv, needle", [
+    (["--tolerance", "0"], "--tolerance must be a positive number of mm"),
+    (["--tolerance", "nan"], "--tolerance must be a positive number of mm"),
+    (["--stock", "6,x", "--tolerance", "1"], "--stock: 'x' is not a thickness in mm"),
+    (["--stock", "6,9"], "--stock needs --tolerance MM"),
+    (["--tolerance", "0.5", "--layer-height", "5"], "give --layer-height (equal slabs) or --tolerance"),
+    (["--tolerance", "1", "--stock", "6", "--layers", "4"], "give --tolerance or --layers with --stock"),
+])
+def test_fabrication_commands_check_tolerance_and_stock_as_build_does(capsys, tmp_path, clouds, command, argv,
+                                                                      needle):
+    from test_cli import leftovers, one_error_line, run
+
+    from thicklayer import cli
+
+    target = tmp_path / ("p.step" if command == "assembly" else "out")
+    rc, out, err = run(capsys, command, clouds.sphere, "-o", target, *argv)
+    assert rc == cli.EXIT_CODES["input"], err
+    assert needle in one_error_line(err) and leftovers(tmp_path) == []
+
+
+def test_gcode_path_tolerance_is_its_own_option(capsys, tmp_path, clouds):
+    """--tolerance is the slabs' (as in build); the machine path's is --path-tolerance, refused by that name."""
+    from test_cli import leftovers, one_error_line, run
+
+    from thicklayer import cli
+
+    rc, out, err = run(capsys, "gcode", clouds.sphere, "-o", tmp_path / "out", "--layer-height", "10",
+                       "--path-tolerance", "-1")
+    assert rc == cli.EXIT_CODES["input"] and "--path-tolerance" in one_error_line(err) and leftovers(tmp_path) == []
+
+
+def _ball(tmp_path):
+    from thicklayer.core.analytic import Sphere
+
+    src = tmp_path / "ball.xyz"
+    np.savetxt(src, Sphere(25.0).sample(1500, seed=5), fmt="%.7g")
+    return src
+
+
+@pytest.mark.slow  # a real build to a tolerance, measured and rebuilt where a slab fails: ~30 s on 2 shared cores
+def test_sheets_command_with_tolerance_and_stock(capsys, tmp_path):
+    """End to end: every sheet a stock thickness, its name, label and list row saying it, grouped by stock."""
+    from test_cli import run
+
+    rc, out, err = run(capsys, "sheets", _ball(tmp_path), "-o", tmp_path / "out", "--tolerance", "1.0",
+                       "--stock", "6,9,12", "--json")
+    assert rc == 0, err
+    d = json.loads(out)
+    doc = json.loads((tmp_path / "out" / "sheets.json").read_text())
+    planes = doc["adaptive"]["planes_mm"]
+    rows = doc["slabs"]
+    assert [r["thickness_mm"] for r in rows] == pytest.approx(list(np.diff(planes)))
+    assert all(r["stock_mm"] in (6.0, 9.0, 12.0) and r["thickness_mm"] == pytest.approx(r["stock_mm"]) for r in rows)
+    for r in rows:
+        assert named_mm(r["name"]) == pytest.approx(r["stock_mm"])
+        text = (tmp_path / "out" / f"{r['name']}.svg").read_text()
+        assert f"stock {r['stock_mm']:g} mm" in text
+    assert sum(g["slabs"] for g in d["by_thickness"]) == len(rows)
+    assert {g["stock_mm"] for g in d["by_thickness"]} == {r["stock_mm"] for r in rows}
+    assert all(s["measured_mm"] <= 1.0 for s in doc["adaptive"]["slabs"])
+
+
+@pytest.mark.slow  # as above
+def test_gcode_command_with_tolerance_cuts_unequal_slabs(capsys, tmp_path):
+    from test_cli import run
+
+    rc, out, err = run(capsys, "gcode", _ball(tmp_path), "-o", tmp_path / "out", "--tolerance", "1.0",
+                       "--span", "400", "--json")
+    assert rc == 0, err
+    d = json.loads(out)
+    progs = d["programs"]
+    th = [p["thickness_mm"] for p in progs]
+    assert np.ptp(th) > 0.5  # unequal
+    for p in progs:
+        head = (tmp_path / "out" / f"{p['name']}.nc").read_text().splitlines()[0]
+        assert f"thickness {p['thickness_mm']:.6g} mm" in head and named_mm(p["name"]) == pytest.approx(
+            p["thickness_mm"])

@@ -826,7 +826,7 @@ OUTPUTS = {"slice": "out/c.json", "build": "out/p.step", "preview": "out", "shee
 #: Options for which 0 and -1 mean nothing (a count, a length, a speed, a tolerance).
 MEANINGLESS_BELOW_ONE = {"--layer-height", "--layers", "--mesh-tolerance", "--neighbours", "--band",
                          "--attenuation", "--separation", "--pole-spacing", "--reach", "--feed", "--travel-feed",
-                         "--span", "--travel-x", "--travel-y", "--tolerance", "--dowel-diameter", "--dxf-approx",
+                         "--span", "--travel-x", "--travel-y", "--tolerance", "--path-tolerance", "--dowel-diameter", "--dxf-approx",
                          "--plan-layers"}
 
 

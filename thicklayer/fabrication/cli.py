@@ -41,6 +41,18 @@ DOWELS = [
                                                    "thin walls). Default: the diameter.")], None),
 ]
 
+#: Unequal slabs, as ``thicklayer build`` takes them: (name, annotation, default).
+ADAPTIVE = [
+    ("tolerance", Annotated[float | None, _o("--tolerance", panel="Layers", metavar="MM",
+                                             help="Unequal slabs instead of --layer-height: as few as can be, each "
+                                                  "within this 99th-percentile distance (mm) of the cloud's points "
+                                                  "between its planes, measured on the built part.")], None),
+    ("stock", Annotated[str | None, _o("--stock", panel="Layers", metavar="MM,MM,...",
+                                       help="The sheet thicknesses you have (mm), e.g. 6,9,12,18,25: every slab "
+                                            "is one of them. With --tolerance the fewest slabs that meet it; with "
+                                            "--layers N the most accurate N.")], None),
+]
+
 #: What a G-code cut must keep to (mm, beyond the kerf); slabs read back farther off are named.
 CUT_TOLERANCE_MM = 0.05
 
@@ -59,11 +71,13 @@ def _positive(value: float | None, flag: str, zero_ok: bool = False) -> None:
 
 
 def _machine(**settings):
-    """The hot-wire :class:`Machine`, its settings checked first under the options' names (--travel-feed)."""
+    """The hot-wire :class:`Machine`, its settings checked first under the options' names (--travel-feed;
+    the path's ``tolerance`` is --path-tolerance, --tolerance being the slabs')."""
     from ..errors import InputError
     from .hotwire import Machine, machine_refusal
 
-    refused = machine_refusal(settings, lambda field: "--" + field.replace("_", "-"), label="")
+    refused = machine_refusal(settings, lambda field: "--path-tolerance" if field == "tolerance" else
+                              "--" + field.replace("_", "-"), label="")
     if refused:
         raise InputError(*refused)
     return Machine(**settings)
@@ -84,15 +98,28 @@ def _folder(path: Path, base, names: list[str]) -> Path:
     return p
 
 
+def _check_adaptive(opts, base) -> None:
+    """--tolerance and --stock as ``build`` checks them, before any file is read; the stock in mm
+    goes to ``opts.stock_mm``."""
+    from ..errors import InputError
+
+    if opts.tolerance is not None and not (math.isfinite(opts.tolerance) and opts.tolerance > 0):
+        raise InputError(f"--tolerance must be a positive number of mm, got {opts.tolerance:g}",
+                         hint="the largest deviation a slab may have, e.g. --tolerance 0.5")
+    opts.stock_mm = base.parse_stock(opts.stock)
+
+
 def _part(cloud: Path, opts, sides, vertical, bars, base):
     """Read, slice, build (and drill): (cloud, part, registration or None)."""
     opts.slicer.setdefault("close_gaps", True)
     cloud_ = base._read(cloud, opts, bars)
-    h = base._layer_height(cloud_, opts)
+    tolerance, stock = opts.tolerance, opts.stock_mm
+    h = base._layer_height(cloud_, opts) if tolerance is None and stock is None else \
+        base._adaptive_checks(cloud_, opts, tolerance, stock)
     from ..core.slicer import Slicer
 
     slicer = Slicer(cloud_, opts.slice_params(), bars)
-    part = base._build(slicer, h, opts, sides, vertical, bars)
+    part = base._build(slicer, h, opts, sides, vertical, bars, tolerance=tolerance, stock=stock)
     reg = None
     if opts.dowels:
         from .registration import drill, place_dowels
@@ -115,7 +142,7 @@ def register(app: typer.Typer) -> None:
     slicer = base.BUILDING_SLICER
 
     @app.command("sheets")
-    @base.with_options(base.LAYERS, base.READING, slicer, DOWELS, base.CHECKS, base.OUTPUT)
+    @base.with_options(base.LAYERS, ADAPTIVE, base.READING, slicer, DOWELS, base.CHECKS, base.OUTPUT)
     def sheets_command(
         cloud: base.CloudArg,
         output: OutDir,
@@ -147,6 +174,7 @@ def register(app: typer.Typer) -> None:
         t0 = time.perf_counter()
         sheet_opts = SheetOptions(dxf_approx, dxf_arcs)
         _check_dowels(opts)
+        _check_adaptive(opts, base)
         folder = _folder(output, base, ["sheets.csv", "sheets.json"])
         with base.progress_bars(opts) as bars:
             cloud_, part, reg = _part(cloud, opts, sides, vertical, bars, base)
@@ -155,22 +183,29 @@ def register(app: typer.Typer) -> None:
             faces = part_faces(part)
             with bars.stage("export"):
                 extra = {"source": str(cloud), "sides": part.sides, "layer_height_mm": part.layer_height,
+                         "adaptive": part.adaptive.to_dict() if part.adaptive is not None else None,
                          "frame": part.frame, "dxf": "spline" if dxf_approx is None else
                          {"approx_mm": dxf_approx, "arcs": dxf_arcs}}
                 if reg is not None:
                     extra["registration"] = reg.to_dict()
                 files = write_sheets(folder, faces, [s.volume for s in part.slabs], sheet_opts,
                                      reg.by_slab() if reg else None, extra)
+        from .sheets import thickness_groups
+
+        groups = thickness_groups(faces)
         summary = {"command": "sheets", "source": str(cloud), "output": str(folder), "slabs": len(faces),
-                   "files": files, "registration": reg.to_dict() if reg else None,
+                   "files": files, "by_thickness": groups, "registration": reg.to_dict() if reg else None,
                    "timings_s": {**part.timings, "wall": time.perf_counter() - t0}}
         lines = _built_lines(base, cloud_, part) + [
                  f"wrote {len(files['dxf'])} DXF and {len(files['svg'])} SVG sheets and {', '.join(files['list'])} "
                  f"to {folder}"]
+        if len(groups) > 1 or any(g["stock_mm"] is not None for g in groups):  # what to buy: sheets per thickness
+            lines.append("sheets: " + ", ".join(f"{g['slabs']} x {g['thickness_mm']:g} mm"
+                                                + ("" if g["stock_mm"] is None else " stock") for g in groups))
         _finish(base, opts, summary, lines, reg, t0)
 
     @app.command("gcode")
-    @base.with_options(base.LAYERS, base.READING, slicer, DOWELS, base.CHECKS, base.OUTPUT)
+    @base.with_options(base.LAYERS, ADAPTIVE, base.READING, slicer, DOWELS, base.CHECKS, base.OUTPUT)
     def gcode_command(
         cloud: base.CloudArg,
         output: OutDir,
@@ -192,9 +227,9 @@ def register(app: typer.Typer) -> None:
         margin: Annotated[float, _o("--margin", panel="Cut", metavar="MM",
                                     help="Foam around the slab's outline on each side of the block, mm. "
                                          "Default: 5.")] = 5.0,
-        tolerance: Annotated[float, _o("--tolerance", panel="Cut", metavar="MM",
-                                       help="Largest distance of the machine's interpolated path from the ideal "
-                                            "one on the block faces, mm. Default: 0.01.")] = 0.01,
+        path_tolerance: Annotated[float, _o("--path-tolerance", panel="Cut", metavar="MM",
+                                            help="Largest distance of the machine's interpolated path from the "
+                                                 "ideal one on the block faces, mm. Default: 0.01.")] = 0.01,
         feed_mode: Annotated[FeedMode, _o("--feed-mode", panel="Cut",
                                           help="inverse-time: G93, F = 1 / minutes per move; xy: G94 with F "
                                                "for the left tower's XY path. Default: inverse-time.")]
@@ -249,9 +284,10 @@ def register(app: typer.Typer) -> None:
             raise InputError("a hot wire cuts ruled sides: --sides curved cannot be cut by it",
                              hint="use --sides slanted")
         _check_dowels(opts)
+        _check_adaptive(opts, base)
         machine = _machine(span=span, travel_x=travel_x, travel_y=travel_y, block_offset=block_offset,
                            block_x=block_x, block_y=block_y, margin=margin, kerf=kerf, feed=feed,
-                           travel_feed=travel_feed, lead_in=lead_in, tolerance=tolerance,
+                           travel_feed=travel_feed, lead_in=lead_in, tolerance=path_tolerance,
                            feed_mode=feed_mode.value, preheat=preheat, power=power, mirror_x=mirror_x)
         folder = _folder(output, base, [])
         with base.progress_bars(opts) as bars:
@@ -291,6 +327,7 @@ def register(app: typer.Typer) -> None:
                     back = staged.read_text(encoding="ascii")
                     dev = p.deviation(back)
                     written.append({"slab": p.faces.index, "name": p.faces.name, "file": str(target),
+                                    "thickness_mm": p.faces.thickness, "stock_mm": p.faces.stock,
                                     "moves": sum(1 for ln in back.splitlines() if ln.startswith("G1")),
                                     "deviation_mm": dev["max_mm"], "outside": dev["outside"],
                                     "twist_deg": p.twist_deg(),
@@ -312,7 +349,7 @@ def register(app: typer.Typer) -> None:
         _finish(base, opts, summary, lines, reg, t0)
 
     @app.command("assembly")
-    @base.with_options(base.LAYERS, base.READING, slicer, DOWELS, base.CHECKS, base.OUTPUT)
+    @base.with_options(base.LAYERS, ADAPTIVE, base.READING, slicer, DOWELS, base.CHECKS, base.OUTPUT)
     def assembly_command(
         cloud: base.CloudArg,
         output: Annotated[Path, typer.Option("--output", "-o", metavar="PART.step", show_default=False,
@@ -343,6 +380,7 @@ def register(app: typer.Typer) -> None:
 
         t0 = time.perf_counter()
         _check_dowels(opts)
+        _check_adaptive(opts, base)
         if in_place and not split:
             from ..errors import InputError
             raise InputError("--in-place places the slab files of --split; without --split there are none "
@@ -365,7 +403,8 @@ def register(app: typer.Typer) -> None:
                         part.export_stl(stl_target)
                         files.append(str(stl_target))
         summary = {"command": "assembly", "source": str(cloud), "files": files,
-                   "slabs": [{"index": s.index, "name": s.name, "z0": s.z0, "z1": s.z1, "volume_mm3": s.volume,
+                   "slabs": [{"index": s.index, "name": s.name, "z0": s.z0, "z1": s.z1, "thickness_mm": s.z1 - s.z0,
+                              "stock_mm": s.stock, "volume_mm3": s.volume,
                               "solids": len(sh.solids)} for s, sh in zip(part.slabs, sheets)],
                    "registration": reg.to_dict() if reg else None,
                    "timings_s": {**part.timings, "wall": time.perf_counter() - t0}}
@@ -381,8 +420,11 @@ def register(app: typer.Typer) -> None:
 
 
 def _built_lines(base, cloud, part) -> list[str]:
-    return [base._cloud_line(cloud),
-            f"built {len(part.slabs)} slabs of {part.layer_height:.3g} mm with {part.sides} sides"]
+    lines = [base._cloud_line(cloud),
+             f"built {len(part.slabs)} slabs of {base._thickness_text(part)} with {part.sides} sides"]
+    if part.adaptive is not None:  # the plan: the count, what decides it, the stock, what is not chased
+        lines += [f"  {line}" for line in part.adaptive.summary()]
+    return lines
 
 
 def _finish(base, opts, summary: dict, lines: list[str], reg, t0: float) -> None:
