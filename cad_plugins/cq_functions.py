@@ -208,7 +208,10 @@ def slabs(cloud, *, layer_height: float | None = None, layers: int | None = None
         build``); ``False`` refuses a slab on an open contour.
     **options
         Passed on to ``thicklayer.build_part`` (``vertical``, ``params``,
-        ``z_start``, ``slice_params``, ``progress``).
+        ``z_start``, ``slice_params``, ``progress``; ``tolerance=0.5`` and/or
+        ``stock=[6, 9, 12]`` instead of ``layer_height`` for unequal slabs, as
+        ``thicklayer build --tolerance / --stock``, or explicit ``planes``).
+        Unequal slabs' labels say their thickness (``layer_003_12mm``).
     """
     part = build(cloud, layer_height=layer_height, layers=layers, sides=sides, units=units,
                  axis=axis, close_gaps=close_gaps, **options)

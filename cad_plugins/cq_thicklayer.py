@@ -6,8 +6,9 @@
 ...                                        layer_height=20, sides="slanted")  # doctest: +SKIP
 >>> wires = cq.Workplane().thicklayer_contours("samples/bunny.ply", axis="y", layer_height=20)  # doctest: +SKIP
 
-``thicklayer_slabs(cloud, layer_height=|layers=, sides=, units=, axis=, **build_options)``
-    a new Workplane whose stack holds one ``cq.Solid`` per slab solid;
+``thicklayer_slabs(cloud, layer_height=|layers=|tolerance=, stock=, sides=, units=, axis=, **build_options)``
+    a new Workplane whose stack holds one ``cq.Solid`` per slab solid (``tolerance`` / ``stock``:
+    unequal slabs as ``thicklayer build --tolerance / --stock``, labelled ``layer_003_12mm``);
 ``thicklayer_contours(cloud, layer_height=|layers=|z_values=, units=, axis=)``
     a new Workplane whose stack holds every layer's contours as exact B-spline wires.
 

@@ -180,3 +180,47 @@ def test_cadquery_example_on_the_bunny(tmp_path):
     bb = cq.Compound.makeCompound(solids).BoundingBox()
     raw = cloud.to_input_frame(cloud.points)
     assert raw[:, 1].min() - 1e-6 <= bb.ymin + 1.0 and bb.ymax <= raw[:, 1].max() + 20.0
+
+
+def _label_mm(label: str) -> float:
+    import re
+
+    m = re.fullmatch(r"layer_\d{3}_([0-9.]+)mm(_\d+)?", label)
+    assert m, label
+    return float(m.group(1))
+
+
+def test_unequal_slabs_are_labelled_with_their_thickness(points):
+    """Explicit unequal planes through the plugin: each solid's label says its slab's thickness, which is
+    the solid's own extent along the build axis (the file's y here)."""
+    c = cloud_from_array(points, axis="y")
+    zc = c.points[:, 2]
+    planes = np.array([zc.min(), zc.min() + 12.0, zc.min() + 21.0, zc.min() + 45.0, zc.max()])
+    wp = cq.Workplane().thicklayer_slabs(points, axis="y", planes=planes, sides="slanted")
+    solids = wp.vals()
+    assert len(solids) == 4
+    th = np.diff(planes)
+    for k, s in enumerate(solids):
+        bb = s.BoundingBox()
+        assert _label_mm(s.label) == pytest.approx(round(th[k], 2))
+        if 0 < k < len(solids) - 1:  # a slab between two others fills its thickness (the end ones are capped)
+            assert bb.ymax - bb.ymin == pytest.approx(th[k], abs=1e-4)
+        else:
+            assert th[k] / 2 < bb.ymax - bb.ymin <= th[k] + 1e-4
+
+
+@pytest.mark.slow  # a real build to a tolerance, measured: ~20 s on the shared cores
+def test_slabs_to_a_tolerance_and_stock_through_the_plugin():
+    from thicklayer.core.analytic import Sphere
+
+    pts = Sphere(25.0).sample(1500, seed=5)
+    solids = plugin.slabs(pts, tolerance=1.0, stock=[6, 9, 12])
+    assert len(solids) >= 4
+    for k, s in enumerate(solids):
+        bb = s.BoundingBox()
+        mm = _label_mm(s.label)
+        assert mm in (6.0, 9.0, 12.0)
+        if 0 < k < len(solids) - 1:  # a slab between two others fills its thickness (the end ones are capped)
+            assert bb.zmax - bb.zmin == pytest.approx(mm, abs=1e-4)
+        else:
+            assert bb.zmax - bb.zmin <= mm + 1e-4

@@ -300,3 +300,40 @@ def test_freecad_example_on_the_bunny(tmp_path):
     y = cloud.to_input_frame(cloud.points)[:, 1]
     assert y.min() - 20.0 <= bb.ymin and bb.ymax <= y.max() + 20.0  # end slabs are capped inside
     assert bb.ylen > 0.8 * (y.max() - y.min())
+
+
+# -- unequal slabs: a tolerance and a stock list ---------------------------------------------
+def test_tolerance_and_stock_give_named_stock_slabs(tmp_path):
+    """THICKLAYER_TOLERANCE / THICKLAYER_STOCK: every slab one of the stock thicknesses, the STEP's
+    product names say it, and each named thickness is the solid's own height (end slabs capped: at most)."""
+    import re
+
+    from thicklayer.core.analytic import Sphere
+
+    cloud = _xyz(tmp_path / "ball.xyz", Sphere(25.0).sample(1500, seed=5))
+    out = tmp_path / "ball.step"
+    code, line = run_macro({"THICKLAYER_CLOUD": cloud, "THICKLAYER_OUT": out, "THICKLAYER_TOLERANCE": "1.0",
+                            "THICKLAYER_STOCK": "6,9,12"})
+    assert code == 0, line
+    assert "each within p99 1 mm of the cloud, estimated" in line, line
+    names = re.findall(r"PRODUCT\('(layer_\d{3}_[0-9.]+mm)_slab_0'", out.read_text(errors="replace"))
+    assert len(names) >= 4, names
+    mm = [float(re.fullmatch(r"layer_\d{3}_([0-9.]+)mm", n).group(1)) for n in names]
+    assert set(mm) <= {6.0, 9.0, 12.0} and sum(mm) >= 50.0  # the stack covers the ball's 50 mm
+    solids, _ = read_step(out)
+    assert len(solids) == len(names)
+    heights = [b.zlen for b in sorted((s.BoundingBox() for s in solids), key=lambda b: b.zmin)]  # bottom first
+    assert heights[1:-1] == pytest.approx(mm[1:-1], abs=1e-4)  # a slab between two others fills its thickness
+    assert heights[0] <= mm[0] + 1e-4 and heights[-1] <= mm[-1] + 1e-4  # the end ones are capped
+
+
+@pytest.mark.parametrize("env, message", [
+    ({"THICKLAYER_TOLERANCE": "0"}, "tolerance must be a positive number of mm"),
+    ({"THICKLAYER_TOLERANCE": "1", "THICKLAYER_LAYER_HEIGHT": "10"}, "not both"),
+    ({"THICKLAYER_STOCK": "6,x", "THICKLAYER_TOLERANCE": "1"}, "THICKLAYER_STOCK='6,x' is not a list"),
+    ({"THICKLAYER_STOCK": "6,9"}, "give a tolerance (mm) or a number of layers"),
+])
+def test_bad_tolerance_or_stock_exit_1_with_one_line(tmp_path, shapes, env, message):
+    code, line = run_macro({"THICKLAYER_CLOUD": shapes["ellipsoid"], "THICKLAYER_OUT": tmp_path / "o.step", **env})
+    assert code == 1 and line.startswith("ThickLayer: error: ") and message in line, line
+    assert not (tmp_path / "o.step").exists()

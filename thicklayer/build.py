@@ -80,8 +80,8 @@ class Slab:
     prismatoid_volume : float, mm^3
         ``h/6 (A0 + 4 Am + A1)`` of the slab's sections, which ``volume`` was checked against.
     name : str
-        ``layer_000``, ... (the STEP product name); when the part's slabs differ in thickness,
-        ``layer_000_12mm``, ... (:func:`thicklayer.planning.adaptive.slab_name`), so that every
+        ``layer_000``, ... (the STEP product name); when the part's slabs differ in thickness
+        (or a tolerance or stock list chose them), ``layer_000_12mm``, ... (:func:`thicklayer.planning.adaptive.slab_name`), so that every
         file cut from it says its thickness.
     kinds : list of str
         How each solid was made: ``loft``, ``cap``, ``split`` or ``prism``.
@@ -384,8 +384,11 @@ def _build_adaptive(source, tolerance, stock, *, layer_height, layers, sides, ve
         plan.rounds = done + 1
         spent += time.perf_counter() - t
     part.adaptive = plan
-    for slab in part.slabs:  # the stock each slab is cut from, in every output made from it
+    from .planning.adaptive import slab_name
+
+    for k, slab in enumerate(part.slabs):  # its thickness and stock, in every output made from it
         slab.stock = plan.stock_of(slab.z0, slab.z1)
+        slab.name = slab_name(k, slab.z1 - slab.z0)  # even where the plan made them all equal
     part.timings["adaptive_planning"] = spent
     part.notes += plan.notes
     return part
@@ -506,7 +509,8 @@ def build_part(source, *, layer_height: float | None = None, layers: int | None 
     if isinstance(source, Cloud):
         cloud = source
         z = np.asarray(cloud.points, float)[:, 2]
-        zs = slab_planes(float(z.min()), float(z.max()), layer_height, layers, z_start)  # before any slicing
+        if planes is None:  # before any slicing (given planes are checked below)
+            zs = slab_planes(float(z.min()), float(z.max()), layer_height, layers, z_start)
         # a solid needs closed contours: close the gaps an open scan leaves unless told otherwise
         source = Slicer(source, slice_params or SliceParams(close_gaps=True), progress)
     if hasattr(source, "slice_at"):

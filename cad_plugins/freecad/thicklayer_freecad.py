@@ -48,6 +48,10 @@ ENVIRONMENT = {
     "THICKLAYER_OUT": "STEP file to write; the .FCStd document is saved beside it (required)",
     "THICKLAYER_LAYER_HEIGHT": "slab thickness, mm",
     "THICKLAYER_LAYERS": "number of slabs (instead of THICKLAYER_LAYER_HEIGHT)",
+    "THICKLAYER_TOLERANCE": "unequal slabs instead of a layer height: each within this 99th-percentile distance "
+                            "of the cloud, mm (as thicklayer build --tolerance)",
+    "THICKLAYER_STOCK": "sheet thicknesses you have, mm, comma separated: every slab one of them (with "
+                        "THICKLAYER_TOLERANCE or THICKLAYER_LAYERS)",
     "THICKLAYER_SIDES": "vertical | slanted | curved (default slanted)",
     "THICKLAYER_UNITS": "mm | cm | m | in, units of the file (default mm)",
     "THICKLAYER_AXIS": "build direction in the file's frame (default z)",
@@ -80,6 +84,14 @@ class Settings:
         Close contours left open by gaps in the scan (``SliceParams.close_gaps``),
         as ``thicklayer build`` does by default; if False an open contour where a
         slab needs one is an error (``thicklayer build --no-close-gaps``).
+    tolerance : float, mm, or None
+        Unequal slabs instead of ``layer_height``: as few as can be, each within this
+        99th-percentile distance of the cloud (:mod:`thicklayer.planning.adaptive`; the
+        planner's estimate: the macro does not measure the built part and replan, as
+        ``build_part`` does).
+    stock : tuple of float, mm, or None
+        Every slab one of these thicknesses (with ``tolerance``, or ``layers``: the most
+        accurate that many). Slabs so chosen are named with their thickness (``layer_003_12mm``).
     """
 
     layer_height: float | None = None
@@ -89,13 +101,27 @@ class Settings:
     axis: str = "z"
     curved_sections: int = 1
     close_gaps: bool = True
+    tolerance: float | None = None
+    stock: tuple | None = None
+
+    @property
+    def adaptive(self) -> bool:
+        return self.tolerance is not None or self.stock is not None
 
     def check(self) -> "Settings":
         if self.sides not in SIDES:
             raise InputError(f"sides must be one of {', '.join(SIDES)}, got {self.sides!r}")
         if self.units not in UNITS:
             raise InputError(f"units must be one of {', '.join(UNITS)}, got {self.units!r}")
-        if (self.layer_height is None) == (self.layers is None):
+        if self.tolerance is not None and not (np.isfinite(self.tolerance) and self.tolerance > 0):
+            raise InputError(f"tolerance must be a positive number of mm, got {self.tolerance:g}")
+        if self.adaptive:
+            if self.layer_height is not None:
+                raise InputError("give a layer height or a tolerance / stock list, not both",
+                                 hint="a layer height gives equal slabs; a tolerance chooses the thicknesses")
+            if (self.tolerance is None) == (self.layers is None):
+                raise InputError("with a stock list give a tolerance (mm) or a number of layers, one of them")
+        elif (self.layer_height is None) == (self.layers is None):
             raise InputError("give a layer height (mm) or a number of layers, one of them")
         return self
 
@@ -120,13 +146,20 @@ def settings_from_env(env=None) -> tuple[str, str, Settings]:
         except ValueError:
             raise InputError(f"{name}={text!r} is not a {'whole ' if kind is int else ''}number") from None
 
+    stock_text = env.get("THICKLAYER_STOCK", "").strip()
+    try:
+        stock = tuple(float(v) for v in stock_text.split(",")) if stock_text else None
+    except ValueError:
+        raise InputError(f"THICKLAYER_STOCK={stock_text!r} is not a list of thicknesses in mm",
+                         hint="e.g. THICKLAYER_STOCK=6,9,12,18,25") from None
     s = Settings(layer_height=number("THICKLAYER_LAYER_HEIGHT", float), layers=number("THICKLAYER_LAYERS", int),
+                 tolerance=number("THICKLAYER_TOLERANCE", float), stock=stock,
                  sides=env.get("THICKLAYER_SIDES", "slanted").strip().lower() or "slanted",
                  units=env.get("THICKLAYER_UNITS", "mm").strip().lower() or "mm",
                  axis=env.get("THICKLAYER_AXIS", "z").strip() or "z",
                  close_gaps=env.get("THICKLAYER_CLOSE_GAPS", "1").strip().lower() not in ("0", "false", "no", "off"))
-    if s.layer_height is None and s.layers is None:
-        raise InputError("set THICKLAYER_LAYER_HEIGHT (mm) or THICKLAYER_LAYERS")
+    if s.layer_height is None and s.layers is None and not s.adaptive:
+        raise InputError("set THICKLAYER_LAYER_HEIGHT (mm) or THICKLAYER_LAYERS (or THICKLAYER_TOLERANCE)")
     return cloud, out, s.check()
 
 
@@ -201,9 +234,14 @@ class SlabPlan:
     z1: float
     solids: list
     contours: list  # [(z, contour), ...] shown in the layer's group
+    named_thickness: bool = False  # slabs of a tolerance or stock list: the name says the thickness
 
     @property
     def name(self) -> str:
+        if self.named_thickness:
+            from thicklayer.planning.adaptive import slab_name
+
+            return slab_name(self.index, self.z1 - self.z0)
         return f"layer_{self.index:03d}"
 
 
@@ -307,8 +345,17 @@ class Planner:
         self.slicer, self.s = slicer, s
         z = slicer.cloud.points[:, 2]
         self.extent = (float(z.min()), float(z.max()))
-        self.bounds = slab_bounds(*self.extent, s)
         self._cache: dict[float, list[Contour]] = {}
+        self.adaptive = None  # the AdaptivePlan, with a tolerance or stock list
+        if s.adaptive:
+            from thicklayer.planning.adaptive import AdaptivePlanner
+
+            planner = AdaptivePlanner(lambda zs: [layer.contours for layer in slicer.slice_at(np.asarray(zs, float))],
+                                      slicer.cloud.points, s.sides, s.tolerance, s.stock)
+            self.adaptive = planner.plan(count=s.layers)
+            self.bounds = np.asarray(self.adaptive.planes, float)
+        else:
+            self.bounds = slab_bounds(*self.extent, s)
 
     def contours(self, heights, probe: bool = False) -> list[list[Contour]]:
         """Contours at each height (sliced once per height).
@@ -352,6 +399,8 @@ class Planner:
             got = self.contours([z for zs in inner for z in zs])
             mids = [list(zip(inner[i], got[i * m:(i + 1) * m])) for i in range(n)]
             plans = [self._slab(i, planes[i], planes[i + 1], mids[i]) for i in range(n)]
+        for p in plans:
+            p.named_thickness = self.adaptive is not None
         if progress:
             progress("plan", n, n)
         return plans
@@ -467,15 +516,18 @@ class Report:
     contours: int = 0
     objects: list = field(default_factory=list)  # the slab features, in order
     seconds: float = 0.0
+    adaptive: object = None  # the AdaptivePlan of a tolerance or stock list
 
 
 def build_document(doc, cloud: Cloud, s: Settings, progress=None) -> Report:
     """Slice ``cloud`` and add a group per layer (contour wires and slab solids) to ``doc``."""
     t = time.perf_counter()
     s.check()
-    check_layer_height(cloud, s.layer_height, s.layers, axis_name=s.axis)
-    plans = Planner(Slicer(cloud, SliceParams(close_gaps=s.close_gaps)), s).plan(progress)
-    rep = Report(layers=len(plans))
+    if not s.adaptive:
+        check_layer_height(cloud, s.layer_height, s.layers, axis_name=s.axis)
+    planner = Planner(Slicer(cloud, SliceParams(close_gaps=s.close_gaps)), s)
+    plans = planner.plan(progress)
+    rep = Report(layers=len(plans), adaptive=planner.adaptive)
     for plan in plans:
         group = doc.addObject("App::DocumentObjectGroup", plan.name)
         for k, (z, c) in enumerate(plan.contours):
@@ -548,7 +600,8 @@ def run_headless(env=None) -> int:
         name = "" if isinstance(exc, ThickLayerError) else f"{type(exc).__name__}: "
         sys.stdout.write(f"ThickLayer: error: {name}{_one_line(exc)}\n")
         return 1
-    sys.stdout.write(f"ThickLayer: wrote {out} and {fcstd}: {rep.solids} solids in {rep.layers} layers, "
+    plan = "" if rep.adaptive is None else f" ({rep.adaptive.summary()[0]}, estimated)"
+    sys.stdout.write(f"ThickLayer: wrote {out} and {fcstd}: {rep.solids} solids in {rep.layers} layers{plan}, "
                      f"{rep.contours} contours, {s.sides} sides, in {rep.seconds:.1f} s\n")
     return 0
 
