@@ -111,7 +111,9 @@ READING = [
                                   help="Length unit of the file's coordinates. Default: mm.")], "mm"),
     ("axis", Annotated[str, _opt("--axis", panel="Reading", metavar="x|y|z|VECTOR",
                                  help="Build direction in the file's frame; it becomes +z. 'x', 'y', 'z' "
-                                      "(sign with '=': --axis=-y) or three numbers '0,1,0'. Default: z.")],
+                                      "(sign with '=': --axis=-y), three numbers '0,1,0', or 'auto': the "
+                                      "direction needing the fewest slabs at --tolerance (or the least "
+                                      "deviation at the layer height), the best candidates printed. Default: z.")],
      "z"),
 ]
 
@@ -573,6 +575,13 @@ def progress_bars(opts: Options):
 def _read(cloud: Path, opts: Options, bars):
     from .core.io import read_cloud
     with bars.stage("reading"):
+        if opts.axis.strip().lower() == "auto":  # the direction that needs the fewest slabs (planning.orientation)
+            from .planning.orientation import read_auto
+            got, ranking = read_auto(cloud, opts.units, tolerance=getattr(opts, "tolerance", None),
+                                     layer_height=opts.layer_height, layers=opts.layers,
+                                     sides=getattr(opts, "sides", "slanted"))
+            opts.axis = ranking[0].axis_text
+            return got
         return read_cloud(cloud, units=opts.units, axis=opts.axis)
 
 
@@ -659,7 +668,8 @@ def _slice_summary(result) -> tuple[dict[str, Any], list[str]]:
 def _cloud_line(cloud) -> str:
     import numpy as np
     e = np.ptp(cloud.points, axis=0)
-    return f"read {cloud.source}: {len(cloud):,} points, {e[0]:.1f} x {e[1]:.1f} x {e[2]:.1f} mm (build frame)"
+    return "\n".join([f"read {cloud.source}: {len(cloud):,} points, {e[0]:.1f} x {e[1]:.1f} x {e[2]:.1f} mm "
+                      "(build frame)"] + getattr(cloud, "axis_lines", []))  # what --axis auto chose, and why
 
 
 def _size(path: Path) -> str:
@@ -839,6 +849,7 @@ def build_command(
         raise InputError(f"--tolerance must be a positive number of mm, got {tolerance:g}",
                          hint="the largest deviation a slab may have, e.g. --tolerance 0.5")
     stock_mm = parse_stock(stock)  # before any file is touched
+    opts.tolerance, opts.sides = tolerance, sides.value  # what --axis auto compares directions by
     targets = {"step": preflight(output, (".step", ".stp"), "-o")}
     for key, path, suffix, flag in (("stl", stl, ".stl", "--stl"), ("3mf", three_mf, ".3mf", "--3mf"),
                                     ("report", report, ".json", "--report")):
@@ -1003,6 +1014,7 @@ def build_summary(part, deviation, slicer, cloud, files: dict[str, str], wall: f
         "layer_height_mm": part.layer_height,
         "planes_mm": [float(z) for z in part.planes],
         "frame": part.frame or cloud.frame_dict(),
+        "axis_auto": [s.to_dict() for s in cloud.axis_choice] if hasattr(cloud, "axis_choice") else None,
         "volume_mm3": part.volume,
         "bodies": bodies,
         "genus": genus,

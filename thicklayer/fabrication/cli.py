@@ -112,6 +112,7 @@ def _check_adaptive(opts, base) -> None:
 def _part(cloud: Path, opts, sides, vertical, bars, base):
     """Read, slice, build (and drill): (cloud, part, registration or None)."""
     opts.slicer.setdefault("close_gaps", True)
+    opts.sides = getattr(sides, "value", sides)  # what --axis auto compares directions by
     cloud_ = base._read(cloud, opts, bars)
     tolerance, stock = opts.tolerance, opts.stock_mm
     h = base._layer_height(cloud_, opts) if tolerance is None and stock is None else \
