@@ -859,7 +859,7 @@ def test_a_number_that_is_not_finite_is_refused_before_any_work(capsys, tmp_path
     cloud = tmp_path / "bad.xyz"
     cloud.write_text("not a cloud\n")
     base = [command, cloud] + (["-o", tmp_path / OUTPUTS[command]] if OUTPUTS[command] else [])
-    if option not in ("--layer-height", "--layers"):
+    if option not in ("--layer-height", "--layers") and command != "info":  # info takes no layer height
         base += ["--layer-height", "10"]
     values = ["nan", "inf", "-inf"] if kind is float else []
     values += ["0", "-1"] if option in MEANINGLESS_BELOW_ONE else []

@@ -328,7 +328,7 @@ def _given_planes(planes, extent: tuple[float, float], layer_height, layers, z_s
 def _build_adaptive(source, tolerance, stock, *, layer_height, layers, sides, vertical, params, progress, z_start,
                     slice_params, planes, rounds: int) -> Part:
     """``build_part`` to a tolerance and/or a stock list: plan, build, measure, replan the slabs that fail."""
-    from .planning.adaptive import AdaptivePlanner
+    from .planning.adaptive import AdaptivePlanner, slicer_sampler
 
     if layer_height is not None or planes is not None:
         raise InputError("give either a layer height (or planes) or a tolerance / stock list, not both",
@@ -349,14 +349,7 @@ def _build_adaptive(source, tolerance, stock, *, layer_height, layers, sides, ve
         raise InputError("a tolerance or stock list needs the cloud (or a Slicer): contours at fixed planes "
                          "cannot be measured between them")
 
-    from .core.slicer import Slicer
-
-    def sampler(z_values):
-        z_values = np.asarray(z_values, float)
-        # a few heights at a time: forking workers costs more than it saves
-        kw = {"workers": 1} if isinstance(source, Slicer) and len(z_values) < 16 else {}
-        return [layer.contours for layer in source.slice_at(z_values, **kw)]
-
+    sampler = slicer_sampler(source)
     t = time.perf_counter()
     report(progress, "adaptive planning", 0, 1)
     planner = AdaptivePlanner(sampler, source.cloud.points, sides, tolerance, stock, z_start=z_start)

@@ -752,8 +752,19 @@ def slice_command(
 
 @app.command("info")
 @with_options(READING, OUTPUT)
-def info_command(cloud: CloudArg, opts: Options):
-    """Describe a cloud: points, bounds, a units guess, spacing, noise and a layer height to start from.
+def info_command(
+    cloud: CloudArg,
+    opts: Options,
+    tolerance: Annotated[float | None, typer.Option(
+        "--tolerance", metavar="MM", show_default=False, rich_help_panel="Layers",
+        help="Also plan unequal slabs to this 99th-percentile deviation on the cloud's contours, as build "
+             "--tolerance starts from (not built: estimated figures).")] = None,
+    stock: Annotated[str | None, typer.Option(
+        "--stock", metavar="MM,MM,...", show_default=False, rich_help_panel="Layers",
+        help="With --tolerance: every slab one of these thicknesses (mm); the plan says how many of each.")] = None,
+):
+    """Describe a cloud: points, bounds, a units guess, spacing, noise and a layer height to start from,
+    with estimated slab counts for a few tolerances (or, with --tolerance, the plan build would start from).
 
     Bounds are given in the file's frame (scaled to mm) and in the build frame (z along --axis).
     Spacing is the median nearest-neighbour distance; noise the median scatter of the points about
@@ -764,11 +775,20 @@ def info_command(cloud: CloudArg, opts: Options):
     \b
       thicklayer info samples/bunny.ply --axis y
     """
+    from .errors import InputError
+    if tolerance is not None and not (math.isfinite(tolerance) and tolerance > 0):
+        raise InputError(f"--tolerance must be a positive number of mm, got {tolerance:g}", hint="e.g. --tolerance 0.5")
+    stock_mm = parse_stock(stock)
+    if stock_mm is not None and tolerance is None:
+        raise InputError("--stock needs --tolerance MM here (the plan of the fewest stock slabs within it)")
+    opts.tolerance = tolerance
     with progress_bars(opts) as bars:
         cloud_ = _read(cloud, opts, bars)
         from .core.io import describe_cloud
         with bars.stage("statistics"):
             d = describe_cloud(cloud_)
+        from .planning.adaptive import plan_lines
+        d["adaptive"], plan_text = plan_lines(cloud_, tolerance, stock_mm, bars)
     height = d["extent_mm"][2]
     h = suggest_layer_height(height, d["spacing_mm"] or 0.0)
     d.update(command="info", axis=opts.axis, suggested_layer_height_mm=h,
@@ -790,7 +810,7 @@ def info_command(cloud: CloudArg, opts: Options):
         f"  spacing       {mm(d['spacing_mm'])} (median nearest neighbour)",
         f"  noise         {mm(d['noise_mm'])} (median scatter about local fits)",
         f"  layer height  try --layer-height {h:g} ({d['suggested_layers']} slabs)",
-    ] + [f"  note          {n}" for n in d["notes"]]
+    ] + [f"  {line}" for line in plan_text] + [f"  note          {n}" for n in d["notes"]]
     emit(opts, d, lines)
 
 

@@ -235,6 +235,29 @@ def slab_name(index: int, thickness: float) -> str:
     return f"layer_{int(index):03d}_{thickness_text(thickness)}mm"
 
 
+def slicer_sampler(slicer) -> Sampler:
+    """The planner's ``sampler`` from a :class:`~thicklayer.core.slicer.Slicer` (or anything with ``slice_at``)."""
+    from ..core.slicer import Slicer
+
+    def sampler(z_values):
+        z_values = np.asarray(z_values, float)
+        # a few heights at a time: forking workers costs more than it saves
+        kw = {"workers": 1} if isinstance(slicer, Slicer) and len(z_values) < 16 else {}
+        return [layer.contours for layer in slicer.slice_at(z_values, **kw)]
+
+    return sampler
+
+
+def plan_cloud(cloud, tolerance: float, stock=None, sides: Sides = "slanted", slice_params=None,
+               progress=None) -> AdaptivePlan:
+    """The plan a build to ``tolerance`` (and ``stock``) starts from, on the cloud's contours, without
+    building it (what ``thicklayer info --tolerance`` prints): estimated figures, not measured ones."""
+    from ..core.slicer import SliceParams, Slicer
+
+    slicer = Slicer(cloud, slice_params or SliceParams(close_gaps=True), progress)
+    return AdaptivePlanner(slicer_sampler(slicer), cloud.points, sides, tolerance, stock).plan()
+
+
 # -- contours as polygons -------------------------------------------------------
 @dataclass
 class _Poly:
@@ -928,3 +951,28 @@ class AdaptivePlanner:
             plan.floor_points = int(self.floor.sum())
             plan.floor_xyz = self.points[self.floor]
         return failed
+
+
+def plan_lines(cloud, tolerance: float | None, stock=None, progress=None) -> tuple[dict, list[str]]:
+    """What ``thicklayer info`` says of unequal slabs: ``(figures, lines)``.
+
+    Without a tolerance, estimated slab counts at a few tolerances from the surface's slope and
+    curvature (:func:`thicklayer.planning.orientation.estimate_counts`, seconds); with one, the plan on
+    the cloud's contours (:func:`plan_cloud`: slabs per stock, what decides the count, the figure with
+    one slab fewer), not built.
+    """
+    if tolerance is None:
+        from .orientation import estimate_counts
+
+        counts = estimate_counts(cloud.points)
+        return {"estimated_slabs": counts}, [
+            "tolerance     " + ", ".join(f"--tolerance {c['tolerance_mm']:g}: about {c['slabs']} slabs"
+                                         for c in counts) + " (slanted sides, estimated; info --tolerance MM plans it)"]
+    plan = plan_cloud(cloud, tolerance, stock, progress=progress)
+    d = plan.to_dict()
+    lines = [f"tolerance     --tolerance {tolerance:g}" + (f" --stock {','.join(f'{s:g}' for s in plan.stock)}"
+                                                            if plan.stock else "") + ": " + plan.summary()[0]]
+    lines += [f"              {line}" for line in plan.summary()[1:]]
+    lines.append("              (planned on the contours, not built: build measures the part and replans "
+                 "the slabs beyond the tolerance)")
+    return d, lines

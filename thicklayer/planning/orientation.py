@@ -22,9 +22,9 @@ Slabs are then laid from the bottom, each the thickest (``min_thickness`` to
 percentile of allowed thickness still allows it, as the planner does with
 measured deviations (:mod:`thicklayer.planning.adaptive`). Points that need
 less than the thinnest slab are *flat*: a face nearly parallel to the planes
-(or a sharp fold). They force the thinnest slab where they are, and a
-direction's share of them is reported and breaks ties: flat faces parallel
-to the planes count against it (except within ``min_thickness`` of the
+(or a sharp fold). As the planner's floor, they are not chased with thin
+slabs; a direction's share of them is reported and breaks ties between equal
+counts: flat faces parallel to the planes count against it (except within ``min_thickness`` of the
 part's two ends, which lie on its end planes).
 
 Without a tolerance the figure is the estimated ``quantile`` (99th
@@ -273,7 +273,7 @@ def score_direction(surface: Surface, d, label: str = "", *, tolerance: float | 
     if tolerance is not None:
         allowed = allowed_thickness(surface, d, tolerance, sides)[order]
         flat = (allowed < min_thickness) & ends
-        slabs = _lay_slabs(z, np.where(ends, allowed, UNLIMITED), zmin, zmax, min_thickness, max_thickness, step,
+        slabs = _lay_slabs(z, np.where(ends & ~flat, allowed, UNLIMITED), zmin, zmax, min_thickness, max_thickness, step,
                            QUANTILE)
         dev = float(tolerance)
         key = (slabs, round(float(flat.mean()), 3), round(height, 1))
@@ -337,3 +337,16 @@ def read_auto(path, units: str = "mm", *, tolerance: float | None = None, layer_
                         f"(an estimate from the surface's slope and curvature; best first):"] + \
         [f"  {s.line(tolerance)}" for s in ranking[:SHOWN]]
     return cloud, ranking
+
+
+#: Tolerances (mm) ``thicklayer info`` gives estimated slab counts for.
+INFO_TOLERANCES = (0.25, 0.5, 1.0, 2.0)
+
+
+def estimate_counts(points, tolerances=INFO_TOLERANCES, sides: str = "slanted",
+                    surface: Surface | None = None) -> list[dict]:
+    """Estimated slab counts along +z at each tolerance (:func:`score_direction`), for a first look."""
+    surface = surface or read_surface(points)
+    z = np.array([0.0, 0.0, 1.0])
+    return [{"tolerance_mm": float(t), "slabs": score_direction(surface, z, tolerance=t, sides=sides).slabs}
+            for t in tolerances]

@@ -1,0 +1,54 @@
+"""``thicklayer info`` on unequal slabs: estimated counts for a few tolerances, or the plan at --tolerance."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+
+def test_info_estimates_slab_counts_that_follow_the_sphere_sag(capsys, clouds):
+    """On a sphere of radius R a chord between planes h apart, at a point whose normal is theta from the axis,
+    sags h^2 / (8 R sin^2 theta): h(z) = sin(theta) sqrt(8 t R) and the count is the integral of dz / h,
+    pi sqrt(R / 8 t), plus the thinnest slabs where that runs below them near the poles."""
+    from test_cli import run
+
+    rc, out, err = run(capsys, "info", clouds.sphere, "--json")
+    assert rc == 0, err
+    est = json.loads(out)["adaptive"]["estimated_slabs"]
+    assert [e["tolerance_mm"] for e in est] == [0.25, 0.5, 1.0, 2.0]
+    for e in est:
+        exact = math.pi * math.sqrt(clouds.R / (8 * e["tolerance_mm"]))
+        assert exact <= e["slabs"] <= exact + 6, (e, exact)
+    counts = [e["slabs"] for e in est]
+    assert counts == sorted(counts, reverse=True) and counts[0] > counts[-1]
+    rc, out, err = run(capsys, "info", clouds.sphere)
+    assert "--tolerance 0.5: about" in out
+
+
+def test_info_with_tolerance_and_stock_prints_the_plan(capsys, clouds):
+    from test_cli import run
+
+    rc, out, err = run(capsys, "info", clouds.sphere, "--tolerance", "1", "--stock", "6,9,12", "--json")
+    assert rc == 0, err
+    plan = json.loads(out)["adaptive"]
+    th = np.diff(plan["planes_mm"])
+    assert plan["tolerance_mm"] == 1.0 and set(np.round(th, 6)) <= {6.0, 9.0, 12.0}
+    assert sum(plan["stock_count"].values()) == len(th) and th.sum() >= 2 * clouds.R - 1e-6
+    assert all(s["estimate_mm"] <= 1.0 for s in plan["slabs"])
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--tolerance", "0"], "--tolerance must be a positive number of mm"),
+    (["--stock", "6,9"], "--stock needs --tolerance MM"),
+    (["--tolerance", "1", "--stock", "6,x"], "--stock: 'x' is not a thickness in mm"),
+])
+def test_info_refuses_bad_tolerance_and_stock(capsys, clouds, argv, needle):
+    from test_cli import one_error_line, run
+
+    from thicklayer import cli
+
+    rc, out, err = run(capsys, "info", clouds.sphere, *argv)
+    assert rc == cli.EXIT_CODES["input"] and needle in one_error_line(err)
