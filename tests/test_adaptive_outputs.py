@@ -208,3 +208,35 @@ def test_gcode_command_with_tolerance_cuts_unequal_slabs(capsys, tmp_path):
         head = (tmp_path / "out" / f"{p['name']}.nc").read_text().splitlines()[0]
         assert f"thickness {p['thickness_mm']:.6g} mm" in head and named_mm(p["name"]) == pytest.approx(
             p["thickness_mm"])
+
+
+# -- check_part holds each slab to its own thickness -----------------------------------------------
+def flanged_tube(n: int = 3000, seed: int = 0) -> np.ndarray:
+    """A closed cylinder r 30, z 0 to 60 mm, with a flange r 30 to 50 mm between z 31 and 33 mm."""
+    rng = np.random.default_rng(seed)
+
+    def ring(m, r0, r1, z):
+        r, t = np.sqrt(rng.uniform(r0 ** 2, r1 ** 2, m)), rng.uniform(0, 2 * np.pi, m)
+        return np.column_stack([r * np.cos(t), r * np.sin(t), np.full(m, z) if np.isscalar(z) else z])
+
+    return np.vstack([ring(n // 2, 30, 30, rng.uniform(0, 60, n // 2)), ring(n // 8, 0, 30, 0.0),
+                      ring(n // 8, 0, 30, 60.0), ring(n // 8, 30, 50, 31.0), ring(n // 8, 30, 50, 33.0),
+                      ring(n // 20, 50, 50, rng.uniform(31, 33, n // 20))])
+
+
+def test_check_part_holds_a_thin_slab_to_its_own_thickness():
+    """An 8 mm slab between a 28 and a 24 mm one misses the flange inside it (its planes are clear of it):
+    the flange's points lie up to 20 mm off the part, beyond half the thin slab plus the separation but
+    within half the thickest one plus it, which is the bound the check took for unequal slabs before."""
+    from thicklayer.build import build_part
+    from thicklayer.core.io import cloud_from_array
+
+    cloud = cloud_from_array(flanged_tube())
+    z0 = float(cloud.points[:, 2].min())
+    part = build_part(cloud, planes=[z0, z0 + 28, z0 + 36, float(cloud.points[:, 2].max())], sides="slanted")
+    assert list(np.round(part.thicknesses, 6)) == [28.0, 8.0, 24.0] and part.bodies == 1
+    (w,) = [w for w in part.warnings if "leaves out" in w]
+    left = int(re.search(r"leaves out ([0-9,]+) of", w).group(1).replace(",", ""))
+    flange = (np.hypot(cloud.points[:, 0], cloud.points[:, 1]) > 31.0)
+    assert 0.01 * len(cloud.points) < left <= flange.sum()
+    assert "z 31 to 33 mm" in w  # where they are: the flange

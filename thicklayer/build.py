@@ -613,7 +613,7 @@ def check_part(part: Part, slicer, planes: list | None = None, strict: bool = Fa
     """What makes a built part suspect, in ``part.warnings`` (and raised under ``strict``).
 
     * **The share of the cloud it leaves out**: points farther from the part
-      than half a slab plus the slicer's separation (a vertical-sided slab, the
+      than half their own slab's thickness plus the slicer's separation (a vertical-sided slab, the
       staircase, lies up to half a slab from a gently sloping surface; points
       within the separation are one surface to the slicer), and points in no
       slab of the part (beyond the end planes, or in a slab left out) farther
@@ -640,20 +640,24 @@ def check_part(part: Part, slicer, planes: list | None = None, strict: bool = Fa
     cloud = slicer.cloud
     pts = np.asarray(cloud.points, float)
     sep = float(sep)
-    # half a slab: unequal slabs (a tolerance or a stock list) take the thickest, the lenient figure
-    thickest = part.layer_height or max((s.z1 - s.z0 for s in part.slabs), default=0.0)
-    far = 0.5 * thickest + sep
     rep = part.deviation(cloud)
     d = rep.distances
     nowhere = (rep.slab_of_point < 0) | (rep.slab_of_point >= len(part.slabs))
-    left = (d > far) | (nowhere & (d > sep))
+    # half of each point's own slab (unequal slabs: a thin one is held to its own thickness)
+    half = 0.5 * np.array([s.z1 - s.z0 for s in part.slabs] + [0.0])
+    far_of = half[np.where(nowhere, len(part.slabs), rep.slab_of_point)] + sep
+    left = (d > far_of) | (nowhere & (d > sep))
     warnings = []
     share = float(left.mean()) if len(d) else 0.0
     if share > LEFT_OUT_SHARE:
         where = pts[left, 2]
+        far = far_of[left & ~nowhere]
+        far_text = "" if not len(far) else f"{far.min():.3g} mm" if np.ptp(far) < 1e-9 else \
+            f"{far.min():.3g} to {far.max():.3g} mm"
         warnings.append(f"the part leaves out {int(left.sum()):,} of the cloud's {len(d):,} points "
                         f"({100 * share:.1f} %, z {where.min():.4g} to {where.max():.4g} mm): farther than "
-                        f"{far:.3g} mm from it (half a slab plus the slicer's separation), or in no slab "
+                        f"{far_text or 'half a slab plus the separation'} from it (half their slab's thickness "
+                        "plus the slicer's separation), or in no slab "
                         f"({int(nowhere.sum()):,} points, {len(part.slabs)} slabs on {len(part.planes) - 1} "
                         "plane intervals)")
     shells = part.shells
