@@ -39,7 +39,10 @@ spread of others (the 26 directions to the faces, edges and corners of a
 cube, and a Fibonacci sphere of ``spread`` directions); and the normals of
 the surface's big flat faces (the mean normal of its flat surfels near each
 of those), since a face parallel to the planes costs nothing only where it
-lies exactly on one. Ones closer than ``MERGE_DEG`` are merged. Pure numpy/scipy (no CAD kernel); the estimate ranks
+lies exactly on one. Ones closer than ``MERGE_DEG`` are merged. The best
+``REFINE`` are then turned by a few degrees at a time while that improves
+their figures (a pattern search down to half a degree), which finds a
+face's exact direction when the candidates only come near it. Pure numpy/scipy (no CAD kernel); the estimate ranks
 directions, the build then measures the part it makes.
 """
 
@@ -302,9 +305,40 @@ def rank_axes(points, *, tolerance: float | None = None, layer_height: float | N
     cands = candidate_directions(points, surface=surface) if candidates is None else \
         [(np.asarray(c[0] if isinstance(c, tuple) else c, float), c[1] if isinstance(c, tuple) else "given")
          for c in candidates]
-    scores = [score_direction(surface, d, label, tolerance=tolerance, layer_height=layer_height, layers=layers,
-                              sides=sides, **kw) for d, label in cands]
-    return sorted(scores, key=lambda s: s.key)
+    def score(d, label):
+        return score_direction(surface, d, label, tolerance=tolerance, layer_height=layer_height, layers=layers,
+                               sides=sides, **kw)
+
+    scores = sorted((score(d, label) for d, label in cands), key=lambda s: s.key)
+    if candidates is None:  # the best few, turned while that helps (a face the candidates just miss)
+        scores += [_refined(score, s) for s in scores[:REFINE]]
+        scores.sort(key=lambda s: s.key)
+    return scores
+
+
+#: Best candidates refined, and the turns tried (degrees, coarse to fine; a few moves at each).
+REFINE, REFINE_DEG, REFINE_MOVES = 2, (8.0, 4.0, 2.0, 1.0, 0.5), 4
+
+
+def _refined(score, start: AxisScore) -> AxisScore:
+    """Pattern search from ``start``: turn it by each of ``REFINE_DEG`` towards four sides, keeping a turn
+    whenever the figures improve (fewer slabs, then fewer flat faces across the planes, then lower)."""
+    best = start
+    for deg in REFINE_DEG:
+        for _ in range(REFINE_MOVES):
+            d = best.direction
+            u = np.cross(d, [1.0, 0.0, 0.0] if abs(d[0]) < 0.9 else [0.0, 1.0, 0.0])
+            u /= np.linalg.norm(u)
+            v = np.cross(d, u)
+            a = math.radians(deg)
+            tried = [score(math.cos(a) * d + math.sin(a) * w, "") for w in (u, -u, v, -v)]
+            top = min(tried, key=lambda s: s.key)
+            if not top.key < best.key:
+                break
+            best = top
+    if best is not start:
+        best.label = f"{start.label} turned"
+    return best
 
 
 #: Equal slabs the directions are compared at when neither a tolerance nor a thickness is given.
