@@ -1001,10 +1001,7 @@ def _thickness_text(part) -> str:
 
 
 def _stock_of(part, slab) -> float | None:
-    plan = part.adaptive
-    if plan is None or not plan.stock:
-        return None
-    return next((c.stock for c in plan.slabs if abs(c.z0 - slab.z0) < 1e-9 and abs(c.z1 - slab.z1) < 1e-9), None)
+    return getattr(slab, "stock", None)  # set from the plan by build_part (AdaptivePlan.stock_of)
 
 
 def _topology(summary: dict[str, Any]) -> str:
