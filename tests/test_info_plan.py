@@ -52,3 +52,18 @@ def test_info_refuses_bad_tolerance_and_stock(capsys, clouds, argv, needle):
 
     rc, out, err = run(capsys, "info", clouds.sphere, *argv)
     assert rc == cli.EXIT_CODES["input"] and needle in one_error_line(err)
+
+
+def test_plan_summary_does_not_claim_slabs_within_the_tolerance_that_are_not():
+    """A slab already at the thinnest thickness whose figure stays beyond the tolerance (a base the sections
+    miss in one partition of the floor but not the other) was summed up as 'each within p99 1 mm'."""
+    from thicklayer.planning.adaptive import AdaptivePlan, SlabChoice
+
+    slabs = [SlabChoice(0, 0.0, 3.0, 3.0, None, 11.4, 100, 0), SlabChoice(1, 3.0, 13.0, 10.0, None, 0.8, 300, 0),
+             SlabChoice(2, 13.0, 16.0, 3.0, None, 2.1, 90, 0)]
+    plan = AdaptivePlan(np.array([0.0, 3.0, 13.0, 16.0]), slabs, 1.0, 99.0, "slanted", None, 490, 0)
+    first = plan.summary()[0]
+    assert "each within" not in first and "except 2 slab(s) that even at 3 mm are not" in first
+    assert "worst: slab 0, z 0 to 3 mm, p99 11.4 mm estimated" in first
+    slabs[0].measured, slabs[2].measured = 0.9, 0.95  # measured within it after a build: the claim holds
+    assert ", each within p99 1 mm of the cloud" in plan.summary()[0]

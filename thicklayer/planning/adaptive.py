@@ -202,6 +202,16 @@ class AdaptivePlan:
                  + (f" ({', '.join(f'{v} x {k:g} mm' for k, v in self.stock_count().items())})"
                     if self.stock else "")
                  + (f", each within {q} {self.tolerance:g} mm of the cloud" if self.tolerance is not None else "")]
+        if self.tolerance is not None:  # slabs no thickness down to the thinnest brings within it: said, not hidden
+            over = [c for c in self.slabs
+                    if (c.measured if c.measured is not None else c.estimate) > self.tolerance * (1 + 1e-9)]
+            if over:
+                worst = max(over, key=lambda c: c.measured if c.measured is not None else c.estimate)
+                fig = worst.measured if worst.measured is not None else worst.estimate
+                lines[0] = lines[0].replace(", each within", ", within") + (
+                    f" except {len(over)} slab(s) that even at {min(c.thickness for c in over):.3g} mm are not "
+                    f"(worst: slab {worst.index}, z {worst.z0:.4g} to {worst.z1:.4g} mm, {q} {fig:.3g} mm "
+                    f"{'measured' if worst.measured is not None else 'estimated'})")
         if self.deciding:
             lines.append("the count is decided by " + "; ".join(
                 f"slab {i} (z {self.slabs[i].z0:.4g} to {self.slabs[i].z1:.4g} mm, {self.slabs[i].thickness:.3g} mm, "
