@@ -14,7 +14,9 @@ thickest slab that keeps it within the tolerance ``t``:
   side between two planes ``h`` apart is a chord of the surface's profile in
   the plane of ``d`` and ``n``, of length ``h / sin(theta)`` (``theta`` the
   angle of ``n`` from ``d``), which leaves ``kappa L^2 / 8``: ``h = sin(theta)
-  sqrt(8 t / kappa)``, ``kappa`` the normal curvature along the profile;
+  sqrt(8 t / kappa)``, ``kappa`` the normal curvature along the profile; a
+  surface within the slicer's near-horizontal limit (``SliceParams.max_normal_z``,
+  5.7 degrees) gets none: no section follows it;
 * vertical sides: the staircase leaves ``h |cos(theta)| / 2``: ``h = 2 t / |cos(theta)|``.
 
 Slabs are then laid from the bottom, each the thickest (``min_thickness`` to
@@ -205,6 +207,13 @@ def flat_face_normals(surface: Surface, seeds: list[np.ndarray]) -> list[tuple[n
     return out
 
 
+def _max_normal_z() -> float:
+    """The slicer's near-horizontal limit (``SliceParams.max_normal_z``): steeper normals do not vote."""
+    from ..core.slicer import SliceParams
+
+    return float(SliceParams().max_normal_z)
+
+
 def allowed_thickness(surface: Surface, d: np.ndarray, tolerance: float, sides: str) -> np.ndarray:
     """(n,) mm: the thickest slab along ``d`` that keeps each point within ``tolerance`` (``UNLIMITED``: any)."""
     n = surface.normals
@@ -217,7 +226,9 @@ def allowed_thickness(surface: Surface, d: np.ndarray, tolerance: float, sides: 
     with np.errstate(divide="ignore", invalid="ignore"):
         kappa = np.abs(np.einsum("ij,ijk,ik->i", t, surface.shape, t)) / s2
         h = np.sqrt(s2) * np.sqrt(8 * tolerance / kappa)
-    h[s2 < 1e-12] = 0.0  # exactly across the planes: no slab follows it
+    # across the planes within the slicer's near-horizontal limit: its surfels cast no votes and no
+    # section follows the face, however flat (a slight tilt does not make it one the planes can follow)
+    h[np.abs(c) > _max_normal_z()] = 0.0
     return np.minimum(np.where(np.isnan(h), np.inf, h), UNLIMITED)
 
 
