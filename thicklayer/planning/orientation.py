@@ -333,7 +333,11 @@ REFINE, REFINE_DEG, REFINE_MOVES = 2, (8.0, 4.0, 2.0, 1.0, 0.5), 4
 
 def _refined(score, start: AxisScore) -> AxisScore:
     """Pattern search from ``start``: turn it by each of ``REFINE_DEG`` towards four sides, keeping a turn
-    whenever the figures improve (fewer slabs, then fewer flat faces across the planes, then lower)."""
+    whenever it needs fewer slabs, or as many over less height (not for fewer flat points alone: a
+    slight tilt moves points across the flat limit without making the part any easier to follow)."""
+    def cost(s: AxisScore) -> tuple:  # the key without its flat share: (slabs, height) or (deviation, slabs)
+        return s.key[0], s.key[2]
+
     best = start
     for deg in REFINE_DEG:
         for _ in range(REFINE_MOVES):
@@ -343,8 +347,8 @@ def _refined(score, start: AxisScore) -> AxisScore:
             v = np.cross(d, u)
             a = math.radians(deg)
             tried = [score(math.cos(a) * d + math.sin(a) * w, "") for w in (u, -u, v, -v)]
-            top = min(tried, key=lambda s: s.key)
-            if not top.key < best.key:
+            top = min(tried, key=cost)
+            if not cost(top) < cost(best):
                 break
             best = top
     if best is not start:
