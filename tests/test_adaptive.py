@@ -198,3 +198,21 @@ def test_build_with_tolerance_and_stock_on_the_command_line(capsys, tmp_path):
     plan = d["adaptive"]
     assert plan["tolerance_mm"] == 1.0 and all(s["measured_mm"] <= 1.0 for s in plan["slabs"])
     assert "x 6 mm" in out or "x 9 mm" in out or "x 12 mm" in out  # the sheets per stock, in the summary
+
+
+def test_an_end_the_sections_miss_gives_finite_figures_not_nan():
+    """Points below the lowest height the sampler sees are infinitely far from a slab with nothing
+    sliced; np.percentile interpolates across such infinities to NaN (a RuntimeWarning, then a crash in
+    the planner's guesses: seen planning an L-bracket along one axis). The figures are the percentile
+    or inf, and the plan is made."""
+    rng = np.random.default_rng(0)
+    z, t = rng.uniform(0, 30, 3000), rng.uniform(0, 2 * np.pi, 3000)
+    pts = np.column_stack([20 * np.cos(t), 20 * np.sin(t), z])
+    for blind in (0.7, 2.5):
+        def sampler(zs, blind=blind):
+            return [[] if zz <= blind else [circle(20.0)] for zz in np.asarray(zs, float)]
+
+        plan = AdaptivePlanner(sampler, pts, "slanted", tolerance=0.5).plan()
+        assert all(np.isfinite(s.estimate) and s.estimate <= 0.5 for s in plan.slabs)
+        assert 0 < plan.floor_points < 0.15 * plan.points  # the blind end's points, counted, not chased
+        assert plan.planes[0] <= pts[:, 2].min() + 1e-9 and plan.planes[-1] >= pts[:, 2].max() - 1e-9

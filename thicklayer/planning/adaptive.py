@@ -126,7 +126,7 @@ class SlabChoice:
 
     def to_dict(self) -> dict:
         return {"index": self.index, "z0": self.z0, "z1": self.z1, "thickness_mm": self.thickness,
-                "stock_mm": self.stock, "estimate_mm": self.estimate, "measured_mm": self.measured,
+                "stock_mm": self.stock, "estimate_mm": _finite(self.estimate), "measured_mm": _finite(self.measured),
                 "points": self.points, "floor_points": self.floor}
 
 
@@ -189,7 +189,7 @@ class AdaptivePlan:
         return {"tolerance_mm": self.tolerance, "quantile": self.quantile, "sides": self.sides,
                 "stock_mm": list(self.stock) if self.stock else None, "slabs": [s.to_dict() for s in self.slabs],
                 "planes_mm": [float(z) for z in self.planes], "points": self.points,
-                "floor_points": self.floor_points, "one_fewer_mm": self.one_fewer,
+                "floor_points": self.floor_points, "one_fewer_mm": _finite(self.one_fewer),
                 "deciding": self.deciding, "stock_count": {f"{k:g}": v for k, v in self.stock_count().items()},
                 "verification_rounds": self.rounds, "notes": self.notes}
 
@@ -416,6 +416,25 @@ def _flat_distance(pts: np.ndarray, rings: list[np.ndarray], z: float, within: n
 
 
 # -- the planner ------------------------------------------------------------------
+def _finite(v: float | None) -> float | None:
+    """A figure for JSON: None for none, or for an infinite one (points of a slab with nothing sliced)."""
+    return None if v is None or not math.isfinite(v) else float(v)
+
+
+def _quantile(d: np.ndarray, q: float) -> float:
+    """The ``q``-th percentile of distances ``d`` (mm; 0 for none), ``inf`` where it reaches the points of a
+    slab that has nothing sliced (infinite distances; ``np.percentile`` gives NaN across an infinity)."""
+    d = np.asarray(d, float)
+    if not len(d):
+        return 0.0
+    finite = np.isfinite(d)
+    if finite.all():
+        return float(np.percentile(d, q))
+    top = float(d[finite].max()) if finite.any() else 0.0
+    got = float(np.percentile(np.where(finite, d, 2 * top + 1.0), q))
+    return got if got <= top else math.inf
+
+
 def _stock_list(stock) -> tuple[float, ...] | None:
     if stock is None:
         return None
@@ -658,7 +677,7 @@ class AdaptivePlanner:
         """The ``quantile`` over every planner point of the slabs between grid boundaries ``ks``, floor aside."""
         d = [self.distances(i, j)[~self.floor[self._span(i, j)]] for i, j in zip(ks[:-1], ks[1:])]
         d = np.concatenate(d) if d else np.zeros(0)
-        return float(np.percentile(d, self.quantile)) if len(d) else 0.0
+        return _quantile(d, self.quantile)
 
     def figure(self, i: int, j: int) -> float:
         """The slab's ``quantile`` deviation (mm), floor points aside; 0 for a slab without points."""
@@ -666,7 +685,7 @@ class AdaptivePlanner:
         if key not in self._cache:
             d = self.distances(i, j)
             keep = d[~self.floor[self._span(i, j)]] if len(d) else d
-            self._cache[key] = float(np.percentile(keep, self.quantile)) if len(keep) else 0.0
+            self._cache[key] = _quantile(keep, self.quantile)
         return self._cache[key]
 
     def _scale(self, i: int, j: int) -> float:
@@ -924,7 +943,7 @@ class AdaptivePlanner:
             lo = np.searchsorted(self.z, a, "left")
             hi = len(self.z) if b >= self.zmax else np.searchsorted(self.z, b, "left")
             d = distances[lo:hi][~self.floor[lo:hi]]
-            out.append(float(np.percentile(d, self.quantile)) if len(d) else 0.0)
+            out.append(_quantile(d, self.quantile))
         return out
 
     def verify(self, plan: AdaptivePlan, distances: np.ndarray, tol: float) -> bool:
@@ -944,12 +963,12 @@ class AdaptivePlanner:
             hi = len(self.z) if s.z1 >= self.zmax else int(np.searchsorted(self.z, s.z1, "left"))
             d = distances[lo:hi]
             keep = ~self.floor[lo:hi]
-            m = float(np.percentile(d[keep], self.quantile)) if keep.any() else 0.0
+            m = _quantile(d[keep], self.quantile)
             if m > tol and s.thickness <= max(thinnest, min(self.stock) if self.stock else 0.0) + 1e-9:
                 self.floor[lo:hi] |= d > tol
                 grew = True
                 keep = ~self.floor[lo:hi]
-                m = float(np.percentile(d[keep], self.quantile)) if keep.any() else 0.0
+                m = _quantile(d[keep], self.quantile)
                 s.floor = int(self.floor[lo:hi].sum())
             s.measured = m
             if m > tol:
