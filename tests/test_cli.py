@@ -826,7 +826,7 @@ OUTPUTS = {"slice": "out/c.json", "build": "out/p.step", "preview": "out", "shee
 #: Options for which 0 and -1 mean nothing (a count, a length, a speed, a tolerance).
 MEANINGLESS_BELOW_ONE = {"--layer-height", "--layers", "--mesh-tolerance", "--neighbours", "--band",
                          "--attenuation", "--separation", "--pole-spacing", "--reach", "--feed", "--travel-feed",
-                         "--span", "--travel-x", "--travel-y", "--tolerance", "--dowel-diameter", "--dxf-approx",
+                         "--span", "--travel-x", "--travel-y", "--tolerance", "--path-tolerance", "--dowel-diameter", "--dxf-approx",
                          "--plan-layers"}
 
 
@@ -859,7 +859,7 @@ def test_a_number_that_is_not_finite_is_refused_before_any_work(capsys, tmp_path
     cloud = tmp_path / "bad.xyz"
     cloud.write_text("not a cloud\n")
     base = [command, cloud] + (["-o", tmp_path / OUTPUTS[command]] if OUTPUTS[command] else [])
-    if option not in ("--layer-height", "--layers"):
+    if option not in ("--layer-height", "--layers") and command != "info":  # info takes no layer height
         base += ["--layer-height", "10"]
     values = ["nan", "inf", "-inf"] if kind is float else []
     values += ["0", "-1"] if option in MEANINGLESS_BELOW_ONE else []

@@ -80,9 +80,13 @@ class Slab:
     prismatoid_volume : float, mm^3
         ``h/6 (A0 + 4 Am + A1)`` of the slab's sections, which ``volume`` was checked against.
     name : str
-        ``layer_000``, ... (the STEP product name).
+        ``layer_000``, ... (the STEP product name); when the part's slabs differ in thickness
+        (or a tolerance or stock list chose them), ``layer_000_12mm``, ... (:func:`thicklayer.planning.adaptive.slab_name`), so that every
+        file cut from it says its thickness.
     kinds : list of str
         How each solid was made: ``loft``, ``cap``, ``split`` or ``prism``.
+    stock : float or None, mm
+        The stock thickness it is cut from (a build with a stock list), else None.
     """
 
     index: int
@@ -96,6 +100,7 @@ class Slab:
     mesh_vertices: np.ndarray = field(default=None, repr=False)
     mesh_triangles: np.ndarray = field(default=None, repr=False)
     plan: Any = field(default=None, repr=False)
+    stock: float | None = None
 
 
 class Part:
@@ -323,7 +328,7 @@ def _given_planes(planes, extent: tuple[float, float], layer_height, layers, z_s
 def _build_adaptive(source, tolerance, stock, *, layer_height, layers, sides, vertical, params, progress, z_start,
                     slice_params, planes, rounds: int) -> Part:
     """``build_part`` to a tolerance and/or a stock list: plan, build, measure, replan the slabs that fail."""
-    from .planning.adaptive import AdaptivePlanner
+    from .planning.adaptive import AdaptivePlanner, slicer_sampler
 
     if layer_height is not None or planes is not None:
         raise InputError("give either a layer height (or planes) or a tolerance / stock list, not both",
@@ -344,14 +349,7 @@ def _build_adaptive(source, tolerance, stock, *, layer_height, layers, sides, ve
         raise InputError("a tolerance or stock list needs the cloud (or a Slicer): contours at fixed planes "
                          "cannot be measured between them")
 
-    from .core.slicer import Slicer
-
-    def sampler(z_values):
-        z_values = np.asarray(z_values, float)
-        # a few heights at a time: forking workers costs more than it saves
-        kw = {"workers": 1} if isinstance(source, Slicer) and len(z_values) < 16 else {}
-        return [layer.contours for layer in source.slice_at(z_values, **kw)]
-
+    sampler = slicer_sampler(source)
     t = time.perf_counter()
     report(progress, "adaptive planning", 0, 1)
     planner = AdaptivePlanner(sampler, source.cloud.points, sides, tolerance, stock, z_start=z_start)
@@ -379,6 +377,11 @@ def _build_adaptive(source, tolerance, stock, *, layer_height, layers, sides, ve
         plan.rounds = done + 1
         spent += time.perf_counter() - t
     part.adaptive = plan
+    from .planning.adaptive import slab_name
+
+    for k, slab in enumerate(part.slabs):  # its thickness and stock, in every output made from it
+        slab.stock = plan.stock_of(slab.z0, slab.z1)
+        slab.name = slab_name(k, slab.z1 - slab.z0)  # even where the plan made them all equal
     part.timings["adaptive_planning"] = spent
     part.notes += plan.notes
     return part
@@ -499,7 +502,8 @@ def build_part(source, *, layer_height: float | None = None, layers: int | None 
     if isinstance(source, Cloud):
         cloud = source
         z = np.asarray(cloud.points, float)[:, 2]
-        zs = slab_planes(float(z.min()), float(z.max()), layer_height, layers, z_start)  # before any slicing
+        if planes is None:  # before any slicing (given planes are checked below)
+            zs = slab_planes(float(z.min()), float(z.max()), layer_height, layers, z_start)
         # a solid needs closed contours: close the gaps an open scan leaves unless told otherwise
         source = Slicer(source, slice_params or SliceParams(close_gaps=True), progress)
     if hasattr(source, "slice_at"):
@@ -556,6 +560,11 @@ def build_part(source, *, layer_height: float | None = None, layers: int | None 
     slabs = [Slab(b.plan.index, b.plan.z0, b.plan.z1, [cq.Solid(s) for s in b.shapes], b.volume,
                   b.plan.prismatoid, f"layer_{k:03d}", [s.kind for s in b.plan.specs],
                   b.vertices, b.triangles, b.plan) for k, b in enumerate(built)]
+    if np.ptp(np.diff(zs)) > 1e-9 * max(1.0, float(np.max(np.diff(zs)))):  # unequal: each name says its thickness
+        from .planning.adaptive import slab_name
+
+        for k, s in enumerate(slabs):
+            s.name = slab_name(k, s.z1 - s.z0)
     body = union([(s.mesh_vertices, s.mesh_triangles) for s in slabs], [s.name for s in slabs],
                  params.union_rel_tol, [(s.z0, s.z1) for s in slabs])
     timings["union"] = time.perf_counter() - t
@@ -604,7 +613,7 @@ def check_part(part: Part, slicer, planes: list | None = None, strict: bool = Fa
     """What makes a built part suspect, in ``part.warnings`` (and raised under ``strict``).
 
     * **The share of the cloud it leaves out**: points farther from the part
-      than half a slab plus the slicer's separation (a vertical-sided slab, the
+      than half their own slab's thickness plus the slicer's separation (a vertical-sided slab, the
       staircase, lies up to half a slab from a gently sloping surface; points
       within the separation are one surface to the slicer), and points in no
       slab of the part (beyond the end planes, or in a slab left out) farther
@@ -631,20 +640,24 @@ def check_part(part: Part, slicer, planes: list | None = None, strict: bool = Fa
     cloud = slicer.cloud
     pts = np.asarray(cloud.points, float)
     sep = float(sep)
-    # half a slab: unequal slabs (a tolerance or a stock list) take the thickest, the lenient figure
-    thickest = part.layer_height or max((s.z1 - s.z0 for s in part.slabs), default=0.0)
-    far = 0.5 * thickest + sep
     rep = part.deviation(cloud)
     d = rep.distances
     nowhere = (rep.slab_of_point < 0) | (rep.slab_of_point >= len(part.slabs))
-    left = (d > far) | (nowhere & (d > sep))
+    # half of each point's own slab (unequal slabs: a thin one is held to its own thickness)
+    half = 0.5 * np.array([s.z1 - s.z0 for s in part.slabs] + [0.0])
+    far_of = half[np.where(nowhere, len(part.slabs), rep.slab_of_point)] + sep
+    left = (d > far_of) | (nowhere & (d > sep))
     warnings = []
     share = float(left.mean()) if len(d) else 0.0
     if share > LEFT_OUT_SHARE:
         where = pts[left, 2]
+        far = far_of[left & ~nowhere]
+        far_text = "" if not len(far) else f"{far.min():.3g} mm" if np.ptp(far) < 1e-9 else \
+            f"{far.min():.3g} to {far.max():.3g} mm"
         warnings.append(f"the part leaves out {int(left.sum()):,} of the cloud's {len(d):,} points "
                         f"({100 * share:.1f} %, z {where.min():.4g} to {where.max():.4g} mm): farther than "
-                        f"{far:.3g} mm from it (half a slab plus the slicer's separation), or in no slab "
+                        f"{far_text or 'half a slab plus the separation'} from it (half their slab's thickness "
+                        "plus the slicer's separation), or in no slab "
                         f"({int(nowhere.sum()):,} points, {len(part.slabs)} slabs on {len(part.planes) - 1} "
                         "plane intervals)")
     shells = part.shells

@@ -111,7 +111,9 @@ READING = [
                                   help="Length unit of the file's coordinates. Default: mm.")], "mm"),
     ("axis", Annotated[str, _opt("--axis", panel="Reading", metavar="x|y|z|VECTOR",
                                  help="Build direction in the file's frame; it becomes +z. 'x', 'y', 'z' "
-                                      "(sign with '=': --axis=-y) or three numbers '0,1,0'. Default: z.")],
+                                      "(sign with '=': --axis=-y), three numbers '0,1,0', or 'auto': the "
+                                      "direction needing the fewest slabs at --tolerance (or the least "
+                                      "deviation at the layer height), the best candidates printed. Default: z.")],
      "z"),
 ]
 
@@ -573,6 +575,13 @@ def progress_bars(opts: Options):
 def _read(cloud: Path, opts: Options, bars):
     from .core.io import read_cloud
     with bars.stage("reading"):
+        if opts.axis.strip().lower() == "auto":  # the direction that needs the fewest slabs (planning.orientation)
+            from .planning.orientation import read_auto
+            got, ranking = read_auto(cloud, opts.units, tolerance=getattr(opts, "tolerance", None),
+                                     layer_height=opts.layer_height, layers=opts.layers,
+                                     sides=getattr(opts, "sides", "slanted"))
+            opts.axis = ranking[0].axis_text
+            return got
         return read_cloud(cloud, units=opts.units, axis=opts.axis)
 
 
@@ -659,7 +668,8 @@ def _slice_summary(result) -> tuple[dict[str, Any], list[str]]:
 def _cloud_line(cloud) -> str:
     import numpy as np
     e = np.ptp(cloud.points, axis=0)
-    return f"read {cloud.source}: {len(cloud):,} points, {e[0]:.1f} x {e[1]:.1f} x {e[2]:.1f} mm (build frame)"
+    return "\n".join([f"read {cloud.source}: {len(cloud):,} points, {e[0]:.1f} x {e[1]:.1f} x {e[2]:.1f} mm "
+                      "(build frame)"] + getattr(cloud, "axis_lines", []))  # what --axis auto chose, and why
 
 
 def _size(path: Path) -> str:
@@ -742,8 +752,19 @@ def slice_command(
 
 @app.command("info")
 @with_options(READING, OUTPUT)
-def info_command(cloud: CloudArg, opts: Options):
-    """Describe a cloud: points, bounds, a units guess, spacing, noise and a layer height to start from.
+def info_command(
+    cloud: CloudArg,
+    opts: Options,
+    tolerance: Annotated[float | None, typer.Option(
+        "--tolerance", metavar="MM", show_default=False, rich_help_panel="Layers",
+        help="Also plan unequal slabs to this 99th-percentile deviation on the cloud's contours, as build "
+             "--tolerance starts from (not built: estimated figures).")] = None,
+    stock: Annotated[str | None, typer.Option(
+        "--stock", metavar="MM,MM,...", show_default=False, rich_help_panel="Layers",
+        help="With --tolerance: every slab one of these thicknesses (mm); the plan says how many of each.")] = None,
+):
+    """Describe a cloud: points, bounds, a units guess, spacing, noise and a layer height to start from,
+    with estimated slab counts for a few tolerances (or, with --tolerance, the plan build would start from).
 
     Bounds are given in the file's frame (scaled to mm) and in the build frame (z along --axis).
     Spacing is the median nearest-neighbour distance; noise the median scatter of the points about
@@ -754,11 +775,20 @@ def info_command(cloud: CloudArg, opts: Options):
     \b
       thicklayer info samples/bunny.ply --axis y
     """
+    from .errors import InputError
+    if tolerance is not None and not (math.isfinite(tolerance) and tolerance > 0):
+        raise InputError(f"--tolerance must be a positive number of mm, got {tolerance:g}", hint="e.g. --tolerance 0.5")
+    stock_mm = parse_stock(stock)
+    if stock_mm is not None and tolerance is None:
+        raise InputError("--stock needs --tolerance MM here (the plan of the fewest stock slabs within it)")
+    opts.tolerance = tolerance
     with progress_bars(opts) as bars:
         cloud_ = _read(cloud, opts, bars)
         from .core.io import describe_cloud
         with bars.stage("statistics"):
             d = describe_cloud(cloud_)
+        from .planning.adaptive import plan_lines
+        d["adaptive"], plan_text = plan_lines(cloud_, tolerance, stock_mm, bars)
     height = d["extent_mm"][2]
     h = suggest_layer_height(height, d["spacing_mm"] or 0.0)
     d.update(command="info", axis=opts.axis, suggested_layer_height_mm=h,
@@ -780,7 +810,7 @@ def info_command(cloud: CloudArg, opts: Options):
         f"  spacing       {mm(d['spacing_mm'])} (median nearest neighbour)",
         f"  noise         {mm(d['noise_mm'])} (median scatter about local fits)",
         f"  layer height  try --layer-height {h:g} ({d['suggested_layers']} slabs)",
-    ] + [f"  note          {n}" for n in d["notes"]]
+    ] + [f"  {line}" for line in plan_text] + [f"  note          {n}" for n in d["notes"]]
     emit(opts, d, lines)
 
 
@@ -839,6 +869,7 @@ def build_command(
         raise InputError(f"--tolerance must be a positive number of mm, got {tolerance:g}",
                          hint="the largest deviation a slab may have, e.g. --tolerance 0.5")
     stock_mm = parse_stock(stock)  # before any file is touched
+    opts.tolerance, opts.sides = tolerance, sides.value  # what --axis auto compares directions by
     targets = {"step": preflight(output, (".step", ".stp"), "-o")}
     for key, path, suffix, flag in (("stl", stl, ".stl", "--stl"), ("3mf", three_mf, ".3mf", "--3mf"),
                                     ("report", report, ".json", "--report")):
@@ -970,10 +1001,7 @@ def _thickness_text(part) -> str:
 
 
 def _stock_of(part, slab) -> float | None:
-    plan = part.adaptive
-    if plan is None or not plan.stock:
-        return None
-    return next((c.stock for c in plan.slabs if abs(c.z0 - slab.z0) < 1e-9 and abs(c.z1 - slab.z1) < 1e-9), None)
+    return getattr(slab, "stock", None)  # set from the plan by build_part (AdaptivePlan.stock_of)
 
 
 def _topology(summary: dict[str, Any]) -> str:
@@ -1003,6 +1031,7 @@ def build_summary(part, deviation, slicer, cloud, files: dict[str, str], wall: f
         "layer_height_mm": part.layer_height,
         "planes_mm": [float(z) for z in part.planes],
         "frame": part.frame or cloud.frame_dict(),
+        "axis_auto": [s.to_dict() for s in cloud.axis_choice] if hasattr(cloud, "axis_choice") else None,
         "volume_mm3": part.volume,
         "bodies": bodies,
         "genus": genus,

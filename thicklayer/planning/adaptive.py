@@ -126,7 +126,7 @@ class SlabChoice:
 
     def to_dict(self) -> dict:
         return {"index": self.index, "z0": self.z0, "z1": self.z1, "thickness_mm": self.thickness,
-                "stock_mm": self.stock, "estimate_mm": self.estimate, "measured_mm": self.measured,
+                "stock_mm": self.stock, "estimate_mm": _finite(self.estimate), "measured_mm": _finite(self.measured),
                 "points": self.points, "floor_points": self.floor}
 
 
@@ -171,6 +171,12 @@ class AdaptivePlan:
     def thicknesses(self) -> np.ndarray:
         return np.diff(self.planes)
 
+    def stock_of(self, z0: float, z1: float) -> float | None:
+        """The stock thickness of the planned slab between ``z0`` and ``z1`` (mm), None without stock."""
+        if not self.stock:
+            return None
+        return next((s.stock for s in self.slabs if abs(s.z0 - z0) < 1e-9 and abs(s.z1 - z1) < 1e-9), None)
+
     def stock_count(self) -> dict[float, int]:
         """How many slabs of each stock thickness (empty without stock)."""
         out: dict[float, int] = {}
@@ -183,7 +189,7 @@ class AdaptivePlan:
         return {"tolerance_mm": self.tolerance, "quantile": self.quantile, "sides": self.sides,
                 "stock_mm": list(self.stock) if self.stock else None, "slabs": [s.to_dict() for s in self.slabs],
                 "planes_mm": [float(z) for z in self.planes], "points": self.points,
-                "floor_points": self.floor_points, "one_fewer_mm": self.one_fewer,
+                "floor_points": self.floor_points, "one_fewer_mm": _finite(self.one_fewer),
                 "deciding": self.deciding, "stock_count": {f"{k:g}": v for k, v in self.stock_count().items()},
                 "verification_rounds": self.rounds, "notes": self.notes}
 
@@ -196,6 +202,16 @@ class AdaptivePlan:
                  + (f" ({', '.join(f'{v} x {k:g} mm' for k, v in self.stock_count().items())})"
                     if self.stock else "")
                  + (f", each within {q} {self.tolerance:g} mm of the cloud" if self.tolerance is not None else "")]
+        if self.tolerance is not None:  # slabs no thickness down to the thinnest brings within it: said, not hidden
+            over = [c for c in self.slabs
+                    if (c.measured if c.measured is not None else c.estimate) > self.tolerance * (1 + 1e-9)]
+            if over:
+                worst = max(over, key=lambda c: c.measured if c.measured is not None else c.estimate)
+                fig = worst.measured if worst.measured is not None else worst.estimate
+                lines[0] = lines[0].replace(", each within", ", within") + (
+                    f" except {len(over)} slab(s) that even at {min(c.thickness for c in over):.3g} mm are not "
+                    f"(worst: slab {worst.index}, z {worst.z0:.4g} to {worst.z1:.4g} mm, {q} {fig:.3g} mm "
+                    f"{'measured' if worst.measured is not None else 'estimated'})")
         if self.deciding:
             lines.append("the count is decided by " + "; ".join(
                 f"slab {i} (z {self.slabs[i].z0:.4g} to {self.slabs[i].z1:.4g} mm, {self.slabs[i].thickness:.3g} mm, "
@@ -213,6 +229,43 @@ class AdaptivePlan:
             lines.append(f"built and measured: worst slab {q} {max(measured):.3g} mm"
                          + (f" after {self.rounds} refinement round(s)" if self.rounds else ""))
         return lines + self.notes
+
+
+def thickness_text(mm: float) -> str:
+    """A thickness for a name or a label: to 0.01 mm, no trailing zeros (``12``, ``12.5``)."""
+    return f"{round(float(mm), 2):g}"
+
+
+def slab_name(index: int, thickness: float) -> str:
+    """The name of slab ``index`` of a part whose slabs differ in thickness: ``layer_003_12mm``.
+
+    It names the STEP product and every file cut from the slab (sheets, G-code), so a shop
+    sorting unequal slabs reads each one's thickness off its name.
+    """
+    return f"layer_{int(index):03d}_{thickness_text(thickness)}mm"
+
+
+def slicer_sampler(slicer) -> Sampler:
+    """The planner's ``sampler`` from a :class:`~thicklayer.core.slicer.Slicer` (or anything with ``slice_at``)."""
+    from ..core.slicer import Slicer
+
+    def sampler(z_values):
+        z_values = np.asarray(z_values, float)
+        # a few heights at a time: forking workers costs more than it saves
+        kw = {"workers": 1} if isinstance(slicer, Slicer) and len(z_values) < 16 else {}
+        return [layer.contours for layer in slicer.slice_at(z_values, **kw)]
+
+    return sampler
+
+
+def plan_cloud(cloud, tolerance: float, stock=None, sides: Sides = "slanted", slice_params=None,
+               progress=None) -> AdaptivePlan:
+    """The plan a build to ``tolerance`` (and ``stock``) starts from, on the cloud's contours, without
+    building it (what ``thicklayer info --tolerance`` prints): estimated figures, not measured ones."""
+    from ..core.slicer import SliceParams, Slicer
+
+    slicer = Slicer(cloud, slice_params or SliceParams(close_gaps=True), progress)
+    return AdaptivePlanner(slicer_sampler(slicer), cloud.points, sides, tolerance, stock).plan()
 
 
 # -- contours as polygons -------------------------------------------------------
@@ -363,6 +416,25 @@ def _flat_distance(pts: np.ndarray, rings: list[np.ndarray], z: float, within: n
 
 
 # -- the planner ------------------------------------------------------------------
+def _finite(v: float | None) -> float | None:
+    """A figure for JSON: None for none, or for an infinite one (points of a slab with nothing sliced)."""
+    return None if v is None or not math.isfinite(v) else float(v)
+
+
+def _quantile(d: np.ndarray, q: float) -> float:
+    """The ``q``-th percentile of distances ``d`` (mm; 0 for none), ``inf`` where it reaches the points of a
+    slab that has nothing sliced (infinite distances; ``np.percentile`` gives NaN across an infinity)."""
+    d = np.asarray(d, float)
+    if not len(d):
+        return 0.0
+    finite = np.isfinite(d)
+    if finite.all():
+        return float(np.percentile(d, q))
+    top = float(d[finite].max()) if finite.any() else 0.0
+    got = float(np.percentile(np.where(finite, d, 2 * top + 1.0), q))
+    return got if got <= top else math.inf
+
+
 def _stock_list(stock) -> tuple[float, ...] | None:
     if stock is None:
         return None
@@ -605,7 +677,7 @@ class AdaptivePlanner:
         """The ``quantile`` over every planner point of the slabs between grid boundaries ``ks``, floor aside."""
         d = [self.distances(i, j)[~self.floor[self._span(i, j)]] for i, j in zip(ks[:-1], ks[1:])]
         d = np.concatenate(d) if d else np.zeros(0)
-        return float(np.percentile(d, self.quantile)) if len(d) else 0.0
+        return _quantile(d, self.quantile)
 
     def figure(self, i: int, j: int) -> float:
         """The slab's ``quantile`` deviation (mm), floor points aside; 0 for a slab without points."""
@@ -613,7 +685,7 @@ class AdaptivePlanner:
         if key not in self._cache:
             d = self.distances(i, j)
             keep = d[~self.floor[self._span(i, j)]] if len(d) else d
-            self._cache[key] = float(np.percentile(keep, self.quantile)) if len(keep) else 0.0
+            self._cache[key] = _quantile(keep, self.quantile)
         return self._cache[key]
 
     def _scale(self, i: int, j: int) -> float:
@@ -871,7 +943,7 @@ class AdaptivePlanner:
             lo = np.searchsorted(self.z, a, "left")
             hi = len(self.z) if b >= self.zmax else np.searchsorted(self.z, b, "left")
             d = distances[lo:hi][~self.floor[lo:hi]]
-            out.append(float(np.percentile(d, self.quantile)) if len(d) else 0.0)
+            out.append(_quantile(d, self.quantile))
         return out
 
     def verify(self, plan: AdaptivePlan, distances: np.ndarray, tol: float) -> bool:
@@ -891,12 +963,12 @@ class AdaptivePlanner:
             hi = len(self.z) if s.z1 >= self.zmax else int(np.searchsorted(self.z, s.z1, "left"))
             d = distances[lo:hi]
             keep = ~self.floor[lo:hi]
-            m = float(np.percentile(d[keep], self.quantile)) if keep.any() else 0.0
+            m = _quantile(d[keep], self.quantile)
             if m > tol and s.thickness <= max(thinnest, min(self.stock) if self.stock else 0.0) + 1e-9:
                 self.floor[lo:hi] |= d > tol
                 grew = True
                 keep = ~self.floor[lo:hi]
-                m = float(np.percentile(d[keep], self.quantile)) if keep.any() else 0.0
+                m = _quantile(d[keep], self.quantile)
                 s.floor = int(self.floor[lo:hi].sum())
             s.measured = m
             if m > tol:
@@ -908,3 +980,28 @@ class AdaptivePlanner:
             plan.floor_points = int(self.floor.sum())
             plan.floor_xyz = self.points[self.floor]
         return failed
+
+
+def plan_lines(cloud, tolerance: float | None, stock=None, progress=None) -> tuple[dict, list[str]]:
+    """What ``thicklayer info`` says of unequal slabs: ``(figures, lines)``.
+
+    Without a tolerance, estimated slab counts at a few tolerances from the surface's slope and
+    curvature (:func:`thicklayer.planning.orientation.estimate_counts`, seconds); with one, the plan on
+    the cloud's contours (:func:`plan_cloud`: slabs per stock, what decides the count, the figure with
+    one slab fewer), not built.
+    """
+    if tolerance is None:
+        from .orientation import estimate_counts
+
+        counts = estimate_counts(cloud.points)
+        return {"estimated_slabs": counts}, [
+            "tolerance     " + ", ".join(f"--tolerance {c['tolerance_mm']:g}: about {c['slabs']} slabs"
+                                         for c in counts) + " (slanted sides, estimated; info --tolerance MM plans it)"]
+    plan = plan_cloud(cloud, tolerance, stock, progress=progress)
+    d = plan.to_dict()
+    lines = [f"tolerance     --tolerance {tolerance:g}" + (f" --stock {','.join(f'{s:g}' for s in plan.stock)}"
+                                                            if plan.stock else "") + ": " + plan.summary()[0]]
+    lines += [f"              {line}" for line in plan.summary()[1:]]
+    lines.append("              (planned on the contours, not built: build measures the part and replans "
+                 "the slabs beyond the tolerance)")
+    return d, lines
