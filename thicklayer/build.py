@@ -192,10 +192,10 @@ class Part:
 
     def mesh(self, tolerance: float | None = None):
         """The union body as ``trimesh.Trimesh(process=False)`` (mm)."""
-        import trimesh
+        from .kernel.mesh_tools import trimesh_of
 
         v, f = self._arrays(tolerance)
-        return trimesh.Trimesh(v.copy(), f.copy(), process=False)  # the cached arrays stay as they are
+        return trimesh_of(v.copy(), f.copy())  # the cached arrays stay as they are
 
     def export_step(self, path) -> None:
         """STEP AP214 (mm): each slab's exact solids as one product named ``layer_000``, ... (atomic).
@@ -283,17 +283,9 @@ def _export_path(path, suffixes: tuple[str, ...], method: str) -> None:
 
 
 def _slab_shape(slab: Slab):
-    if len(slab.solids) == 1:
-        return slab.solids[0].wrapped
-    from OCP.BRep import BRep_Builder
-    from OCP.TopoDS import TopoDS_Compound
+    from .kernel.occ import compound
 
-    comp = TopoDS_Compound()
-    b = BRep_Builder()
-    b.MakeCompound(comp)
-    for s in slab.solids:
-        b.Add(comp, s.wrapped)
-    return comp
+    return compound([s.wrapped for s in slab.solids])
 
 
 def _remesh(part: Part, tolerance: float):
@@ -550,10 +542,10 @@ def build_part(source, *, layer_height: float | None = None, layers: int | None 
                            "has a closed contour that makes one",
                            hint="slice the cloud (thicklayer slice) to see its contours; use more layers (the "
                                 "end planes of a closed scan cut nothing); check the units and any slicer option")
-    import cadquery as cq
+    from .kernel.occ import cq_solids
 
     t = time.perf_counter()
-    slabs = [Slab(b.plan.index, b.plan.z0, b.plan.z1, [cq.Solid(s) for s in b.shapes], b.volume,
+    slabs = [Slab(b.plan.index, b.plan.z0, b.plan.z1, cq_solids(b.shapes), b.volume,
                   b.plan.prismatoid, f"layer_{k:03d}", [s.kind for s in b.plan.specs],
                   b.vertices, b.triangles, b.plan) for k, b in enumerate(built)]
     body = union([(s.mesh_vertices, s.mesh_triangles) for s in slabs], [s.name for s in slabs],

@@ -911,10 +911,9 @@ def interrupt_after():
 
 def _build(slicer, h: float, opts: Options, sides: Sides, vertical: Vertical, bars, tolerance=None, stock=None):
     with interrupt_after():  # load the CAD kernel whole, before any of it is used
-        import cadquery  # noqa: F401
-        import manifold3d  # noqa: F401
+        from .kernel import load
 
-        from .kernel import occ  # noqa: F401
+        load()
     from .build import build_part
     if tolerance is not None or stock is not None:
         part = build_part(slicer, layers=opts.layers, tolerance=tolerance, stock=stock, sides=sides.value,

@@ -44,3 +44,7 @@ class ExportError(ThickLayerError, RuntimeError):
 class PartCheckError(LoftError):
     """A part was built but fails a check against its cloud (``strict``: it leaves out a share of
     the cloud, or its bodies or handles are not the cloud's)."""
+
+
+class RegistrationError(ThickLayerError, ValueError):
+    """Dowel holes cannot be placed or cut as asked."""

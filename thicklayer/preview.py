@@ -306,12 +306,10 @@ def section_polylines(vertices: np.ndarray, faces: np.ndarray, origin, normal,
     list of (m, 2) float64, mm
         Closed polylines repeat their first point at the end (ready to draw or fill).
     """
-    import trimesh
-
     from .core.analytic import chain_segments
+    from .kernel.mesh_tools import plane_section
 
-    mesh = trimesh.Trimesh(np.asarray(vertices, float), np.asarray(faces), process=False)
-    seg = trimesh.intersections.mesh_plane(mesh, np.asarray(normal, float), np.asarray(origin, float))
+    seg = plane_section(vertices, faces, origin, normal)
     if not len(seg):
         return []
     seg2 = np.asarray(seg, float)[:, :, list(axes)]

@@ -27,7 +27,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..kernel.export import label_name, read_xcaf_step, write_step, write_xcaf_step
+from ..kernel.export import moved_z, read_step_assembly, write_step, write_step_assembly
 from ..outputs import FileSet
 
 #: A fused sheet must hold the volume of the pieces it was fused from this closely (relative, + 1 mm^3):
@@ -48,17 +48,9 @@ class SheetSolids:
 
     def shape(self):
         """One solid, or a compound of the separate pieces."""
-        if len(self.solids) == 1:
-            return self.solids[0]
-        from OCP.BRep import BRep_Builder
-        from OCP.TopoDS import TopoDS_Compound
+        from ..kernel.occ import compound
 
-        comp = TopoDS_Compound()
-        b = BRep_Builder()
-        b.MakeCompound(comp)
-        for s in self.solids:
-            b.Add(comp, s)
-        return comp
+        return compound(self.solids)
 
 
 def sheet_solids(slab) -> SheetSolids:
@@ -75,11 +67,9 @@ def sheet_solids(slab) -> SheetSolids:
     plan = getattr(slab, "plan", None)
     if plan is None or len(shapes) <= max(1, len(plan.specs)):
         return SheetSolids(shapes)
-    from OCP.BRepAlgoAPI import BRepAlgoAPI_Fuse
-
     where = f"{slab.name}: fusing its {len(shapes)} touching pieces"
     try:
-        fused = occ.solids_of(occ._boolean(BRepAlgoAPI_Fuse(), shapes[:1], shapes[1:], slab.name))
+        fused = occ.solids_of(occ.fuse(shapes, slab.name))
         if not fused or len(fused) > len(plan.specs):
             raise LoftError(f"it made {len(fused)} solids of {len(plan.specs)} pieces")
         for f in fused:
@@ -99,48 +89,13 @@ def _shapes(slabs, sheets):
     return [s.shape() for s in sheets] if sheets is not None else [sheet_solids(s).shape() for s in slabs]
 
 
-def _moved(shape, dz: float):
-    """A copy of ``shape`` with its geometry moved by ``dz`` along z (no location left on it)."""
-    from OCP.BRepBuilderAPI import BRepBuilderAPI_Transform
-    from OCP.gp import gp_Trsf, gp_Vec
-
-    from ..errors import ExportError
-
-    t = gp_Trsf()
-    t.SetTranslation(gp_Vec(0.0, 0.0, float(dz)))
-    mk = BRepBuilderAPI_Transform(shape, t, True)
-    if not mk.IsDone():
-        raise ExportError(f"could not move a slab by {dz:g} mm for the STEP file")
-    return mk.Shape()
-
-
 def write_assembly(path, slabs, assembly_name: str = "part", sheets: list[SheetSolids] | None = None) -> Path:
     """One STEP assembly: a component per slab, named and placed at its height (see the module docstring).
 
     ``sheets``: the slabs' :func:`sheet_solids`, if already made (else they are made here).
     """
-    from OCP.gp import gp_Trsf, gp_Vec
-    from OCP.TCollection import TCollection_ExtendedString
-    from OCP.TDataStd import TDataStd_Name
-    from OCP.TDocStd import TDocStd_Document
-    from OCP.TopLoc import TopLoc_Location
-    from OCP.XCAFDoc import XCAFDoc_DocumentTool
-
-    doc = TDocStd_Document(TCollection_ExtendedString("XmlOcaf"))
-    tool = XCAFDoc_DocumentTool.ShapeTool_s(doc.Main())
-    top = tool.NewShape()
-    TDataStd_Name.Set_s(top, TCollection_ExtendedString(assembly_name))
-    for s, shape in zip(slabs, _shapes(slabs, sheets)):
-        local = _moved(shape, -s.z0)
-        label = tool.AddShape(local, False)
-        TDataStd_Name.Set_s(label, TCollection_ExtendedString(s.name))
-        t = gp_Trsf()
-        t.SetTranslation(gp_Vec(0.0, 0.0, float(s.z0)))
-        comp = tool.AddComponent(top, label, TopLoc_Location(t))
-        TDataStd_Name.Set_s(comp, TCollection_ExtendedString(s.name))
-    tool.UpdateAssemblies()
-
-    return write_xcaf_step(path, doc, "the assembly")
+    return write_step_assembly(path, assembly_name,
+                               [(s.name, shape, s.z0) for s, shape in zip(slabs, _shapes(slabs, sheets))])
 
 
 def split_folder(path) -> Path:
@@ -162,31 +117,10 @@ def write_split(path, slabs, in_place: bool = False, sheets: list[SheetSolids] |
     targets = split_paths(path, slabs)
     with FileSet(split_folder(path)) as fs:
         for s, target, shape in zip(slabs, targets, _shapes(slabs, sheets)):
-            write_step(fs.path(target.name), [(s.name, shape if in_place else _moved(shape, -s.z0))])
+            write_step(fs.path(target.name), [(s.name, shape if in_place else moved_z(shape, -s.z0))])
     return targets
 
 
 def read_assembly(path) -> list[dict]:
     """Components of a STEP assembly: name, product name, z offset (mm), and the placed shape."""
-    from OCP.TDF import TDF_Label, TDF_LabelSequence
-    from OCP.XCAFDoc import XCAFDoc_ShapeTool
-
-    _doc, tool = read_xcaf_step(path)
-    name = label_name
-
-    free = TDF_LabelSequence()
-    tool.GetFreeShapes(free)
-    out = []
-    for i in range(1, free.Length() + 1):
-        asm = free.Value(i)
-        comps = TDF_LabelSequence()
-        XCAFDoc_ShapeTool.GetComponents_s(asm, comps, False)
-        for j in range(1, comps.Length() + 1):
-            comp = comps.Value(j)
-            ref = TDF_Label()
-            XCAFDoc_ShapeTool.GetReferredShape_s(comp, ref)
-            loc = XCAFDoc_ShapeTool.GetLocation_s(comp)
-            dz = loc.Transformation().TranslationPart().Z()
-            out.append({"assembly": name(asm), "name": name(comp), "product": name(ref), "z": float(dz),
-                        "shape": XCAFDoc_ShapeTool.GetShape_s(comp)})
-    return out
+    return read_step_assembly(path)

@@ -37,12 +37,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ..build import Part
-from ..errors import InputError, LoftError, ThickLayerError
+from ..errors import InputError, RegistrationError
 from .measure import inside
-
-
-class RegistrationError(ThickLayerError, ValueError):
-    """Dowel holes cannot be placed or cut as asked."""
 
 
 @dataclass(frozen=True)
@@ -113,49 +109,12 @@ class Registration:
 
 
 # -- regions ---------------------------------------------------------------------------
-def material_polygons(slab, z: float, per_pole: int = 4) -> list[np.ndarray]:
-    """Polygons (outer counter-clockwise, holes clockwise) of the slab's material at height ``z``."""
-    from manifold3d import CrossSection
-
-    region = _region(slab, z, per_pole, CrossSection)
-    return [np.asarray(p, float) for p in region.to_polygons()]
-
-
-def _region(slab, z: float, per_pole: int, CrossSection):
-    """Material of the slab at ``z``: the pieces that span it (older plans: minus their cut pieces)."""
-    add, cut = [], []
-    for spec in slab.plan.specs:
-        for piece in spec.adds:
-            if piece.z0 - 1e-9 <= z <= piece.z1 + 1e-9:
-                polys = [piece.outer.curve_points(z, per_pole)] + [h.curve_points(z, per_pole) for h in piece.holes]
-                add.append(CrossSection([np.asarray(p, float) for p in polys]))
-        for piece in getattr(spec, "cuts", []):
-            if piece.z0 - 1e-9 <= z <= piece.z1 + 1e-9:
-                cut.append(CrossSection([np.asarray(piece.outer.curve_points(z, per_pole), float)]))
-    reg = CrossSection.batch_boolean(add, _op("Add")) if add else CrossSection()
-    if cut:
-        reg = reg - CrossSection.batch_boolean(cut, _op("Add"))
-    return reg
-
-
-def _op(name: str):
-    from manifold3d import OpType
-
-    return getattr(OpType, name)
-
-
 def allowed_region(slab, diameter: float, wall: float, levels: int = 5):
-    """Where a hole's centre may go in ``slab``: material through the thickness, ``d/2 + wall`` in."""
-    from manifold3d import CrossSection, JoinType
+    """Where a hole's centre may go in ``slab``: material through the thickness, ``d/2 + wall`` in
+    (a manifold3d ``CrossSection``)."""
+    from ..kernel.holes import allowed_region
 
-    zs = np.linspace(slab.z0, slab.z1, levels)
-    reg = None
-    for z in zs:
-        r = _region(slab, float(z), 4, CrossSection)
-        reg = r if reg is None else reg ^ r
-        if reg.is_empty():
-            return reg
-    return reg.offset(-(diameter / 2 + wall), JoinType.Round, 2.0, 0)
+    return allowed_region(slab, diameter, wall, levels)
 
 
 def _candidates(region, step: float) -> np.ndarray:
@@ -282,11 +241,7 @@ def drill(part, registration: Registration):
     RegistrationError
         A cut failed or removed another volume than the holes' (the message names the slab).
     """
-    import cadquery as cq
-    from manifold3d import Manifold
-
-    from ..kernel.occ import volume as occ_volume
-    from ..kernel.union import manifold_arrays, to_manifold
+    from ..kernel.holes import cut_solids, cylinders_body, drilled_body, drilled_mesh
 
     holes = registration.by_slab()
     tol = part.params.mesh_tolerance
@@ -300,44 +255,17 @@ def drill(part, registration: Registration):
             continue
         where = f"slab {s.index} ({s.name})"
         h = s.z1 - s.z0
-        tools = [cq.Solid.makeCylinder(r, h + 2.0, cq.Vector(x.x, x.y, s.z0 - 1.0), cq.Vector(0, 0, 1)) for x in hs]
-        tool = cq.Compound.makeCompound(tools)
-        solids, vols, before = [], [], 0.0
-        for sol in s.solids:
-            v0 = occ_volume(sol.wrapped, precise=True)
-            before += v0
-            bb = sol.BoundingBox()
-            if not any(bb.xmin - r <= x.x <= bb.xmax + r and bb.ymin - r <= x.y <= bb.ymax + r for x in hs):
-                solids.append(sol)
-                vols.append(v0)
-                continue
-            try:
-                cut = sol.cut(tool)
-            except Exception as e:  # OCCT's StdFail / Standard_Failure come through as plain exceptions
-                raise RegistrationError(f"{where}: cutting the dowel holes failed ({type(e).__name__})",
-                                        hint="try another --dowel-diameter or fewer --dowels") from e
-            if not cut.isValid():
-                raise RegistrationError(f"{where}: cutting the dowel holes left an invalid solid",
-                                        hint="try another --dowel-diameter")
-            for piece in cut.Solids():
-                solids.append(piece)
-                vols.append(occ_volume(piece.wrapped, precise=True))
+        cylinders = [(x.x, x.y, s.z0 - 1.0, h + 2.0) for x in hs]
+        solids, vols, before = cut_solids(s.solids, cylinders, r, where)
         removed = before - sum(vols)
         expected = len(hs) * math.pi * r * r * h
         if abs(removed - expected) > 1e-3 * expected + 1e-6 * before:
             raise RegistrationError(f"{where}: the dowel holes removed {removed:.6g} mm^3, "
                                     f"not {expected:.6g} mm^3 ({len(hs)} x pi r^2 h)",
                                     hint="a hole runs out of the material: report this shape")
-        cyl = [Manifold.cylinder(h + 2.0, r, r, seg).translate((x.x, x.y, s.z0 - 1.0)) for x in hs]
-        m = to_manifold(s.mesh_vertices, s.mesh_triangles, where) - Manifold.batch_boolean(cyl, _op("Add"))
-        v, f = manifold_arrays(m)
+        v, f = drilled_mesh(s.mesh_vertices, s.mesh_triangles, cylinders_body(cylinders, r, seg), where)
         slabs.append(replace(s, solids=solids, volume=float(sum(vols)), mesh_vertices=v, mesh_triangles=f))
-    body = part.manifold - _columns(part, registration, seg) if registration.holes else part.manifold
-    from manifold3d import Error
-
-    if body.status() != Error.NoError:
-        raise LoftError(f"cutting the dowel holes from the part's body failed ({body.status().name})",
-                        hint="try another --dowel-diameter")
+    body = drilled_body(part.manifold, _columns(part, registration, seg) if registration.holes else None)
     return DrilledPart(part, slabs, body, registration)
 
 
@@ -349,7 +277,7 @@ def _columns(part, registration: Registration, seg: int):
     continues, so that no face of the cut lies on a face of the body (the
     hole's end there is blind: the next slab has no hole at that place).
     """
-    from manifold3d import Manifold
+    from ..kernel.holes import cylinders_body
 
     r = registration.diameter / 2
     z_faces = [(s.z0, s.z1) for s in part.slabs]
@@ -363,8 +291,8 @@ def _columns(part, registration: Registration, seg: int):
         z0, z1 = min(h.z0 for h in hs), max(h.z1 for h in hs)
         a = z0 - (1e-3 if z0 in ends else 1.0)
         b = z1 + (1e-3 if z1 in starts else 1.0)
-        cyl.append(Manifold.cylinder(b - a, r, r, seg).translate((hs[0].x, hs[0].y, a)))
-    return Manifold.batch_boolean(cyl, _op("Add"))
+        cyl.append((hs[0].x, hs[0].y, a, b - a))
+    return cylinders_body(cyl, r, seg)
 
 
 class DrilledPart(Part):

@@ -20,7 +20,7 @@ from ..errors import ExportError
 from ..outputs import MARKER, atomic_write
 
 __all__ = ["atomic_write", "write_step", "write_xcaf_step", "read_xcaf_step", "read_step", "write_stl",
-           "write_3mf", "read_3mf", "label_name"]
+           "write_3mf", "read_3mf", "label_name", "moved_z", "write_step_assembly", "read_step_assembly"]
 
 
 # -- STEP -----------------------------------------------------------------------
@@ -101,6 +101,73 @@ def read_step(path) -> list[tuple[str, object]]:
     tool.GetFreeShapes(labels)
     return [(label_name(labels.Value(i)), tool.GetShape_s(labels.Value(i)))
             for i in range(1, labels.Length() + 1)]
+
+
+def moved_z(shape, dz: float):
+    """A copy of ``shape`` with its geometry moved by ``dz`` along z (no location left on it)."""
+    from OCP.BRepBuilderAPI import BRepBuilderAPI_Transform
+    from OCP.gp import gp_Trsf, gp_Vec
+
+    t = gp_Trsf()
+    t.SetTranslation(gp_Vec(0.0, 0.0, float(dz)))
+    mk = BRepBuilderAPI_Transform(shape, t, True)
+    if not mk.IsDone():
+        raise ExportError(f"could not move a slab by {dz:g} mm for the STEP file")
+    return mk.Shape()
+
+
+def write_step_assembly(path, assembly_name: str, components: list[tuple[str, object, float]]) -> Path:
+    """One STEP assembly (AP214, mm) named ``assembly_name``, atomically: per (name, shape, z0), a
+    product of that name holding ``shape`` moved down by ``z0``, and a component of that name placing
+    it back up by ``z0``."""
+    from OCP.gp import gp_Trsf, gp_Vec
+    from OCP.TCollection import TCollection_ExtendedString
+    from OCP.TDataStd import TDataStd_Name
+    from OCP.TDocStd import TDocStd_Document
+    from OCP.TopLoc import TopLoc_Location
+    from OCP.XCAFDoc import XCAFDoc_DocumentTool
+
+    doc = TDocStd_Document(TCollection_ExtendedString("XmlOcaf"))
+    tool = XCAFDoc_DocumentTool.ShapeTool_s(doc.Main())
+    top = tool.NewShape()
+    TDataStd_Name.Set_s(top, TCollection_ExtendedString(assembly_name))
+    for name, shape, z0 in components:
+        local = moved_z(shape, -z0)
+        label = tool.AddShape(local, False)
+        TDataStd_Name.Set_s(label, TCollection_ExtendedString(name))
+        t = gp_Trsf()
+        t.SetTranslation(gp_Vec(0.0, 0.0, float(z0)))
+        comp = tool.AddComponent(top, label, TopLoc_Location(t))
+        TDataStd_Name.Set_s(comp, TCollection_ExtendedString(name))
+    tool.UpdateAssemblies()
+
+    return write_xcaf_step(path, doc, "the assembly")
+
+
+def read_step_assembly(path) -> list[dict]:
+    """Components of a STEP assembly: name, product name, z offset (mm), and the placed shape."""
+    from OCP.TDF import TDF_Label, TDF_LabelSequence
+    from OCP.XCAFDoc import XCAFDoc_ShapeTool
+
+    _doc, tool = read_xcaf_step(path)
+    name = label_name
+
+    free = TDF_LabelSequence()
+    tool.GetFreeShapes(free)
+    out = []
+    for i in range(1, free.Length() + 1):
+        asm = free.Value(i)
+        comps = TDF_LabelSequence()
+        XCAFDoc_ShapeTool.GetComponents_s(asm, comps, False)
+        for j in range(1, comps.Length() + 1):
+            comp = comps.Value(j)
+            ref = TDF_Label()
+            XCAFDoc_ShapeTool.GetReferredShape_s(comp, ref)
+            loc = XCAFDoc_ShapeTool.GetLocation_s(comp)
+            dz = loc.Transformation().TranslationPart().Z()
+            out.append({"assembly": name(asm), "name": name(comp), "product": name(ref), "z": float(dz),
+                        "shape": XCAFDoc_ShapeTool.GetShape_s(comp)})
+    return out
 
 
 # -- meshes ---------------------------------------------------------------------

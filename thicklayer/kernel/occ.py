@@ -275,6 +275,34 @@ def fused_solid(spec: SolidSpec, solids: list, vols: list[float], abs_tol: float
     return out[0], v
 
 
+def fuse(shapes: list, where: str):
+    """OCCT fuse of ``shapes`` (the first against the rest; see :func:`_boolean`); LoftError naming
+    ``where`` if it fails."""
+    return _boolean(BRepAlgoAPI_Fuse(), shapes[:1], shapes[1:], where)
+
+
+def compound(shapes: list):
+    """One shape of ``shapes``: the shape itself if it is alone, else a compound holding them."""
+    if len(shapes) == 1:
+        return shapes[0]
+    from OCP.BRep import BRep_Builder
+    from OCP.TopoDS import TopoDS_Compound
+
+    comp = TopoDS_Compound()
+    b = BRep_Builder()
+    b.MakeCompound(comp)
+    for s in shapes:
+        b.Add(comp, s)
+    return comp
+
+
+def cq_solids(shapes: list) -> list:
+    """CadQuery ``Solid`` wrappers of OCCT solids."""
+    import cadquery as cq
+
+    return [cq.Solid(s) for s in shapes]
+
+
 # -- transport -------------------------------------------------------------------
 def to_bytes(shape: TopoDS_Shape) -> bytes:
     from OCP.BinTools import BinTools

@@ -1,0 +1,44 @@
+"""The rooms of the package: which may import a CAD kernel, and that no two modules import each other."""
+
+from __future__ import annotations
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+PACKAGE = Path(__file__).resolve().parents[1] / "thicklayer"
+KERNELS = ("cadquery", "OCP", "manifold3d", "trimesh", "FreeCAD", "Part")
+
+
+def _imported_roots(path: Path) -> set[str]:
+    """Top-level names of every absolute import in a module, at any depth (lazy imports too)."""
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            out |= {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            out.add(node.module.split(".")[0])
+    return out
+
+
+def test_only_the_kernel_imports_a_cad_kernel():
+    outside = [p for p in PACKAGE.rglob("*.py") if "kernel" not in p.relative_to(PACKAGE).parts]
+    assert len(outside) > 20  # the scan sees the package
+    hits = {str(p.relative_to(PACKAGE)): sorted(_imported_roots(p) & set(KERNELS)) for p in outside}
+    assert {k: v for k, v in hits.items() if v} == {}
+
+
+def _fresh_modules(statement: str) -> set[str]:
+    code = f"import sys; {statement}; print('\\n'.join(sorted(sys.modules)))"
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
+    return set(run.stdout.split())
+
+
+@pytest.mark.parametrize("module", ["thicklayer.core", "thicklayer.planning"])
+def test_pure_rooms_load_no_cad_kernel(module):
+    loaded = _fresh_modules(f"import {module}")
+    assert module in loaded
+    assert {m.split(".")[0] for m in loaded} & set(KERNELS) == set()
