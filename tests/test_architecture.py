@@ -42,3 +42,23 @@ def test_pure_rooms_load_no_cad_kernel(module):
     loaded = _fresh_modules(f"import {module}")
     assert module in loaded
     assert {m.split(".")[0] for m in loaded} & set(KERNELS) == set()
+
+
+def test_fabrication_commands_do_not_import_the_main_command_line():
+    """No cycle thicklayer.cli <-> thicklayer.fabrication.cli: the fabrication commands are built from
+    thicklayer.commands, and registering them into a fresh app needs no thicklayer.cli."""
+    code = ("import typer, thicklayer.fabrication.cli as f; app = typer.Typer(); f.register(app); "
+            "print(*(c.name for c in app.registered_commands))")
+    loaded = _fresh_modules(code)
+    assert "thicklayer.commands" in loaded
+    assert "thicklayer.cli" not in loaded
+    assert {"assembly", "gcode", "sheets"} <= loaded  # the three commands were registered
+
+
+def test_main_command_line_holds_the_fabrication_commands():
+    from typer.main import get_command
+
+    from thicklayer import cli
+
+    names = set(get_command(cli.app).commands)
+    assert {"slice", "info", "build", "preview", "sheets", "gcode", "assembly"} <= names

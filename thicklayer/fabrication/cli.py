@@ -6,8 +6,10 @@ build the part as ``thicklayer build`` does (same slicer options, gaps closed
 unless ``--no-close-gaps``), optionally drill registration holes
 (``--dowels``), and write their files atomically.
 
-(No ``from __future__ import annotations`` here: the commands' annotations
-name the main CLI's option types, which only exist inside :func:`register`.)
+The options, the parsed options and the shared steps come from
+:mod:`thicklayer.commands`; this module never imports :mod:`thicklayer.cli`
+(which calls :func:`register`). (No ``from __future__ import annotations``
+here: the commands' annotations are evaluated inside :func:`register`.)
 """
 
 
@@ -87,12 +89,12 @@ def _folder(path: Path, base, names: list[str]) -> Path:
 def _part(cloud: Path, opts, sides, vertical, bars, base):
     """Read, slice, build (and drill): (cloud, part, registration or None)."""
     opts.slicer.setdefault("close_gaps", True)
-    cloud_ = base._read(cloud, opts, bars)
-    h = base._layer_height(cloud_, opts)
+    cloud_ = base.read_input(cloud, opts, bars)
+    h = base.layer_height_for(cloud_, opts)
     from ..core.slicer import Slicer
 
     slicer = Slicer(cloud_, opts.slice_params(), bars)
-    part = base._build(slicer, h, opts, sides, vertical, bars)
+    part = base.build_from_options(slicer, h, opts, sides, vertical, bars)
     reg = None
     if opts.dowels:
         from .registration import drill, place_dowels
@@ -110,7 +112,7 @@ def _check_dowels(opts) -> None:
 
 def register(app: typer.Typer) -> None:
     """Add ``sheets``, ``gcode`` and ``assembly`` to the ``thicklayer`` app."""
-    from .. import cli as base
+    from .. import commands as base
 
     slicer = base.BUILDING_SLICER
 
@@ -381,7 +383,7 @@ def register(app: typer.Typer) -> None:
 
 
 def _built_lines(base, cloud, part) -> list[str]:
-    return [base._cloud_line(cloud),
+    return [base.cloud_line(cloud),
             f"built {len(part.slabs)} slabs of {part.layer_height:.3g} mm with {part.sides} sides"]
 
 
