@@ -11,7 +11,7 @@ Figures, not tests. For each case the part is built from its cloud
   along a ruling), the side moved by the kerf is not ruled: a wire on one
   ruling's offset would miss it by up to ``kerf/2 (1 - cos(twist / 2)) / 2``
   (printed beside each slab's figure, the "unheld bound"); the builder pairs
-  its sections for low twist (``thicklayer.kernel.pairing``: each slab's
+  its sections for low twist (``thicklayer.planning.pairing``: each slab's
   twist with the arc-length pairing it replaced is printed too) and the
   G-code holds each wire line at the kerf (``hotwire._held_lines``);
 * every slab's DXF is written three ways (exact SPLINE, polylines and arcs

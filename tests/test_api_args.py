@@ -18,7 +18,7 @@ from thicklayer.core.limits import PARAM_RANGES
 from thicklayer.core.planes import section_heights, slab_planes, slice_heights
 from thicklayer.core.slicer import SliceParams, Slicer, slice_cloud
 from thicklayer.errors import InputError
-from thicklayer.kernel.params import BUILD_INTEGERS, BUILD_PARAM_RANGES, BuildParams
+from thicklayer.planning.params import BUILD_INTEGERS, BUILD_PARAM_RANGES, BuildParams
 
 NAN, INF = float("nan"), float("inf")
 

@@ -14,7 +14,7 @@ from thicklayer.core.analytic import Sphere
 from thicklayer.core.io import cloud_from_array, read_cloud
 from thicklayer.errors import ExportError, InputError
 from thicklayer.kernel.export import read_3mf, read_step
-from thicklayer.kernel.params import BuildParams
+from thicklayer.planning.params import BuildParams
 
 ROOT = Path(__file__).resolve().parents[1]
 BUNNY = ROOT.parent / "shared" / "data" / "bunny-scans" / "bun.conf"

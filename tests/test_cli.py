@@ -642,7 +642,7 @@ def test_build_open_scan_needs_closed_gaps(capsys, tmp_path):
 
 
 def test_mesh_tolerance_default_is_the_builders():
-    from thicklayer.kernel.params import BuildParams
+    from thicklayer.planning.params import BuildParams
     opt = next(p for p in cli.typer.main.get_command(cli.app).commands["build"].params
                if p.name == "mesh_tolerance")
     assert f"Default: {BuildParams().mesh_tolerance:g}," in opt.help

@@ -72,7 +72,7 @@ def test_curve_distance_is_exact_against_brute_force(faces):
 def test_clamped_and_bezier_forms_are_the_curve(faces):
     from scipy.interpolate import BSpline
 
-    from thicklayer.kernel.sections import evaluate
+    from thicklayer.planning.sections import evaluate
 
     c = faces[1].top[0]
     u = np.linspace(0, c.n, 5000, endpoint=False)

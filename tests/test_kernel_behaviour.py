@@ -75,7 +75,7 @@ def _ruled_piece(turn_deg: float, h: float = 10.0):
     """A ruled piece between the control polygon of an ellipse (30 x 15 mm, 24 uniform periodic
     cubic poles) at z 0 and the same polygon turned by ``turn_deg`` at z ``h``: a twisted ruled side,
     as the builder makes between two contours that are not aligned."""
-    from thicklayer.kernel.patches import PieceSpec, SidePatch
+    from thicklayer.planning.patches import PieceSpec, SidePatch
 
     t = np.linspace(0.0, 2 * np.pi, 24, endpoint=False)
     lower = np.column_stack([30.0 * np.cos(t), 15.0 * np.sin(t)])
@@ -92,7 +92,7 @@ def test_a_twisted_ruled_side_sews_into_a_valid_solid_of_its_exact_volume(turn_d
     check every slab passes (kernel.occ.piece_solid raises otherwise; the builder allows far more).
     OCCT 7.9's adaptive integration lands 4.5e-5 under on all three twists: a change of kernel
     that moves it past 1e-4 is worth knowing of. Up to 45 degrees of twist, more than the rulings'
-    pairing leaves (kernel.pairing)."""
+    pairing leaves (planning.pairing)."""
     from thicklayer.kernel.occ import check_solid, piece_solid, volume
 
     piece = _ruled_piece(turn_deg)

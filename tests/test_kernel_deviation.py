@@ -1,4 +1,4 @@
-"""Point-to-mesh distances (kernel.deviation): exact against brute force, and the report's binning."""
+"""Point-to-mesh distances (planning.deviation): exact against brute force, and the report's binning."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from thicklayer.kernel.deviation import (
+from thicklayer.planning.deviation import (
     _point_triangle,
     deviation_report,
     point_mesh_distance,

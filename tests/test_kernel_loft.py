@@ -10,12 +10,12 @@ import pytest
 from thicklayer.core.bspline import fit_closed_bspline
 from thicklayer.errors import LoftError
 from thicklayer.kernel import occ
-from thicklayer.kernel.params import BuildParams
-from thicklayer.kernel.patches import Chain, PieceSpec, SolidSpec, prism, ruled
 from thicklayer.kernel.plan import SlabPlan
-from thicklayer.kernel.sections import Section, align, check_pair, curve_area, refit
 from thicklayer.kernel.slabs import build_slabs
 from thicklayer.kernel.timeout import KernelProcess
+from thicklayer.planning.params import BuildParams
+from thicklayer.planning.patches import Chain, PieceSpec, SolidSpec, prism, ruled
+from thicklayer.planning.sections import Section, align, check_pair, curve_area, refit
 
 
 def _ellipse(a, b, z, n_poles=64, phase=0.0, n=400, hole=False):

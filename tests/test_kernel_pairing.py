@@ -2,7 +2,7 @@
 
 A ruled side that joins equal fractions of arc length twists where its two
 contours differ in shape; moved by a hot wire's kerf it is no longer ruled.
-The builder pairs the sections of each slab's side (``kernel.pairing``) so
+The builder pairs the sections of each slab's side (``planning.pairing``) so
 that the rulings join points with nearly parallel tangents, and the STEP
 side, the G-code and its check all use that pairing. Tested on a circle
 below an offset, turned ellipse (convex: a developable side exists, the
@@ -22,9 +22,9 @@ from thicklayer.core.types import Contour, Layer
 from thicklayer.fabrication.faces import part_faces
 from thicklayer.fabrication.hotwire import Machine, hotwire_program
 from thicklayer.fabrication.measure import hausdorff
-from thicklayer.kernel.pairing import pair, ruling_bow, ruling_twist
-from thicklayer.kernel.params import BuildParams
-from thicklayer.kernel.sections import Section, align, pole_count
+from thicklayer.planning.pairing import pair, ruling_bow, ruling_twist
+from thicklayer.planning.params import BuildParams
+from thicklayer.planning.sections import Section, align, pole_count
 
 ROOT = Path(__file__).resolve().parents[1]
 REFIT = BuildParams().refit_tolerance

@@ -17,7 +17,7 @@ from thicklayer.build import build_part
 from thicklayer.core.analytic import Sphere, Torus
 from thicklayer.core.bspline import fit_closed_bspline
 from thicklayer.core.types import Cloud, Layer
-from thicklayer.kernel.params import BuildParams
+from thicklayer.planning.params import BuildParams
 
 
 class AnalyticSlicer:

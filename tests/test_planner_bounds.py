@@ -18,8 +18,8 @@ from thicklayer.core.analytic import Ellipsoid
 from thicklayer.core.io import cloud_from_array
 from thicklayer.core.slicer import SliceParams, Slicer
 from thicklayer.errors import LoftError, ThickLayerError
-from thicklayer.kernel.params import BuildParams
 from thicklayer.kernel.plan import Planner
+from thicklayer.planning.params import BuildParams
 
 R = 5.0  # mm, radius of each pin's head
 

@@ -101,8 +101,8 @@ def test_an_open_scan_that_falls_apart_is_warned_of_and_refused_under_strict():
 
 # -- a torus on its side with a plane at the merge --------------------------------------------
 def _planned(R: float, r: float, n: int, h: float, z_start: float, sides: str, seed: int):
-    from thicklayer.kernel.params import BuildParams
     from thicklayer.kernel.plan import Planner
+    from thicklayer.planning.params import BuildParams
 
     pts = Torus(R, r, axis="x").sample(n, seed=seed)
     slicer = Slicer(Cloud(pts), SliceParams(close_gaps=True))
@@ -180,7 +180,7 @@ def test_strict_on_the_command_line(sphere_and_blob, tmp_path, capsys):
 def test_deviation_bins_by_each_slabs_own_planes():
     import trimesh
 
-    from thicklayer.kernel.deviation import deviation_report
+    from thicklayer.planning.deviation import deviation_report
 
     box = trimesh.creation.box((10, 10, 30))
     box.apply_translation((0, 0, 15))
@@ -193,7 +193,7 @@ def test_deviation_bins_by_each_slabs_own_planes():
 
 
 def test_the_retry_hint_names_slanted_sides_only_for_curved_ones():
-    from thicklayer.kernel.patches import PieceSpec, SidePatch, prism, retry_hint
+    from thicklayer.planning.patches import PieceSpec, SidePatch, prism, retry_hint
 
     ring = np.c_[np.cos(np.linspace(0, 2 * np.pi, 8, endpoint=False)), np.sin(np.linspace(0, 2 * np.pi, 8,
                                                                                          endpoint=False))]

@@ -55,7 +55,7 @@ import numpy as np
 
 from .core.types import Cloud, Layer, SliceResult
 from .errors import ContourError, InputError, PartCheckError
-from .kernel.params import BuildParams
+from .planning.params import BuildParams
 from .progress import ProgressFn, report
 
 Sides = Literal["vertical", "slanted", "curved"]
@@ -175,7 +175,7 @@ class Part:
         from .kernel.union import manifold_arrays
 
         if tolerance is not None:
-            from .kernel.params import build_param_refusal
+            from .planning.params import build_param_refusal
 
             why = build_param_refusal("mesh_tolerance", tolerance, "tolerance")
             if why:
@@ -237,10 +237,10 @@ class Part:
     def deviation(self, cloud):
         """Distances from the cloud's points (a Cloud or (n, 3) array, build frame) to the surface.
 
-        Returns a :class:`~thicklayer.kernel.deviation.DeviationReport`
+        Returns a :class:`~thicklayer.planning.deviation.DeviationReport`
         (overall and per-slab median, p95, max; the volume). Every point is counted.
         """
-        from .kernel.deviation import deviation_report
+        from .planning.deviation import deviation_report
 
         if self._deviation is not None and self._deviation[0] is cloud and self._deviation[1] is self.manifold:
             return self._deviation[2]  # measured once (check_part), reported again

@@ -278,7 +278,7 @@ def build_command(
           --sides curved -o out/bunny.step --stl out/bunny.stl --report out/report.json
     """
     t0 = time.perf_counter()
-    from .kernel.params import build_param_refusal
+    from .planning.params import build_param_refusal
     why = build_param_refusal("mesh_tolerance", mesh_tolerance, "--mesh-tolerance")
     if mesh_tolerance is not None and why:
         from .errors import InputError

@@ -208,7 +208,7 @@ def render_deviation(vertices: np.ndarray, faces: np.ndarray, deviation: np.ndar
     if points is not None:
         from scipy.spatial import cKDTree
 
-        from .kernel.deviation import split_long
+        from .planning.deviation import split_long
         diag = float(np.linalg.norm(np.ptp(vertices, axis=0)))
         area = 0.5 * float(np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum())
         edge = max(diag / 120.0, np.sqrt(area / MAX_DRAWN_FACES), 1e-6)

@@ -35,7 +35,7 @@ from thicklayer.core.planes import section_heights, slab_planes
 from thicklayer.core.slicer import SliceParams, Slicer
 from thicklayer.core.types import Cloud, Contour
 from thicklayer.errors import InputError, LoftError, ThickLayerError
-from thicklayer.kernel.sections import (
+from thicklayer.planning.sections import (
     best_roll,  # numpy/scipy only: no CAD kernel in FreeCAD's process
 )
 

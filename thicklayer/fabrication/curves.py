@@ -1,7 +1,7 @@
 """Closed plane curves of slab faces: exact forms for files, approximations within a chord tolerance.
 
 numpy only. A :class:`Curve` is one boundary curve of a slab face exactly as
-the builder made it (a row of a side patch, :mod:`thicklayer.kernel.patches`):
+the builder made it (a row of a side patch, :mod:`thicklayer.planning.patches`):
 
 * ``degree == 3``: the uniform periodic cubic B-spline of the shared section
   space, parameter ``u`` in ``[0, n)`` with ``n`` poles, C2 everywhere;
@@ -92,7 +92,7 @@ class Curve:
     @property
     def signed_area(self) -> float:
         """Exact enclosed area, mm^2 (positive counter-clockwise)."""
-        from ..kernel.sections import curve_area, polygon_area
+        from ..planning.sections import curve_area, polygon_area
 
         p = np.asarray(self.poles, float)
         return curve_area(p) if self.degree == 3 else polygon_area(p)

@@ -35,8 +35,8 @@ The cut
 A ruled side is ``S(u, t) = (1 - t) C0(u) + t C1(u)``: the bottom and top
 face curves at *equal parameter u*, which is how the builder pairs them
 (both are sections of the shared uniform B-spline space with their seams
-aligned, :mod:`thicklayer.kernel.sections`, reparametrised per slab so that
-the rulings twist as little as they can, :mod:`thicklayer.kernel.pairing`;
+aligned, :mod:`thicklayer.planning.sections`, reparametrised per slab so that
+the rulings twist as little as they can, :mod:`thicklayer.planning.pairing`;
 a polygon's corners are its integer u). The wire follows those rulings, the
 builder's, ruling by ruling: at each sample u the wire's
 line is the ruling at u moved ``kerf / 2`` along the side's normal, away from

@@ -100,7 +100,7 @@ class RuledSide:
 
     The builder's slanted side (a side patch of two rows): ``bottom`` and
     ``top`` share the parameter u (same pole count, seams aligned, paired by
-    :mod:`thicklayer.kernel.pairing`), so the ruling at u joins the points of
+    :mod:`thicklayer.planning.pairing`), so the ruling at u joins the points of
     equal u.
     """
 

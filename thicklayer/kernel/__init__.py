@@ -1,12 +1,11 @@
 """The kernel room: everything that calls CadQuery/OCCT or manifold3d.
 
-* :mod:`.sections` - contours made compatible (shared B-spline space, seams, directions);
-* :mod:`.patches` - side surfaces of slabs and chains of sections through the stack;
-* :mod:`.plan` - matching contours between planes, caps, splits and merges;
+* :mod:`.plan` - matching contours between planes, caps, splits and merges (on manifold3d's
+  2-D ``CrossSection``); the sections and patches it plans with are :mod:`thicklayer.planning`'s;
 * :mod:`.occ` - OCCT solids, checks, tessellation; :mod:`.slabs` - building and checking slabs;
 * :mod:`.timeout` - the child process that puts a time limit on kernel calls;
 * :mod:`.mesh` - tessellation straight from the B-spline sides;
-* :mod:`.union` - manifold3d union; :mod:`.export` - STEP/STL/3MF; :mod:`.deviation` - distances;
+* :mod:`.union` - manifold3d union; :mod:`.export` - STEP/STL/3MF;
 * :mod:`.holes` - dowel holes cut from slabs; :mod:`.mesh_tools` - trimesh for the other rooms.
 
 No other room imports CadQuery, OCP, manifold3d or trimesh (ruff's TID251; the plugins, tests and

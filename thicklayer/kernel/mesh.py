@@ -20,8 +20,8 @@ import numpy as np
 from manifold3d import triangulate
 
 from ..errors import LoftError
-from .patches import PieceSpec, SidePatch, SolidSpec, URows
-from .sections import evaluate, periodic_design
+from ..planning.patches import PieceSpec, SidePatch, SolidSpec, URows
+from ..planning.sections import evaluate, periodic_design
 
 MAX_EDGE_MM = 4.0
 

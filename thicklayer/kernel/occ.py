@@ -35,7 +35,7 @@ from OCP.TopoDS import TopoDS, TopoDS_Shape
 from OCP.TopTools import TopTools_ListOfShape
 
 from ..errors import LoftError
-from .patches import PieceSpec, SidePatch, SolidSpec, retry_hint
+from ..planning.patches import PieceSpec, SidePatch, SolidSpec, retry_hint
 
 
 # -- geometry ----------------------------------------------------------------

@@ -61,10 +61,10 @@ from scipy.sparse.csgraph import connected_components
 
 from ..core.types import Contour
 from ..errors import InputError, LoftError
+from ..planning.params import BuildParams
+from ..planning.patches import Chain, PieceSpec, SidePatch, SolidSpec, prism
+from ..planning.sections import Section, align
 from ..progress import ProgressFn, report
-from .params import BuildParams
-from .patches import Chain, PieceSpec, SidePatch, SolidSpec, prism
-from .sections import Section, align
 
 Sampler = Callable[[np.ndarray], list[list[Contour]]]
 
@@ -131,7 +131,7 @@ class SlabPlan:
     perimeter: float = 0.0  # mm, of the sections on both planes (scales the volume check's allowance)
     notes: list[str] = field(default_factory=list)
     encloses: bool = False  # an enclosing prism (vertical="outer"): only a lower volume bound holds
-    pairings: list = field(default_factory=list)  # Pairing of each low-twist ruled side (kernel.pairing)
+    pairings: list = field(default_factory=list)  # Pairing of each low-twist ruled side (planning.pairing)
     withdrawn: list[str] = field(default_factory=list)  # planner notes that the kernel took back
 
 
@@ -271,7 +271,7 @@ class Planner:
             got = iter(self._slice(np.array(flat), "the sections between the planes"))
             mids_c = [[next(got) for _ in zz] for zz in self.mid_z]
         all_c = [c for cs in planes for c in cs] + [c for m in mids_c for cs in m for c in cs]
-        from .sections import pole_count
+        from ..planning.sections import pole_count
 
         self.n_poles = pole_count([c for c in all_c if c.closed], params.refit_tolerance, params.max_poles)
         self.notes: list[str] = []

@@ -16,10 +16,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import LoftError
+from ..planning.params import BuildParams
+from ..planning.patches import retry_hint
 from ..progress import ProgressFn, report
 from .mesh import spec_mesh
-from .params import BuildParams
-from .patches import retry_hint
 from .plan import SlabPlan
 from .timeout import KernelProcess
 from .union import mesh_volume

@@ -9,7 +9,7 @@ For a candidate slab between planes ``a < b`` the side is predicted from the
 contours the slicer gives at any height (``sampler(z_values) -> list of list
 of Contour``, e.g. :meth:`thicklayer.core.slicer.Slicer.slice_at`), and the
 cloud's points between the two planes are measured against it, exactly
-(point-to-triangle, :func:`thicklayer.kernel.deviation.point_mesh_distance`,
+(point-to-triangle, :func:`thicklayer.planning.deviation.point_mesh_distance`,
 and point-to-flat-face distances):
 
 * ``"slanted"``: the ruled surface between the two planes' contours. Contours
@@ -72,7 +72,7 @@ from scipy.spatial import cKDTree
 
 from ..core.contours import point_in_polygon
 from ..errors import InputError
-from ..kernel.deviation import _point_triangle, point_mesh_distance
+from .deviation import _point_triangle, point_mesh_distance
 
 Sides = Literal["vertical", "slanted", "curved"]
 Sampler = Callable[[np.ndarray], list]

@@ -1,7 +1,7 @@
 """Low-twist rulings: pairing the lower and upper sections of a ruled side (numpy/scipy).
 
 A ruled side joins the points of equal parameter u of its two sections
-(:func:`thicklayer.kernel.patches.ruled`). With both sections parametrised by
+(:func:`thicklayer.planning.patches.ruled`). With both sections parametrised by
 arc length from aligned seams, the rulings slide round the contour wherever
 the two contours differ in shape, and the side *twists*: its normal turns
 along a ruling. A twisted side is not developable; moved by a hot wire's
@@ -18,7 +18,7 @@ Gaussian keeps it monotone), splits it evenly between the two curves and
 refits both in the shared uniform periodic space with the parameters of
 that map: the side is still two rows of poles.
 
-Each slab's side is paired on its own (:class:`thicklayer.kernel.patches.Chain`
+Each slab's side is paired on its own (:class:`thicklayer.planning.patches.Chain`
 does it per span between two slab planes), so a plane section is refitted
 twice, as the top of the slab below and as the bottom of the slab above:
 the two face curves are each within the refit tolerance of the sliced

@@ -151,7 +151,7 @@ class Chain:
     degree : int
         1 = ruled between consecutive sections, 3 = smooth (C2) through all.
     twist_tolerance : float
-        See :func:`thicklayer.kernel.sections.check_pair`.
+        See :func:`thicklayer.planning.sections.check_pair`.
     align : bool
         Line the seams up (the normal case). ``False`` takes the sections as
         given, so that a twisted input is refused rather than repaired.
@@ -159,7 +159,7 @@ class Chain:
         Ruled chains (``degree=1`` asked; a smooth chain of two sections is
         not paired): the side between two consecutive sections that both
         lie on one of ``planes`` is paired for low twist
-        (:func:`thicklayer.kernel.pairing.pair`), both refitted within this
+        (:func:`thicklayer.planning.pairing.pair`), both refitted within this
         tolerance; ``None`` keeps the arc-length pairing.
     planes : array of float or None, mm
         The slab planes (a segment never crosses one).
@@ -170,7 +170,7 @@ class Chain:
     Attributes
     ----------
     pairings : dict
-        Span index k (sections k, k + 1) -> :class:`~thicklayer.kernel.pairing.Pairing`
+        Span index k (sections k, k + 1) -> :class:`~thicklayer.planning.pairing.Pairing`
         of the spans that were paired (twist before and after, degrees).
     """
 
@@ -251,7 +251,7 @@ class Chain:
         return SidePatch(rows, knots, k, float(za), float(zb), self.hole, u_rows=self.u_rows)
 
     def pairing(self, za: float, zb: float):
-        """The :class:`~thicklayer.kernel.pairing.Pairing` of the span from ``za`` to ``zb`` (two
+        """The :class:`~thicklayer.planning.pairing.Pairing` of the span from ``za`` to ``zb`` (two
         consecutive sections on slab planes), or None where it was not paired."""
         hit = np.flatnonzero(self.z == za)
         if len(hit) and hit[0] + 1 < len(self.z) and self.z[hit[0] + 1] == zb:
