@@ -69,6 +69,7 @@ from common import (
 from scipy.spatial import cKDTree
 
 from thicklayer.core.analytic import SCORE_MARGIN_MM, Polyline, densify, polyline_distance
+from thicklayer.core.geometry import point_in_polygon, signed_area
 
 ROCKER_MESH = DATA / "meshes" / "rocker-arm.obj"
 #: longest extent of the part in the build frame, mm
@@ -172,23 +173,14 @@ def slab_volumes(v: np.ndarray, f: np.ndarray, bounds, dz: float = 0.05) -> list
     """
     zmin, zmax = float(v[:, 2].min()), float(v[:, 2].max())
     zs = np.arange(zmin + dz / 2, zmax, dz)
-    area = np.array([sum(abs(_signed_area(p)) * (-1 if h else 1) for (p, c), h in zip(sec, reference_holes(sec)) if c)
+    area = np.array([sum(abs(signed_area(p)) * (-1 if h else 1) for (p, c), h in zip(sec, reference_holes(sec)) if c)
                      for sec in mesh_sections(v, f, zs)])
     return [float(area[(zs >= a) & (zs < b)].sum() * dz) for a, b in zip(bounds[:-1], bounds[1:])]
 
 
-def _signed_area(p: np.ndarray) -> float:
-    return 0.5 * float(np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1]))
-
-
 def _inside(pt: np.ndarray, poly: np.ndarray) -> bool:
     """Even-odd point in polygon."""
-    x, y = pt
-    xa, ya = poly[:, 0], poly[:, 1]
-    xb, yb = np.roll(xa, -1), np.roll(ya, -1)
-    cross = (ya > y) != (yb > y)
-    xs = xa + (y - ya) * (xb - xa) / np.where(yb == ya, 1.0, yb - ya)
-    return bool(np.count_nonzero(cross & (xs > x)) % 2)
+    return bool(point_in_polygon(np.asarray(pt, float)[None], np.asarray(poly, float))[0])
 
 
 def reference_holes(section) -> list[bool]:

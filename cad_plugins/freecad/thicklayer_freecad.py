@@ -29,7 +29,7 @@ import Part
 
 from thicklayer.core import cubic
 from thicklayer.core.checks import check_layer_height
-from thicklayer.core.contours import point_in_polygon
+from thicklayer.core.geometry import point_in_polygon
 from thicklayer.core.io import cloud_from_array, read_cloud
 from thicklayer.core.planes import section_heights, slab_planes
 from thicklayer.core.slicer import SliceParams, Slicer

@@ -34,6 +34,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from ..errors import InputError
+from .geometry import signed_area
 
 #: Planes closer than this to the bottom or top of a surface's z range are not
 #: scored: there the true section is empty or a tiny loop near a tangency,
@@ -60,11 +61,6 @@ def _unit(v: np.ndarray) -> np.ndarray:
     n = np.linalg.norm(v, axis=1, keepdims=True)
     with np.errstate(invalid="ignore", divide="ignore"):
         return v / n
-
-
-def _signed_area(p: np.ndarray) -> float:
-    x, y = p[:, 0], p[:, 1]
-    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
 
 
 def _closed_arclength(p: np.ndarray) -> np.ndarray:
@@ -154,7 +150,7 @@ class Surface:
             m = max(m, 8)
             u = np.interp(np.linspace(0.0, length, m, endpoint=False), s, np.append(t, 1.0))
             pts = f(u)
-            if (_signed_area(pts) < 0) != hole:
+            if (signed_area(pts) < 0) != hole:
                 pts = pts[::-1].copy()
             out.append((pts, hole))
         return out

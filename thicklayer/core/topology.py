@@ -39,7 +39,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from .contours import point_in_polygon
+from .geometry import point_in_polygon
 
 #: Neighbours per point that may link it to another (within the radius) in the cloud's graph.
 CLOUD_NEIGHBOURS = 16

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 from scipy.interpolate import BSpline
 
-from . import cubic
+from . import cubic, geometry
 
 SCHEMA_VERSION = 1
 
@@ -262,9 +262,7 @@ class Contour:
         coeffs = self._uniform_spans()
         if coeffs is not None:
             return cubic.signed_area(coeffs)
-        p = self.sample(n, endpoint=False)
-        x, y = p[:, 0], p[:, 1]
-        return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+        return geometry.signed_area(self.sample(n, endpoint=False))
 
     @property
     def area(self) -> float:

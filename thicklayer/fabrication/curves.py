@@ -92,10 +92,11 @@ class Curve:
     @property
     def signed_area(self) -> float:
         """Exact enclosed area, mm^2 (positive counter-clockwise)."""
-        from ..planning.sections import curve_area, polygon_area
+        from ..core.geometry import signed_area
+        from ..planning.sections import curve_area
 
         p = np.asarray(self.poles, float)
-        return curve_area(p) if self.degree == 3 else polygon_area(p)
+        return curve_area(p) if self.degree == 3 else signed_area(p)
 
     @property
     def area(self) -> float:

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..core.geometry import inside_polygons
 from .curves import Curve
 
 
@@ -81,17 +82,9 @@ def polyline_distance(q: np.ndarray, poly: np.ndarray) -> np.ndarray:
 
 
 def inside(points: np.ndarray, polygons: list[np.ndarray]) -> np.ndarray:
-    """Even-odd containment (m,) bool of plane points (m, 2) in a set of closed polygons (k, 2) each."""
-    pts = np.asarray(points, float).reshape(-1, 2)
-    out = np.zeros(len(pts), bool)
-    x, y = pts[:, 0:1], pts[:, 1:2]
-    for p in polygons:
-        xs, ys = p[:, 0][None], p[:, 1][None]
-        xn, yn = np.roll(xs, -1, axis=1), np.roll(ys, -1, axis=1)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            c = ((ys > y) != (yn > y)) & (x < (xn - xs) * (y - ys) / np.where(yn != ys, yn - ys, 1e-300) + xs)
-        out ^= (c.sum(axis=1) % 2).astype(bool)
-    return out
+    """Even-odd containment (m,) bool of plane points (m, 2) in a set of closed polygons (k, 2) each
+    (:func:`thicklayer.core.geometry.inside_polygons`)."""
+    return inside_polygons(points, polygons)
 
 
 @dataclass(frozen=True)

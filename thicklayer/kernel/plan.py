@@ -59,6 +59,7 @@ from manifold3d import CrossSection, JoinType, OpType
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
+from ..core.geometry import point_in_polygon, signed_area
 from ..core.types import Contour
 from ..errors import InputError, LoftError
 from ..planning.params import BuildParams
@@ -173,7 +174,7 @@ def _sections(contours: list[Contour], z: float, n: int, label: str,
 def _crosses_itself(sec: Section) -> bool:
     p = sec.polygon(4)
     cs = CrossSection([p[::-1] if sec.hole else p])
-    a = abs(_signed(p))
+    a = abs(signed_area(p))
     return len(cs.decompose()) != 1 or abs(cs.area() - a) > 1e-7 * a + 1e-9
 
 
@@ -187,7 +188,7 @@ def _untangled(sec: Section, contour: Contour, n: int, notes: list[str] | None) 
         big = max(cs.decompose(), key=lambda p: p.area())
         if delta:
             big = big.offset(delta, JoinType.Round, 2.0, 0).offset(-delta, JoinType.Round, 2.0, 0)
-        poly = max((np.asarray(p, float) for p in big.to_polygons()), key=lambda p: abs(_signed(p)))
+        poly = max((np.asarray(p, float) for p in big.to_polygons()), key=lambda p: abs(signed_area(p)))
         if sec.hole:
             poly = poly[::-1]
         m = len(poly)
@@ -210,17 +211,9 @@ def _enclosing(secs: list[Section], k: int) -> int | None:
         if s.hole or j == k:
             continue
         poly = s.polygon(2)
-        if _inside(pt, poly) and s.area < area:
+        if point_in_polygon(pt[None], poly)[0] and s.area < area:
             best, area = j, s.area
     return best
-
-
-def _inside(pt: np.ndarray, poly: np.ndarray) -> bool:
-    x, y = pt
-    xs, ys = poly[:, 0], poly[:, 1]
-    xn, yn = np.roll(xs, -1), np.roll(ys, -1)
-    cross = ((ys > y) != (yn > y)) & (x < (xn - xs) * (y - ys) / np.where(yn != ys, yn - ys, 1e-300) + xs)
-    return bool(cross.sum() % 2)
 
 
 def material_area(secs: list[Section]) -> float:
@@ -1157,7 +1150,7 @@ def _sound(patch: SidePatch) -> bool:
         z = patch.z0 + f * (patch.z1 - patch.z0)
         p = patch.curve_points(z, 2)
         cs = CrossSection([p[::-1] if patch.hole else p])
-        a = abs(_signed(p))
+        a = abs(signed_area(p))
         if len(cs.decompose()) != 1 or abs(cs.area() - a) > 1e-3 * a:
             return False
     return True
@@ -1224,8 +1217,8 @@ def _prisms_of(cs: CrossSection, z0: float, z1: float, label: str) -> list[Solid
     specs = []
     for k, part in enumerate(cs.decompose()):
         polys = [np.asarray(p, float) for p in part.to_polygons()]
-        outer = [p for p in polys if _signed(p) > 0]
-        holes = [p for p in polys if _signed(p) < 0]  # clockwise, as hole sides run
+        outer = [p for p in polys if signed_area(p) > 0]
+        holes = [p for p in polys if signed_area(p) < 0]  # clockwise, as hole sides run
         if len(outer) != 1:
             raise LoftError(f"{label}: a prism region has {len(outer)} outer boundaries",
                             hint="report this shape; try vertical='mid'")
@@ -1233,11 +1226,6 @@ def _prisms_of(cs: CrossSection, z0: float, z1: float, label: str) -> list[Solid
         hs = [prism(h, z0, z1, True, 1) for h in holes]
         specs.append(SolidSpec([PieceSpec(o, hs, f"{label} prism {k}")], f"{label} prism {k}", "prism"))
     return specs
-
-
-def _signed(p: np.ndarray) -> float:
-    x, y = p[:, 0], p[:, 1]
-    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
 
 
 def _pieces_material(pieces: list[PieceSpec], z: float) -> CrossSection:

@@ -70,7 +70,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
-from ..core.contours import point_in_polygon
+from ..core.geometry import point_in_polygon
 from ..errors import InputError
 from .deviation import _point_triangle, point_mesh_distance
 

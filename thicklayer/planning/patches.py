@@ -25,8 +25,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.interpolate import BSpline, make_interp_spline, make_lsq_spline
 
+from ..core.geometry import signed_area
 from ..errors import LoftError
-from .sections import Section, check_pair, curve_area, evaluate, polygon_area
+from .sections import Section, check_pair, curve_area, evaluate
 
 
 class URows:
@@ -91,7 +92,7 @@ class SidePatch:
     def area(self, z: float) -> float:
         """Exact enclosed area of the section at ``z``, mm^2 (positive)."""
         p = self.row(z)
-        return abs(curve_area(p) if self.u_degree == 3 else polygon_area(p))
+        return abs(curve_area(p) if self.u_degree == 3 else signed_area(p))
 
     def z_rows(self) -> np.ndarray:
         """z of each control row: Greville abscissae (z is linear in v), ends exactly z0 and z1."""

@@ -31,6 +31,7 @@ from scipy.interpolate import BSpline
 from scipy.sparse import csr_matrix
 from scipy.sparse.linalg import splu
 
+from ..core.geometry import signed_area
 from ..core.types import Contour
 from ..errors import LoftError
 
@@ -72,12 +73,6 @@ def curve_area(poles: np.ndarray) -> float:
     p, d = spl(u), spl.derivative()(u)
     f = (p[:, 0] * d[:, 1] - p[:, 1] * d[:, 0]).reshape(n, 3)
     return 0.25 * float((f * w[None, :]).sum())
-
-
-def polygon_area(p: np.ndarray) -> float:
-    """Signed shoelace area of a closed polygon (m, 2), mm^2 (positive counter-clockwise)."""
-    x, y = p[:, 0], p[:, 1]
-    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
 
 
 def _arc_samples(contour: Contour, count: int) -> tuple[np.ndarray, np.ndarray]:
@@ -225,8 +220,8 @@ def check_pair(lower: Section, upper: Section, tolerance: float, where: str) -> 
         raise LoftError(f"{where}: sections {lower.label!r} and {upper.label!r} are not compatible "
                         f"({len(lower.poles)} vs {len(upper.poles)} poles)",
                         hint="refit both with the same pole count (Section.from_contour)")
-    s0 = polygon_area(lower.polygon(2))
-    s1 = polygon_area(upper.polygon(2))
+    s0 = signed_area(lower.polygon(2))
+    s1 = signed_area(upper.polygon(2))
     if (s0 > 0) != (s1 > 0):
         raise LoftError(f"{where}: sections {lower.label!r} and {upper.label!r} run in opposite "
                         "directions; the loft would turn inside out",
