@@ -21,10 +21,20 @@ _M = np.array([[1.0, 4.0, 1.0, 0.0],
                [-1.0, 3.0, -3.0, 1.0]]) / 6.0
 
 
-def basis(t: np.ndarray) -> np.ndarray:
-    """Weights (m, 4) of the poles ``i .. i+3`` at ``t = u - i`` in [0, 1) on span ``i``."""
+def basis(t: np.ndarray, der: int = 0) -> np.ndarray:
+    """Weights (m, 4) of the poles ``i .. i+3`` at ``t = u - i`` in [0, 1) on span ``i``: of the
+    point, or (``der`` = 1, 2) of its derivative in ``u``."""
     t = np.asarray(t, float)[:, None]
-    return np.hstack([np.ones_like(t), t, t * t, t * t * t]) @ _M
+    one, zero = np.ones_like(t), np.zeros_like(t)
+    if der == 0:
+        powers = [one, t, t * t, t * t * t]
+    elif der == 1:
+        powers = [zero, one, 2.0 * t, 3.0 * t * t]
+    elif der == 2:
+        powers = [zero, zero, 2.0 * one, 6.0 * t]
+    else:
+        raise ValueError(f"derivative order {der} not supported (0, 1 or 2)")
+    return np.hstack(powers) @ _M
 
 
 def span_coefficients(poles: np.ndarray) -> np.ndarray:

@@ -21,19 +21,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..core import cubic
+
 #: Interior probes per knot span when an approximation's error is measured.
 _PROBES_PER_SPAN = 8
-
-
-def _basis(t: np.ndarray, order: int = 0) -> np.ndarray:
-    """Uniform cubic B-spline basis (len(t), 4) on one span, or its ``order``-th derivative."""
-    t = np.asarray(t, float)
-    s = 1.0 - t
-    if order == 0:
-        return np.stack([s ** 3, 3 * t ** 3 - 6 * t ** 2 + 4, -3 * t ** 3 + 3 * t ** 2 + 3 * t + 1, t ** 3], 1) / 6
-    if order == 1:
-        return np.stack([-0.5 * s ** 2, 1.5 * t ** 2 - 2 * t, -1.5 * t ** 2 + t + 0.5, 0.5 * t ** 2], 1)
-    return np.stack([s, 3 * t - 2, 1 - 3 * t, t], 1)
 
 
 @dataclass(frozen=True)
@@ -77,7 +68,7 @@ class Curve:
             if order == 0:
                 return a + (b - a) * t[:, None]
             return (b - a) if order == 1 else np.zeros_like(a)
-        w = _basis(t, order)
+        w = cubic.basis(t, order)
         return sum(w[:, k, None] * p[(i + k) % n] for k in range(4))
 
     def sample(self, per_span: int = 16) -> np.ndarray:

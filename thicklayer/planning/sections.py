@@ -31,6 +31,7 @@ from scipy.interpolate import BSpline
 from scipy.sparse import csr_matrix
 from scipy.sparse.linalg import splu
 
+from ..core import cubic
 from ..core.geometry import signed_area
 from ..core.types import Contour
 from ..errors import LoftError
@@ -46,11 +47,8 @@ def periodic_design(u: np.ndarray, n: int) -> csr_matrix:
 
 
 def evaluate(poles: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """Points (len(u), d) of the uniform periodic cubic with ``poles`` (n, d) at ``u`` in [0, n)."""
-    n = len(poles)
-    knots = np.arange(-DEGREE, n + DEGREE + 1, dtype=float)
-    full = np.vstack([poles, poles[:DEGREE]])
-    return BSpline(knots, full, DEGREE)(np.mod(u, n))
+    """Points (len(u), d) of the uniform periodic cubic with ``poles`` (n, d) at ``u`` (taken mod n)."""
+    return cubic.evaluate(cubic.span_coefficients(poles), u)
 
 
 def sample(poles: np.ndarray, per_pole: int = 4) -> np.ndarray:
@@ -59,20 +57,10 @@ def sample(poles: np.ndarray, per_pole: int = 4) -> np.ndarray:
     return evaluate(poles, np.arange(n * per_pole) / per_pole)
 
 
-_G3 = np.polynomial.legendre.leggauss(3)
-
-
 def curve_area(poles: np.ndarray) -> float:
-    """Exact signed area (mm^2) enclosed by the uniform periodic cubic with ``poles`` (n, 2):
-    1/2 of the integral of x y' - y x', by 3-point Gauss per knot span (exact: degree 5)."""
-    n = len(poles)
-    x, w = _G3
-    u = (np.arange(n)[:, None] + 0.5 * (x + 1)[None, :]).ravel()
-    knots = np.arange(-DEGREE, n + DEGREE + 1, dtype=float)
-    spl = BSpline(knots, np.vstack([poles, poles[:DEGREE]]), DEGREE)
-    p, d = spl(u), spl.derivative()(u)
-    f = (p[:, 0] * d[:, 1] - p[:, 1] * d[:, 0]).reshape(n, 3)
-    return 0.25 * float((f * w[None, :]).sum())
+    """Exact signed area (mm^2) enclosed by the uniform periodic cubic with ``poles`` (n, 2)
+    (:func:`thicklayer.core.cubic.signed_area`, Green's theorem span by span)."""
+    return cubic.signed_area(cubic.span_coefficients(poles))
 
 
 def _arc_samples(contour: Contour, count: int) -> tuple[np.ndarray, np.ndarray]:
