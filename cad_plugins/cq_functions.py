@@ -30,15 +30,13 @@ from typing import Any
 import cadquery as cq
 import numpy as np
 from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeEdge
-from OCP.Geom import Geom_BSplineCurve
-from OCP.gp import gp_Pnt, gp_Trsf
-from OCP.TColgp import TColgp_Array1OfPnt
+from OCP.gp import gp_Trsf
 
 from thicklayer.core.arguments import as_cloud as core_as_cloud
 from thicklayer.core.slicer import SliceParams, slice_cloud
 from thicklayer.core.types import Cloud, Contour
 from thicklayer.errors import LoftError
-from thicklayer.kernel.occ import _ints, _reals  # OCCT arrays from sequences (the kernel's helpers)
+from thicklayer.kernel.occ import bspline_curve
 
 #: Slab colours of :func:`assembly`, cycled (r, g, b in [0, 1]).
 COLOURS = ((0.85, 0.65, 0.40), (0.55, 0.70, 0.85), (0.60, 0.80, 0.55), (0.85, 0.55, 0.55))
@@ -91,15 +89,12 @@ def contour_edge(contour: Contour, z: float, cloud: Cloud | None = None) -> cq.E
     p3 = np.column_stack([xy, np.full(len(xy), float(z))])
     if cloud is not None:
         p3 = cloud.to_input_frame(p3)
-    poles = TColgp_Array1OfPnt(1, len(p3))
-    for i, (x, y, zz) in enumerate(p3):
-        poles.SetValue(i + 1, gp_Pnt(float(x), float(y), float(zz)))
     t = np.asarray(contour.knots, float)
     if contour.closed:
         knots, mults = t[k:k + len(p3) + 1], np.ones(len(p3) + 1, int)
     else:
         knots, mults = np.unique(t, return_counts=True)
-    curve = Geom_BSplineCurve(poles, _reals(knots), _ints(mults), k, bool(contour.closed))
+    curve = bspline_curve(p3, knots, mults, k, contour.closed)
     mk = BRepBuilderAPI_MakeEdge(curve)
     if not mk.IsDone():
         raise LoftError(f"could not make an edge of the contour at z = {z:g} mm")

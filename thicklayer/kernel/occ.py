@@ -77,14 +77,20 @@ def side_surface(patch: SidePatch) -> Geom_BSplineSurface:
                                True, False)
 
 
+def bspline_curve(poles3d: np.ndarray, knots, mults, degree: int, periodic: bool) -> Geom_BSplineCurve:
+    """An OCCT B-spline curve on poles (n, 3), distinct knots and their multiplicities, as given
+    (for a periodic curve: the n distinct poles and n + 1 knots)."""
+    arr = TColgp_Array1OfPnt(1, len(poles3d))
+    for i, (x, y, z) in enumerate(poles3d):
+        arr.SetValue(i + 1, gp_Pnt(float(x), float(y), float(z)))
+    return Geom_BSplineCurve(arr, _reals(knots), _ints(mults), int(degree), bool(periodic))
+
+
 def section_curve(poles2d: np.ndarray, z: float, u_degree: int) -> Geom_BSplineCurve:
     """The exact periodic B-spline curve of a section's poles at height ``z``."""
     n = len(poles2d)
-    arr = TColgp_Array1OfPnt(1, n)
-    for i, (x, y) in enumerate(poles2d):
-        arr.SetValue(i + 1, gp_Pnt(float(x), float(y), float(z)))
-    uk, um = _u_knots(n)
-    return Geom_BSplineCurve(arr, uk, um, u_degree, True)
+    p3 = np.column_stack([np.asarray(poles2d, float), np.full(n, float(z))])
+    return bspline_curve(p3, np.arange(n + 1, dtype=float), np.ones(n + 1, int), u_degree, True)
 
 
 def _wire(patch: SidePatch, top: bool):
