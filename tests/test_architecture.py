@@ -62,3 +62,16 @@ def test_main_command_line_holds_the_fabrication_commands():
 
     names = set(get_command(cli.app).commands)
     assert {"slice", "info", "build", "preview", "sheets", "gcode", "assembly"} <= names
+
+
+def test_no_module_imports_a_private_name_of_another():
+    """What two modules share is public in the module that owns it (no ``from .x import _y``)."""
+    roots = [PACKAGE, PACKAGE.parent / "cad_plugins"]
+    found = []
+    for path in (p for r in roots for p in r.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            ours = isinstance(node, ast.ImportFrom) and (node.level > 0 or (node.module or "").startswith("thicklayer"))
+            if ours:
+                found += [f"{path.relative_to(PACKAGE.parent)}: {a.name}" for a in node.names
+                          if a.name.startswith("_") and not a.name.startswith("__")]
+    assert found == []

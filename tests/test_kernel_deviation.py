@@ -7,9 +7,9 @@ import pytest
 import trimesh
 
 from thicklayer.planning.deviation import (
-    _point_triangle,
     deviation_report,
     point_mesh_distance,
+    point_triangle_sq,
     split_long,
 )
 
@@ -20,7 +20,7 @@ def brute_force(points, v, f):
     n, m = len(points), len(t)
     p = np.repeat(points, m, axis=0)
     tt = np.tile(t, (n, 1, 1))
-    return np.sqrt(_point_triangle(p, tt[:, 0], tt[:, 1], tt[:, 2]).reshape(n, m).min(axis=1))
+    return np.sqrt(point_triangle_sq(p, tt[:, 0], tt[:, 1], tt[:, 2]).reshape(n, m).min(axis=1))
 
 
 def test_point_triangle_regions():
@@ -29,7 +29,7 @@ def test_point_triangle_regions():
     p = np.array([[1, 1, 2], [-1, -1, 0], [5, -1, 0], [-1, 4, 0], [2, -2, 1], [-2, 1, 0], [4, 3, 0]], float)
     want = [2.0, np.sqrt(2), np.sqrt(2), np.sqrt(2), np.sqrt(5), 2.0, 12 / 5]
     n = len(p)
-    got = np.sqrt(_point_triangle(p, np.tile(a, (n, 1)), np.tile(b, (n, 1)), np.tile(c, (n, 1))))
+    got = np.sqrt(point_triangle_sq(p, np.tile(a, (n, 1)), np.tile(b, (n, 1)), np.tile(c, (n, 1))))
     assert got == pytest.approx(want, abs=1e-12)
 
 

@@ -187,7 +187,7 @@ class Part:
                 self._body_mesh = (self.manifold, manifold_arrays(self.manifold))
             return self._body_mesh[1]
         if tolerance not in self._mesh_cache:
-            self._mesh_cache[tolerance] = manifold_arrays(_remesh(self, tolerance))
+            self._mesh_cache[tolerance] = manifold_arrays(remeshed_body(self, tolerance))
         return self._mesh_cache[tolerance]
 
     def mesh(self, tolerance: float | None = None):
@@ -288,7 +288,7 @@ def _slab_shape(slab: Slab):
     return compound([s.wrapped for s in slab.solids])
 
 
-def _remesh(part: Part, tolerance: float):
+def remeshed_body(part: Part, tolerance: float):
     """Union body at another tessellation tolerance (every slab re-tessellated from its sides)."""
     from .kernel.slabs import slab_mesh
     from .kernel.union import union

@@ -154,7 +154,7 @@ def check_points(points, source: str = "<array>", min_points: int = MIN_POINTS) 
     """
     pts = as_points(points, source)
     n_in = len(pts)
-    min_points = _positive_int(min_points, "min_points", source)
+    min_points = positive_int(min_points, "min_points", source)
     notes: list[str] = []
     if n_in == 0:
         raise InputError(f"{source}: the cloud has no points",
@@ -275,7 +275,7 @@ def check_layer_height(cloud, layer_height: float | None = None, layers: int | N
         raise InputError(f"{source}: both layer_height={layer_height!r} and layers={layers!r} were given",
                          hint="give one of them: the other follows from the part's height")
     if layers is not None:
-        n = _positive_int(layers, "layers", source)
+        n = positive_int(layers, "layers", source)
         if n > MAX_LAYERS:
             raise InputError(f"{source}: layers={n} is more than the {MAX_LAYERS:,} slabs thicklayer makes",
                              hint=f"thick-layer slabs are 5-50 mm; this part is {extent:.4g} mm tall along "
@@ -308,7 +308,7 @@ def _suggest(extent: float) -> str:
     return f"{extent / 10:.3g}" if extent > 0 else "1"
 
 
-def _positive_int(value, name: str, source: str) -> int:
+def positive_int(value, name: str, source: str) -> int:
     if isinstance(value, (bool, np.bool_)):
         raise InputError(f"{source}: {name} must be an integer >= 1, got {value!r}")
     try:

@@ -69,11 +69,11 @@ from ..errors import InputError
 from .checks import (
     MIN_POINTS,
     OUTLIER_FACTOR,
-    _positive_int,
     as_points,
     check_points,
     isolated_points,
     malformed,
+    positive_int,
     truncated,
 )
 from .types import Cloud
@@ -159,7 +159,7 @@ def read_cloud(path, units: str = "mm", axis="z", recenter="auto", min_points: i
     scale = _unit_scale(units, source)
     rotation = build_rotation(axis, source)
     recenter = _recenter_mode(recenter, source)
-    _positive_int(min_points, "min_points", source)
+    positive_int(min_points, "min_points", source)
     _flag(outliers, "outliers", source)
     raw = _read_any(Path(path), source)
     return _finish(raw.points, raw.normals, scale, units, rotation, recenter, source, min_points, raw.notes,
@@ -206,7 +206,7 @@ def cloud_from_array(points, units: str = "mm", axis="z", recenter="auto", sourc
     scale = _unit_scale(units, source)
     rotation = build_rotation(axis, source)
     recenter = _recenter_mode(recenter, source)
-    _positive_int(min_points, "min_points", source)
+    positive_int(min_points, "min_points", source)
     _flag(outliers, "outliers", source)
     pts = as_points(points, source)
     nrm = _per_point(normals, pts, source, "normals", "normal")

@@ -314,9 +314,9 @@ class DrilledPart(Part):
         if tolerance is None or tolerance == self.params.mesh_tolerance:
             return manifold_arrays(self.manifold)
         if tolerance not in self._mesh_cache:
-            from ..build import _remesh
+            from ..build import remeshed_body
 
             seg = _segments(self.registration.diameter / 2, tolerance)
-            body = _remesh(self._base, tolerance) - _columns(self._base, self.registration, seg)
+            body = remeshed_body(self._base, tolerance) - _columns(self._base, self.registration, seg)
             self._mesh_cache[tolerance] = manifold_arrays(body)
         return self._mesh_cache[tolerance]

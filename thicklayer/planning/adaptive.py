@@ -72,7 +72,7 @@ from scipy.spatial import cKDTree
 
 from ..core.geometry import point_in_polygon
 from ..errors import InputError
-from .deviation import _point_triangle, point_mesh_distance
+from .deviation import point_mesh_distance, point_triangle_sq
 
 Sides = Literal["vertical", "slanted", "curved"]
 Sampler = Callable[[np.ndarray], list]
@@ -313,7 +313,7 @@ def _triangle_distance(pts: np.ndarray, tris: np.ndarray) -> np.ndarray:
         p = pts[s:s + chunk]
         pp = np.repeat(p, t, axis=0)
         tt = np.tile(tris, (len(p), 1, 1))
-        out[s:s + chunk] = np.sqrt(_point_triangle(pp, tt[:, 0], tt[:, 1], tt[:, 2]).reshape(len(p), t).min(axis=1))
+        out[s:s + chunk] = np.sqrt(point_triangle_sq(pp, tt[:, 0], tt[:, 1], tt[:, 2]).reshape(len(p), t).min(axis=1))
     return out
 
 

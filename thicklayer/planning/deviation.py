@@ -16,7 +16,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 
-def _point_triangle(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+def point_triangle_sq(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
     """Squared distance from points p (n, 3) to triangles (a, b, c) (n, 3 each).
 
     Ericson's Voronoi regions, resolved on the barycentric pair (v, w) of the
@@ -154,7 +154,7 @@ def _nearest(p: np.ndarray, tri: np.ndarray, k: int, workers: int, bound: np.nda
     best = np.full(len(p), np.inf)
     for j in range(idx.shape[1]):
         t = tri[idx[:, j]]
-        best = np.minimum(best, _point_triangle(p, t[:, 0], t[:, 1], t[:, 2]))
+        best = np.minimum(best, point_triangle_sq(p, t[:, 0], t[:, 1], t[:, 2]))
     best = np.sqrt(best) if bound is None else np.minimum(np.sqrt(best), bound)
     todo = np.flatnonzero(best > dc[:, -1] - rmax)
     for chunk in np.array_split(todo, max(1, len(todo) // 2048)):
@@ -170,7 +170,7 @@ def _nearest(p: np.ndarray, tri: np.ndarray, k: int, workers: int, bound: np.nda
         near = np.einsum("ij,ij->i", dp, dp) <= (best[rows] + rad[cols]) ** 2 * (1 + 1e-12)
         rows, cols = rows[near], cols[near]
         t = tri[cols]
-        d2 = _point_triangle(p[rows], t[:, 0], t[:, 1], t[:, 2])
+        d2 = point_triangle_sq(p[rows], t[:, 0], t[:, 1], t[:, 2])
         m = np.full(len(p), np.inf)
         np.minimum.at(m, rows, d2)
         best[chunk] = np.minimum(best[chunk], np.sqrt(m[chunk]))
