@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..core.analytic import polyline_distance as core_polyline_distance
 from ..core.geometry import inside_polygons
 from .curves import Curve
 
@@ -66,19 +67,9 @@ def hausdorff(curve: Curve, points: np.ndarray, closed_points: bool = True, per_
 
 
 def polyline_distance(q: np.ndarray, poly: np.ndarray) -> np.ndarray:
-    """Distances (m,) from points ``q`` (m, 2) to the open polyline ``poly`` (k, 2)."""
-    tree = cKDTree(poly)
-    _, k = tree.query(q, min(4, len(poly)))
-    k = np.atleast_2d(k).reshape(len(q), -1)
-    best = np.full(len(q), np.inf)
-    for col in range(k.shape[1]):
-        for off in (-1, 0):
-            i = np.clip(k[:, col] + off, 0, len(poly) - 2)
-            a, b = poly[i], poly[i + 1]
-            d = b - a
-            t = np.clip(np.einsum("ij,ij->i", q - a, d) / np.maximum(np.einsum("ij,ij->i", d, d), 1e-300), 0, 1)
-            best = np.minimum(best, np.linalg.norm(q - a - t[:, None] * d, axis=1))
-    return best
+    """Distances (m,) from points ``q`` (m, 2) to the open polyline ``poly`` (k, 2)
+    (:func:`thicklayer.core.analytic.polyline_distance`, the nearest-vertices search)."""
+    return core_polyline_distance(q, [(poly, False)])[0]
 
 
 def inside(points: np.ndarray, polygons: list[np.ndarray]) -> np.ndarray:
