@@ -76,10 +76,8 @@ from .checks import (
     positive_int,
     truncated,
 )
-from .types import Cloud
+from .types import UNIT_SCALE, Cloud
 
-#: Millimetres per declared unit.
-UNIT_SCALE = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "in": 25.4}
 _UNIT_ALIASES = {
     "millimetre": "mm", "millimetres": "mm", "millimeter": "mm", "millimeters": "mm",
     "centimetre": "cm", "centimetres": "cm", "centimeter": "cm", "centimeters": "cm",

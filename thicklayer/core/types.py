@@ -22,6 +22,9 @@ from . import cubic, geometry
 
 SCHEMA_VERSION = 1
 
+#: Millimetres per declared unit (of a cloud file, or of a :class:`Cloud`'s input frame).
+UNIT_SCALE = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "in": 25.4}
+
 
 @dataclass
 class Cloud:
@@ -63,7 +66,6 @@ class Cloud:
         cannot be used. Rows are not cleaned here: :func:`~thicklayer.core.io.cloud_from_array` does that."""
         from ..errors import InputError
         from .checks import as_points
-        from .io import UNIT_SCALE
 
         if not isinstance(self.source, (str, os.PathLike)):
             raise InputError(f"Cloud: source must be a str (a file name or a label), got {_short(self.source)}")
