@@ -163,7 +163,7 @@ def test_step_of_a_cornered_prism(tmp_path):
 
     from thicklayer.build import build_part
     from thicklayer.kernel.occ import volume
-    from thicklayer.kernel.params import BuildParams
+    from thicklayer.planning.params import BuildParams
 
     verts = np.array([[0, 0], [60, 0], [60, 20], [25, 20], [25, 45], [0, 45]], float)
     pts, frac, cf, _ = profile(verts, [0] * 6, 0.1)
@@ -276,7 +276,7 @@ def test_no_corner_on_smooth_curves(seed):
 def prism_cloud(poly, height, n, rng):
     """Area-uniform points on the closed prism of the counter-clockwise polygon ``poly`` from z 0 to
     ``height``; and the polygon's area."""
-    from thicklayer.core.contours import point_in_polygon
+    from thicklayer.core.geometry import point_in_polygon
     e = np.roll(poly, -1, axis=0) - poly
     x, y = poly[:, 0], poly[:, 1]
     area = 0.5 * (x @ np.roll(y, -1) - y @ np.roll(x, -1))

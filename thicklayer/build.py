@@ -55,7 +55,7 @@ import numpy as np
 
 from .core.types import Cloud, Layer, SliceResult
 from .errors import ContourError, InputError, PartCheckError
-from .kernel.params import BuildParams
+from .planning.params import BuildParams
 from .progress import ProgressFn, report
 
 Sides = Literal["vertical", "slanted", "curved"]
@@ -180,7 +180,7 @@ class Part:
         from .kernel.union import manifold_arrays
 
         if tolerance is not None:
-            from .kernel.params import build_param_refusal
+            from .planning.params import build_param_refusal
 
             why = build_param_refusal("mesh_tolerance", tolerance, "tolerance")
             if why:
@@ -192,15 +192,15 @@ class Part:
                 self._body_mesh = (self.manifold, manifold_arrays(self.manifold))
             return self._body_mesh[1]
         if tolerance not in self._mesh_cache:
-            self._mesh_cache[tolerance] = manifold_arrays(_remesh(self, tolerance))
+            self._mesh_cache[tolerance] = manifold_arrays(remeshed_body(self, tolerance))
         return self._mesh_cache[tolerance]
 
     def mesh(self, tolerance: float | None = None):
         """The union body as ``trimesh.Trimesh(process=False)`` (mm)."""
-        import trimesh
+        from .kernel.mesh_tools import trimesh_of
 
         v, f = self._arrays(tolerance)
-        return trimesh.Trimesh(v.copy(), f.copy(), process=False)  # the cached arrays stay as they are
+        return trimesh_of(v.copy(), f.copy())  # the cached arrays stay as they are
 
     def export_step(self, path) -> None:
         """STEP AP214 (mm): each slab's exact solids as one product named ``layer_000``, ... (atomic).
@@ -242,10 +242,10 @@ class Part:
     def deviation(self, cloud):
         """Distances from the cloud's points (a Cloud or (n, 3) array, build frame) to the surface.
 
-        Returns a :class:`~thicklayer.kernel.deviation.DeviationReport`
+        Returns a :class:`~thicklayer.planning.deviation.DeviationReport`
         (overall and per-slab median, p95, max; the volume). Every point is counted.
         """
-        from .kernel.deviation import deviation_report
+        from .planning.deviation import deviation_report
 
         if self._deviation is not None and self._deviation[0] is cloud and self._deviation[1] is self.manifold:
             return self._deviation[2]  # measured once (check_part), reported again
@@ -288,20 +288,12 @@ def _export_path(path, suffixes: tuple[str, ...], method: str) -> None:
 
 
 def _slab_shape(slab: Slab):
-    if len(slab.solids) == 1:
-        return slab.solids[0].wrapped
-    from OCP.BRep import BRep_Builder
-    from OCP.TopoDS import TopoDS_Compound
+    from .kernel.occ import compound
 
-    comp = TopoDS_Compound()
-    b = BRep_Builder()
-    b.MakeCompound(comp)
-    for s in slab.solids:
-        b.Add(comp, s.wrapped)
-    return comp
+    return compound([s.wrapped for s in slab.solids])
 
 
-def _remesh(part: Part, tolerance: float):
+def remeshed_body(part: Part, tolerance: float):
     """Union body at another tessellation tolerance (every slab re-tessellated from its sides)."""
     from .kernel.slabs import slab_mesh
     from .kernel.union import union
@@ -554,10 +546,10 @@ def build_part(source, *, layer_height: float | None = None, layers: int | None 
                            "has a closed contour that makes one",
                            hint="slice the cloud (thicklayer slice) to see its contours; use more layers (the "
                                 "end planes of a closed scan cut nothing); check the units and any slicer option")
-    import cadquery as cq
+    from .kernel.occ import cq_solids
 
     t = time.perf_counter()
-    slabs = [Slab(b.plan.index, b.plan.z0, b.plan.z1, [cq.Solid(s) for s in b.shapes], b.volume,
+    slabs = [Slab(b.plan.index, b.plan.z0, b.plan.z1, cq_solids(b.shapes), b.volume,
                   b.plan.prismatoid, f"layer_{k:03d}", [s.kind for s in b.plan.specs],
                   b.vertices, b.triangles, b.plan) for k, b in enumerate(built)]
     if np.ptp(np.diff(zs)) > 1e-9 * max(1.0, float(np.max(np.diff(zs)))):  # unequal: each name says its thickness

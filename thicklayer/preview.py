@@ -208,7 +208,7 @@ def render_deviation(vertices: np.ndarray, faces: np.ndarray, deviation: np.ndar
     if points is not None:
         from scipy.spatial import cKDTree
 
-        from .kernel.deviation import split_long
+        from .planning.deviation import split_long
         diag = float(np.linalg.norm(np.ptp(vertices, axis=0)))
         area = 0.5 * float(np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum())
         edge = max(diag / 120.0, np.sqrt(area / MAX_DRAWN_FACES), 1e-6)
@@ -306,12 +306,10 @@ def section_polylines(vertices: np.ndarray, faces: np.ndarray, origin, normal,
     list of (m, 2) float64, mm
         Closed polylines repeat their first point at the end (ready to draw or fill).
     """
-    import trimesh
-
     from .core.analytic import chain_segments
+    from .kernel.mesh_tools import plane_section
 
-    mesh = trimesh.Trimesh(np.asarray(vertices, float), np.asarray(faces), process=False)
-    seg = trimesh.intersections.mesh_plane(mesh, np.asarray(normal, float), np.asarray(origin, float))
+    seg = plane_section(vertices, faces, origin, normal)
     if not len(seg):
         return []
     seg2 = np.asarray(seg, float)[:, :, list(axes)]

@@ -29,13 +29,13 @@ import Part
 
 from thicklayer.core import cubic
 from thicklayer.core.checks import check_layer_height
-from thicklayer.core.contours import point_in_polygon
+from thicklayer.core.geometry import point_in_polygon
 from thicklayer.core.io import cloud_from_array, read_cloud
 from thicklayer.core.planes import section_heights, slab_planes
 from thicklayer.core.slicer import SliceParams, Slicer
 from thicklayer.core.types import Cloud, Contour
 from thicklayer.errors import InputError, LoftError, ThickLayerError
-from thicklayer.kernel.sections import (
+from thicklayer.planning.sections import (
     best_roll,  # numpy/scipy only: no CAD kernel in FreeCAD's process
 )
 

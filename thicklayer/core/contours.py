@@ -40,6 +40,7 @@ from scipy.spatial import cKDTree
 
 from .bspline import arc_length_params, curve_distance, fit_bspline
 from .corners import contour_corners, fit_cornered
+from .geometry import point_in_polygon
 from .types import Contour, Votes
 
 #: a vote lighter than this is no evidence of where an open contour ends (see fit_layer)
@@ -459,17 +460,6 @@ def self_crossings(poly: np.ndarray, closed: bool = True) -> int:
     hit = (orient(a[i], b[i], a[j]) * orient(a[i], b[i], b[j]) < 0) & \
           (orient(a[j], b[j], a[i]) * orient(a[j], b[j], b[i]) < 0)
     return int(hit.sum())
-
-
-def point_in_polygon(pts: np.ndarray, poly: np.ndarray) -> np.ndarray:
-    """Even-odd containment of points (m, 2) in a closed polygon (k, 2)."""
-    x, y = pts[:, 0][:, None], pts[:, 1][:, None]
-    x0, y0 = poly[:, 0][None, :], poly[:, 1][None, :]
-    x1, y1 = np.roll(poly[:, 0], -1)[None, :], np.roll(poly[:, 1], -1)[None, :]
-    cond = (y0 > y) != (y1 > y)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        xint = x0 + (y - y0) * (x1 - x0) / (y1 - y0)
-    return (cond & (x < xint)).sum(axis=1) % 2 == 1
 
 
 #: directions of the rays that tell whether open contours surround a point (see nest)

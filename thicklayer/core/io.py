@@ -69,17 +69,15 @@ from ..errors import InputError
 from .checks import (
     MIN_POINTS,
     OUTLIER_FACTOR,
-    _positive_int,
     as_points,
     check_points,
     isolated_points,
     malformed,
+    positive_int,
     truncated,
 )
-from .types import Cloud
+from .types import UNIT_SCALE, Cloud
 
-#: Millimetres per declared unit.
-UNIT_SCALE = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "in": 25.4}
 _UNIT_ALIASES = {
     "millimetre": "mm", "millimetres": "mm", "millimeter": "mm", "millimeters": "mm",
     "centimetre": "cm", "centimetres": "cm", "centimeter": "cm", "centimeters": "cm",
@@ -159,7 +157,7 @@ def read_cloud(path, units: str = "mm", axis="z", recenter="auto", min_points: i
     scale = _unit_scale(units, source)
     rotation = build_rotation(axis, source)
     recenter = _recenter_mode(recenter, source)
-    _positive_int(min_points, "min_points", source)
+    positive_int(min_points, "min_points", source)
     _flag(outliers, "outliers", source)
     raw = _read_any(Path(path), source)
     return _finish(raw.points, raw.normals, scale, units, rotation, recenter, source, min_points, raw.notes,
@@ -206,7 +204,7 @@ def cloud_from_array(points, units: str = "mm", axis="z", recenter="auto", sourc
     scale = _unit_scale(units, source)
     rotation = build_rotation(axis, source)
     recenter = _recenter_mode(recenter, source)
-    _positive_int(min_points, "min_points", source)
+    positive_int(min_points, "min_points", source)
     _flag(outliers, "outliers", source)
     pts = as_points(points, source)
     nrm = _per_point(normals, pts, source, "normals", "normal")

@@ -6,8 +6,10 @@ build the part as ``thicklayer build`` does (same slicer options, gaps closed
 unless ``--no-close-gaps``), optionally drill registration holes
 (``--dowels``), and write their files atomically.
 
-(No ``from __future__ import annotations`` here: the commands' annotations
-name the main CLI's option types, which only exist inside :func:`register`.)
+The options, the parsed options and the shared steps come from
+:mod:`thicklayer.commands`; this module never imports :mod:`thicklayer.cli`
+(which calls :func:`register`). (No ``from __future__ import annotations``
+here: the commands' annotations are evaluated inside :func:`register`.)
 """
 
 
@@ -113,14 +115,14 @@ def _part(cloud: Path, opts, sides, vertical, bars, base):
     """Read, slice, build (and drill): (cloud, part, registration or None)."""
     opts.slicer.setdefault("close_gaps", True)
     opts.sides = getattr(sides, "value", sides)  # what --axis auto compares directions by
-    cloud_ = base._read(cloud, opts, bars)
+    cloud_ = base.read_input(cloud, opts, bars)
     tolerance, stock = opts.tolerance, opts.stock_mm
-    h = base._layer_height(cloud_, opts) if tolerance is None and stock is None else \
-        base._adaptive_checks(cloud_, opts, tolerance, stock)
+    h = base.layer_height_for(cloud_, opts) if tolerance is None and stock is None else \
+        base.adaptive_checks(cloud_, opts, tolerance, stock)
     from ..core.slicer import Slicer
 
     slicer = Slicer(cloud_, opts.slice_params(), bars)
-    part = base._build(slicer, h, opts, sides, vertical, bars, tolerance=tolerance, stock=stock)
+    part = base.build_from_options(slicer, h, opts, sides, vertical, bars, tolerance=tolerance, stock=stock)
     reg = None
     if opts.dowels:
         from .registration import drill, place_dowels
@@ -138,7 +140,7 @@ def _check_dowels(opts) -> None:
 
 def register(app: typer.Typer) -> None:
     """Add ``sheets``, ``gcode`` and ``assembly`` to the ``thicklayer`` app."""
-    from .. import cli as base
+    from .. import commands as base
 
     slicer = base.BUILDING_SLICER
 
@@ -421,8 +423,8 @@ def register(app: typer.Typer) -> None:
 
 
 def _built_lines(base, cloud, part) -> list[str]:
-    lines = [base._cloud_line(cloud),
-             f"built {len(part.slabs)} slabs of {base._thickness_text(part)} with {part.sides} sides"]
+    lines = [base.cloud_line(cloud),
+             f"built {len(part.slabs)} slabs of {base.thickness_text(part)} with {part.sides} sides"]
     if part.adaptive is not None:  # the plan: the count, what decides it, the stock, what is not chased
         lines += [f"  {line}" for line in part.adaptive.summary()]
     return lines

@@ -1,7 +1,7 @@
 """Closed plane curves of slab faces: exact forms for files, approximations within a chord tolerance.
 
 numpy only. A :class:`Curve` is one boundary curve of a slab face exactly as
-the builder made it (a row of a side patch, :mod:`thicklayer.kernel.patches`):
+the builder made it (a row of a side patch, :mod:`thicklayer.planning.patches`):
 
 * ``degree == 3``: the uniform periodic cubic B-spline of the shared section
   space, parameter ``u`` in ``[0, n)`` with ``n`` poles, C2 everywhere;
@@ -21,19 +21,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..core import cubic
+
 #: Interior probes per knot span when an approximation's error is measured.
 _PROBES_PER_SPAN = 8
-
-
-def _basis(t: np.ndarray, order: int = 0) -> np.ndarray:
-    """Uniform cubic B-spline basis (len(t), 4) on one span, or its ``order``-th derivative."""
-    t = np.asarray(t, float)
-    s = 1.0 - t
-    if order == 0:
-        return np.stack([s ** 3, 3 * t ** 3 - 6 * t ** 2 + 4, -3 * t ** 3 + 3 * t ** 2 + 3 * t + 1, t ** 3], 1) / 6
-    if order == 1:
-        return np.stack([-0.5 * s ** 2, 1.5 * t ** 2 - 2 * t, -1.5 * t ** 2 + t + 0.5, 0.5 * t ** 2], 1)
-    return np.stack([s, 3 * t - 2, 1 - 3 * t, t], 1)
 
 
 @dataclass(frozen=True)
@@ -77,7 +68,7 @@ class Curve:
             if order == 0:
                 return a + (b - a) * t[:, None]
             return (b - a) if order == 1 else np.zeros_like(a)
-        w = _basis(t, order)
+        w = cubic.basis(t, order)
         return sum(w[:, k, None] * p[(i + k) % n] for k in range(4))
 
     def sample(self, per_span: int = 16) -> np.ndarray:
@@ -92,10 +83,11 @@ class Curve:
     @property
     def signed_area(self) -> float:
         """Exact enclosed area, mm^2 (positive counter-clockwise)."""
-        from ..kernel.sections import curve_area, polygon_area
+        from ..core.geometry import signed_area
+        from ..planning.sections import curve_area
 
         p = np.asarray(self.poles, float)
-        return curve_area(p) if self.degree == 3 else polygon_area(p)
+        return curve_area(p) if self.degree == 3 else signed_area(p)
 
     @property
     def area(self) -> float:

@@ -13,6 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..core.analytic import polyline_distance as core_polyline_distance
+from ..core.geometry import inside_polygons
 from .curves import Curve
 
 
@@ -65,33 +67,15 @@ def hausdorff(curve: Curve, points: np.ndarray, closed_points: bool = True, per_
 
 
 def polyline_distance(q: np.ndarray, poly: np.ndarray) -> np.ndarray:
-    """Distances (m,) from points ``q`` (m, 2) to the open polyline ``poly`` (k, 2)."""
-    tree = cKDTree(poly)
-    _, k = tree.query(q, min(4, len(poly)))
-    k = np.atleast_2d(k).reshape(len(q), -1)
-    best = np.full(len(q), np.inf)
-    for col in range(k.shape[1]):
-        for off in (-1, 0):
-            i = np.clip(k[:, col] + off, 0, len(poly) - 2)
-            a, b = poly[i], poly[i + 1]
-            d = b - a
-            t = np.clip(np.einsum("ij,ij->i", q - a, d) / np.maximum(np.einsum("ij,ij->i", d, d), 1e-300), 0, 1)
-            best = np.minimum(best, np.linalg.norm(q - a - t[:, None] * d, axis=1))
-    return best
+    """Distances (m,) from points ``q`` (m, 2) to the open polyline ``poly`` (k, 2)
+    (:func:`thicklayer.core.analytic.polyline_distance`, the nearest-vertices search)."""
+    return core_polyline_distance(q, [(poly, False)])[0]
 
 
 def inside(points: np.ndarray, polygons: list[np.ndarray]) -> np.ndarray:
-    """Even-odd containment (m,) bool of plane points (m, 2) in a set of closed polygons (k, 2) each."""
-    pts = np.asarray(points, float).reshape(-1, 2)
-    out = np.zeros(len(pts), bool)
-    x, y = pts[:, 0:1], pts[:, 1:2]
-    for p in polygons:
-        xs, ys = p[:, 0][None], p[:, 1][None]
-        xn, yn = np.roll(xs, -1, axis=1), np.roll(ys, -1, axis=1)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            c = ((ys > y) != (yn > y)) & (x < (xn - xs) * (y - ys) / np.where(yn != ys, yn - ys, 1e-300) + xs)
-        out ^= (c.sum(axis=1) % 2).astype(bool)
-    return out
+    """Even-odd containment (m,) bool of plane points (m, 2) in a set of closed polygons (k, 2) each
+    (:func:`thicklayer.core.geometry.inside_polygons`)."""
+    return inside_polygons(points, polygons)
 
 
 @dataclass(frozen=True)
@@ -100,7 +84,7 @@ class RuledSide:
 
     The builder's slanted side (a side patch of two rows): ``bottom`` and
     ``top`` share the parameter u (same pole count, seams aligned, paired by
-    :mod:`thicklayer.kernel.pairing`), so the ruling at u joins the points of
+    :mod:`thicklayer.planning.pairing`), so the ruling at u joins the points of
     equal u.
     """
 

@@ -35,7 +35,7 @@ from OCP.TopoDS import TopoDS, TopoDS_Shape
 from OCP.TopTools import TopTools_ListOfShape
 
 from ..errors import LoftError
-from .patches import PieceSpec, SidePatch, SolidSpec, retry_hint
+from ..planning.patches import PieceSpec, SidePatch, SolidSpec, retry_hint
 
 
 # -- geometry ----------------------------------------------------------------
@@ -77,14 +77,20 @@ def side_surface(patch: SidePatch) -> Geom_BSplineSurface:
                                True, False)
 
 
+def bspline_curve(poles3d: np.ndarray, knots, mults, degree: int, periodic: bool) -> Geom_BSplineCurve:
+    """An OCCT B-spline curve on poles (n, 3), distinct knots and their multiplicities, as given
+    (for a periodic curve: the n distinct poles and n + 1 knots)."""
+    arr = TColgp_Array1OfPnt(1, len(poles3d))
+    for i, (x, y, z) in enumerate(poles3d):
+        arr.SetValue(i + 1, gp_Pnt(float(x), float(y), float(z)))
+    return Geom_BSplineCurve(arr, _reals(knots), _ints(mults), int(degree), bool(periodic))
+
+
 def section_curve(poles2d: np.ndarray, z: float, u_degree: int) -> Geom_BSplineCurve:
     """The exact periodic B-spline curve of a section's poles at height ``z``."""
     n = len(poles2d)
-    arr = TColgp_Array1OfPnt(1, n)
-    for i, (x, y) in enumerate(poles2d):
-        arr.SetValue(i + 1, gp_Pnt(float(x), float(y), float(z)))
-    uk, um = _u_knots(n)
-    return Geom_BSplineCurve(arr, uk, um, u_degree, True)
+    p3 = np.column_stack([np.asarray(poles2d, float), np.full(n, float(z))])
+    return bspline_curve(p3, np.arange(n + 1, dtype=float), np.ones(n + 1, int), u_degree, True)
 
 
 def _wire(patch: SidePatch, top: bool):
@@ -273,6 +279,34 @@ def fused_solid(spec: SolidSpec, solids: list, vols: list[float], abs_tol: float
         raise LoftError(f"{spec.label}: fusing its pieces gave {v:.6g} mm^3, outside [{max(vols):.6g}, "
                         f"{sum(vols):.6g}] mm^3", hint=hint)
     return out[0], v
+
+
+def fuse(shapes: list, where: str):
+    """OCCT fuse of ``shapes`` (the first against the rest; see :func:`_boolean`); LoftError naming
+    ``where`` if it fails."""
+    return _boolean(BRepAlgoAPI_Fuse(), shapes[:1], shapes[1:], where)
+
+
+def compound(shapes: list):
+    """One shape of ``shapes``: the shape itself if it is alone, else a compound holding them."""
+    if len(shapes) == 1:
+        return shapes[0]
+    from OCP.BRep import BRep_Builder
+    from OCP.TopoDS import TopoDS_Compound
+
+    comp = TopoDS_Compound()
+    b = BRep_Builder()
+    b.MakeCompound(comp)
+    for s in shapes:
+        b.Add(comp, s)
+    return comp
+
+
+def cq_solids(shapes: list) -> list:
+    """CadQuery ``Solid`` wrappers of OCCT solids."""
+    import cadquery as cq
+
+    return [cq.Solid(s) for s in shapes]
 
 
 # -- transport -------------------------------------------------------------------

@@ -9,7 +9,7 @@ For a candidate slab between planes ``a < b`` the side is predicted from the
 contours the slicer gives at any height (``sampler(z_values) -> list of list
 of Contour``, e.g. :meth:`thicklayer.core.slicer.Slicer.slice_at`), and the
 cloud's points between the two planes are measured against it, exactly
-(point-to-triangle, :func:`thicklayer.kernel.deviation.point_mesh_distance`,
+(point-to-triangle, :func:`thicklayer.planning.deviation.point_mesh_distance`,
 and point-to-flat-face distances):
 
 * ``"slanted"``: the ruled surface between the two planes' contours. Contours
@@ -70,9 +70,9 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
-from ..core.contours import point_in_polygon
+from ..core.geometry import point_in_polygon
 from ..errors import InputError
-from ..kernel.deviation import _point_triangle, point_mesh_distance
+from .deviation import point_mesh_distance, point_triangle_sq
 
 Sides = Literal["vertical", "slanted", "curved"]
 Sampler = Callable[[np.ndarray], list]
@@ -366,7 +366,7 @@ def _triangle_distance(pts: np.ndarray, tris: np.ndarray) -> np.ndarray:
         p = pts[s:s + chunk]
         pp = np.repeat(p, t, axis=0)
         tt = np.tile(tris, (len(p), 1, 1))
-        out[s:s + chunk] = np.sqrt(_point_triangle(pp, tt[:, 0], tt[:, 1], tt[:, 2]).reshape(len(p), t).min(axis=1))
+        out[s:s + chunk] = np.sqrt(point_triangle_sq(pp, tt[:, 0], tt[:, 1], tt[:, 2]).reshape(len(p), t).min(axis=1))
     return out
 
 

@@ -25,8 +25,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.interpolate import BSpline, make_interp_spline, make_lsq_spline
 
+from ..core.geometry import signed_area
 from ..errors import LoftError
-from .sections import Section, check_pair, curve_area, evaluate, polygon_area
+from .sections import Section, check_pair, curve_area, evaluate
 
 
 class URows:
@@ -91,7 +92,7 @@ class SidePatch:
     def area(self, z: float) -> float:
         """Exact enclosed area of the section at ``z``, mm^2 (positive)."""
         p = self.row(z)
-        return abs(curve_area(p) if self.u_degree == 3 else polygon_area(p))
+        return abs(curve_area(p) if self.u_degree == 3 else signed_area(p))
 
     def z_rows(self) -> np.ndarray:
         """z of each control row: Greville abscissae (z is linear in v), ends exactly z0 and z1."""
@@ -151,7 +152,7 @@ class Chain:
     degree : int
         1 = ruled between consecutive sections, 3 = smooth (C2) through all.
     twist_tolerance : float
-        See :func:`thicklayer.kernel.sections.check_pair`.
+        See :func:`thicklayer.planning.sections.check_pair`.
     align : bool
         Line the seams up (the normal case). ``False`` takes the sections as
         given, so that a twisted input is refused rather than repaired.
@@ -159,7 +160,7 @@ class Chain:
         Ruled chains (``degree=1`` asked; a smooth chain of two sections is
         not paired): the side between two consecutive sections that both
         lie on one of ``planes`` is paired for low twist
-        (:func:`thicklayer.kernel.pairing.pair`), both refitted within this
+        (:func:`thicklayer.planning.pairing.pair`), both refitted within this
         tolerance; ``None`` keeps the arc-length pairing.
     planes : array of float or None, mm
         The slab planes (a segment never crosses one).
@@ -170,7 +171,7 @@ class Chain:
     Attributes
     ----------
     pairings : dict
-        Span index k (sections k, k + 1) -> :class:`~thicklayer.kernel.pairing.Pairing`
+        Span index k (sections k, k + 1) -> :class:`~thicklayer.planning.pairing.Pairing`
         of the spans that were paired (twist before and after, degrees).
     """
 
@@ -251,7 +252,7 @@ class Chain:
         return SidePatch(rows, knots, k, float(za), float(zb), self.hole, u_rows=self.u_rows)
 
     def pairing(self, za: float, zb: float):
-        """The :class:`~thicklayer.kernel.pairing.Pairing` of the span from ``za`` to ``zb`` (two
+        """The :class:`~thicklayer.planning.pairing.Pairing` of the span from ``za`` to ``zb`` (two
         consecutive sections on slab planes), or None where it was not paired."""
         hit = np.flatnonzero(self.z == za)
         if len(hit) and hit[0] + 1 < len(self.z) and self.z[hit[0] + 1] == zb:
