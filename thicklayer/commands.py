@@ -172,6 +172,10 @@ SLICER_OPTIONS = [
                  "(merged range scans: a Stanford .conf, a range-image PLY, a PCD VIEWPOINT), points weigh "
                  "|normal . view| to this power in the surfel fits: grazing points sit off the surface; "
                  "0 weighs all alike.", "2.0"),
+    SlicerOption("implicit_check", bool, "", "Check every plane's voted contours against the zero level of the "
+                 "surfels' implicit surface: drop a contour that is not on the surface, and take the zero-level "
+                 "loop where the votes miss it or leave it open (near-horizontal or sharp geometry); "
+                 "--no-implicit-check slices on the votes alone.", "on"),
 ]
 
 
