@@ -192,7 +192,7 @@ def _solve(u, pts, w, degree, n_poles, periodic, smooth):
     return knots, poles
 
 
-def _closest_params(knots, poles_full, degree, pts, domain, periodic, samples_per_span=6, seeds=None,
+def closest_params(knots, poles_full, degree, pts, domain, periodic, samples_per_span=6, seeds=None,
                     uniform=True):
     """Closest-point parameters of ``pts`` on the curve (dense seed + 2 Newton steps).
 
@@ -321,7 +321,7 @@ def fit_bspline(points: np.ndarray, params: np.ndarray | None = None, weights: n
         if it < iterations or with_residuals:
             # the data's feet moved little with the last solve: Newton from
             # their current parameters (closed cubics) finds them again
-            u, dist = _closest_params(knots, full, degree, pts, domain, closed,
+            u, dist = closest_params(knots, full, degree, pts, domain, closed,
                                       seeds=u if seeded else None)
     c = Contour(degree=degree, knots=knots, control_points=full, closed=closed,
                 residuals=dist if with_residuals else np.zeros(0), weights=w.copy())
@@ -344,7 +344,7 @@ def curve_distance(contour: Contour, pts: np.ndarray, seeds: np.ndarray | None =
     """
     a, b = contour.domain
     s = None if seeds is None else a + np.asarray(seeds, float) * (b - a)
-    _, d = _closest_params(np.asarray(contour.knots, float), np.asarray(contour.control_points, float),
+    _, d = closest_params(np.asarray(contour.knots, float), np.asarray(contour.control_points, float),
                            contour.degree, np.asarray(pts, float), contour.domain, contour.periodic, seeds=s,
                            uniform=_uniform(contour))
     return d
@@ -365,7 +365,7 @@ def arc_length_params(contour: Contour, pts: np.ndarray, samples: int = 4000,
     seg = np.linalg.norm(np.diff(contour.evaluate(us), axis=0), axis=1)
     s = np.concatenate([[0.0], np.cumsum(seg)])
     s0 = None if seeds is None else a + np.asarray(seeds, float) * (b - a)
-    u, _ = _closest_params(np.asarray(contour.knots, float), np.asarray(contour.control_points, float),
+    u, _ = closest_params(np.asarray(contour.knots, float), np.asarray(contour.control_points, float),
                            contour.degree, np.asarray(pts, float), contour.domain, contour.periodic, seeds=s0,
                            uniform=_uniform(contour))
     out = np.interp(u, us, s) / s[-1]

@@ -26,7 +26,7 @@ from scipy.sparse.linalg import splu
 from scipy.spatial import cKDTree
 
 from ..errors import ContourError
-from .bspline import _closest_params
+from .bspline import closest_params
 from .types import Contour
 
 DEGREE = 3
@@ -177,7 +177,7 @@ def fit_cornered(points: np.ndarray, params: np.ndarray, corners: np.ndarray, *,
         if closed:
             poles[m - 1] = poles[0]
         if it < iterations or with_residuals:
-            uu, dist = _closest_params(knots, poles, DEGREE, pts, domain, False)
+            uu, dist = closest_params(knots, poles, DEGREE, pts, domain, False)
     return Contour(degree=DEGREE, knots=knots, control_points=poles, closed=closed,
                    residuals=dist if with_residuals else np.zeros(0), weights=w.copy())
 

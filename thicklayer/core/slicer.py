@@ -412,7 +412,9 @@ class Slicer:
                              min_weight=p.min_weight, pole_spacing=p.pole_spacing,
                              close_gaps=p.close_gaps, smooth=p.smooth, support=self._support(z),
                              crossed=self._crossed(z))
-        if p.implicit_check:
+        if p.implicit_check and not notes:
+            # (a plane through a near-horizontal face: the section there is set by the scan's
+            # noise, for the zero level as for the votes; the note says so, and nothing is changed)
             contours = self._reconciled(contours, z)
         t2 = time.perf_counter()
         return contours, (votes if keep_votes else None), notes, t1 - t0, t2 - t1
