@@ -53,6 +53,7 @@ naming the file (and the line, for text).
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 import mmap
@@ -470,8 +471,13 @@ def _read_any(path: Path, source: str, allow_conf: bool = True) -> _Raw:
                          hint=f"supported: {SUPPORTED}")
     if not path.exists():
         raise InputError(f"{source}: no such file", hint="check the path")
+    return _reading(readers[ext], path, source)
+
+
+def _reading(reader, path: Path, source: str, *args):
+    """``reader(path, source, *args)``, its failures as one-line InputErrors naming the file."""
     try:
-        return readers[ext](path, source)
+        return reader(path, source, *args)
     except InputError:
         raise
     except MemoryError:
@@ -600,6 +606,42 @@ class _PlyElement(NamedTuple):
 
 def _read_ply(path: Path, source: str) -> _Raw:
     data = _ply_data(path, source)
+    fmt, elements, body_start, n_header_lines, cyberware, vi, want, nrm_idx = _ply_layout(data, source)
+    vert = elements[vi]
+    if fmt == "ascii":
+        body = data[body_start:]
+        skip = sum(e.count for e in elements[:vi])
+        if vert.has_lists:
+            table = _ply_ascii_lists(body, skip, vert, n_header_lines + 1, source)
+        else:
+            table = _text_block(body, skip, vert.count, n_header_lines + 1, source, len(vert.props))
+        cols = [table[:, i] for i in range(table.shape[1])]
+        _ply_ascii_extra(body, elements, vi, source)
+    else:
+        endian = "<" if fmt == "binary_little_endian" else ">"
+        pos = body_start
+        for e in elements[:vi]:
+            pos = _ply_binary_skip(data, pos, e, endian, source)
+        cols = _ply_binary_vertices(data, pos, vert, endian, source)
+        _ply_binary_extra(data, pos, elements, vi, endian, source)
+    release = None if fmt == "ascii" or vert.has_lists else _mapped_release(data, pos, vert.dtype(endian).itemsize)
+    pts = _float64_columns([cols[i] for i in want], release)
+    nrm = None if nrm_idx is None else _float64_columns([cols[i] for i in nrm_idx], release)
+    views = None
+    if _ply_seen_along_z(elements, cyberware):
+        views = np.broadcast_to(np.array([0.0, 0.0, 1.0]), pts.shape)
+    return _Raw(pts, nrm, [], views)
+
+
+def _ply_seen_along_z(elements: list, cyberware: bool) -> bool:
+    """A Cyberware/Stanford range image: every point seen along the scan's +z."""
+    return cyberware or any(e.name == "range_grid" for e in elements)
+
+
+def _ply_layout(data, source: str):
+    """A PLY file's header, checked: ``(fmt, elements, body_start, header_lines, cyberware, vi, want,
+    nrm_idx)`` with ``vi`` the vertex element's index and ``want`` / ``nrm_idx`` its x y z / normal
+    properties' positions."""
     fmt, elements, body_start, n_header_lines, cyberware = _ply_header(data, source)
     vi = next((i for i, e in enumerate(elements) if e.name in ("vertex", "vertices")), None)
     if vi is None:
@@ -622,30 +664,7 @@ def _read_ply(path: Path, source: str) -> _Raw:
                                     f"{names[i]!r}: which one is the coordinate is not known", line=vert.line,
                             hint="give each vertex property its own name in the header, then read it again")
     _ply_check_counts(elements[:vi + 1], len(data) - body_start, fmt, source)
-
-    if fmt == "ascii":
-        body = data[body_start:]
-        skip = sum(e.count for e in elements[:vi])
-        if vert.has_lists:
-            table = _ply_ascii_lists(body, skip, vert, n_header_lines + 1, source)
-        else:
-            table = _text_block(body, skip, vert.count, n_header_lines + 1, source, len(vert.props))
-        cols = [table[:, i] for i in range(table.shape[1])]
-        _ply_ascii_extra(body, elements, vi, source)
-    else:
-        endian = "<" if fmt == "binary_little_endian" else ">"
-        pos = body_start
-        for e in elements[:vi]:
-            pos = _ply_binary_skip(data, pos, e, endian, source)
-        cols = _ply_binary_vertices(data, pos, vert, endian, source)
-        _ply_binary_extra(data, pos, elements, vi, endian, source)
-    release = None if fmt == "ascii" or vert.has_lists else _mapped_release(data, pos, vert.dtype(endian).itemsize)
-    pts = _float64_columns([cols[i] for i in want], release)
-    nrm = None if nrm_idx is None else _float64_columns([cols[i] for i in nrm_idx], release)
-    views = None
-    if cyberware or any(e.name == "range_grid" for e in elements):  # a range image, seen along its +z
-        views = np.broadcast_to(np.array([0.0, 0.0, 1.0]), pts.shape)
-    return _Raw(pts, nrm, [], views)
+    return fmt, elements, body_start, n_header_lines, cyberware, vi, want, nrm_idx
 
 
 def _ply_check_counts(elements: list, size: int, fmt: str, source: str) -> None:
@@ -927,57 +946,87 @@ def _refuse_commas_in_numbers(row: bytes, line: int, source: str) -> None:
 
 def _read_xyz(path: Path, source: str) -> _Raw:
     data = _text_bytes(path.read_bytes(), source)
+    numbered = _xyz_rows(data, 1)
+    if not numbered:
+        raise InputError(f"{source}: no data rows", hint="the file is empty or holds only comments")
+    numbered, split, ncols, xyz, nrm_cols, _ = _xyz_layout(numbered, source)
+    linenos = [no for no, _ in numbered]
+    rows = [split(line) for _, line in numbered]
+    table = _parse_rows(rows, linenos, source, ncols)
+    notes: list[str] = []
+    if nrm_cols is None and ncols >= 6:
+        nrm_cols = _xyz_guess_normals(table, notes)
+    pts = table[:, xyz]
+    nrm = table[:, nrm_cols] if nrm_cols else None
+    return _Raw(pts, nrm, notes)
+
+
+def _xyz_rows(data: bytes, first_line: int) -> list[tuple[int, bytes]]:
+    """(line number, text) of the non-blank lines of ``data``, ``#`` comments cut off."""
     has_comments = b"#" in data
     numbered = []
-    for no, line in enumerate(data.split(b"\n"), start=1):
+    for no, line in enumerate(data.split(b"\n"), start=first_line):
         if has_comments:
             line = line.split(b"#", 1)[0]
         if line.strip():
             numbered.append((no, line))
-    if not numbered:
-        raise InputError(f"{source}: no data rows", hint="the file is empty or holds only comments")
-    header = None
+    return numbered
+
+
+def _xyz_layout(numbered: list, source: str):
+    """From an XYZ file's first non-blank lines: ``(data rows, split, ncols, xyz, nrm_cols, header_line)``;
+    ``split(line)`` makes a row's numbers space-separated; ``nrm_cols`` the normals' columns a header
+    names, ``[]`` when a header names the columns but no normals, None when there is no such header
+    (the numbers tell); ``header_line`` the header's line number, or None."""
+    header, header_line = None, None
     head_tok = re.split(rb"[,;\s]+", numbered[0][1].strip())
     try:
         [float(t) for t in head_tok]
     except ValueError:
         header = [t.decode("latin-1").strip("\"'/ ").lower() for t in head_tok]
+        header_line = numbered[0][0]
         numbered = numbered[1:]
         if not numbered:
-            raise InputError(f"{source}: a header line but no data rows", hint="the file holds no points")
+            raise InputError(f"{source}: a header line but no data rows", hint="the file holds no points") from None
     first = numbered[0][1]  # the delimiter is the first data row's
     delim = b";" if b";" in first else b"," if b"," in first else None
     decimal_comma = delim == b";" and b"," in first and b"." not in first
     if delim == b",":
         _refuse_commas_in_numbers(first, numbered[0][0], source)
-
-    def split(line: bytes) -> bytes:
-        if decimal_comma:
-            line = line.replace(b",", b".")
-        return line.replace(delim, b" ") if delim else line
-
-    linenos = [no for no, _ in numbered]
-    rows = [split(line) for _, line in numbered]
-    ncols = len(rows[0].split())
+    split = _XyzSplit(delim, decimal_comma)
+    ncols = len(split(first).split())
     if ncols < 3:
-        raise malformed(source, f"only {ncols} column(s); need x, y, z", line=linenos[0],
+        raise malformed(source, f"only {ncols} column(s); need x, y, z", line=numbered[0][0],
                         hint="one point a line: x y z [nx ny nz ...]")
-    table = _parse_rows(rows, linenos, source, ncols)
-    xyz, nrm_cols, notes = [0, 1, 2], None, []
+    xyz, nrm_cols = [0, 1, 2], None
     if header is not None and len(header) == ncols and all(c in header for c in _XYZ):
         xyz = [header.index(c) for c in _XYZ]
         nrm_cols = next(([header.index(c) for c in trip] for trip in _NORMAL_NAMES
                          if all(c in header for c in trip)), None)
-    elif ncols >= 6:
-        cand = table[:, 3:6]
-        length = np.linalg.norm(cand, axis=1)
-        if np.median(np.abs(length - 1.0)) < 1e-3:
-            nrm_cols = [3, 4, 5]
-        else:
-            notes.append("columns 4-6 are not unit vectors: read as extra data, not normals")
-    pts = table[:, xyz]
-    nrm = table[:, nrm_cols] if nrm_cols is not None else None
-    return _Raw(pts, nrm, notes)
+        if nrm_cols is None:
+            nrm_cols = []  # the header says: no normals (no guess from the numbers)
+    return numbered, split, ncols, xyz, nrm_cols, header_line
+
+
+class _XyzSplit(NamedTuple):
+    """An XYZ row's numbers separated by spaces (decimal commas made points). Picklable."""
+
+    delim: bytes | None
+    decimal_comma: bool
+
+    def __call__(self, line: bytes) -> bytes:
+        if self.decimal_comma:
+            line = line.replace(b",", b".")
+        return line.replace(self.delim, b" ") if self.delim else line
+
+
+def _xyz_guess_normals(table: np.ndarray, notes: list[str]) -> list[int] | None:
+    """Columns 4-6 as normals when they are unit vectors (the median row's length within 1e-3 of 1)."""
+    length = np.linalg.norm(table[:, 3:6], axis=1)
+    if np.median(np.abs(length - 1.0)) < 1e-3:
+        return [3, 4, 5]
+    notes.append("columns 4-6 are not unit vectors: read as extra data, not normals")
+    return None
 
 
 # ---------------------------------------------------------------------------
@@ -986,6 +1035,36 @@ def _read_xyz(path: Path, source: str) -> _Raw:
 
 def _read_pcd(path: Path, source: str) -> _Raw:
     data = _text_bytes(path.read_bytes(), source, binary=True)
+    names, dtypes, counts, column, npts, mode, pos, no, head, head_line = _pcd_layout(data, source)
+    if mode == "ascii":
+        table = _text_block(data[pos:], 0, npts, no + 1, source, int(column[-1]), what="points")
+        cols = [table[:, column[i]] for i in range(len(names))]
+    elif mode == "binary":
+        dt = np.dtype([(f"f{i}", d, (c,)) for i, (d, c) in enumerate(zip(dtypes, counts))])
+        avail = (len(data) - pos) // dt.itemsize
+        if avail < npts:
+            raise truncated(source, npts, avail, "points")
+        arr = np.frombuffer(data, dt, count=npts, offset=pos)
+        cols = [arr[f"f{i}"][:, 0] for i in range(len(names))]
+    elif mode == "binary_compressed":
+        cols = _pcd_decompress(data, pos, npts, dtypes, counts, source)
+    else:
+        raise malformed(source, f"unknown PCD DATA mode {mode!r}", line=no,
+                        hint="PCD data must be ascii, binary or binary_compressed")
+    pts = _float64_columns([cols[names.index(c)] for c in _XYZ])
+    nrm = None
+    for trip in _NORMAL_NAMES:
+        if all(c in names for c in trip):
+            nrm = _float64_columns([cols[names.index(c)] for c in trip])
+            break
+    notes: list[str] = []
+    sensor = _pcd_viewpoint(head.get("VIEWPOINT"), head_line.get("VIEWPOINT"), notes)
+    return _Raw(pts, nrm, notes, None if sensor is None else sensor - pts)
+
+
+def _pcd_layout(data, source: str):
+    """A PCD file's header, checked: ``(names, dtypes, counts, column, npts, mode, pos, no, head,
+    head_line)``; ``pos`` the data's first byte, ``no`` the DATA line's number."""
     head: dict[str, list[str]] = {}
     head_line: dict[str, int] = {}
     pos, no = 0, 0
@@ -1029,30 +1108,7 @@ def _read_pcd(path: Path, source: str) -> _Raw:
         raise malformed(source, f"the PCD file has no {'/'.join(missing)} field", hint="the points need x, y and z")
     dtypes = [np.dtype(f"<{t.lower()}{s}") for t, s in zip(types, sizes)]
     column = np.concatenate([[0], np.cumsum(counts)])  # first column of each field
-    if mode == "ascii":
-        table = _text_block(data[pos:], 0, npts, no + 1, source, int(column[-1]), what="points")
-        cols = [table[:, column[i]] for i in range(len(fields))]
-    elif mode == "binary":
-        dt = np.dtype([(f"f{i}", d, (c,)) for i, (d, c) in enumerate(zip(dtypes, counts))])
-        avail = (len(data) - pos) // dt.itemsize
-        if avail < npts:
-            raise truncated(source, npts, avail, "points")
-        arr = np.frombuffer(data, dt, count=npts, offset=pos)
-        cols = [arr[f"f{i}"][:, 0] for i in range(len(fields))]
-    elif mode == "binary_compressed":
-        cols = _pcd_decompress(data, pos, npts, dtypes, counts, source)
-    else:
-        raise malformed(source, f"unknown PCD DATA mode {mode!r}", line=no,
-                        hint="PCD data must be ascii, binary or binary_compressed")
-    pts = _float64_columns([cols[names.index(c)] for c in _XYZ])
-    nrm = None
-    for trip in _NORMAL_NAMES:
-        if all(c in names for c in trip):
-            nrm = _float64_columns([cols[names.index(c)] for c in trip])
-            break
-    notes: list[str] = []
-    sensor = _pcd_viewpoint(head.get("VIEWPOINT"), head_line.get("VIEWPOINT"), notes)
-    return _Raw(pts, nrm, notes, None if sensor is None else sensor - pts)
+    return names, dtypes, counts, column, npts, mode, pos, no, head, head_line
 
 
 #: PCL writes this VIEWPOINT (sensor at the origin, no rotation) when it does not know the sensor's pose.
@@ -1390,3 +1446,365 @@ def quaternion_matrix(q) -> np.ndarray:
         [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
         [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
     ])
+
+
+# ---------------------------------------------------------------------------
+# chunks: a scan file read a piece at a time
+# ---------------------------------------------------------------------------
+
+#: Points a piece holds when none is given (24 MiB of float64 coordinates).
+CHUNK_ROWS = 1 << 20
+
+
+class Chunk(NamedTuple):
+    """One piece of a scan file, what :func:`read_chunk` needs to read it. Picklable, so that a
+    cluster's worker can read its own pieces of a file it sees.
+
+    ``kind``: ``"records"`` (fixed-size binary records from byte ``start``), ``"rows"`` (``rows``
+    lines of numbers from byte ``start``, PLY/PCD ASCII), ``"xyz"`` (the XYZ rows between bytes
+    ``start`` and ``end``), ``"las"`` (points ``first_row`` on, through laspy) or ``"whole"`` (the
+    file through its whole-file reader: E57, .conf, LZF-compressed PCD, PLY vertices with lists,
+    UTF-16/32 text). ``first_row``: the file's index of the piece's first point; ``line``: the file's
+    line number at byte ``start``; ``end`` -1: the file's end.
+    """
+
+    source: str
+    path: str
+    kind: str
+    first_row: int
+    rows: int
+    start: int
+    end: int
+    line: int
+    info: tuple
+
+
+def iter_chunks(path, chunk_rows: int = CHUNK_ROWS):
+    """The points of a scan file a piece at a time: ``(chunk, raw)`` pairs in file order, ``raw``
+    holding the piece's points in file units (as the whole-file readers give them, with the same
+    messages for the same faults). See :func:`chunk_plan`."""
+    chunks, _ = chunk_plan(path, chunk_rows)
+    for c in chunks:
+        yield c, read_chunk(c)
+
+
+def chunk_plan(path, chunk_rows: int = CHUNK_ROWS) -> tuple[list[Chunk], list[str]]:
+    """The pieces of a scan file, in file order, each about ``chunk_rows`` points, and the notes that
+    reading it whole gives about the file as a whole (a PCD viewpoint ignored, XYZ columns 4-6 not read
+    as normals).
+
+    Headers are read and checked here, with the whole-file readers' messages; the points are not
+    (text files are scanned once for line starts, a block at a time). Whether XYZ columns 4-6 are
+    normals is decided from the first piece's rows (the whole-file reader looks at every row).
+    """
+    source = str(path)
+    path = Path(path)
+    _positive_int(chunk_rows, "chunk_rows", source)
+    if path.is_dir() or not path.exists() or path.suffix.lower() not in (".ply", ".xyz", ".txt", ".csv", ".asc",
+                                                                          ".pcd", ".las", ".laz", ".e57", ".conf"):
+        _read_any(path, source)  # raises the reader's message (folder, no such file, unknown extension)
+    planner = {".ply": _plan_ply, ".pcd": _plan_pcd, ".las": _plan_las, ".laz": _plan_las}.get(
+        path.suffix.lower(), _plan_xyz if path.suffix.lower() in (".xyz", ".txt", ".csv", ".asc") else None)
+    if planner is None:
+        return [_whole(path, source)], []
+    return _reading(planner, path, source, chunk_rows)
+
+
+def read_chunk(chunk: Chunk) -> _Raw:
+    """The points of one piece (:func:`chunk_plan`) in file units; ``notes`` only for a ``"whole"`` piece."""
+    path = Path(chunk.path)
+    if chunk.kind == "whole":
+        return _read_any(path, chunk.source)
+    return _reading(_CHUNK_READERS[chunk.kind], path, chunk.source, chunk)
+
+
+def _whole(path: Path, source: str) -> Chunk:
+    return Chunk(source, str(path), "whole", 0, -1, 0, -1, 1, ())
+
+
+def _pieces(source, path, kind, n, chunk_rows, start_of, line_of=None, info=(), end_of=None) -> list[Chunk]:
+    """``n`` points in pieces of ``chunk_rows``; ``start_of(k)`` / ``end_of(k)`` / ``line_of(k)`` for piece k."""
+    out = []
+    for k, a in enumerate(range(0, n, chunk_rows)):
+        out.append(Chunk(source, str(path), kind, a, min(chunk_rows, n - a), start_of(k),
+                         -1 if end_of is None else end_of(k), 1 if line_of is None else line_of(k), info))
+    return out
+
+
+def _line_starts(path: Path, start: int, wanted, block: int = 1 << 24) -> list[int]:
+    """Byte offsets of the lines ``wanted`` (an increasing iterable, lines counted from 0 at byte
+    ``start``), as far as the file has them (fewer when it ends first)."""
+    wanted = iter(wanted)
+    out, line, pos = [], 0, start
+    nxt = next(wanted, None)
+    while nxt == 0:
+        out.append(start)
+        nxt = next(wanted, None)
+    with open(path, "rb") as f:
+        f.seek(start)
+        while nxt is not None:
+            buf = f.read(block)
+            if not buf:
+                break
+            nl = np.flatnonzero(np.frombuffer(buf, np.uint8) == 10)
+            while nxt is not None and nxt <= line + len(nl):
+                out.append(pos + int(nl[nxt - line - 1]) + 1)
+                nxt = next(wanted, None)
+            line, pos = line + len(nl), pos + len(buf)
+    return out
+
+
+def _text_pieces(path, source, body_start, first_line, skip, n, ncols, chunk_rows, info, what) -> list[Chunk]:
+    """``n`` rows of numbers after ``skip`` lines from byte ``body_start`` (line ``first_line``) in pieces;
+    a piece the file ends before starts at its end (reading it says the file is truncated)."""
+    firsts = list(range(0, n, chunk_rows))
+    starts = _line_starts(path, body_start, [skip + a for a in firsts] + [skip + n])
+    size = path.stat().st_size
+    if len(starts) < len(firsts) + 1:  # the file ends inside the rows: say so before any row is parsed
+        got = 0
+        if starts:
+            with open(path, "rb") as f:
+                f.seek(starts[-1])
+                tail = f.read().split(b"\n")
+            while tail and not tail[-1].strip():
+                tail.pop()
+            got = min(n, firsts[len(starts) - 1] + len(tail))
+        if got < n:
+            raise truncated(source, n, got, what, line=first_line + skip + got)
+    out = []
+    for k, a in enumerate(firsts):
+        end = starts[k + 1] if k + 1 < len(starts) else -1
+        out.append(Chunk(source, str(path), "rows", a, min(chunk_rows, n - a), starts[k] if k < len(starts) else size,
+                         end, first_line + skip + a, (ncols, *info, n, what)))
+    return out
+
+
+def _plan_ply(path: Path, source: str, chunk_rows: int) -> tuple[list[Chunk], list[str]]:
+    data = _ply_data(path, source)
+    if not isinstance(data, mmap.mmap):  # a byte-order mark: re-encoded text, read whole
+        return [_whole(path, source)], []
+    try:
+        fmt, elements, body_start, n_header_lines, cyberware, vi, want, nrm_idx = _ply_layout(data, source)
+        vert = elements[vi]
+        if vert.has_lists:
+            return [_whole(path, source)], []
+        views = "z" if _ply_seen_along_z(elements, cyberware) else None
+        if fmt == "ascii":
+            skip = sum(e.count for e in elements[:vi])
+            info = (want, nrm_idx, views)
+            pieces = _text_pieces(path, source, body_start, n_header_lines + 1, skip, vert.count, len(vert.props),
+                                  chunk_rows, info, "vertex rows")
+            _ply_ascii_extra_streamed(path, body_start, elements, vi, source)
+            return pieces, []
+        endian = "<" if fmt == "binary_little_endian" else ">"
+        pos = body_start
+        for e in elements[:vi]:
+            pos = _ply_binary_skip(data, pos, e, endian, source)
+        dt = vert.dtype(endian)
+        avail = (len(data) - pos) // dt.itemsize if dt.itemsize else 0
+        if avail < vert.count:
+            raise truncated(source, vert.count, max(avail, 0), "vertices")
+        _ply_binary_extra(data, pos, elements, vi, endian, source)
+        info = (dt.descr, [f"p{i}" for i in want], None if nrm_idx is None else [f"p{i}" for i in nrm_idx], views)
+        return _pieces(source, path, "records", vert.count, chunk_rows, lambda k: pos + k * chunk_rows * dt.itemsize,
+                       info=info), []
+    finally:
+        try:
+            data.close()
+        except BufferError:  # a view of a list element still open: the map goes with it
+            pass
+
+
+def _ply_ascii_extra_streamed(path: Path, body_start: int, elements: list, vi: int, source: str) -> None:
+    """:func:`_ply_ascii_extra` reading only what follows the elements' rows."""
+    total = sum(e.count for e in elements)
+    after = _line_starts(path, body_start, [total])
+    if not after:
+        return
+    extra, tail = 0, b""
+    with open(path, "rb") as f:
+        f.seek(after[0])
+        while True:
+            buf = f.read(1 << 24)
+            if not buf:
+                break
+            rows = (tail + buf).split(b"\n")
+            tail = rows.pop()
+            extra += sum(1 for row in rows if row.strip())
+    extra += 1 if tail.strip() else 0
+    if extra:
+        counts = ", ".join(f"{e.name} {e.count:,}" for e in elements)
+        raise malformed(source, f"the file holds {extra:,} more rows than its header announces ({counts})",
+                        line=elements[vi].line, hint=_ply_extra_hint(elements, vi, extra, "rows"))
+
+
+def _plan_pcd(path: Path, source: str, chunk_rows: int) -> tuple[list[Chunk], list[str]]:
+    with open(path, "rb") as f:
+        if not os.fstat(f.fileno()).st_size or any(f.read(4).startswith(b) for b, _ in _BOMS):
+            return [_whole(path, source)], []
+        data = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+    try:
+        names, dtypes, counts, column, npts, mode, pos, no, head, head_line = _pcd_layout(data, source)
+        size = len(data)
+    finally:
+        data.close()
+    notes: list[str] = []
+    sensor = _pcd_viewpoint(head.get("VIEWPOINT"), head_line.get("VIEWPOINT"), notes)
+    views = None if sensor is None else tuple(float(v) for v in sensor)
+    nrm = next(([names.index(c) for c in trip] for trip in _NORMAL_NAMES if all(c in names for c in trip)), None)
+    xyz = [names.index(c) for c in _XYZ]
+    if mode == "ascii":
+        info = ([int(column[i]) for i in xyz], None if nrm is None else [int(column[i]) for i in nrm], views)
+        return _text_pieces(path, source, pos, no + 1, 0, npts, int(column[-1]), chunk_rows, info, "points"), notes
+    if mode == "binary":
+        dt = np.dtype([(f"f{i}", d, (c,)) for i, (d, c) in enumerate(zip(dtypes, counts))])
+        avail = (size - pos) // dt.itemsize
+        if avail < npts:
+            raise truncated(source, npts, avail, "points")
+        info = (dt.descr, [f"f{i}" for i in xyz], None if nrm is None else [f"f{i}" for i in nrm], views)
+        return _pieces(source, path, "records", npts, chunk_rows, lambda k: pos + k * chunk_rows * dt.itemsize,
+                       info=info), notes
+    if mode == "binary_compressed":
+        return [_whole(path, source)], []
+    raise malformed(source, f"unknown PCD DATA mode {mode!r}", line=no,
+                    hint="PCD data must be ascii, binary or binary_compressed")
+
+
+def _plan_las(path: Path, source: str, chunk_rows: int) -> tuple[list[Chunk], list[str]]:
+    try:
+        import laspy  # noqa: F401
+    except ImportError:
+        raise InputError(f"{source}: reading LAS/LAZ needs the laspy package",
+                         hint="pip install 'laspy[lazrs]'") from None
+    size = path.stat().st_size
+    with open(path, "rb") as f:
+        _check_las_header(f.read(_LAS_HEADER_14), size, source)
+    count = int(_las_call(lambda r: r.header.point_count, path, source))
+    return _pieces(source, path, "las", count, chunk_rows, lambda k: 0, info=(count,)), []
+
+
+def _las_call(fn, path: Path, source: str, *args):
+    """``fn(reader, *args)`` on an open laspy reader of ``path``, laspy's failures as the reader's messages."""
+    import laspy
+
+    said = _LogRecords()
+    logger = logging.getLogger("laspy")
+    logger.addHandler(said)
+    try:
+        with laspy.open(str(path)) as reader:
+            return fn(reader, *args)
+    except InputError:
+        raise
+    except Exception as exc:  # laspy raises its own and assorted errors: wrap them all
+        msg = " ".join(str(exc).split()) or type(exc).__name__
+        hint = ("LAZ needs a decompressor: pip install 'laspy[lazrs]'"
+                if "laz" in msg.lower() and "backend" in msg.lower() else "export the scan again")
+        raise malformed(source, f"laspy cannot read it ({msg})", hint=hint) from None
+    finally:
+        logger.removeHandler(said)
+
+
+def _plan_xyz(path: Path, source: str, chunk_rows: int) -> tuple[list[Chunk], list[str]]:
+    with open(path, "rb") as f:
+        head = f.read(4)
+    bom = next((b for b, _ in _BOMS if head.startswith(b)), None)
+    if bom is not None and bom != b"\xef\xbb\xbf":  # UTF-16/32: re-encoded whole
+        return [_whole(path, source)], []
+    skip = 0 if bom is None else len(bom)
+    starts = _line_starts(path, skip, itertools.count(0, chunk_rows))  # a piece every chunk_rows lines
+    with open(path, "rb") as f:
+        f.seek(skip)
+        first = f.read((starts[1] if len(starts) > 1 else path.stat().st_size) - skip)
+    if b"\x00" in first:
+        _text_bytes(first, source)  # refuses NUL bytes with their line (or reads UTF-16 without a mark)
+        return [_whole(path, source)], []
+    numbered = _xyz_rows(first, 1)
+    if not numbered:
+        if len(starts) == 1:
+            raise InputError(f"{source}: no data rows", hint="the file is empty or holds only comments")
+        return [_whole(path, source)], []  # a first piece of comments only: the whole-file reader decides
+    numbered, split, ncols, xyz, nrm_cols, header_line = _xyz_layout(numbered, source)
+    notes: list[str] = []
+    if nrm_cols is None and ncols >= 6:
+        table = _parse_rows([split(line) for _, line in numbered], [no for no, _ in numbered], source, ncols)
+        nrm_cols = _xyz_guess_normals(table, notes)
+        del table
+    info = (split, ncols, xyz, nrm_cols or None, header_line)
+    out = [Chunk(source, str(path), "xyz", -1, -1, a, starts[k + 1] if k + 1 < len(starts) else -1,
+                 1 + k * chunk_rows, info) for k, a in enumerate(starts)]
+    return out, notes
+
+
+def _read_records(path: Path, source: str, c: Chunk) -> _Raw:
+    descr, xyz, nrm, views = c.info
+    dt = np.dtype([tuple(d) for d in descr])
+    with open(path, "rb") as f:
+        f.seek(c.start)
+        buf = f.read(c.rows * dt.itemsize)
+    if len(buf) < c.rows * dt.itemsize:  # the file shrank since it was planned
+        raise truncated(source, c.first_row + c.rows, c.first_row + len(buf) // dt.itemsize, "vertices")
+    arr = np.frombuffer(buf, dt, count=c.rows)
+
+    def col(name):
+        a = arr[name]
+        return a[:, 0] if a.ndim == 2 else a
+    pts = _float64_columns([col(n) for n in xyz])
+    normals = None if nrm is None else _float64_columns([col(n) for n in nrm])
+    return _Raw(pts, normals, [], _chunk_views(views, pts))
+
+
+def _chunk_views(views, pts: np.ndarray) -> np.ndarray | None:
+    if views is None:
+        return None
+    if views == "z":
+        return np.broadcast_to(np.array([0.0, 0.0, 1.0]), pts.shape)
+    return np.asarray(views, float) - pts  # towards the sensor
+
+
+def _read_rows(path: Path, source: str, c: Chunk) -> _Raw:
+    ncols, xyz, nrm, views, total, what = c.info
+    with open(path, "rb") as f:
+        f.seek(c.start)
+        buf = f.read() if c.end < 0 else f.read(c.end - c.start)
+    parts = buf.split(b"\n", c.rows)
+    rows = parts[:c.rows]
+    if len(parts) <= c.rows:  # the file ends inside the piece: trailing blank lines are its end
+        got = len(rows)
+        while got and not rows[got - 1].strip():
+            got -= 1
+        if got < c.rows:
+            raise truncated(source, total, c.first_row + got, what, line=c.line + got)
+    table = _parse_rows(rows, c.line, source, ncols)
+    pts = table[:, xyz]
+    return _Raw(pts, None if nrm is None else table[:, nrm], [], _chunk_views(views, pts))
+
+
+def _read_xyz_piece(path: Path, source: str, c: Chunk) -> _Raw:
+    split, ncols, xyz, nrm, header_line = c.info
+    with open(path, "rb") as f:
+        f.seek(c.start)
+        buf = f.read() if c.end < 0 else f.read(c.end - c.start)
+    if b"\x00" in buf:
+        nul = buf.index(b"\x00")
+        raise malformed(source, "binary data (a NUL byte), not text", line=c.line + buf.count(b"\n", 0, nul),
+                        hint="check the file, or give it the extension of its real format")
+    numbered = [(no, line) for no, line in _xyz_rows(buf, c.line) if no != header_line]
+    if not numbered:
+        return _Raw(np.empty((0, 3)), None if nrm is None else np.empty((0, 3)), [])
+    table = _parse_rows([split(line) for _, line in numbered], [no for no, _ in numbered], source, ncols)
+    return _Raw(table[:, xyz], None if nrm is None else table[:, nrm], [])
+
+
+def _read_las_piece(path: Path, source: str, c: Chunk) -> _Raw:
+    def read(reader):
+        if c.first_row:
+            reader.seek(c.first_row)
+        return reader.read_points(c.rows)
+    pts = _las_call(read, path, source)
+    if len(pts) < c.rows:
+        raise truncated(source, c.info[0], c.first_row + len(pts), "points")
+    return _Raw(np.column_stack([np.asarray(pts.x, dtype=np.float64), np.asarray(pts.y, dtype=np.float64),
+                                 np.asarray(pts.z, dtype=np.float64)]), None, [])
+
+
+_CHUNK_READERS = {"records": _read_records, "rows": _read_rows, "xyz": _read_xyz_piece, "las": _read_las_piece}
