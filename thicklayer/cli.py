@@ -718,18 +718,22 @@ def slice_command(
     t0 = time.perf_counter()
     out = preflight(output, (".json",), "-o")
     with progress_bars(opts) as bars:
-        cloud_ = _read(cloud, opts, bars)
-        h = _layer_height(cloud_, opts)
         if scheduler is None:
             from .core.slicer import slice_cloud
+            cloud_ = _read(cloud, opts, bars)
+            h = _layer_height(cloud_, opts)
             result = slice_cloud(cloud_, layer_height=h if opts.layers is None else None, layers=opts.layers,
                                  params=opts.slice_params(), progress=bars, z_start=opts.z_start)
-        else:
-            from .distributed.cluster import slice_cloud_on_cluster
-            result = slice_cloud_on_cluster(cloud_, layer_height=h if opts.layers is None else None,
-                                            layers=opts.layers, params=opts.slice_params(), progress=bars,
-                                            z_start=opts.z_start, scheduler=scheduler, workers=cluster_workers,
-                                            memory_limit=worker_memory, part_points=part_points)
+        else:  # the workers read the file: this process never holds its points
+            from .distributed.cluster import cluster_client, slice_cloud_on_cluster
+            from .distributed.files import read_on_cluster
+            with cluster_client(scheduler, cluster_workers, worker_memory) as client:
+                cloud_ = read_on_cluster(cloud, client, units=opts.units, axis=opts.axis, part_points=part_points,
+                                         progress=bars)
+                h = _layer_height(cloud_, opts)
+                result = slice_cloud_on_cluster(cloud_, layer_height=h if opts.layers is None else None,
+                                                layers=opts.layers, params=opts.slice_params(), progress=bars,
+                                                z_start=opts.z_start, client=client, part_points=part_points)
     doc = result.to_dict()
     write_json_atomic(out, doc)
     summary, lines = _slice_summary(result)

@@ -224,16 +224,21 @@ def check_not_degenerate(pts: np.ndarray, source: str = "<array>") -> None:
     """
     centred = pts - pts.mean(axis=0)
     cov = centred.T @ centred / max(len(pts), 1)
+    check_spread(cov, len(pts), float(np.max(np.ptp(pts, axis=0))) if len(pts) else 0.0, source)
+
+
+def check_spread(cov: np.ndarray, n: int, extent: float, source: str = "<array>") -> None:
+    """:func:`check_not_degenerate` from the points' (3, 3) covariance, their count and largest extent
+    (a cloud read a piece at a time sums them piece by piece)."""
     sd = np.sqrt(np.clip(np.linalg.eigvalsh(cov), 0.0, None))[::-1]  # descending spreads
-    extent = float(np.max(np.ptp(pts, axis=0))) if len(pts) else 0.0
     hint = "scan the part from more sides (a solid needs depth in all three directions)"
     if sd[0] == 0.0:
         raise InputError(f"{source}: all points are the same point; a single point cannot make a solid", hint=hint)
     if sd[1] <= DEGENERATE_RATIO * sd[0]:
-        raise InputError(f"{source}: all {len(pts):,} points lie on a line ({extent:.6g} long); "
+        raise InputError(f"{source}: all {n:,} points lie on a line ({extent:.6g} long); "
                          f"a linear scan cannot make a solid", hint=hint)
     if sd[2] <= DEGENERATE_RATIO * sd[0]:
-        raise InputError(f"{source}: all {len(pts):,} points lie on a plane (spread {sd[2]:.3g} across it, "
+        raise InputError(f"{source}: all {n:,} points lie on a plane (spread {sd[2]:.3g} across it, "
                          f"{extent:.6g} along it); a flat scan cannot make a solid", hint=hint)
 
 

@@ -16,7 +16,8 @@ contour: three light passes over the parts measure what the slicer derives from 
 from __future__ import annotations
 
 import time
-from dataclasses import asdict
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
@@ -44,12 +45,17 @@ PART_POINTS = 400_000
 HALO_GROWTH = 1.5
 
 
-def part_cuts(z: np.ndarray, parts: int, cell: float, origin_z: float) -> np.ndarray:
-    """``parts + 1`` increasing cut heights: the z quantiles, snapped down onto the voter grid."""
+def part_cuts(z: np.ndarray, parts: int, cell: float, origin_z: float, zmin: float | None = None,
+              zmax: float | None = None) -> np.ndarray:
+    """``parts + 1`` increasing cut heights from ``zmin`` to ``zmax`` (``z``'s own by default): the
+    quantiles of ``z`` (all the heights, or a sample of them) between, snapped down onto the voter grid."""
+    zmin = float(z.min()) if zmin is None else float(zmin)
+    zmax = float(z.max()) if zmax is None else float(zmax)
     q = np.quantile(z, np.linspace(0.0, 1.0, parts + 1))
     cuts = [snap(v, origin_z, cell, up=False) for v in q[1:-1]]
-    cuts = np.unique([float(z.min()), *cuts])
-    return np.append(cuts[cuts >= z.min()], float(z.max()))
+    cuts = np.unique([zmin, *cuts])
+    cuts = cuts[(cuts >= zmin) & (cuts < zmax)]
+    return np.append(cuts if len(cuts) else [zmin], zmax)  # one part at least, also of a cloud of one height
 
 
 def make_parts(cloud: Cloud, cuts: np.ndarray, halo: float) -> list[Part]:
@@ -67,25 +73,29 @@ def make_parts(cloud: Cloud, cuts: np.ndarray, halo: float) -> list[Part]:
 
 
 class _Run:
-    """The parts of one run and the client they go to; widens a part's halo when it asks."""
+    """The parts of one run and the client they go to; widens a part's halo when it asks.
 
-    def __init__(self, client, cloud: Cloud, cuts: np.ndarray, halo: float, cell: float):
-        self.client, self.cloud, self.cuts, self.halo, self.cell = client, cloud, cuts, halo, cell
-        self._made: tuple[float, list[Part]] | None = None
+    ``parts_of(cuts, halo)`` makes the parts: :class:`Part` objects, or futures of them on the cluster."""
 
-    def parts(self) -> list[Part]:
-        """The parts at the current halo (made again only when the halo changed). They travel with each
-        task rather than being scattered once: a worker lost with scattered data would take the data
-        with it, while a task's own arguments let the scheduler rerun it elsewhere."""
+    def __init__(self, client, parts_of, cuts: np.ndarray, halo: float, cell: float):
+        self.client, self.parts_of, self.cuts, self.halo, self.cell = client, parts_of, cuts, halo, cell
+        self._made: tuple[float, list] | None = None
+
+    def parts(self) -> list:
+        """The parts at the current halo (made again only when the halo changed). A cloud's parts travel
+        with each task rather than being scattered once: a worker lost with scattered data would take the
+        data with it, while a task's own arguments (or a future's lineage) let the scheduler rerun it
+        elsewhere."""
         if self._made is None or self._made[0] != self.halo:
-            self._made = (self.halo, make_parts(self.cloud, self.cuts, self.halo))
+            self._made = None  # the old parts go before the new ones are made
+            self._made = (self.halo, self.parts_of(self.cuts, self.halo))
         return self._made[1]
 
     def map(self, fn, args_of, progress: ProgressFn = None, stage: str = "parts"):
-        """``fn(part, *args_of(part))`` for every part, results in part order; halos widened as asked."""
+        """``fn(part, *args_of(i))`` for every part ``i``, results in part order; halos widened as asked."""
         while True:
             parts = self.parts()
-            futures = [self.client.submit(guarded, fn, p, *args_of(p), pure=False) for p in parts]
+            futures = [self.client.submit(guarded, fn, p, *args_of(i), pure=False) for i, p in enumerate(parts)]
             out = []
             for i, f in enumerate(futures):
                 out.append(f.result())
@@ -97,6 +107,74 @@ class _Run:
             report(progress, f"{stage}: halo widened to {self.halo:.3g} mm", 0, len(futures))
 
 
+    def map_kept(self, fn, args_of, summary, progress: ProgressFn = None, stage: str = "parts"):
+        """As :meth:`map`, the results left on the cluster: ``(futures, [summary(result) ...])``, the
+        summaries (small) brought back."""
+        while True:
+            parts = self.parts()
+            futures = [self.client.submit(guarded, fn, p, *args_of(i), pure=False) for i, p in enumerate(parts)]
+            out = []
+            for i, f in enumerate([self.client.submit(_unless_short, summary, f, pure=False) for f in futures]):
+                out.append(f.result())
+                report(progress, stage, i + 1, len(futures))
+            short = [r.needed for r in out if isinstance(r, HaloTooSmall)]
+            if not short:
+                return futures, out
+            self.halo = snap(max(short) * HALO_GROWTH, 0.0, self.cell, up=True)
+            report(progress, f"{stage}: halo widened to {self.halo:.3g} mm", 0, len(futures))
+
+
+def _unless_short(fn, result):
+    return result if isinstance(result, HaloTooSmall) else fn(result)
+
+
+def _sorted(values: np.ndarray) -> np.ndarray:
+    return np.sort(np.asarray(values, dtype=np.float64))
+
+
+def _extent(values: np.ndarray) -> dict:
+    """Count and range of sorted values."""
+    return {"n": len(values), "lo": float(values[0]) if len(values) else np.inf,
+            "hi": float(values[-1]) if len(values) else -np.inf}
+
+
+def _count_below(values: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    return np.searchsorted(values, edges, side="left")
+
+
+def _between(values: np.ndarray, a: float, b: float) -> np.ndarray:
+    return values[np.searchsorted(values, a, "left"):np.searchsorted(values, b, "left")]
+
+
+#: Bins of one round of :func:`order_statistics`, and the most values it gathers in the end.
+ORDER_BINS, ORDER_GATHER = 4096, 100_000
+
+
+def order_statistics(client, sorted_futures: list, extents: list[dict], ranks) -> list[float]:
+    """The values of ranks ``ranks`` (0-based) among all the values of sorted arrays on the cluster
+    (``extents``: their :func:`_extent`), exactly, without bringing them to the driver: the values below
+    bin edges are counted in rounds until one bin holds few enough, whose values are gathered."""
+    n = sum(e["n"] for e in extents)
+    out = []
+    for k in ranks:
+        if not 0 <= k < n:
+            raise ValueError(f"rank {k} of {n} values")  # a bug, not an input
+        a = min(e["lo"] for e in extents)
+        b = float(np.nextafter(max(e["hi"] for e in extents), np.inf))
+        while True:
+            edges = np.linspace(a, b, ORDER_BINS + 1)
+            counts = np.sum(client.gather([client.submit(_count_below, f, edges, pure=False)
+                                           for f in sorted_futures]), axis=0)
+            j = int(np.searchsorted(counts, k, side="right")) - 1  # counts[j] <= k < counts[j + 1]
+            a, b, below = float(edges[j]), float(edges[j + 1]), int(counts[j])
+            if counts[j + 1] - counts[j] <= ORDER_GATHER or not np.nextafter(a, np.inf) < b:
+                vals = np.sort(np.concatenate(client.gather([client.submit(_between, f, a, b, pure=False)
+                                                             for f in sorted_futures])))
+                out.append(float(vals[k - below]))
+                break
+    return out
+
+
 def _positions(part: Part, global_sorted: np.ndarray) -> np.ndarray:
     """Positions in ``part.points`` of the sample points (sorted global indices) in its core."""
     pos = np.searchsorted(part.index, global_sorted)
@@ -106,6 +184,67 @@ def _positions(part: Part, global_sorted: np.ndarray) -> np.ndarray:
     return pos[part.core()[pos]]
 
 
+def _core_radii_sorted(part: Part, k: int, cell: float, origin: np.ndarray, reduce: bool) -> np.ndarray:
+    return _sorted(core_radii(part, k, cell, origin, reduce))
+
+
+def _sample_statistics(stats: list, n_spacing: int, n_noise: int) -> tuple[float, float, float, float]:
+    """Spacing (median, 90 %), noise and its tail share from the parts' answers for the sample points."""
+    d = np.concatenate([s[0] for s in stats])
+    fits = [s[1] for s in stats if s[1] is not None]
+    fits = {key: np.concatenate([f[key] for f in fits]) for key in fits[0]} if fits else None
+    if len(d) != n_spacing or (0 if fits is None else len(fits["rms"])) != n_noise:
+        raise RuntimeError("a sample point was answered for by no part, or by two")  # a bug, not an input
+    noise, tail = noise_from(fits) if fits is not None else (0.0, 0.0)
+    return spacing_from(d, 0.5), spacing_from(d, 0.9), noise, tail
+
+
+def _stats_at(part: Part, spacing_sorted: np.ndarray, noise_sorted: np.ndarray):
+    """:func:`sample_stats` of the sample points (sorted global indices) in the part's core."""
+    return sample_stats(part, _positions(part, spacing_sorted), _positions(part, noise_sorted))
+
+
+@dataclass(frozen=True)
+class _Facts:
+    """What the driver knows of a whole cloud: the count, the build-frame bounds, a sample of heights
+    (the parts' cuts are its quantiles), whether there are view directions, the name."""
+
+    n: int
+    lo: np.ndarray
+    hi: np.ndarray
+    z_sample: np.ndarray
+    views: bool
+    source: str
+
+
+def _cloud_facts(cloud: Cloud) -> _Facts:
+    pts = cloud.points
+    return _Facts(len(pts), pts.min(axis=0), pts.max(axis=0), pts[:, 2], cloud.views is not None, cloud.source)
+
+
+@contextmanager
+def cluster_client(scheduler: str = "local", workers: int = 2, memory_limit: str = "3GiB", client=None):
+    """A ``distributed.Client``: ``client`` itself, a new ``LocalCluster``'s (``"local"``, closed after),
+    or a running scheduler's (``"tcp://HOST:PORT"``)."""
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError as e:  # pragma: no cover - the test extra has it
+        raise InputError("slicing on a cluster needs Dask's distributed",
+                         hint="pip install 'thicklayer[cluster]'") from e
+    if client is not None:
+        yield client
+        return
+    if scheduler == "local":
+        with LocalCluster(n_workers=workers, threads_per_worker=1, memory_limit=memory_limit,
+                          processes=True, dashboard_address=":0") as own, Client(own) as c:
+            yield c
+    elif isinstance(scheduler, str) and scheduler.startswith("tcp://"):
+        with Client(scheduler) as c:
+            yield c
+    else:
+        raise InputError(f"scheduler must be 'local' or 'tcp://HOST:PORT', got {scheduler!r}")
+
+
 def slice_on_cluster(cloud: Cloud, z_values, params: SliceParams | None = None, *, scheduler: str = "local",
                      workers: int = 2, memory_limit: str = "3GiB", part_points: int = PART_POINTS,
                      progress: ProgressFn = None, client=None, resolved: dict | None = None) -> list[Layer]:
@@ -113,7 +252,7 @@ def slice_on_cluster(cloud: Cloud, z_values, params: SliceParams | None = None, 
 
     Parameters
     ----------
-    cloud : Cloud
+    cloud : Cloud, or CloudOnCluster (:func:`thicklayer.distributed.files.read_on_cluster`)
     z_values : array of float, mm
     params : SliceParams, optional
         As for :class:`~thicklayer.core.slicer.Slicer`; ``None`` fields are derived from the whole cloud.
@@ -126,33 +265,23 @@ def slice_on_cluster(cloud: Cloud, z_values, params: SliceParams | None = None, 
     resolved : dict, optional
         Filled with the parameters used (as ``Slicer.resolved``).
     """
-    try:
-        from distributed import Client, LocalCluster
-    except ImportError as e:  # pragma: no cover - the test extra has it
-        raise InputError("slicing on a cluster needs Dask's distributed",
-                         hint="pip install 'thicklayer[cluster]'") from e
     z_values = np.atleast_1d(np.asarray(z_values, float))
     if not np.isfinite(z_values).all():
         raise InputError("z_values must be finite heights in mm")
     if not (isinstance(part_points, int) and part_points >= 1000):
         raise InputError(f"part_points must be a whole number >= 1000, got {part_points!r}")
-    own = None
-    if client is None:
-        if scheduler == "local":
-            own = LocalCluster(n_workers=workers, threads_per_worker=1, memory_limit=memory_limit,
-                               processes=True, dashboard_address=":0")
-            client = Client(own)
-        elif isinstance(scheduler, str) and scheduler.startswith("tcp://"):
-            client = Client(scheduler)
-        else:
-            raise InputError(f"scheduler must be 'local' or 'tcp://HOST:PORT', got {scheduler!r}")
-    try:
-        return _slice(client, cloud, z_values, params or SliceParams(), part_points, progress,
+    with cluster_client(scheduler, workers, memory_limit, client) as c:
+        facts, parts_of = _facts_and_parts(cloud, c)
+        return _slice(c, facts, parts_of, z_values, params or SliceParams(), part_points, progress,
                       {} if resolved is None else resolved)
-    finally:
-        if own is not None:
-            client.close()
-            own.close()
+
+
+def _facts_and_parts(cloud, client):
+    """The facts of a cloud (a :class:`Cloud`, or one on the cluster:
+    :class:`~thicklayer.distributed.files.CloudOnCluster`) and its parts' maker."""
+    if isinstance(cloud, Cloud):
+        return _cloud_facts(cloud), lambda cuts, halo: make_parts(cloud, cuts, halo)
+    return cloud.facts(), cloud.parts_of
 
 
 def slice_cloud_on_cluster(cloud: Cloud, *, layer_height: float | None = None, layers: int | None = None,
@@ -161,60 +290,65 @@ def slice_cloud_on_cluster(cloud: Cloud, *, layer_height: float | None = None, l
     """:func:`thicklayer.core.slicer.slice_cloud` on a cluster (``cluster``: the options of
     :func:`slice_on_cluster`): the same planes, the same contours."""
     t = time.perf_counter()
-    z = cloud.points[:, 2]
-    zs = slice_heights(float(z.min()), float(z.max()), layer_height, layers, z_start)
+    lo, hi = (cloud.points[:, 2].min(), cloud.points[:, 2].max()) if isinstance(cloud, Cloud) else \
+        (cloud.lo[2], cloud.hi[2])
+    zs = slice_heights(float(lo), float(hi), layer_height, layers, z_start)
     resolved: dict = {}
     out = slice_on_cluster(cloud, zs, params, progress=progress, resolved=resolved, **cluster)
     return SliceResult(out, params=resolved, frame=cloud.frame_dict(),
                        timings={"total": time.perf_counter() - t})
 
 
-def _slice(client, cloud: Cloud, z_values: np.ndarray, given: SliceParams, part_points: int,
+def _slice(client, facts: _Facts, parts_of, z_values: np.ndarray, given: SliceParams, part_points: int,
            progress: ProgressFn, resolved: dict) -> list[Layer]:
-    pts = cloud.points
-    n = len(pts)
+    n = facts.n
     if n < 30:
-        raise InputError(f"{cloud.source}: only {n} points; at least 30 are needed to slice")
-    z = pts[:, 2]
+        raise InputError(f"{facts.source}: only {n} points; at least 30 are needed to slice")
+    z = facts.z_sample
     n_parts = max(1, int(np.ceil(n / part_points)))
-    extent = float(z.max() - z.min())
+    zmin, zmax = float(facts.lo[2]), float(facts.hi[2])
+    extent = zmax - zmin
     # pass 1: the sample statistics, with no voter grid yet (cuts anywhere)
-    run = _Run(client, cloud, part_cuts(z, n_parts, 0.0, 0.0), halo=0.05 * extent / n_parts + 1e-9, cell=0.0)
+    run = _Run(client, parts_of, part_cuts(z, n_parts, 0.0, 0.0, zmin, zmax), halo=0.05 * extent / n_parts + 1e-9,
+               cell=0.0)
     s_idx, n_idx = spacing_sample(n), noise_sample(n)
     s_sorted, n_sorted = np.sort(s_idx), np.sort(n_idx)
-    stats = run.map(sample_stats, lambda p: (_positions(p, s_sorted), _positions(p, n_sorted)), progress,
-                    "statistics")
-    d = np.concatenate([s[0] for s in stats])
-    fits = [s[1] for s in stats if s[1] is not None]
-    fits = {key: np.concatenate([f[key] for f in fits]) for key in fits[0]} if fits else None
-    if len(d) != len(s_idx) or (0 if fits is None else len(fits["rms"])) != len(n_idx):
-        raise RuntimeError("a sample point was answered for by no part, or by two")  # a bug, not an input
-    spacing, spacing90 = spacing_from(d, 0.5), spacing_from(d, 0.9)
-    noise, tail = noise_from(fits) if fits is not None else (0.0, 0.0)
-    weighed = cloud.views is not None and given.incidence_power > 0
-    params, robust = resolve_params(given, spacing, spacing90, noise, tail, n, weighed, cloud.source)
-    cell, origin = params.voter_spacing, pts.min(axis=0)
+    stats, _ = run.map_kept(_stats_at, lambda i: (s_sorted, n_sorted), len, progress, "statistics")
+    # the statistics from the sample's answers, on a worker (the noise fits are large beside a small cloud)
+    spacing, spacing90, noise, tail = client.submit(_sample_statistics, stats, len(s_idx), len(n_idx),
+                                                    pure=False).result()
+    del stats
+    weighed = facts.views and given.incidence_power > 0
+    params, robust = resolve_params(given, spacing, spacing90, noise, tail, n, weighed, facts.source)
+    cell, origin = params.voter_spacing, np.asarray(facts.lo, float)
     # pass 2: the voter grid (parts cut on it from now on)
-    run = _Run(client, cloud, part_cuts(z, n_parts, cell, float(origin[2])),
+    run = _Run(client, parts_of, part_cuts(z, n_parts, cell, float(origin[2]), zmin, zmax),
                halo=snap(max(run.halo, 2.0 * params.separation), 0.0, cell, up=True), cell=cell)
-    voxels = sum(run.map(core_voxels, lambda p: (cell, origin), progress, "voter grid"))
+    voxels = sum(run.map(core_voxels, lambda i: (cell, origin), progress, "voter grid"))
     reduce = bool(cell > 0) and not voxels > 0.8 * n
-    radii = np.concatenate(run.map(core_radii, lambda p: (params.neighbours, cell, origin, reduce), progress,
-                                   "neighbourhoods"))
+    radii, sizes = run.map_kept(_core_radii_sorted, lambda i: (params.neighbours, cell, origin, reduce),
+                                _extent, progress, "neighbourhoods")
+    voters = sum(e["n"] for e in sizes)
+    r_mid = np.array(order_statistics(client, radii, sizes, sorted({(voters - 1) // 2, voters // 2}))
+                     if voters else [np.nan])
+    r_far = order_statistics(client, radii, sizes, [min(voters - 1, int(np.ceil(0.999 * (voters - 1))))])[0] \
+        if voters else 0.0
+    del radii
+    # np.median of all the radii (of their circles' areas) is that of the two middle ones (of theirs)
     if params.band is not None:
         band = float(params.band)
     else:
-        band = (1.0 if params.neighbours <= 24 else 0.7) * float(np.median(radii))
-    area = float(np.median(np.pi * radii ** 2)) / params.neighbours * n / len(radii)
+        band = (1.0 if params.neighbours <= 24 else 0.7) * float(np.median(np.resize(r_mid, 2)))
+    area = float(np.median(np.pi * np.resize(r_mid, 2) ** 2)) / params.neighbours * n / voters
     whole = WholeCloud(params, robust, spacing, spacing90, noise, tail, band, area, origin, reduce)
     resolved.update(asdict(params), band=band, point_spacing_mm=spacing, noise_mm=noise, noise_tail_share=tail,
-                    robust=robust, voters=int(len(radii)), parts=len(run.cuts) - 1, halo_mm=run.halo)
+                    robust=robust, voters=int(voters), parts=len(run.cuts) - 1, halo_mm=run.halo)
     # pass 3: every part slices the planes of its core; the halo what slice_part will check for
     hops = 2.0 if weighed else 1.0
-    reach = band + max(hops * float(np.quantile(radii, 0.999)) if len(radii) else 0.0, 1.5 * params.separation)
+    reach = band + max(hops * r_far, 1.5 * params.separation)  # r_far: at least the radii's 0.999 quantile
     run.halo = max(run.halo, snap(1.05 * reach, 0.0, cell, up=True))
     owner = np.searchsorted(run.cuts[1:-1], z_values, side="right")  # planes past the ends: the end parts
-    planes = run.map(slice_part, lambda p: (whole, z_values[owner == p.number]), progress, "contours")
+    planes = run.map(slice_part, lambda i: (whole, z_values[owner == i]), progress, "contours")
     layers = [layer for part_layers in planes for layer in part_layers]
     layers.sort(key=lambda layer: layer.z)
     if len(layers) != len(z_values):
