@@ -14,6 +14,12 @@ Each run is a fresh process (so peaks belong to it). Timings on a shared machine
 runs of a pair are measured back to back. Usage::
 
     python bench/scale.py [--points 2000000] [--planes 500] [--part-points 400000] [--no-inprocess]
+                          [--from-file] [--no-weak]
+
+``--from-file`` writes the cloud to a binary PLY a million points at a time (never whole in memory)
+and times reading it too; the cluster's workers read it, so the driver's peak is that of a driver
+that never holds the cloud (``--points 10000000 --planes 500 --from-file --no-inprocess``: the
+10M-point run). Each cluster run prints its stages' wall times (driver's clock).
 """
 
 from __future__ import annotations
@@ -38,31 +44,90 @@ def cloud_points(n: int, seed: int = 0) -> np.ndarray:
     return Torus(55.0, 25.0, axis="x").sample(n, noise=0.02, seed=seed)
 
 
-def one_run(mode: str, n: int, planes: int, workers: int, part_points: int, out: str) -> None:
-    """One measured run in this process; writes its layers (npz) and figures (json) to ``out``."""
-    from thicklayer.core.io import cloud_from_array
+#: Points generated and written at a time by :func:`write_cloud` (the driver never holds more).
+WRITE_CHUNK = 1_000_000
+
+
+def write_cloud(path: Path, n: int, seed: int = 0) -> None:
+    """The bench's torus as a binary PLY of ``n`` float64 points, generated and written a chunk at a
+    time (chunk k drawn with seed ``seed + k``), never whole in memory."""
+    if path.exists() and path.stat().st_size > 0 and path.with_suffix(".n").exists() and \
+            path.with_suffix(".n").read_text() == f"{n} {seed}":
+        return  # made before
+    with open(path, "wb") as f:
+        f.write(f"ply\nformat binary_little_endian 1.0\nelement vertex {n}\nproperty double x\n"
+                f"property double y\nproperty double z\nend_header\n".encode())
+        for k, a in enumerate(range(0, n, WRITE_CHUNK)):
+            f.write(np.ascontiguousarray(cloud_points(min(WRITE_CHUNK, n - a), seed + k), "<f8").tobytes())
+    path.with_suffix(".n").write_text(f"{n} {seed}")
+
+
+class Stages:
+    """A progress callback noting when each stage is first and last heard of (driver's clock)."""
+
+    def __init__(self):
+        self.t0 = time.perf_counter()
+        self.first: dict[str, float] = {}
+        self.last: dict[str, float] = {}
+
+    def __call__(self, stage: str, done: int, total: int) -> None:
+        now = time.perf_counter() - self.t0
+        stage = stage.split(":")[0]
+        self.first.setdefault(stage, now)
+        self.last[stage] = now
+
+    def seconds(self) -> dict[str, float]:
+        """Each stage's wall time: from the end of the one before to its own end."""
+        out, prev = {}, 0.0
+        for stage in sorted(self.last, key=self.last.get):
+            out[stage] = self.last[stage] - prev
+            prev = self.last[stage]
+        return out
+
+
+def one_run(mode: str, n: int, planes: int, workers: int, part_points: int, out: str, source: str | None) -> None:
+    """One measured run in this process; writes its layers (npz) and figures (json) to ``out``.
+    ``source``: a PLY file to read (in-process: read_cloud; cluster: the workers read it), else the
+    cloud is made in memory."""
+    from thicklayer.core.io import cloud_from_array, read_cloud
     from thicklayer.core.slicer import Slicer
 
-    cloud = cloud_from_array(cloud_points(n), recenter=False)
-    z = cloud.points[:, 2]
-    zs = z.min() + (np.arange(planes) + 0.5) * (z.max() - z.min()) / planes
     t = time.perf_counter()
-    workers_peak = []
+    stages = Stages()
+    workers_peak, timings = [], {}
     if mode == "inprocess":
-        layers = Slicer(cloud).slice_at(zs)
+        cloud = read_cloud(source) if source else cloud_from_array(cloud_points(n), recenter=False)
+        t_read = time.perf_counter() - t
+        z = cloud.points[:, 2]
+        zs = z.min() + (np.arange(planes) + 0.5) * (z.max() - z.min()) / planes
+        t = time.perf_counter()
+        slicer = Slicer(cloud)
+        layers = slicer.slice_at(zs)
+        wall = time.perf_counter() - t + (t_read if source else 0.0)
+        timings = {"reading": t_read, **slicer.timings}
     else:
         import distributed
 
         from thicklayer.distributed.cluster import slice_on_cluster
+        from thicklayer.distributed.files import read_on_cluster
 
         with distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                       memory_limit="3GiB", dashboard_address=":0") as lc, \
                 distributed.Client(lc) as c:
-            t = time.perf_counter()
-            layers = slice_on_cluster(cloud, zs, client=c, part_points=part_points)
+            if source:
+                t = time.perf_counter()
+                stages = Stages()
+                cloud = read_on_cluster(source, c, part_points=part_points, progress=stages)
+            else:
+                cloud = cloud_from_array(cloud_points(n), recenter=False)
+                t = time.perf_counter()
+                stages = Stages()
+            lo, hi = (cloud.lo[2], cloud.hi[2]) if source else (cloud.points[:, 2].min(), cloud.points[:, 2].max())
+            zs = lo + (np.arange(planes) + 0.5) * (hi - lo) / planes
+            layers = slice_on_cluster(cloud, zs, client=c, part_points=part_points, progress=stages)
             wall = time.perf_counter() - t
+            timings = stages.seconds()
             workers_peak = list(c.run(lambda: resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024).values())
-    wall = time.perf_counter() - t if mode == "inprocess" else wall
     flat = {}
     for i, layer in enumerate(layers):
         for j, c in enumerate(layer.contours):
@@ -72,16 +137,22 @@ def one_run(mode: str, n: int, planes: int, workers: int, part_points: int, out:
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     Path(out + ".json").write_text(json.dumps({"mode": mode, "points": n, "planes": planes, "workers": workers,
                                                "wall_s": wall, "driver_peak_bytes": peak,
-                                               "worker_peak_bytes": workers_peak,
+                                               "worker_peak_bytes": workers_peak, "timings_s": timings,
+                                               "source": source,
                                                "contours": sum(len(x.contours) for x in layers)}))
 
 
-def run(mode, n, planes, workers, part_points, tag) -> dict:
+def run(mode, n, planes, workers, part_points, tag, source=None) -> dict:
     out = str(ROOT / "bench" / "results" / f"scale_{tag}")
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     subprocess.run([sys.executable, __file__, "--one", mode, "--points", str(n), "--planes", str(planes),
-                    "--workers", str(workers), "--part-points", str(part_points), "--out", out], check=True)
+                    "--workers", str(workers), "--part-points", str(part_points), "--out", out,
+                    *(["--source", str(source)] if source else [])], check=True)
     return {**json.loads(Path(out + ".json").read_text()), "out": out}
+
+
+def _breakdown(r: dict) -> str:
+    return ", ".join(f"{k} {v:.1f}" for k, v in r["timings_s"].items() if v >= 0.05) + " s"
 
 
 def worst_difference(a: str, b: str) -> float:
@@ -98,22 +169,35 @@ def main() -> None:
     ap.add_argument("--part-points", type=int, default=400_000)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--no-inprocess", action="store_true")
+    ap.add_argument("--from-file", action="store_true",
+                    help="write the cloud to a binary PLY (a chunk at a time) and time reading it too: "
+                         "in-process read_cloud, on the cluster the workers read it (the driver never holds it)")
+    ap.add_argument("--no-weak", action="store_true", help="skip the weak-scaling run")
     ap.add_argument("--one")
     ap.add_argument("--out")
+    ap.add_argument("--source")
     a = ap.parse_args()
     if a.one:
-        one_run(a.one, a.points, a.planes, a.workers, a.part_points, a.out)
+        one_run(a.one, a.points, a.planes, a.workers, a.part_points, a.out, a.source)
         return
     gib = 1024 ** 3
-    cl = run("cluster", a.points, a.planes, a.workers, a.part_points, "cluster")
-    print(f"cluster, {a.workers} workers: {a.points:,} points, {a.planes} planes: {cl['wall_s']:.1f} s, driver peak "
+    source = None
+    if a.from_file:
+        source = ROOT / "bench" / "results" / f"scale_cloud_{a.points}.ply"
+        source.parent.mkdir(parents=True, exist_ok=True)
+        write_cloud(source, a.points)
+    cl = run("cluster", a.points, a.planes, a.workers, a.part_points, "cluster", source)
+    print(f"cluster, {a.workers} workers: {a.points:,} points, {a.planes} planes{' from a file' if source else ''}: "
+          f"{cl['wall_s']:.1f} s ({_breakdown(cl)}), driver peak "
           f"{cl['driver_peak_bytes'] / gib:.2f} GiB, workers' peaks "
           f"{', '.join(f'{w / gib:.2f}' for w in cl['worker_peak_bytes'])} GiB, {cl['contours']} contours")
     if not a.no_inprocess:
-        ip = run("inprocess", a.points, a.planes, a.workers, a.part_points, "inprocess")
-        print(f"in-process: {ip['wall_s']:.1f} s, peak {ip['driver_peak_bytes'] / gib:.2f} GiB; "
+        ip = run("inprocess", a.points, a.planes, a.workers, a.part_points, "inprocess", source)
+        print(f"in-process: {ip['wall_s']:.1f} s ({_breakdown(ip)}), peak {ip['driver_peak_bytes'] / gib:.2f} GiB; "
               f"time ratio cluster / in-process {cl['wall_s'] / ip['wall_s']:.2f} (target <= 1.3); "
               f"worst contour difference {worst_difference(cl['out'], ip['out']):.3g} mm (target <= 1e-6)")
+    if a.no_weak:
+        return
     half = run("cluster", a.points // 2, a.planes // 2, 1, a.part_points, "cluster_half")
     print(f"weak scaling: 1 worker, {a.points // 2:,} points: {half['wall_s']:.1f} s; {a.workers} workers, "
           f"{a.points:,} points: {cl['wall_s']:.1f} s (efficiency {half['wall_s'] / cl['wall_s']:.2f})")
