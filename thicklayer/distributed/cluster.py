@@ -82,10 +82,9 @@ class _Run:
         self._made: tuple[float, list] | None = None
 
     def parts(self) -> list:
-        """The parts at the current halo (made again only when the halo changed). A cloud's parts travel
-        with each task rather than being scattered once: a worker lost with scattered data would take the
-        data with it, while a task's own arguments (or a future's lineage) let the scheduler rerun it
-        elsewhere."""
+        """The parts at the current halo (made again only when the halo changed). They are futures, not
+        scattered data: a worker lost with scattered data would take the data with it, while a future's
+        task lets the scheduler make it again elsewhere."""
         if self._made is None or self._made[0] != self.halo:
             self._made = None  # the old parts go before the new ones are made
             self._made = (self.halo, self.parts_of(self.cuts, self.halo))
@@ -122,6 +121,14 @@ class _Run:
                 return futures, out
             self.halo = snap(max(short) * HALO_GROWTH, 0.0, self.cell, up=True)
             report(progress, f"{stage}: halo widened to {self.halo:.3g} mm", 0, len(futures))
+
+
+def part_count(client, n: int, part_points: int) -> int:
+    """Parts for ``n`` points: about ``part_points`` each, as many as the cluster runs at once or a
+    multiple of that (3 parts on 2 workers take two rounds, 4 parts of 3/4 the size take the time of 3/2)."""
+    slots = sum(w.get("nthreads", 1) for w in client.scheduler_info(n_workers=-1)["workers"].values()) or 1
+    parts = max(1, int(np.ceil(n / part_points)))
+    return int(np.ceil(parts / slots)) * slots
 
 
 def _unless_short(fn, result):
@@ -280,8 +287,23 @@ def _facts_and_parts(cloud, client):
     """The facts of a cloud (a :class:`Cloud`, or one on the cluster:
     :class:`~thicklayer.distributed.files.CloudOnCluster`) and its parts' maker."""
     if isinstance(cloud, Cloud):
-        return _cloud_facts(cloud), lambda cuts, halo: make_parts(cloud, cuts, halo)
+        # each part sent once and held by a worker for every pass (with its k-d tree); a worker lost
+        # with it costs a resending (the scheduler keeps the task that made it)
+        return _cloud_facts(cloud), lambda cuts, halo: _hold(client, make_parts(cloud, cuts, halo))
     return cloud.facts(), cloud.parts_of
+
+
+def _hold(client, parts: list[Part]) -> list:
+    """Futures of ``parts``, each sent once (Dask's warning that a task's arguments are large is about
+    sending them with every task: these are the one sending)."""
+    import dask
+
+    with dask.config.set({"distributed.admin.large-graph-warning-threshold": "1TiB"}):
+        return [client.submit(_held, p, pure=False) for p in parts]
+
+
+def _held(part: Part) -> Part:
+    return part
 
 
 def slice_cloud_on_cluster(cloud: Cloud, *, layer_height: float | None = None, layers: int | None = None,
@@ -305,7 +327,7 @@ def _slice(client, facts: _Facts, parts_of, z_values: np.ndarray, given: SlicePa
     if n < 30:
         raise InputError(f"{facts.source}: only {n} points; at least 30 are needed to slice")
     z = facts.z_sample
-    n_parts = max(1, int(np.ceil(n / part_points)))
+    n_parts = part_count(client, n, part_points)
     zmin, zmax = float(facts.lo[2]), float(facts.hi[2])
     extent = zmax - zmin
     # pass 1: the sample statistics, with no voter grid yet (cuts anywhere)

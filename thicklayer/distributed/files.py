@@ -50,7 +50,7 @@ from ..core.io import (
 )
 from ..errors import InputError
 from ..progress import ProgressFn, report
-from .cluster import HALO_GROWTH, _Facts, order_statistics, part_cuts
+from .cluster import HALO_GROWTH, _Facts, order_statistics, part_count, part_cuts
 from .parts import HaloTooSmall, Part, guarded
 
 #: Heights each piece puts in the sample the parts' cuts are the quantiles of.
@@ -327,7 +327,7 @@ def read_on_cluster(path, client, units: str = "mm", axis="z", recenter="auto", 
     zb_lo, zb_hi = min(s["zb_lo"] for s in has), max(s["zb_hi"] for s in has)
     # cleaning, part by part along the build height
     measure = bool(outliers) and n_fin > 4 * ISOLATED_K  # the mean distances (used if the kept are that many)
-    cuts = _cuts(zb, max(1, int(np.ceil(n_fin / part_points))), zb_lo, zb_hi)
+    cuts = _cuts(zb, part_count(c, n_fin, part_points), zb_lo, zb_hi)
     centre = 0.5 * (lo_in + hi_in)
     halo = 1e-3 * float(np.linalg.norm(hi_in - lo_in)) + 1e-9
     while True:

@@ -73,6 +73,17 @@ class Part:
     def cloud(self) -> Cloud:
         return Cloud(points=self.points, views=self.views, normals=self.normals, source=self.source)
 
+    def tree(self) -> cKDTree:
+        """The k-d tree of the part's points, built once: a part held on a worker (a future) answers
+        every pass from one tree."""
+        tree = self.__dict__.get("_tree")
+        if tree is None:
+            tree = self.__dict__["_tree"] = cKDTree(self.points)
+        return tree
+
+    def __getstate__(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if k != "_tree"}  # rebuilt where it is needed
+
 
 @dataclass(frozen=True)
 class WholeCloud:
@@ -111,7 +122,7 @@ def guarded(task, part: Part, *args):
 def sample_stats(part: Part, spacing_at: np.ndarray, noise_at: np.ndarray, k: int = 30):
     """The nearest-neighbour distances of the spacing sample and the local fits of the noise sample,
     for the sample points in this part's core (``*_at``: their positions in ``part.points``)."""
-    tree = cKDTree(part.points)
+    tree = part.tree()
     d = nearest_distances(part.points, tree, spacing_at)
     z = part.points[:, 2]
     if len(spacing_at):
@@ -136,7 +147,7 @@ def core_radii(part: Part, k: int, cell: float, origin: np.ndarray, reduce: bool
     """Neighbourhood radii (distance to the k-th nearest point, the surfels' radius) of the core's voters."""
     voters = voxel_subsample(part.points, cell, origin, reduce)
     voters = voters[part.core()[voters]]
-    tree = cKDTree(part.points)
+    tree = part.tree()
     r = np.maximum(tree.query(part.points[voters], k=k)[0][:, -1], 1e-12)
     z = part.points[voters, 2]
     if len(r):
@@ -155,7 +166,7 @@ class PartSlicer(Slicer):
         self._given = whole.params
         self.timings = {}
         pts = self.cloud.points
-        self.tree = cKDTree(pts)
+        self.tree = part.tree()
         self.spacing, self.spacing90 = whole.spacing, whole.spacing90
         self.noise, self.noise_tail = whole.noise, whole.noise_tail
         self.params, self.robust = whole.params, whole.robust
