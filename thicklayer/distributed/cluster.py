@@ -15,6 +15,7 @@ contour: three light passes over the parts measure what the slicer derives from 
 
 from __future__ import annotations
 
+import math
 import time
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass
@@ -131,6 +132,14 @@ def part_count(client, n: int, part_points: int) -> int:
     return int(np.ceil(parts / slots)) * slots
 
 
+def _reach_guess(spacing90: float, k: int) -> float:
+    """A halo for the voter grid's passes likely to be the contours' too (the neighbourhoods' surfels are
+    kept with the parts only while the parts stay): about what the band and twice the widest
+    neighbourhoods reach on a surface sampled at ``spacing90``, whose k-neighbourhoods have a radius of
+    about ``spacing90 sqrt(k / pi) / 0.55``. Too small costs remaking the parts, not the result."""
+    return 5.0 * spacing90 * math.sqrt(k / math.pi)
+
+
 def _unless_short(fn, result):
     return result if isinstance(result, HaloTooSmall) else fn(result)
 
@@ -191,8 +200,8 @@ def _positions(part: Part, global_sorted: np.ndarray) -> np.ndarray:
     return pos[part.core()[pos]]
 
 
-def _core_radii_sorted(part: Part, k: int, cell: float, origin: np.ndarray, reduce: bool) -> np.ndarray:
-    return _sorted(core_radii(part, k, cell, origin, reduce))
+def _core_radii_sorted(part: Part, k: int, cell: float, origin: np.ndarray, reduce: bool, fit) -> np.ndarray:
+    return _sorted(core_radii(part, k, cell, origin, reduce, fit))
 
 
 def _sample_statistics(stats: list, n_spacing: int, n_noise: int) -> tuple[float, float, float, float]:
@@ -345,10 +354,12 @@ def _slice(client, facts: _Facts, parts_of, z_values: np.ndarray, given: SlicePa
     cell, origin = params.voter_spacing, np.asarray(facts.lo, float)
     # pass 2: the voter grid (parts cut on it from now on)
     run = _Run(client, parts_of, part_cuts(z, n_parts, cell, float(origin[2]), zmin, zmax),
-               halo=snap(max(run.halo, 2.0 * params.separation), 0.0, cell, up=True), cell=cell)
+               halo=snap(max(run.halo, 2.0 * params.separation, _reach_guess(spacing90, params.neighbours)), 0.0, cell,
+                         up=True), cell=cell)
     voxels = sum(run.map(core_voxels, lambda i: (cell, origin), progress, "voter grid"))
     reduce = bool(cell > 0) and not voxels > 0.8 * n
-    radii, sizes = run.map_kept(_core_radii_sorted, lambda i: (params.neighbours, cell, origin, reduce),
+    fit = None if facts.views and params.incidence_power > 0 else (params.attenuation, params.ridge, robust)
+    radii, sizes = run.map_kept(_core_radii_sorted, lambda i: (params.neighbours, cell, origin, reduce, fit),
                                 _extent, progress, "neighbourhoods")
     voters = sum(e["n"] for e in sizes)
     r_mid = np.array(order_statistics(client, radii, sizes, sorted({(voters - 1) // 2, voters // 2}))

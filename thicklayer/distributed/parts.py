@@ -15,7 +15,7 @@ decision), and part boundaries lie on it, so no voxel is split between two parts
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -23,6 +23,7 @@ from scipy.spatial import cKDTree
 from ..core.checks import check_surface_like
 from ..core.slicer import SliceParams, Slicer, voxel_firsts, voxel_subsample
 from ..core.stats import local_fit_residuals, nearest_distances
+from ..core.surfels import Surfels, fit_surfels
 from ..core.types import Cloud, Layer
 
 
@@ -82,7 +83,7 @@ class Part:
         return tree
 
     def __getstate__(self) -> dict:
-        return {k: v for k, v in self.__dict__.items() if k != "_tree"}  # rebuilt where it is needed
+        return {k: v for k, v in self.__dict__.items() if k not in ("_tree", "_surfels")}  # made where needed
 
 
 @dataclass(frozen=True)
@@ -143,16 +144,41 @@ def core_voxels(part: Part, cell: float, origin: np.ndarray) -> int:
     return len(core) if first is None else len(first)
 
 
-def core_radii(part: Part, k: int, cell: float, origin: np.ndarray, reduce: bool) -> np.ndarray:
-    """Neighbourhood radii (distance to the k-th nearest point, the surfels' radius) of the core's voters."""
+def core_radii(part: Part, k: int, cell: float, origin: np.ndarray, reduce: bool, fit: tuple | None = None) -> np.ndarray:
+    """Neighbourhood radii (distance to the k-th nearest point, the surfels' radius) of the core's voters.
+
+    ``fit`` = (attenuation, ridge, robust): fit the surfels of all the part's voters on the way (their
+    radii are these), kept with the part for its contours (:class:`PartSlicer`), so that the
+    neighbourhoods are searched once. Not for incidence-weighted surfels (their weights need more).
+    """
     voters = voxel_subsample(part.points, cell, origin, reduce)
-    voters = voters[part.core()[voters]]
-    tree = part.tree()
-    r = np.maximum(tree.query(part.points[voters], k=k)[0][:, -1], 1e-12)
-    z = part.points[voters, 2]
+    in_core = part.core()[voters]
+    if fit is None:
+        core = voters[in_core]
+        r = np.maximum(part.tree().query(part.points[core], k=k)[0][:, -1], 1e-12)
+    else:
+        surfels = fit_surfels(part.points, k=k, attenuation=fit[0], ridge=fit[1], tree=part.tree(),
+                              centres=None if len(voters) == len(part.points) else voters, workers=1,
+                              robust=fit[2])
+        part.__dict__["_surfels"] = ((cell, tuple(np.asarray(origin, float)), reduce, k, tuple(fit)), surfels)
+        core, r = voters[in_core], surfels.radius[in_core]
+    z = part.points[core, 2]
     if len(r):
         part.check_reach(float((z - r).min()), float((z + r).max()))
     return r
+
+
+def _kept_surfels(part: Part, whole: WholeCloud, keep: np.ndarray) -> Surfels | None:
+    """The surfels :func:`core_radii` fitted to the part's voters ``keep`` (a mask), if it fitted them
+    with these parameters."""
+    cached = part.__dict__.get("_surfels")
+    p = whole.params
+    key = (p.voter_spacing, tuple(np.asarray(whole.origin, float)), whole.reduce, p.neighbours,
+           (p.attenuation, p.ridge, whole.robust))
+    if cached is None or cached[0] != key:
+        return None
+    s = cached[1]
+    return Surfels(*(getattr(s, f.name)[keep] for f in fields(Surfels)))
 
 
 class PartSlicer(Slicer):
@@ -176,7 +202,10 @@ class PartSlicer(Slicer):
         self._surfel_area = whole.surfel_area
         voters = voxel_subsample(pts, whole.params.voter_spacing, whole.origin, whole.reduce)
         vz = pts[voters, 2]
-        self.voters = voters[(vz >= z_low - 2 * whole.band) & (vz <= z_high + 2 * whole.band)]
+        keep = (vz >= z_low - 2 * whole.band) & (vz <= z_high + 2 * whole.band)
+        self.voters = voters[keep]
+        if self.point_weights is None:
+            self._surfels = _kept_surfels(part, whole, keep)
         self._order = np.argsort(pts[self.voters, 2], kind="stable")
         self._zsorted = pts[self.voters[self._order], 2]
 
