@@ -44,6 +44,10 @@ def cloud_points(n: int, seed: int = 0) -> np.ndarray:
     return Torus(55.0, 25.0, axis="x").sample(n, noise=0.02, seed=seed)
 
 
+#: ``--read-only``: the cluster run stops after reading and cleaning the file (for a cloud too large
+#: to slice in the time there is; its figures are then those of the reading alone).
+READ_ONLY = "--read-only" in sys.argv
+
 #: Points generated and written at a time by :func:`write_cloud` (the driver never holds more).
 WRITE_CHUNK = 1_000_000
 
@@ -124,7 +128,8 @@ def one_run(mode: str, n: int, planes: int, workers: int, part_points: int, out:
                 stages = Stages()
             lo, hi = (cloud.lo[2], cloud.hi[2]) if source else (cloud.points[:, 2].min(), cloud.points[:, 2].max())
             zs = lo + (np.arange(planes) + 0.5) * (hi - lo) / planes
-            layers = slice_on_cluster(cloud, zs, client=c, part_points=part_points, progress=stages)
+            layers = [] if READ_ONLY else slice_on_cluster(cloud, zs, client=c, part_points=part_points,
+                                                           progress=stages)
             wall = time.perf_counter() - t
             timings = stages.seconds()
             workers_peak = list(c.run(lambda: resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024).values())
@@ -147,7 +152,8 @@ def run(mode, n, planes, workers, part_points, tag, source=None) -> dict:
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     subprocess.run([sys.executable, __file__, "--one", mode, "--points", str(n), "--planes", str(planes),
                     "--workers", str(workers), "--part-points", str(part_points), "--out", out,
-                    *(["--source", str(source)] if source else [])], check=True)
+                    *(["--source", str(source)] if source else []), *(["--read-only"] if READ_ONLY else [])],
+                   check=True)
     return {**json.loads(Path(out + ".json").read_text()), "out": out}
 
 
@@ -173,6 +179,8 @@ def main() -> None:
                     help="write the cloud to a binary PLY (a chunk at a time) and time reading it too: "
                          "in-process read_cloud, on the cluster the workers read it (the driver never holds it)")
     ap.add_argument("--no-weak", action="store_true", help="skip the weak-scaling run")
+    ap.add_argument("--read-only", action="store_true", help="with --from-file: the cluster only reads and "
+                                                             "cleans the file (no slicing, no in-process run)")
     ap.add_argument("--one")
     ap.add_argument("--out")
     ap.add_argument("--source")
@@ -191,12 +199,12 @@ def main() -> None:
           f"{cl['wall_s']:.1f} s ({_breakdown(cl)}), driver peak "
           f"{cl['driver_peak_bytes'] / gib:.2f} GiB, workers' peaks "
           f"{', '.join(f'{w / gib:.2f}' for w in cl['worker_peak_bytes'])} GiB, {cl['contours']} contours")
-    if not a.no_inprocess:
+    if not a.no_inprocess and not a.read_only:
         ip = run("inprocess", a.points, a.planes, a.workers, a.part_points, "inprocess", source)
         print(f"in-process: {ip['wall_s']:.1f} s ({_breakdown(ip)}), peak {ip['driver_peak_bytes'] / gib:.2f} GiB; "
               f"time ratio cluster / in-process {cl['wall_s'] / ip['wall_s']:.2f} (target <= 1.3); "
               f"worst contour difference {worst_difference(cl['out'], ip['out']):.3g} mm (target <= 1e-6)")
-    if a.no_weak:
+    if a.no_weak or a.read_only:
         return
     half = run("cluster", a.points // 2, a.planes // 2, 1, a.part_points, "cluster_half")
     print(f"weak scaling: 1 worker, {a.points // 2:,} points: {half['wall_s']:.1f} s; {a.workers} workers, "

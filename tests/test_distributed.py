@@ -134,3 +134,22 @@ def test_slice_command_on_a_local_cluster_writes_the_in_process_contours(capsys,
         for ca, cb in zip(la["contours"], lb["contours"]):
             assert ca["closed"] == cb["closed"] and ca["hole"] == cb["hole"]
             assert np.abs(np.array(ca["control_points"]) - np.array(cb["control_points"])).max() <= 1e-6
+
+
+def test_the_contours_pass_takes_the_surfels_the_neighbourhoods_pass_fitted(monkeypatch):
+    """Workers in this process (threads), so that the slicer's own surfel fitting can be counted: the
+    parts keep the surfels their neighbourhoods pass fitted, and slicing their planes fits none again."""
+    import thicklayer.core.slicer as slicer_module
+
+    cloud = cloud_from_array(_tilted_torus(12000, 0.0, 9), recenter=False)
+    z = cloud.points[:, 2]
+    planes = np.linspace(z.min() + 1.0, z.max() - 1.0, 15)
+    ref = Slicer(cloud).slice_at(planes, workers=1)
+    fits = []
+    real = slicer_module.fit_surfels
+    monkeypatch.setattr(slicer_module, "fit_surfels", lambda *a, **k: fits.append(1) or real(*a, **k))
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
+                                  dashboard_address=":0") as cluster, distributed.Client(cluster) as c:
+        got = slice_on_cluster(cloud, planes, client=c, part_points=3000)
+    assert fits == []
+    _same_layers(ref, got)
