@@ -130,3 +130,33 @@ def test_the_driver_holds_a_fraction_of_a_file_sliced_on_the_cluster(client, tmp
         tracemalloc.stop()
     assert len(cloud) == n and len(layers) == 1 and len(layers[0].contours) == 2  # the torus's two loops
     assert peak < 0.6 * size, f"driver peak {peak / 1e6:.2f} MB for a {size / 1e6:.1f} MB cloud"
+
+
+@pytest.mark.slow
+def test_a_worker_killed_while_slicing_a_file_costs_a_rereading_not_the_run(tmp_path):
+    """SIGKILL one of two worker processes during the neighbourhoods pass: the pieces of the file it
+    held are read again by the scheduler's retry, and the contours are still the in-process ones."""
+    import os
+    import signal
+
+    pts, _ = _dirty(12000, 6)
+    path = tmp_path / "c.ply"
+    write_ply(path, pts, fmt="binary_little_endian", dtype="f8", after=False)
+    ref_cloud = read_cloud(path, units="m")
+    z = ref_cloud.points[:, 2]
+    planes = np.linspace(z.min() + 1.0, z.max() - 1.0, 12)
+    ref = Slicer(ref_cloud).slice_at(planes, workers=1)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, memory_limit="1GiB",
+                                  dashboard_address=":0") as cluster, distributed.Client(cluster) as c:
+        pids = list(c.run(os.getpid).values())
+        killed = []
+
+        def progress(stage, done, total):
+            if stage == "neighbourhoods" and not killed:
+                os.kill(pids[0], signal.SIGKILL)
+                killed.append(stage)
+
+        cloud = read_on_cluster(path, c, units="m", chunk_rows=2000, part_points=3000)
+        got = slice_on_cluster(cloud, planes, client=c, part_points=3000, progress=progress)
+    assert killed
+    _same_layers(ref, got)
