@@ -45,9 +45,21 @@ WRITERS = {
     "pcd-ascii": lambda p, pts, nrm: write_pcd(p, pts, nrm, mode="ascii", viewpoint="5 6 7 1 0 0 0"),
     "pcd-binary": lambda p, pts, nrm: write_pcd(p, pts, nrm, mode="binary", dtype="f8"),
     "las": lambda p, pts, nrm: p.write_bytes(las_bytes(pts)),
+    "laz": lambda p, pts, nrm: _write_laz(p, pts),
 }
 EXT = {"ply-ascii": ".ply", "ply-le": ".ply", "ply-be": ".ply", "xyz": ".xyz", "csv-header": ".csv",
-       "pcd-ascii": ".pcd", "pcd-binary": ".pcd", "las": ".las"}
+       "pcd-ascii": ".pcd", "pcd-binary": ".pcd", "las": ".las", "laz": ".laz"}
+
+
+def _write_laz(path, pts):
+    """A LAZ (laspy with its lazrs backend): pieces are found by seeking into the compressed points."""
+    import laspy
+
+    head = laspy.LasHeader(point_format=3, version="1.2")
+    head.scales, head.offsets = [0.001] * 3, [0.0] * 3
+    las = laspy.LasData(head)
+    las.x, las.y, las.z = pts.T
+    las.write(str(path))
 
 
 @pytest.mark.parametrize("kind", list(WRITERS))
