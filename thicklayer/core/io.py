@@ -1464,8 +1464,9 @@ class Chunk(NamedTuple):
     lines of numbers from byte ``start``, PLY/PCD ASCII), ``"xyz"`` (the XYZ rows between bytes
     ``start`` and ``end``), ``"las"`` (points ``first_row`` on, through laspy) or ``"whole"`` (the
     file through its whole-file reader: E57, .conf, LZF-compressed PCD, PLY vertices with lists,
-    UTF-16/32 text). ``first_row``: the file's index of the piece's first point; ``line``: the file's
-    line number at byte ``start``; ``end`` -1: the file's end.
+    UTF-16/32 text). ``first_row``: the file's index of the piece's first point (-1 for XYZ, whose
+    blank and comment lines are known only once read); ``line``: the file's line number at byte
+    ``start``; ``end`` -1: the file's end.
     """
 
     source: str
