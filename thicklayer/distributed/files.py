@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..core.checks import MIN_POINTS, OUTLIER_FACTOR, _positive_int, check_spread, unique_rows
+from ..core.checks import MIN_POINTS, OUTLIER_FACTOR, check_spread, positive_int, unique_rows
 from ..core.io import (
     CHUNK_ROWS,
     MAX_COORDINATE,
@@ -296,7 +296,7 @@ def read_on_cluster(path, client, units: str = "mm", axis="z", recenter="auto", 
     scale = _unit_scale(units, source)
     rotation = build_rotation(axis, source)
     recenter = _recenter_mode(recenter, source)
-    _positive_int(min_points, "min_points", source)
+    positive_int(min_points, "min_points", source)
     _flag(outliers, "outliers", source)
     chunks, plan_notes = chunk_plan(path, chunk_rows)
     c = client
