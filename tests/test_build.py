@@ -188,10 +188,12 @@ def test_a_contour_that_lives_inside_one_slab_is_built_capped(sides):
     Volume: the bisection brackets each end to h / 2 / 2**cap_steps = 0.5 mm, and the slicer loses
     the contour some way before the pole (too few points on a tiny loop): the solid ends about 1 mm
     short of each pole, which leaves out two caps of about pi 1^2 (3 r - 1) / 3 = 11.5 mm^3 each,
-    8.6 % of 4/3 pi 4^3 = 268 mm^3. Curved sides through the sections between: within -12 % and
-    +3 % (measured -2 %). Ruled sides through three sections only (the end at z = -1, the
+    8.6 % of 4/3 pi 4^3 = 268 mm^3. With the implicit check the slicer keeps the loop nearer the
+    pole, and a flat cap up to the bisection's 0.5 mm past it holds at most a disc of radius
+    sqrt(2 r 0.5) = 2 mm and 0.5 mm thick more than the sphere there (6.3 mm^3, 2.3 % a pole).
+    Curved sides through the sections between: within -12 % and +6 % (measured +3.4 %). Ruled sides through three sections only (the end at z = -1, the
     mid-height one at 0 and the end at 5) cut inside the sphere's bulge: measured -34 %, checked
-    within -40 % and +3 %. The large sphere's volume is the one it has built alone (within 1 %)."""
+    within -40 % and +6 %. The large sphere's volume is the one it has built alone (within 1 %)."""
     big = Sphere(30.0).sample(30000, seed=3)
     small = Sphere(4.0).sample(3000, seed=4) + [45.0, 0.0, 2.0]
     part = build_part(cloud_from_array(np.vstack([big, small])), layer_height=16.0, z_start=-30.0 + 6.0,
@@ -208,7 +210,7 @@ def test_a_contour_that_lives_inside_one_slab_is_built_capped(sides):
     small_v, big_v = bodies[0].volume(), bodies[1].volume()
     truth = 4 / 3 * np.pi * 4.0 ** 3
     low = 0.88 if sides == "curved" else 0.60
-    assert low * truth < small_v < 1.03 * truth
+    assert low * truth < small_v < 1.06 * truth
     box = np.asarray(bodies[0].bounding_box())
     assert 40.0 < box[0] and box[3] < 50.0 and a - 1e-6 <= box[2] and box[5] <= b + 1e-6
     alone = build_part(cloud_from_array(big), layer_height=16.0, z_start=-30.0 + 6.0, sides=sides)
@@ -357,15 +359,19 @@ def test_a_cavity_open_to_below_stays_open(gap):
     there, that made a floor 0.47 mm thick and sealed the cavity (a void of 39,600 mm^3, genus -1).
     With a 5 mm gap in the scan of the outer wall at z 3 to 6 mm, the slicer also loses the outer
     contour at z 3.75 to 5.25 (the hole then nests as an outer), and the intermediate section at
-    z 4.5 capped the hole there (void 32,200 mm^3). Now no plane below the rim has a contour (the
-    scan does not cross it): the feet's three contours merge into the wall at z 0.125 (within the
-    bisection's 0.625 mm), and the cavity opens to below from there."""
+    z 4.5 capped the hole there (void 32,200 mm^3). Now no plane below the rim has a contour of
+    the wall (the scan does not cross it there) but each foot keeps its own, and the cavity opens
+    to below from the wall's bottom."""
     part = build_part(cloud_from_array(cup_on_feet(gap), recenter=False), layer_height=10.0, sides="curved")
     assert part.genus == 0
     assert len(part.manifold.decompose()) == 1  # no inner shell
     assert not [n for n in part.notes if "sealed void" in n]
-    merge = [n for n in part.notes if "merge there" in n and "the sides of the 3 below" in n]
-    assert merge, part.notes
+    # the feet are built as three columns up to the wall (r 3 mm: 28.3 mm^2 each); one 10 mm slab
+    # holds them and the wall's bottom, and its curved sides interpolate the feet between their
+    # sections, so 20 % (the merge into the ring at z 0 widens them above z -1)
+    feet = part.manifold.slice(-1.0)
+    assert len(feet.to_polygons()) == 3
+    assert feet.area() == pytest.approx(3 * np.pi * 3.0 ** 2, rel=0.2)
     # the axis of the cup is clear from below the body up to just under the ceiling: the cavity opens
     # to below (its bottom end is where the wall's is, within the slicer's band of about 1 mm)
     assert _axis_clear(part, -3.0, 30.0)

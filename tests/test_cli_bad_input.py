@@ -160,9 +160,9 @@ def test_cloud_in_metres_read_as_millimetres(capsys, clouds, tmp_path):
         assert not (tmp_path / out).exists()
 
 
-@pytest.mark.parametrize("argv, planes", [(["--layers", "3", "--min-weight", "1e9"], 4), (["--layers", "1"], 2)])
+@pytest.mark.parametrize("argv, planes", [(["--layers", "3", "--min-weight", "1e9", "--no-implicit-check"], 4), (["--layers", "1"], 2)])
 def test_build_with_no_contour_says_so(capsys, clouds, tmp_path, argv, planes):
-    """Every contour dropped (by --min-weight), or one slab between the sphere's poles. Before: exit 70
+    """Every contour dropped (by --min-weight, the implicit check off: it would put the loops back), or one slab between the sphere's poles. Before: exit 70
     'internal error: IndexError: list index out of range' from the union of no slabs."""
     line = refused(capsys, tmp_path, "build", clouds.sphere, *argv, "-o", tmp_path / "p.step", code="method")
     assert f"no slab to build: none of the {planes} planes" in line and "use more layers" in line

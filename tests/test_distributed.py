@@ -16,9 +16,12 @@ distributed = pytest.importorskip("distributed")
 
 from thicklayer.core.analytic import Ellipsoid, Torus  # noqa: E402
 from thicklayer.core.io import cloud_from_array  # noqa: E402
-from thicklayer.core.slicer import Slicer  # noqa: E402
+from thicklayer.core.slicer import SliceParams, Slicer  # noqa: E402
 from thicklayer.distributed.cluster import slice_on_cluster  # noqa: E402
 from thicklayer.errors import InputError  # noqa: E402
+
+#: the cluster slices on the votes alone (no implicit check: it orients the whole cloud at once)
+VOTES_ONLY = SliceParams(implicit_check=False)
 
 
 @pytest.fixture(scope="module")
@@ -57,7 +60,7 @@ def test_cluster_contours_are_the_in_process_ones_whatever_the_partitioning(clie
     cloud = cloud_from_array(_tilted_torus(16000, 0.05, 3), recenter=False)
     z = cloud.points[:, 2]
     planes = np.linspace(z.min() + 1.0, z.max() - 1.0, 25)
-    ref = Slicer(cloud).slice_at(planes, workers=1)
+    ref = Slicer(cloud, VOTES_ONLY).slice_at(planes, workers=1)
     assert sum(len(layer.contours) for layer in ref) > 30  # loops to compare, two on the middle planes
     got = slice_on_cluster(cloud, planes, client=client, part_points=part_points)
     _same_layers(ref, got)
@@ -70,7 +73,7 @@ def test_cluster_slicing_of_a_cloud_with_view_directions(client):
     cloud = cloud_from_array(pts, recenter=False)
     cloud.views = views
     planes = np.linspace(-55.0, 55.0, 12)
-    ref = Slicer(cloud).slice_at(planes, workers=1)
+    ref = Slicer(cloud, VOTES_ONLY).slice_at(planes, workers=1)
     _same_layers(ref, slice_on_cluster(cloud, planes, client=client, part_points=3000))
 
 
@@ -80,7 +83,7 @@ def test_a_worker_killed_mid_run_costs_a_retry_not_the_run():
     cloud = cloud_from_array(_tilted_torus(16000, 0.0, 4), recenter=False)
     z = cloud.points[:, 2]
     planes = np.linspace(z.min() + 1.0, z.max() - 1.0, 20)
-    ref = Slicer(cloud).slice_at(planes, workers=1)
+    ref = Slicer(cloud, VOTES_ONLY).slice_at(planes, workers=1)
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, memory_limit="2GiB",
                                   dashboard_address=":0") as cluster, distributed.Client(cluster) as c:
         pids = list(c.run(os.getpid).values())
@@ -123,7 +126,7 @@ def test_slice_command_on_a_local_cluster_writes_the_in_process_contours(capsys,
     for extra in ([], ["--scheduler", "local", "--cluster-workers", "2", "--worker-memory", "1GiB",
                        "--part-points", "3000"]):
         out = tmp_path / f"c{len(docs)}.json"
-        rc = cli.main(["slice", str(f), "--layer-height", "8", "-o", str(out), "-q", *extra])
+        rc = cli.main(["slice", str(f), "--layer-height", "8", "--no-implicit-check", "-o", str(out), "-q", *extra])
         capsys.readouterr()
         assert rc == 0
         docs.append(json.loads(out.read_text()))
@@ -144,7 +147,7 @@ def test_the_contours_pass_takes_the_surfels_the_neighbourhoods_pass_fitted(monk
     cloud = cloud_from_array(_tilted_torus(12000, 0.0, 9), recenter=False)
     z = cloud.points[:, 2]
     planes = np.linspace(z.min() + 1.0, z.max() - 1.0, 15)
-    ref = Slicer(cloud).slice_at(planes, workers=1)
+    ref = Slicer(cloud, VOTES_ONLY).slice_at(planes, workers=1)
     fits = []
     real = slicer_module.fit_surfels
     monkeypatch.setattr(slicer_module, "fit_surfels", lambda *a, **k: fits.append(1) or real(*a, **k))

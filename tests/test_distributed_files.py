@@ -19,10 +19,13 @@ from test_distributed import _same_layers, _tilted_torus  # noqa: E402
 from test_io import write_ply, write_xyz  # noqa: E402
 
 from thicklayer.core.io import read_cloud  # noqa: E402
-from thicklayer.core.slicer import Slicer  # noqa: E402
+from thicklayer.core.slicer import SliceParams, Slicer  # noqa: E402
 from thicklayer.distributed.cluster import slice_on_cluster  # noqa: E402
 from thicklayer.distributed.files import read_on_cluster  # noqa: E402
 from thicklayer.errors import InputError  # noqa: E402
+
+#: the cluster slices on the votes alone (no implicit check: it orients the whole cloud at once)
+VOTES_ONLY = SliceParams(implicit_check=False)
 
 
 @pytest.fixture(scope="module")
@@ -103,7 +106,7 @@ def test_a_file_sliced_on_the_cluster_gives_the_in_process_contours(client, tmp_
     ref_cloud = read_cloud(path, units="m", axis="y")
     z = ref_cloud.points[:, 2]
     planes = np.linspace(z.min() + 1.0, z.max() - 1.0, 20)
-    ref = Slicer(ref_cloud).slice_at(planes, workers=1)
+    ref = Slicer(ref_cloud, VOTES_ONLY).slice_at(planes, workers=1)
     assert sum(len(layer.contours) for layer in ref) > 20  # two loops on some planes
     cloud = read_on_cluster(path, client, units="m", axis="y", chunk_rows=2500, part_points=5000)
     _same_layers(ref, slice_on_cluster(cloud, planes, client=client, part_points=5000))
@@ -145,7 +148,7 @@ def test_a_worker_killed_while_slicing_a_file_costs_a_rereading_not_the_run(tmp_
     ref_cloud = read_cloud(path, units="m")
     z = ref_cloud.points[:, 2]
     planes = np.linspace(z.min() + 1.0, z.max() - 1.0, 12)
-    ref = Slicer(ref_cloud).slice_at(planes, workers=1)
+    ref = Slicer(ref_cloud, VOTES_ONLY).slice_at(planes, workers=1)
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, memory_limit="1GiB",
                                   dashboard_address=":0") as cluster, distributed.Client(cluster) as c:
         pids = list(c.run(os.getpid).values())

@@ -575,7 +575,7 @@ def _fit_open(pts: np.ndarray, u: np.ndarray, w: np.ndarray, n_poles: int, smoot
 def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight: float,
               pole_spacing: float, close_gaps: bool = False, smooth: float = 1e-4,
               support: Callable[[np.ndarray], np.ndarray] | None = None,
-              crossed: Callable[[np.ndarray], np.ndarray] | None = None) -> list[Contour]:
+              crossed: Callable[[np.ndarray], np.ndarray] | None = None, at_end: bool = False) -> list[Contour]:
     """All contours of one plane from its votes (steps 1 to 4 above).
 
     Separation runs on the cell averages of the votes (cells of
@@ -737,7 +737,7 @@ def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight
                     continue
             contours.append(c)
     contours = nest(contours)
-    return contours if crossed is None else _drop_beyond_ends(contours, crossed)
+    return contours if crossed is None else _drop_beyond_ends(contours, crossed, at_end)
 
 
 def _sharp_corners(smooth_fit: Contour, cpos: np.ndarray, cu: np.ndarray, cwt: np.ndarray, votes: np.ndarray,
@@ -756,7 +756,7 @@ def _sharp_corners(smooth_fit: Contour, cpos: np.ndarray, cu: np.ndarray, cwt: n
                            heavy=cwt >= 0.1 * np.median(cwt), length=smooth_fit.length())
 
 
-def _drop_beyond_ends(contours: list[Contour], crossed) -> list[Contour]:
+def _drop_beyond_ends(contours: list[Contour], crossed, at_end: bool = False) -> list[Contour]:
     """No contour that runs past the end of the scanned surface.
 
     Past a flat end face (the plane 0.1-0.5 mm below a drum's base, or just
@@ -767,10 +767,17 @@ def _drop_beyond_ends(contours: list[Contour], crossed) -> list[Contour]:
     along which fewer than ``CROSSED_SHARE`` of the points have the scan on
     both sides is dropped: a hole of that kind (above a cavity's ceiling)
     with anything inside it; an outer one alone (what it enclosed is nested
-    again).
+    again). On a plane within a vote band of the scan's lowest or highest
+    point (``at_end``) there is no scan beyond to cross: an outer contour
+    the scan does not cross is the end face's section (a wavy base dipping
+    below the plane), and the end slab needs it; it stays unless every outer
+    one is of that kind.
     """
     share = [float(crossed(c.sample(64)).mean()) for c in contours]  # a share to 1 in 64 is enough
     gone = {i for i, c in enumerate(contours) if share[i] < CROSSED_SHARE}
+    outer = [i for i, c in enumerate(contours) if not c.hole]
+    if at_end and outer and not all(i in gone for i in outer):
+        gone = {i for i in gone if contours[i].hole}  # the end face's own section stays
     if not gone:
         return contours
     holes = {i for i in gone if contours[i].hole}

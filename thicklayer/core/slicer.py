@@ -411,13 +411,19 @@ class Slicer:
         contours = fit_layer(votes, separation=p.separation, min_feature=p.min_feature,
                              min_weight=p.min_weight, pole_spacing=p.pole_spacing,
                              close_gaps=p.close_gaps, smooth=p.smooth, support=self._support(z),
-                             crossed=self._crossed(z))
-        if p.implicit_check and not notes:
+                             crossed=self._crossed(z), at_end=self._at_end(z))
+        if p.implicit_check and not notes and not self._at_end(z):
             # (a plane through a near-horizontal face: the section there is set by the scan's
-            # noise, for the zero level as for the votes; the note says so, and nothing is changed)
+            # noise, for the zero level as for the votes; the note says so, and nothing is changed;
+            # nor within a band of the scan's ends, where the end slab takes the end face's section)
             contours = self._reconciled(contours, z)
         t2 = time.perf_counter()
         return contours, (votes if keep_votes else None), notes, t1 - t0, t2 - t1
+
+    def _at_end(self, z: float) -> bool:
+        """Whether the plane ``z`` lies within a vote band of the scan's lowest or highest point."""
+        zs = self._zsorted
+        return bool(len(zs)) and (z - zs[0] < self.band or zs[-1] - z < self.band)
 
     def _reconciled(self, contours, z: float):
         """The plane's voted contours checked against the implicit surface (:func:`reconcile`)."""

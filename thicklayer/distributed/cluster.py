@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 import time
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
@@ -288,7 +288,10 @@ def slice_on_cluster(cloud: Cloud, z_values, params: SliceParams | None = None, 
         raise InputError(f"part_points must be a whole number >= 1000, got {part_points!r}")
     with cluster_client(scheduler, workers, memory_limit, client) as c:
         facts, parts_of = _facts_and_parts(cloud, c)
-        return _slice(c, facts, parts_of, z_values, params or SliceParams(), part_points, progress,
+        # the implicit check orients the surfels of the whole cloud at once (one spanning tree);
+        # a part cannot, so the cluster slices on the votes alone (the parameters say so)
+        given = replace(params or SliceParams(), implicit_check=False)
+        return _slice(c, facts, parts_of, z_values, given, part_points, progress,
                       {} if resolved is None else resolved)
 
 
