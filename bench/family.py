@@ -565,7 +565,7 @@ def _half(s: dict | None) -> str:
             f"{s['open_contours']:>5}{s['missing_loops'] + s['missing_layers']:>5}{s['seconds']:>6.1f}")
 
 
-HEAD = (f"{'#':>6} {'case':<50}{'points':>7}{'noise':>6} |{'thicklayer: c→t p95':>20}{'max':>7}{'t→c p95':>8}"
+HEAD = (f"{'#':>6} {'case':<50}{'points':>7}{'noise':>7} |{'thicklayer: c→t p95':>20}{'max':>7}{'t→c p95':>8}"
         f"{'max':>7}{'open':>5}{'miss':>5}{'s':>6} |{'peer: c→t p95':>14}{'max':>7}{'t→c p95':>8}{'max':>7}"
         f"{'open':>5}{'miss':>5}{'s':>6} |{'×p95':>6}{'×max':>6}  target")
 
@@ -582,8 +582,8 @@ def row(e: dict) -> str:
     for who, s in (("thicklayer", tl), ("peer", pe)):
         if s and s.get("error"):
             tag += f"; {who} refused: {s['error'][:80]}"
-    noise = "-" if e["noise"] is None else f"{e['noise']:.2f}"
-    return (f"{e['index']!s:>6} {d:<50}{e['n']:>7}{noise:>6} |{_half(tl)}{'':>6} |{_half(pe)}{'':>1} |"
+    noise = "-" if e["noise"] is None else f"{e['noise']:.3f}"
+    return (f"{e['index']!s:>6} {d:<50}{e['n']:>7}{noise:>7} |{_half(tl)}{'':>6} |{_half(pe)}{'':>1} |"
             f"{rp:>6}{rm:>6}  {tag}")
 
 
@@ -602,6 +602,23 @@ def distribution(entries: list[dict], method: str, label: str) -> list[str]:
                f"{sum(g['missing_loops'] for g in got)}, missing planes {sum(g['missing_layers'] for g in got)}, "
                f"cases with an open contour {sum(g['open_contours'] > 0 for g in got)}")
     return out
+
+
+def by_kind(cases: list[dict]) -> list[str]:
+    """Per kind of shape: cases, the larger of the two ways' max (median and worst over cases), targets met."""
+    lines = [f"{'kind':<14}{'cases':>6}{'tl max med':>11}{'worst':>9}{'peer max med':>13}{'worst':>9}"
+             f"{'target met':>11}{'>= peer':>8}"]
+    for kind in dict.fromkeys(e["kind"] for e in cases):
+        sel = [e for e in cases if e["kind"] == kind]
+        mx = [max(_fin(e["thicklayer"]["max"]), _fin(e["thicklayer"]["ref_to_contour_max"])) for e in sel]
+        pm = [max(_fin(e["poisson"]["max"]), _fin(e["poisson"]["ref_to_contour_max"])) for e in sel if "poisson" in e]
+        judged = [e["meets_target"] for e in sel if e["meets_target"] is not None]
+        vs = [max(peer_ratios(e["thicklayer"], e["poisson"])) <= 1 for e in sel if "poisson" in e]
+        lines.append(f"{kind:<14}{len(sel):>6}{np.median(mx):>11.3f}{max(mx):>9.3f}"
+                     + (f"{np.median(pm):>13.3f}{max(pm):>9.3f}" if pm else f"{'-':>13}{'-':>9}")
+                     + f"{f'{sum(judged)}/{len(judged)}' if judged else '-':>11}"
+                     + f"{f'{sum(vs)}/{len(vs)}' if vs else '-':>8}")
+    return lines
 
 
 def peer_summary(cases: list[dict]) -> list[str]:
@@ -673,6 +690,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--real", action=argparse.BooleanOptionalAction, default=None,
                     help="include the real cases (bunny scans, rocker arm); default: on, off with --quick")
     ap.add_argument("--no-peer", action="store_true")
+    ap.add_argument("--cached-peer", action="store_true",
+                    help="the peer only where its contours are cached already (no new Poisson runs)")
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
     size = "quick" if args.quick else "full"
@@ -716,9 +735,11 @@ def main(argv=None) -> dict:
 
                 players, t, _ = poisson_slice(case["points"], case["z"])
                 return {"layers": players, "seconds": t["total"]}
-            peer = _cached(RESULTS / "family-peer" / f"{tag}.pkl", run_peer)
-            e["poisson"] = {**score_case(peer["layers"], case, border), "seconds": peer["seconds"]}
-            e["peer_meets_target"] = meets_target(e["poisson"], e["category"])
+            path = RESULTS / "family-peer" / f"{tag}.pkl"
+            peer = _cached(path, run_peer) if path.exists() or not args.cached_peer else None
+            if peer is not None:
+                e["poisson"] = {**score_case(peer["layers"], case, border), "seconds": peer["seconds"]}
+                e["peer_meets_target"] = meets_target(e["poisson"], e["category"])
         print(row(e), flush=True)
         out["cases"].append(e)
     cases = out["cases"]
@@ -735,6 +756,7 @@ def main(argv=None) -> dict:
                      f"{w['thicklayer']['max']:.3f} t→c {w['thicklayer']['ref_to_contour_max']:.3f} mm"
                      + (f"; worst plane z {wp['z']:.3f}: {wp['contours']} contours ({wp['open']} open)" if wp else ""))
     lines += peer_summary(cases)
+    lines += ["", "by kind (max: the larger of c→t and t→c, mm):"] + by_kind(cases)
     lines += ["", "targets (every case of the category must meet it):"] + target_table(cases)
     lines.append(f"{len(cases)} cases in {time.perf_counter() - t_run:.0f} s")
     print("\n".join(lines))
