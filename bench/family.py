@@ -644,7 +644,8 @@ def target_table(cases: list[dict]) -> list[str]:
             "0.1 mm noise": "noise 0.02-0.1 mm: p95 <= 0.1, max <= 0.5 both ways",
             "merged bunny": "p95 <= 0.2, max <= 1.5 both ways, planes > 2 mm above the base",
             "noise over 0.1 mm": "no absolute target (the peer comparison only)"}
-    lines = [f"{'target':<20}{'what':<70}{'cases':>6}{'thicklayer':>11}{'peer':>6}  verdict  failing (thicklayer)"]
+    lines = [f"{'target':<20}{'what':<70}{'cases':>6}{'thicklayer':>11}{'peer':>6}  verdict  failing (thicklayer)"
+             "   (peer: cases met / cases with the peer)"]
     for cat, what in desc.items():
         sel = [e for e in cases if e["category"] == cat and "thicklayer" in e]
         if not sel:
@@ -655,7 +656,7 @@ def target_table(cases: list[dict]) -> list[str]:
             lines.append(f"{cat:<20}{what:<70}{len(sel):>6}{'-':>11}{'-':>6}  -")
             continue
         fail = [str(e["index"]) for e, ok in zip(sel, tl) if not ok]
-        lines.append(f"{cat:<20}{what:<70}{len(sel):>6}{sum(tl):>11}{sum(pe) if pe else '-':>6}  "
+        lines.append(f"{cat:<20}{what:<70}{len(sel):>6}{sum(tl):>11}{f'{sum(pe)}/{len(pe)}' if pe else '-':>6}  "
                      f"{'PASS' if not fail else 'FAIL'}     {' '.join(fail[:20])}{' ...' if len(fail) > 20 else ''}")
     both = [e for e in cases if "thicklayer" in e and "poisson" in e]
     if both:
