@@ -1,38 +1,66 @@
-"""Randomized benchmark family: shapes nobody tuned the slicer to, exact section truth, the peer beside it.
+"""Randomized benchmark family (issue 14): shapes nobody tuned the slicer to, exact section truth, the peer beside it.
 
 Every case is drawn from ``--seed`` (case ``i`` from ``seed * 1000 + i``, so
-one case can be rerun alone with ``--only i``):
+one case can be rerun alone with ``--only i``). Even cases are CAD parts,
+odd ones smooth shapes, each cycling through its kinds:
 
-* **CAD-like parts** made with CadQuery: boxes with filleted vertical edges
-  and chamfered tops, through holes, rectangular pockets, L-brackets with
-  holes, plates with a boss (and a bore through it), filleted cylinders;
-  largest size 30-300 mm. Half are upright (a random turn about z, possibly
-  upside down: flat faces horizontal, as a shop would slice a bracket) with
-  extra planes 0.1-2 mm from their horizontal faces; half in a random
-  orientation. Clouds are sampled area-uniformly from a fine tessellation of
-  the exact solid (tolerance ``TESS_TOL_MM``, so each point lies within that
-  of the solid), a quarter of them with Gaussian noise along the triangle
-  normal.
+* **CAD-like parts** made with CadQuery: boxes with filleted vertical edges,
+  chamfered tops, rectangular pockets and through holes; L-brackets with an
+  inner fillet and a hole; plates with a filleted boss and a bore; filleted
+  and chamfered cylinders; plates with 2-5 ribs (and a cross rib) with root
+  fillets; turbine-disk-like parts (a hub disk with a bore and 8-18 curved
+  blades, each a spline profile extruded or twisted along the axis). Largest
+  size 30-300 mm (log-uniform), walls at least ``MIN_WALL_MM``. Half are
+  upright (a random turn about z, possibly upside down: flat faces
+  horizontal, as a shop would slice a bracket) with extra planes 0.1-2 mm
+  from their horizontal faces; half in a random orientation. Clouds are
+  sampled area-uniformly from a fine tessellation of the exact solid
+  (tolerance ``TESS_TOL_MM``, so each point lies within that of the solid);
+  70 % clean, 15 % with 0.1 mm and 15 % with 0.02-0.1 mm Gaussian noise
+  along the normal. Truth: the OCCT section of the same solid
+  (``BRepAlgoAPI_Section``), its edges sampled every ``TRUTH_SPACING_MM / 2``
+  and chained into loops.
 * **Smooth shapes**: ellipsoids and tori (:mod:`thicklayer.core.analytic`'s
-  exact area-uniform samplers) with random size, random orientation, noise
-  0-0.2 mm.
+  exact area-uniform samplers; truth in closed form or the OCCT section moved
+  onto the exact curve), superquadrics and blobs (:mod:`implicit`: a
+  superquadric's sampler is exactly area-uniform, a blob's (a smooth union of
+  2-4 spheres) is on the surface but area-uniform only approximately; their
+  truth has no OCCT solid nor closed form and is the marching-squares section
+  of the implicit function with every vertex moved onto the exact curve).
+  Random size and orientation; 30 % clean, 30 % 0.1 mm noise, 40 % 0.02-0.2
+  mm. 35 % have an **open cut**: the points beyond a random plane are removed
+  (a cap of 10-30 % of them), and the truth is trimmed to the kept side, so
+  where the cut crosses a plane the true section is open pieces: an open
+  contour there is the right answer and is not counted, contour samples whose
+  nearest true point is a free end (across the cut) are not scored.
+* **Real** (``--real``, on by default in the full run): the merged bunny scans
+  without view directions against the reference mesh's sections on planes more
+  than ``BUNNY_BASE_CLEARANCE_MM`` above its flat base (scored only where the
+  mesh has surface), the rocker arm's mesh sampled clean and with 0.1 mm
+  noise against its own sections (:func:`real_case`).
 
-The truth at every plane is the OCCT section of the same solid
-(``BRepAlgoAPI_Section``), its edges sampled every ``TRUTH_SPACING_MM`` and
-chained into loops; the scoring is :func:`common.score_against_reference`
-(both ways, by arc length every 0.1 mm; planes within 1 mm of the part's z
-ends are not scored). Every cloud is closed, so every open contour counts
-against the slicer; a true loop is *missing* when more than 10 % of it lies
-over ``MISSING_MM`` from every contour.
+Densities: 20k-400k points (log-uniform; ``--quick``: 20k-60k), 40 planes
+(``--quick``: 16) plus the near-face planes. Scoring:
+:func:`common.score_against_reference`, both ways, by arc length every 0.1 mm;
+planes within 1 mm of the part's z ends are not scored. Open contours count
+only on planes whose truth is closed (:func:`score_case`); a true piece is
+*missing* when more than 10 % of it lies over ``MISSING_MM`` from every
+contour. The end of the report: the distribution over cases (all, CAD,
+smooth, real), the worst case, a by-kind table, the cases where the slicer is
+at least as good as the peer at p95 and at max (both ways) with the worst
+ratios, and the issue's targets (``TARGETS``, :func:`category`) as a
+pass/fail table counting the cases that meet each. A case the slicer refuses
+(a ``ThickLayerError``) fails with infinite figures.
 
 Neither the cases nor the peer (Open3D Screened Poisson, :mod:`peer_poisson`)
-depend on the slicer's code: the cases are kept in
-``bench/results/family-cases/`` and the peer's figures in
-``bench/results/family-peer.json``, per (seed, case, size), and reused.
+depend on the slicer's code: both are cached in ``bench/results/family-cases/``
+and ``bench/results/family-peer/`` (the peer's contours, scored afresh each
+run), keyed by ``FAMILY_VERSION``, seed, case and size, and reused.
 
-    python bench/family.py --seed 1 --cases 60            # the full family
+    python bench/family.py --seed 1                       # 60 cases + the real ones, the peer beside each
     python bench/family.py --quick --cases 24 --no-peer   # small clouds, fewer planes
-    python bench/family.py --quick --only 7               # one case
+    python bench/family.py --quick --only 7,bunny         # some cases
+    python bench/family.py --cached-peer                  # the peer only where it is cached
 """
 
 from __future__ import annotations
