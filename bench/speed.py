@@ -14,7 +14,8 @@ Three measurements per case, each in a fresh process:
   ``import`` (``thicklayer.cli`` and the slicer), ``read`` (parsing the
   file), ``door checks`` (coordinates, duplicates, degenerate clouds,
   isolated points, the frame: ``io._finish``; and the layer-height check),
-  the slicer's own ``stats`` and ``surfels`` (``SliceResult.timings``),
+  the slicer's own ``stats`` and ``surfels`` (``SliceResult.timings``; with
+  view directions the incidence weights are computed within ``surfels``),
   ``voting+fitting`` (the rest of the slicing: the planes, in worker
   processes; the slicer's own voting and fitting figures are CPU time
   summed over the workers and are printed beside it), and ``write`` (the
@@ -56,7 +57,7 @@ CASES = {
     "1M": {"cloud": "torus", "n": 1_000_000, "layers": 200, "target_s": 60.0, "target_peak_gib": 4.0,
            "peer": False},
 }
-STAGES = ("import", "read", "door checks", "stats", "surfels", "incidence", "voting+fitting", "write")
+STAGES = ("import", "read", "door checks", "stats", "surfels", "voting+fitting", "write")
 
 
 def write_ply(path: Path, points) -> Path:
@@ -215,7 +216,8 @@ def stages_child(case: str, out: str) -> dict:
         t[k] = float(result.timings.get(k, 0.0))
     # the planes' voting and fitting run in worker processes: their wall time is the rest of the
     # slicing; the slicer's own figures for them are CPU time summed over the workers
-    t["voting+fitting"] = slicing - sum(t[k] for k in ("stats", "surfels", "incidence"))
+    # (incidence weights are computed within the surfels' timer: part of it, not added to it)
+    t["voting+fitting"] = slicing - t["stats"] - t["surfels"]
     t["voting cpu"] = float(result.timings.get("voting", 0.0))
     t["fitting cpu"] = float(result.timings.get("fitting", 0.0))
     t0 = time.perf_counter()
@@ -355,7 +357,9 @@ def main(argv=None) -> dict:
             startup = tl["wall_s"] - own if own is not None and "wall_s" in tl else float("nan")
             print(f"{'':<7}stages (s): start-up and exit {startup:.2f} (the command's process wall - its own "
                   "in-command wall, same run); one in-process run: "
-                  + ", ".join(f"{k} {s[k]:.2f}" for k in STAGES if k in s and (s[k] or k != "incidence"))
+                  + ", ".join(f"{k} {s[k]:.2f}" + (f" (of which incidence weights {s['incidence']:.2f})"
+                                                      if k == "surfels" and s.get("incidence") else "")
+                              for k in STAGES if k in s)
                   + f" (worker CPU: voting {s['voting cpu']:.2f}, fitting {s['fitting cpu']:.2f}); in-process total "
                     f"{st['in_process_s']:.2f}, process wall of this run {st['wall_s']:.2f}", flush=True)
         else:
