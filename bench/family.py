@@ -696,6 +696,26 @@ def target_table(cases: list[dict]) -> list[str]:
     return lines
 
 
+def summary_lines(cases: list[dict]) -> list[str]:
+    """The end of the report: distributions, worst case, peer comparison, by kind, the targets table."""
+    lines = []
+    for label, sel in (("all", cases), ("CAD", [e for e in cases if e["cad"]]),
+                       ("smooth", [e for e in cases if not e["cad"] and not e["real"]]),
+                       ("real", [e for e in cases if e["real"]])):
+        for method in ("thicklayer", "poisson"):
+            lines += distribution(sel, method, label)
+    if cases:
+        w = max(cases, key=lambda e: max(_fin(e["thicklayer"]["max"]), _fin(e["thicklayer"]["ref_to_contour_max"])))
+        wp = w["thicklayer"]["worst_plane"]
+        lines.append(f"worst case (thicklayer): #{w['index']} {w['desc']} ({w['orient']}), max c→t "
+                     f"{w['thicklayer']['max']:.3f} t→c {w['thicklayer']['ref_to_contour_max']:.3f} mm"
+                     + (f"; worst plane z {wp['z']:.3f}: {wp['contours']} contours ({wp['open']} open)" if wp else ""))
+    lines += peer_summary(cases)
+    lines += ["", "by kind (max: the larger of c→t and t→c, mm):"] + by_kind(cases)
+    lines += ["", "targets (every case of the category must meet it):"] + target_table(cases)
+    return lines
+
+
 # -- running -----------------------------------------------------------------------
 def _cached(path, make):
     """``make()``, pickled to ``path`` the first time and read back afterwards."""
@@ -722,7 +742,17 @@ def main(argv=None) -> dict:
     ap.add_argument("--cached-peer", action="store_true",
                     help="the peer only where its contours are cached already (no new Poisson runs)")
     ap.add_argument("--out", default=None)
+    ap.add_argument("--report", nargs="+", metavar="JSON", default=None,
+                    help="print the summary of saved results (later files' cases replace earlier ones'), run nothing")
     args = ap.parse_args(argv)
+    if args.report:
+        merged = {}
+        for path in args.report:
+            for e in json.loads(open(path).read())["cases"]:
+                merged[str(e["index"])] = e
+        print("\n".join(row(e) for e in merged.values()))
+        print("\n".join(summary_lines(list(merged.values()))))
+        return {"cases": list(merged.values())}
     size = "quick" if args.quick else "full"
     real = (not args.quick) if args.real is None else args.real
     out_path = args.out or str(RESULTS / f"family-{size}-seed{args.seed}.json")
@@ -772,21 +802,7 @@ def main(argv=None) -> dict:
         print(row(e), flush=True)
         out["cases"].append(e)
     cases = out["cases"]
-    lines = []
-    for label, sel in (("all", cases), ("CAD", [e for e in cases if e["cad"]]),
-                       ("smooth", [e for e in cases if not e["cad"] and not e["real"]]),
-                       ("real", [e for e in cases if e["real"]])):
-        for method in ("thicklayer", "poisson"):
-            lines += distribution(sel, method, label)
-    if cases:
-        w = max(cases, key=lambda e: max(_fin(e["thicklayer"]["max"]), _fin(e["thicklayer"]["ref_to_contour_max"])))
-        wp = w["thicklayer"]["worst_plane"]
-        lines.append(f"worst case (thicklayer): #{w['index']} {w['desc']} ({w['orient']}), max c→t "
-                     f"{w['thicklayer']['max']:.3f} t→c {w['thicklayer']['ref_to_contour_max']:.3f} mm"
-                     + (f"; worst plane z {wp['z']:.3f}: {wp['contours']} contours ({wp['open']} open)" if wp else ""))
-    lines += peer_summary(cases)
-    lines += ["", "by kind (max: the larger of c→t and t→c, mm):"] + by_kind(cases)
-    lines += ["", "targets (every case of the category must meet it):"] + target_table(cases)
+    lines = summary_lines(cases)
     lines.append(f"{len(cases)} cases in {time.perf_counter() - t_run:.0f} s")
     print("\n".join(lines))
     out["summary"] = lines
