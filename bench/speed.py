@@ -204,8 +204,8 @@ def stages_child(case: str, out: str) -> dict:
     raw = io._read_any(Path(src), src)
     t["read"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    cloud = io._finish(raw.points, raw.normals, io._unit_scale(f["units"], src), f["units"],
-                       io.build_rotation(f["axis"], src), io._recenter_mode("auto", src), src, MIN_POINTS,
+    cloud = io._finish(raw.points, raw.normals, io.unit_scale(f["units"], src), f["units"],
+                       io.build_rotation(f["axis"], src), io.recenter_mode("auto", src), src, MIN_POINTS,
                        raw.notes, True, raw.views)
     check_layer_height(cloud, None, spec["layers"], axis_name=f["axis"])
     t["door checks"] = time.perf_counter() - t0

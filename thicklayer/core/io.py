@@ -155,11 +155,11 @@ def read_cloud(path, units: str = "mm", axis="z", recenter="auto", min_points: i
         raise InputError(f"read_cloud: path must be a file name (a non-empty str or path-like), got {_shown(path)}",
                          hint="e.g. read_cloud('scan.ply'); for an array of points use cloud_from_array")
     source = str(path)
-    scale = _unit_scale(units, source)
+    scale = unit_scale(units, source)
     rotation = build_rotation(axis, source)
-    recenter = _recenter_mode(recenter, source)
+    recenter = recenter_mode(recenter, source)
     positive_int(min_points, "min_points", source)
-    _flag(outliers, "outliers", source)
+    flag_value(outliers, "outliers", source)
     raw = _read_any(Path(path), source)
     return _finish(raw.points, raw.normals, scale, units, rotation, recenter, source, min_points, raw.notes,
                    outliers, raw.views)
@@ -202,11 +202,11 @@ def cloud_from_array(points, units: str = "mm", axis="z", recenter="auto", sourc
     """
     if not isinstance(source, str):
         raise InputError(f"cloud_from_array: source must be a str (a name for messages), got {_shown(source)}")
-    scale = _unit_scale(units, source)
+    scale = unit_scale(units, source)
     rotation = build_rotation(axis, source)
-    recenter = _recenter_mode(recenter, source)
+    recenter = recenter_mode(recenter, source)
     positive_int(min_points, "min_points", source)
-    _flag(outliers, "outliers", source)
+    flag_value(outliers, "outliers", source)
     pts = as_points(points, source)
     nrm = _per_point(normals, pts, source, "normals", "normal")
     vws = _per_point(views, pts, source, "views", "view direction")
@@ -355,7 +355,7 @@ def _finish(pts, nrm, scale, units, rotation, recenter, source, min_points, note
     if not np.array_equal(rotation, np.eye(3)):  # directions turn with the points, unshifted
         p, nrm, views = (None if a is None else a @ rotation.T for a in (p, nrm, views))
     return Cloud(points=np.ascontiguousarray(p), rotation=rotation, offset=offset, normals=nrm, views=views,
-                 source=source, units=_canonical_unit(units, source), notes=notes)
+                 source=source, units=canonical_unit(units, source), notes=notes)
 
 
 def _unit_rows(vec, keep: np.ndarray, what: str, notes: list[str]) -> np.ndarray | None:
@@ -371,7 +371,7 @@ def _unit_rows(vec, keep: np.ndarray, what: str, notes: list[str]) -> np.ndarray
     return vec / length[:, None]
 
 
-def _canonical_unit(units, source) -> str:
+def canonical_unit(units, source) -> str:
     u = str(units).strip().lower()
     u = _UNIT_ALIASES.get(u, u)
     if u not in UNIT_SCALE:
@@ -380,17 +380,17 @@ def _canonical_unit(units, source) -> str:
     return u
 
 
-def _unit_scale(units, source) -> float:
-    return UNIT_SCALE[_canonical_unit(units, source)]
+def unit_scale(units, source) -> float:
+    return UNIT_SCALE[canonical_unit(units, source)]
 
 
-def _flag(value, name: str, source: str) -> bool:
+def flag_value(value, name: str, source: str) -> bool:
     if not isinstance(value, (bool, np.bool_)):
         raise InputError(f"{source}: {name} must be True or False, got {_shown(value)}")
     return bool(value)
 
 
-def _recenter_mode(recenter, source):
+def recenter_mode(recenter, source):
     if isinstance(recenter, (bool, np.bool_)):
         return bool(recenter)
     if isinstance(recenter, str) and recenter.strip().lower() == "auto":

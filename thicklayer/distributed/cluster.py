@@ -221,7 +221,7 @@ def _stats_at(part: Part, spacing_sorted: np.ndarray, noise_sorted: np.ndarray):
 
 
 @dataclass(frozen=True)
-class _Facts:
+class ClusterFacts:
     """What the driver knows of a whole cloud: the count, the build-frame bounds, a sample of heights
     (the parts' cuts are its quantiles), whether there are view directions, the name."""
 
@@ -233,9 +233,9 @@ class _Facts:
     source: str
 
 
-def _cloud_facts(cloud: Cloud) -> _Facts:
+def _cloud_facts(cloud: Cloud) -> ClusterFacts:
     pts = cloud.points
-    return _Facts(len(pts), pts.min(axis=0), pts.max(axis=0), pts[:, 2], cloud.views is not None, cloud.source)
+    return ClusterFacts(len(pts), pts.min(axis=0), pts.max(axis=0), pts[:, 2], cloud.views is not None, cloud.source)
 
 
 @contextmanager
@@ -333,7 +333,7 @@ def slice_cloud_on_cluster(cloud: Cloud, *, layer_height: float | None = None, l
                        timings={"total": time.perf_counter() - t})
 
 
-def _slice(client, facts: _Facts, parts_of, z_values: np.ndarray, given: SliceParams, part_points: int,
+def _slice(client, facts: ClusterFacts, parts_of, z_values: np.ndarray, given: SliceParams, part_points: int,
            progress: ProgressFn, resolved: dict) -> list[Layer]:
     n = facts.n
     if n < 30:

@@ -40,17 +40,17 @@ from ..core.io import (
     CHUNK_ROWS,
     MAX_COORDINATE,
     RECENTER_DISTANCE,
-    _canonical_unit,
-    _flag,
-    _recenter_mode,
-    _unit_scale,
     build_rotation,
+    canonical_unit,
     chunk_plan,
+    flag_value,
     read_chunk,
+    recenter_mode,
+    unit_scale,
 )
 from ..errors import InputError
 from ..progress import ProgressFn, report
-from .cluster import HALO_GROWTH, _Facts, order_statistics, part_count, part_cuts
+from .cluster import HALO_GROWTH, ClusterFacts, order_statistics, part_count, part_cuts
 from .parts import HaloTooSmall, Part, guarded
 
 #: Heights each piece puts in the sample the parts' cuts are the quantiles of.
@@ -270,8 +270,8 @@ class CloudOnCluster:
         return {"source": self.source, "units": self.units, "rotation": self.rotation.tolist(),
                 "offset_mm": self.offset.tolist()}
 
-    def facts(self) -> _Facts:
-        return _Facts(self.n, self.lo, self.hi, self.z_sample, self.has_views, self.source)
+    def facts(self) -> ClusterFacts:
+        return ClusterFacts(self.n, self.lo, self.hi, self.z_sample, self.has_views, self.source)
 
     def parts_of(self, cuts: np.ndarray, halo: float) -> list:
         """Futures of the parts ``[cuts[j], cuts[j + 1])`` with a halo of ``halo`` mm."""
@@ -293,11 +293,11 @@ def read_on_cluster(path, client, units: str = "mm", axis="z", recenter="auto", 
     the same notes and the same refusals, read a piece of ``chunk_rows`` points at a time by the
     workers (``part_points``: about how many points each part of the cleaning holds)."""
     source = str(path)
-    scale = _unit_scale(units, source)
+    scale = unit_scale(units, source)
     rotation = build_rotation(axis, source)
-    recenter = _recenter_mode(recenter, source)
+    recenter = recenter_mode(recenter, source)
     positive_int(min_points, "min_points", source)
-    _flag(outliers, "outliers", source)
+    flag_value(outliers, "outliers", source)
     chunks, plan_notes = chunk_plan(path, chunk_rows)
     c = client
     pieces = [c.submit(load_piece, ch, scale, rotation[2], pure=False) for ch in chunks]
@@ -400,7 +400,7 @@ def read_on_cluster(path, client, units: str = "mm", axis="z", recenter="auto", 
     cloud = CloudOnCluster(client, pieces, firsts, {
         "n": n, "lo": np.min([b["lo"] for b in built], axis=0), "hi": np.max([b["hi"] for b in built], axis=0),
         "z_sample": np.concatenate([b["z_sample"] for b in built]), "has_views": views, "has_normals": normals,
-        "source": source, "units": _canonical_unit(units, source), "notes": notes, "rotation": rotation,
+        "source": source, "units": canonical_unit(units, source), "notes": notes, "rotation": rotation,
         "offset": np.zeros(3) if offset is None else offset})
     cloud._frame = frame
     return cloud
