@@ -589,5 +589,20 @@ def main(argv: list[str] | None = None) -> int:
     return rv if isinstance(rv, int) else 0
 
 
+def console() -> None:
+    """The ``thicklayer`` console script: :func:`main`, and the process ends with its code.
+
+    An interrupted run (130) ends at once, its files already cleaned up and its children gone: a
+    normal interpreter shutdown while a surfel fit's threads are still inside a native library
+    can crash the process (exit -11 after the 'interrupted' line). Tests call :func:`main`.
+    """
+    code = main()
+    if code == EXIT_CODES["interrupted"]:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)
+
+
 if __name__ == "__main__":  # python -m thicklayer.cli
-    sys.exit(main())
+    console()
