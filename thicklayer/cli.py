@@ -67,6 +67,7 @@ from .commands import (  # noqa: F401  (thicklayer.cli.X, as before)
     VerticalOpt,
     adaptive_checks,
     build_from_options,
+    check_tolerance,
     cli_terms,
     cloud_line,
     emit,
@@ -222,8 +223,7 @@ def info_command(
       thicklayer info samples/bunny.ply --axis y
     """
     from .errors import InputError
-    if tolerance is not None and not (math.isfinite(tolerance) and tolerance > 0):
-        raise InputError(f"--tolerance must be a positive number of mm, got {tolerance:g}", hint="e.g. --tolerance 0.5")
+    check_tolerance(tolerance)
     stock_mm = parse_stock(stock)
     if stock_mm is not None and tolerance is None:
         raise InputError("--stock needs --tolerance MM here (the plan of the fewest stock slabs within it)")

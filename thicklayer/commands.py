@@ -675,11 +675,17 @@ def parse_stock(text: str | None) -> list[float] | None:
     return out
 
 
+def check_tolerance(tolerance: float | None) -> None:
+    """--tolerance, when given, a positive number of mm."""
+    if tolerance is not None and not (math.isfinite(tolerance) and tolerance > 0):
+        from .errors import InputError
+        raise InputError(f"--tolerance must be a positive number of mm, got {tolerance:g}", hint="e.g. --tolerance 0.5")
+
+
 def adaptive_checks(cloud, opts: Options, tolerance: float | None, stock: list[float] | None) -> None:
     """--tolerance / --stock against the other layer options, and the cloud's own checks."""
     from .errors import InputError
-    if tolerance is not None and not (math.isfinite(tolerance) and tolerance > 0):
-        raise InputError(f"--tolerance must be a positive number of mm, got {tolerance:g}", hint="e.g. --tolerance 0.5")
+    check_tolerance(tolerance)
     if opts.layer_height is not None:
         raise InputError("give --layer-height (equal slabs) or --tolerance / --stock (thicknesses chosen), not both")
     if tolerance is not None and opts.layers is not None:

@@ -114,6 +114,16 @@ class _Raw(NamedTuple):
 # public API
 # ---------------------------------------------------------------------------
 
+def reading_arguments(units, axis, recenter, min_points, outliers, source: str):
+    """``read_cloud``'s arguments checked: ``(scale, rotation, recenter mode)``, or an InputError naming ``source``."""
+    scale = unit_scale(units, source)
+    rotation = build_rotation(axis, source)
+    mode = recenter_mode(recenter, source)
+    positive_int(min_points, "min_points", source)
+    flag_value(outliers, "outliers", source)
+    return scale, rotation, mode
+
+
 def read_cloud(path, units: str = "mm", axis="z", recenter="auto", min_points: int = MIN_POINTS,
                outliers: bool = True) -> Cloud:
     """Read a scan file into a :class:`~thicklayer.core.types.Cloud`.
@@ -155,11 +165,7 @@ def read_cloud(path, units: str = "mm", axis="z", recenter="auto", min_points: i
         raise InputError(f"read_cloud: path must be a file name (a non-empty str or path-like), got {_shown(path)}",
                          hint="e.g. read_cloud('scan.ply'); for an array of points use cloud_from_array")
     source = str(path)
-    scale = unit_scale(units, source)
-    rotation = build_rotation(axis, source)
-    recenter = recenter_mode(recenter, source)
-    positive_int(min_points, "min_points", source)
-    flag_value(outliers, "outliers", source)
+    scale, rotation, recenter = reading_arguments(units, axis, recenter, min_points, outliers, source)
     raw = _read_any(Path(path), source)
     return _finish(raw.points, raw.normals, scale, units, rotation, recenter, source, min_points, raw.notes,
                    outliers, raw.views)

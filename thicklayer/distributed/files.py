@@ -35,18 +35,15 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..core.checks import MIN_POINTS, OUTLIER_FACTOR, check_spread, positive_int, unique_rows
+from ..core.checks import MIN_POINTS, OUTLIER_FACTOR, check_spread, unique_rows
 from ..core.io import (
     CHUNK_ROWS,
     MAX_COORDINATE,
     RECENTER_DISTANCE,
-    build_rotation,
     canonical_unit,
     chunk_plan,
-    flag_value,
     read_chunk,
-    recenter_mode,
-    unit_scale,
+    reading_arguments,
 )
 from ..errors import InputError
 from ..progress import ProgressFn, report
@@ -293,11 +290,7 @@ def read_on_cluster(path, client, units: str = "mm", axis="z", recenter="auto", 
     the same notes and the same refusals, read a piece of ``chunk_rows`` points at a time by the
     workers (``part_points``: about how many points each part of the cleaning holds)."""
     source = str(path)
-    scale = unit_scale(units, source)
-    rotation = build_rotation(axis, source)
-    recenter = recenter_mode(recenter, source)
-    positive_int(min_points, "min_points", source)
-    flag_value(outliers, "outliers", source)
+    scale, rotation, recenter = reading_arguments(units, axis, recenter, min_points, outliers, source)
     chunks, plan_notes = chunk_plan(path, chunk_rows)
     c = client
     pieces = [c.submit(load_piece, ch, scale, rotation[2], pure=False) for ch in chunks]
