@@ -214,3 +214,27 @@ def test_rotating_the_cloud_rotates_the_contours(tilted_cube):
         back = (lb.contours[0].sample(2000) - shift[:2]) @ Rz[:2, :2]
         d = polyline_distance(back, [densify(la.contours[0])])[0]
         assert d.max() < 0.3, d.max()
+
+
+@pytest.mark.parametrize("seed,check", [(0, False), (1, False), (2, True)])
+def test_thin_fin_narrower_than_the_separation(seed, check):
+    """A fin 0.9-1.4 mm thick (thinner than the separation's 1.5 mm floor; a rib or a turbine
+    blade), turned and tilted at random: each plane through it has one closed contour on its exact
+    section, not a 'sliver' dropped (which left the plane empty on the votes alone, as the cluster
+    slices, and wherever the implicit check does not take the loop instead)."""
+    from thicklayer.core.slicer import SliceParams
+    rng = np.random.default_rng(40 + seed)
+    width = rng.uniform(0.9, 1.4)
+    half = np.array([rng.uniform(8.0, 15.0), width / 2, 6.0])
+    rot = Rotation.from_euler("zx", [rng.uniform(0, 360), rng.uniform(-20, 20)], degrees=True).as_matrix()
+    pts = box_surface(-half, half, 30_000, rng) @ rot.T
+    s = Slicer(cloud_from_array(pts, recenter=False), SliceParams(implicit_check=check))
+    assert s.params.separation > width  # the case the old rule got wrong
+    for layer in s.slice_at([-3.0, 0.0, 2.5], workers=1):
+        truth = box_section(rot, half, layer.z)
+        assert [c.closed for c in layer.contours] == [True], f"plane z {layer.z}"
+        c2t, t2c = both_ways(layer.contours, [resample(truth)])
+        # the fin's 1 mm ends come out rounded (corners that close together are not found):
+        # 0.10-0.17 mm off with the implicit check, 0.23-0.35 mm on the votes alone
+        limit = 0.25 if check else 0.4
+        assert c2t < limit and t2c < limit, (layer.z, c2t, t2c)

@@ -575,7 +575,8 @@ def _fit_open(pts: np.ndarray, u: np.ndarray, w: np.ndarray, n_poles: int, smoot
 def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight: float,
               pole_spacing: float, close_gaps: bool = False, smooth: float = 1e-4,
               support: Callable[[np.ndarray], np.ndarray] | None = None,
-              crossed: Callable[[np.ndarray], np.ndarray] | None = None, at_end: bool = False) -> list[Contour]:
+              crossed: Callable[[np.ndarray], np.ndarray] | None = None, at_end: bool = False,
+              min_width: float | None = None) -> list[Contour]:
     """All contours of one plane from its votes (steps 1 to 4 above).
 
     Separation runs on the cell averages of the votes (cells of
@@ -589,9 +590,14 @@ def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight
     ``crossed`` (whether the scan has points on both sides of the plane near
     points of it) drops contours that run past the end of the scanned
     surface (:func:`_drop_beyond_ends`).
+    ``min_width`` (mm; default: the separation): a closed loop whose mean
+    width (twice its area over its length) is less is a sliver between two
+    bands of votes of one surface, not a section; a thin wall, rib or blade
+    wider than it is kept.
     """
     if len(votes) < 8:
         return []
+    narrowest = separation if min_width is None else float(min_width)
     cell = separation / 2.5
     vote_cell = cell_index(votes.positions, cell)
     chain_all, ctan_all, cw_all = cell_means(vote_cell, votes.positions, votes.tangents, votes.weights)
@@ -731,9 +737,9 @@ def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight
             c.residuals = curve_distance(c, pos[sel], seeds=cu_fit[in_sel[vinv[sel]]] if seeded else None)
             c.weights = w[sel].copy()
             if c.closed:
-                # a loop narrower than the tolerance (mean width 2A/L) is a
+                # a loop narrower than ``min_width`` (mean width 2A/L) is a
                 # sliver between doubled bands of votes, not a section
-                if 2 * abs(c.signed_area()) / max(c.length(), 1e-12) < separation:
+                if 2 * abs(c.signed_area()) / max(c.length(), 1e-12) < narrowest:
                     continue
             contours.append(c)
     contours = nest(contours)

@@ -168,6 +168,13 @@ HEAVY_TAILS = 0.01
 #: Cauchy constant of the robust surfel fit, in robust sigma (95 % efficiency
 #: under Gaussian noise; a view 5 sigma off the consensus keeps 18 % weight).
 ROBUST_C = 2.385
+#: The narrowest section a loop of votes may be (Slicer.narrowest): this many times the noise, and
+#: this many point spacings. A loop narrower than both is a sliver between two bands of votes of one
+#: surface (views that disagree by about their noise); a thin wall, rib or blade is wider than that
+#: (randomized family, ribs and blades 1.5-8 mm: kept at widths 0.7-8 mm, where the separation
+#: floor, 1.5-9 mm, dropped them whole; merged range scans without views: unchanged)
+SLIVER_NOISE = 3.0
+SLIVER_SPACING = 1.5
 #: scanned points looked at to tell whether the surface crosses a plane (Slicer._crossed)
 CROSSING_NEIGHBOURS = 12
 
@@ -411,7 +418,8 @@ class Slicer:
         contours = fit_layer(votes, separation=p.separation, min_feature=p.min_feature,
                              min_weight=p.min_weight, pole_spacing=p.pole_spacing,
                              close_gaps=p.close_gaps, smooth=p.smooth, support=self._support(z),
-                             crossed=self._crossed(z), at_end=self._at_end(z))
+                             crossed=self._crossed(z), at_end=self._at_end(z),
+                             min_width=self.narrowest)
         if p.implicit_check and not notes and not self._at_end(z):
             # (a plane through a near-horizontal face: the section there is set by the scan's
             # noise, for the zero level as for the votes; the note says so, and nothing is changed;
@@ -419,6 +427,11 @@ class Slicer:
             contours = self._reconciled(contours, z)
         t2 = time.perf_counter()
         return contours, (votes if keep_votes else None), notes, t1 - t0, t2 - t1
+
+    @property
+    def narrowest(self) -> float:
+        """The mean width (mm) below which a closed loop of votes is a sliver, not a section."""
+        return max(SLIVER_NOISE * self.noise, SLIVER_SPACING * self.spacing)
 
     def _at_end(self, z: float) -> bool:
         """Whether the plane ``z`` lies within a vote band of the scan's lowest or highest point."""
