@@ -242,3 +242,36 @@ def test_an_arc_beside_a_loop_does_not_make_it_a_hole():
         loops = [c for c in fit_layer(votes, **KW) if c.closed]
         assert len(loops) == 1 and loops[0].hole is hole
         assert (loops[0].signed_area() < 0) is hole
+
+
+@pytest.mark.parametrize("plane", [0, 1])
+def test_a_section_with_a_slot_the_fit_cannot_follow_is_kept_without_the_slot(plane):
+    """Real votes: two planes of a randomized family case (``bench/family.py``, a 143 mm turbine
+    disk, 22,000 clean points sampled from its CadQuery solid), where the hub's section has a slot
+    a few mm wide beside a blade root, narrower than the fit can follow.
+
+    The votes and the exact OCCT section are in ``data/turbine_hub_slot_votes.npz``, with the
+    slicer's derived parameters. The closed fit crossed itself at the slot at every stiffness
+    tried, and the whole section (445-550 mm round) was dropped: the plane came out empty. Now the
+    small loop where it crosses is cut off and the rest refitted: one closed contour, most of it on
+    the true section.
+    """
+    from thicklayer.core.analytic import polyline_distance
+    from thicklayer.core.contours import self_crossings
+
+    d = np.load(DATA / "turbine_hub_slot_votes.npz")
+    pos = d[f"pos{plane}"].astype(float)
+    votes = Votes(pos, d[f"tan{plane}"].astype(float), d[f"w{plane}"].astype(float), np.arange(len(pos)))
+    sep, min_feature, min_weight, pole, smooth = d["params"]
+    contours = fit_layer(votes, separation=sep, min_feature=min_feature, min_weight=min_weight,
+                         pole_spacing=pole, smooth=smooth)
+    assert len(contours) == 1 and contours[0].closed
+    c = contours[0]
+    assert self_crossings(c.sample(8000)) == 0
+    truth = d[f"truth{plane}"].astype(float)
+    off = polyline_distance(c.sample(8000), [(truth, True)])[0]
+    # on the section but near the slot, whose base the contour cuts across (measured: median
+    # 0.000-0.004 mm, 80 % within 0.02-0.07 mm, at most 4.3-4.6 mm across the slot)
+    assert np.median(off) < 0.02 and np.quantile(off, 0.8) < 0.1 and off.max() < sep
+    back = polyline_distance(truth, [(c.sample(8000), True)])[0]
+    assert (back > 1.0).mean() < 0.05  # the slot's share of the section, 1-3 %, is missed

@@ -440,16 +440,23 @@ def _polyline_params(poly: np.ndarray, closed: bool, pts: np.ndarray, k: int = 3
 
 def self_crossings(poly: np.ndarray, closed: bool = True) -> int:
     """Number of crossings between non-adjacent edges of a polygon (k, 2)."""
+    return len(crossing_edges(poly, closed))
+
+
+def crossing_edges(poly: np.ndarray, closed: bool = True) -> np.ndarray:
+    """The pairs ``(i, j)``, ``i < j``, of non-adjacent edges of a polygon (k, 2) that cross, (c, 2);
+    edge ``i`` runs from vertex ``i`` to vertex ``i + 1``."""
+    none = np.zeros((0, 2), np.int64)
     P = np.vstack([poly, poly[:1]]) if closed else poly
     a, b = P[:-1], P[1:]
     m = len(a)
     if m < 4:
-        return 0
+        return none
     mid = 0.5 * (a + b)
     half = 0.5 * np.linalg.norm(b - a, axis=1).max()
     pairs = cKDTree(mid).query_pairs(2 * half + 1e-12, output_type="ndarray")
     if len(pairs) == 0:
-        return 0
+        return none
     i, j = pairs[:, 0], pairs[:, 1]
     adjacent = (np.abs(i - j) == 1) | (closed & (np.abs(i - j) == m - 1))
     i, j = i[~adjacent], j[~adjacent]
@@ -459,7 +466,42 @@ def self_crossings(poly: np.ndarray, closed: bool = True) -> int:
 
     hit = (orient(a[i], b[i], a[j]) * orient(a[i], b[i], b[j]) < 0) & \
           (orient(a[j], b[j], a[i]) * orient(a[j], b[j], b[i]) < 0)
-    return int(hit.sum())
+    return np.sort(np.column_stack([i[hit], j[hit]]), axis=1)
+
+
+#: the most of a closed fit that the small loops at its self-crossings may hold and still be cut off
+#: (:func:`without_spikes`): more is a tangle, not a spike
+SPIKE_SHARE = 0.1
+#: how many times a refit that still crosses itself has its new loops cut off (_fit_without_spikes)
+SPIKE_ROUNDS = 3
+
+
+def without_spikes(dense: np.ndarray, cells: np.ndarray, margin: float = 0.0) -> np.ndarray | None:
+    """Which ``cells`` (points, (n, 2)) to keep so that a closed fit, sampled as ``dense``, loses the
+    small loops it makes where it crosses itself; None if it does not cross itself, or the loops are
+    more than ``SPIKE_SHARE`` of it.
+
+    A spike or slot narrower than the pole spacing (a thin blade's root, a slot seen edge-on) cannot
+    be followed by the fit: its two sides cross, and the contour would be dropped whole. Cut off at
+    its base, the rest of the section keeps to its votes. A cell goes with the loops when its nearest
+    sample is on them, or when it is within ``margin`` (mm) of them.
+    """
+    pairs = crossing_edges(dense, True)
+    if len(pairs) == 0:
+        return None
+    m = len(dense)
+    spike = np.zeros(m, bool)
+    for i, j in pairs.tolist():
+        inner = np.arange(i + 1, j + 1)
+        if 2 * len(inner) > m:
+            inner = np.setdiff1d(np.arange(m), inner)
+        spike[inner] = True
+    if spike.mean() > SPIKE_SHARE:
+        return None
+    gone = spike[cKDTree(dense).query(cells)[1]]
+    if margin > 0:
+        gone |= cKDTree(dense[spike]).query(cells, distance_upper_bound=margin)[0] <= margin
+    return ~gone
 
 
 #: directions of the rays that tell whether open contours surround a point (see nest)
@@ -676,6 +718,7 @@ def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight
                 length *= float(weighty.max() - weighty.min())
                 csel &= ends
             cpos, cwt, cu = cpos_all[csel], cwt_all[csel], best_u[csel]
+            cells = np.flatnonzero(csel)  # (a trimmed fit keeps some of these: of cpos)
             if len(cpos) < 8 or length < min_feature:
                 continue
             sel = csel[vinv]
@@ -699,6 +742,7 @@ def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight
                                             smooth=sm, iterations=1, with_residuals=False, seeded=seeded,
                                             return_params=True)
                     if sm == smooth:
+                        first = c
                         corners = _sharp_corners(c, cpos, cu_fit, cwt, pos, w, separation)
                     if corners is not None:
                         c = fit_cornered(cpos, corners[2], corners[0], weights=cwt, n_poles=n_poles, closed=True,
@@ -725,14 +769,21 @@ def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight
                         u = arc_length_params(c, cpos)
                         c, lo, hi = cut
                         inside = (u >= lo) & (u <= hi)
-                        kept = np.flatnonzero(csel)[inside]
+                        kept = cells[inside]
                         csel = np.zeros_like(csel)
                         csel[kept] = True
                         sel = csel[vinv]
                         if self_crossings(c.sample(max(64, 8 * n_poles)), False) == 0 and inside.sum() >= 8:
                             break
             else:
-                continue
+                spiked = _fit_without_spikes(first, cpos, cu, cwt, n_poles, smooth, separation) if is_closed else None
+                if spiked is None:
+                    continue
+                c, keep = spiked
+                csel = np.zeros_like(csel)
+                csel[cells[keep]] = True
+                sel = csel[vinv]
+                seeded = False
             # every vote's foot is near its cell's: Newton from there
             c.residuals = curve_distance(c, pos[sel], seeds=cu_fit[in_sel[vinv[sel]]] if seeded else None)
             c.weights = w[sel].copy()
@@ -760,6 +811,41 @@ def _sharp_corners(smooth_fit: Contour, cpos: np.ndarray, cu: np.ndarray, cwt: n
     u = arc_length_params(smooth_fit, cpos, seeds=cu)
     return contour_corners(cpos, u, True, separation, votes=votes[w >= 0.1 * np.median(w)],
                            heavy=cwt >= 0.1 * np.median(cwt), length=smooth_fit.length())
+
+
+def _fit_without_spikes(fit: Contour, cpos: np.ndarray, cu: np.ndarray, cwt: np.ndarray, n_poles: int,
+                        smooth: float, separation: float):
+    """A closed refit of the cells ``cpos`` without those of the small loops where ``fit`` crosses
+    itself (:func:`without_spikes`), and the cells kept; or None if that does not give a fit that
+    keeps within the separation of its cells without crossing itself.
+
+    A refit can cross itself again lower down the spike (its sides are still closer than the fit
+    can follow): up to ``SPIKE_ROUNDS`` times, the new loops are cut off too (with the cells within
+    the separation of them, where they hold no cell left).
+    """
+    m = max(64, 8 * n_poles)
+    keep = np.ones(len(cpos), bool)
+    for _ in range(SPIKE_ROUNDS):
+        dense = fit.sample(m)
+        cut = without_spikes(dense, cpos)
+        if cut is not None and not (keep & ~cut).any():
+            # the new loop is over the cells already cut off: the cells beside it go too
+            cut = without_spikes(dense, cpos, margin=separation)
+        if cut is None:
+            return None
+        keep &= cut
+        if keep.sum() < 8:
+            return None
+        fit = fit_bspline(cpos[keep], params=cu[keep], weights=cwt[keep], n_poles=n_poles, closed=True,
+                          smooth=smooth, iterations=1, with_residuals=False)
+        dense = fit.sample(m)
+        if not self_crossings(dense, True):
+            # (where it bridges the cut, the fit has no cells to keep to)
+            gap, nearest = cKDTree(cpos).query(dense)
+            if (gap[keep[nearest]] > separation).any():
+                return None
+            return fit, keep
+    return None
 
 
 def _drop_beyond_ends(contours: list[Contour], crossed, at_end: bool = False) -> list[Contour]:
