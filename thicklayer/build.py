@@ -212,7 +212,12 @@ class Part:
 
         _export_path(path, (".step", ".stp"), "export_step")
         t = time.perf_counter()
-        write_step(path, [(s.name, _slab_shape(s)) for s in self.slabs])
+        if any(getattr(s.solids, "stored", False) for s in self.slabs):  # built on a cluster: a batch at a time
+            from .distributed.building import write_step_batched
+
+            write_step_batched(path, ((s.name, _slab_shape(s)) for s in self.slabs))
+        else:
+            write_step(path, [(s.name, _slab_shape(s)) for s in self.slabs])
         self.timings["step"] = time.perf_counter() - t
 
     def export_stl(self, path, tolerance: float | None = None) -> None:
@@ -318,7 +323,7 @@ def _given_planes(planes, extent: tuple[float, float], layer_height, layers, z_s
 
 
 def _build_adaptive(source, tolerance, stock, *, layer_height, layers, sides, vertical, params, progress, z_start,
-                    slice_params, planes, rounds: int) -> Part:
+                    slice_params, planes, rounds: int, scheduler=None, cluster=None) -> Part:
     """``build_part`` to a tolerance and/or a stock list: plan, build, measure, replan the slabs that fail."""
     from .planning.adaptive import AdaptivePlanner, slicer_sampler
 
@@ -349,7 +354,7 @@ def _build_adaptive(source, tolerance, stock, *, layer_height, layers, sides, ve
     spent = time.perf_counter() - t
     for done in range(int(rounds) + 1):
         part = build_part(source, planes=plan.planes, sides=sides, vertical=vertical, params=params,
-                          progress=progress)
+                          progress=progress, scheduler=scheduler, cluster=cluster)
         if tolerance is None:
             break
         t = time.perf_counter()
@@ -383,7 +388,7 @@ def build_part(source, *, layer_height: float | None = None, layers: int | None 
                sides: Sides = "slanted", vertical: Vertical = "mid", params: BuildParams | None = None,
                progress: ProgressFn = None, z_start: float | None = None, slice_params=None,
                tolerance: float | None = None, stock=None, planes=None, verify_rounds: int = 1,
-               strict: bool = False) -> Part:
+               strict: bool = False, scheduler=None, cluster: dict | None = None) -> Part:
     """Build a thick-layer part from a point cloud.
 
     Parameters
@@ -436,6 +441,13 @@ def build_part(source, *, layer_height: float | None = None, layers: int | None 
         part that :func:`check_part` finds suspect (one that leaves out a share of
         the cloud, or whose bodies or handles are not the cloud's). Without it
         the part comes back with ``Part.warnings`` saying so.
+    scheduler : ``"local"``, ``"tcp://HOST:PORT"`` or a ``distributed.Client``, optional
+        Loft and check the slabs as tasks on a Dask cluster (:mod:`thicklayer.distributed.building`):
+        the same part, whose slabs' solids are kept as BRep bytes in a spool file rather than as
+        shapes in this process. Slicing and planning stay here. Default: all in this process.
+    cluster : dict, optional
+        With ``scheduler``: ``workers`` and ``memory_limit`` (for ``"local"``, default 2 and
+        ``"3GiB"``), ``slabs_per_task``.
 
     Returns
     -------
@@ -459,10 +471,15 @@ def build_part(source, *, layer_height: float | None = None, layers: int | None 
                          hint="e.g. BuildParams(mesh_tolerance=0.05)")
     if progress is not None and not callable(progress):
         raise InputError(f"progress must be a function (stage, done, total) or None, got {progress!r}")
+    if scheduler is not None or cluster is not None:  # checked before any slicing
+        from .distributed.building import cluster_arguments
+
+        cluster = cluster_arguments(scheduler, cluster)
     if tolerance is not None or stock is not None:
         part = _build_adaptive(source, tolerance, stock, layer_height=layer_height, layers=layers, sides=sides,
                                vertical=vertical, params=params, progress=progress, z_start=z_start,
-                               slice_params=slice_params, planes=planes, rounds=verify_rounds)
+                               slice_params=slice_params, planes=planes, rounds=verify_rounds,
+                               scheduler=scheduler, cluster=cluster)
         if strict and part.warnings:  # the last build's own checks (check_part), raised as a plain build would
             raise PartCheckError("the part does not match the cloud: " + "; and ".join(part.warnings),
                                  hint="see the notes; try another tolerance, or build without the strict check "
@@ -539,7 +556,12 @@ def build_part(source, *, layer_height: float | None = None, layers: int | None 
     report(progress, "planning", planner.work, planner.work)  # done: the sections it sliced
     timings["planning"] = time.perf_counter() - t
     t = time.perf_counter()
-    built = build_slabs(plans, params, progress)
+    if scheduler is None:
+        built = build_slabs(plans, params, progress)
+    else:
+        from .distributed.building import build_slabs_on_cluster
+
+        built = build_slabs_on_cluster(plans, params, progress, scheduler=scheduler, **cluster)
     timings["kernel"] = time.perf_counter() - t
     if not built:
         raise ContourError(f"no slab to build: none of the {len(zs)} planes (z {zs[0]:.4g} to {zs[-1]:.4g} mm) "
@@ -549,7 +571,8 @@ def build_part(source, *, layer_height: float | None = None, layers: int | None 
     from .kernel.occ import cq_solids
 
     t = time.perf_counter()
-    slabs = [Slab(b.plan.index, b.plan.z0, b.plan.z1, cq_solids(b.shapes), b.volume,
+    slabs = [Slab(b.plan.index, b.plan.z0, b.plan.z1, b.shapes if getattr(b.shapes, "stored", False)
+                  else cq_solids(b.shapes), b.volume,
                   b.plan.prismatoid, f"layer_{k:03d}", [s.kind for s in b.plan.specs],
                   b.vertices, b.triangles, b.plan) for k, b in enumerate(built)]
     if np.ptp(np.diff(zs)) > 1e-9 * max(1.0, float(np.max(np.diff(zs)))):  # unequal: each name says its thickness

@@ -42,6 +42,8 @@ from .parts import (
 
 #: Points per part when none is given: a part and its surfels stay well under 1 GiB of a worker.
 PART_POINTS = 400_000
+#: Seconds to wait for a running scheduler (``tcp://HOST:PORT``) to answer before giving up.
+CONNECT_TIMEOUT = 10.0
 #: Widening of a halo that a part found too small, over what it said it needs.
 HALO_GROWTH = 1.5
 
@@ -251,11 +253,25 @@ def cluster_client(scheduler: str = "local", workers: int = 2, memory_limit: str
         yield client
         return
     if scheduler == "local":
+        try:
+            from dask.utils import parse_bytes
+
+            parse_bytes(memory_limit)
+        except (TypeError, ValueError):
+            raise InputError(f"--worker-memory / memory_limit must be a size like '3GiB' or '800MB', got "
+                             f"{memory_limit!r}") from None
         with LocalCluster(n_workers=workers, threads_per_worker=1, memory_limit=memory_limit,
                           processes=True, dashboard_address=":0") as own, Client(own) as c:
             yield c
     elif isinstance(scheduler, str) and scheduler.startswith("tcp://"):
-        with Client(scheduler) as c:
+        try:
+            c = Client(scheduler, timeout=CONNECT_TIMEOUT)
+        except (OSError, TimeoutError, ValueError) as e:
+            raise InputError(f"--scheduler {scheduler}: no Dask scheduler answered within {CONNECT_TIMEOUT:g} s "
+                             f"({type(e).__name__})",
+                             hint="start one (dask scheduler; dask worker tcp://HOST:8786), check the address "
+                                  "and port, or use --scheduler local") from None
+        with c:
             yield c
     else:
         raise InputError(f"scheduler must be 'local' or 'tcp://HOST:PORT', got {scheduler!r}")

@@ -19,13 +19,18 @@ import numpy as np
 from ..errors import ExportError
 from ..outputs import MARKER, atomic_write
 
-__all__ = ["atomic_write", "write_step", "write_xcaf_step", "read_xcaf_step", "read_step", "write_stl",
+__all__ = ["atomic_write", "write_step", "slab_document", "write_xcaf_step", "write_xcaf_file", "read_xcaf_step", "read_step", "write_stl",
            "write_3mf", "read_3mf", "label_name", "moved_z", "write_step_assembly", "read_step_assembly"]
 
 
 # -- STEP -----------------------------------------------------------------------
 def write_step(path, named_shapes: list[tuple[str, object]]) -> Path:
     """STEP AP214 in mm: one product per (name, TopoDS shape), exact geometry as built."""
+    return write_xcaf_step(path, slab_document(named_shapes), "the slabs")
+
+
+def slab_document(named_shapes: list[tuple[str, object]]):
+    """An XCAF document of one free shape per (name, TopoDS shape), each labelled with its name."""
     from OCP.TCollection import TCollection_ExtendedString
     from OCP.TDataStd import TDataStd_Name
     from OCP.TDocStd import TDocStd_Document
@@ -36,12 +41,17 @@ def write_step(path, named_shapes: list[tuple[str, object]]) -> Path:
     for name, shape in named_shapes:
         label = tool.AddShape(shape, False)
         TDataStd_Name.Set_s(label, TCollection_ExtendedString(name))
-
-    return write_xcaf_step(path, doc, "the slabs")
+    return doc
 
 
 def write_xcaf_step(path, doc, what: str) -> Path:
     """Write an XCAF document as STEP AP214 in mm, names kept, atomically; ``what`` names it in errors."""
+    return atomic_write(path, lambda tmp: write_xcaf_file(doc, tmp, path, what))
+
+
+def write_xcaf_file(doc, tmp, path, what: str) -> None:
+    """Write an XCAF document as STEP AP214 in mm to ``tmp`` as it is (not atomically); ``path`` and
+    ``what`` name it in errors."""
     from OCP.APIHeaderSection import APIHeaderSection_MakeHeader
     from OCP.IFSelect import IFSelect_RetDone
     from OCP.Interface import Interface_Static
@@ -49,21 +59,18 @@ def write_xcaf_step(path, doc, what: str) -> Path:
     from OCP.STEPControl import STEPControl_AsIs
     from OCP.TCollection import TCollection_HAsciiString
 
-    def write(tmp: Path) -> None:
-        Interface_Static.SetCVal_s("write.step.schema", "AP214IS")
-        Interface_Static.SetCVal_s("write.step.unit", "MM")
-        Interface_Static.SetIVal_s("write.precision.mode", 0)
-        writer = STEPCAFControl_Writer()
-        writer.SetNameMode(True)
-        if not writer.Transfer(doc, STEPControl_AsIs):
-            raise ExportError(f"{path}: the STEP translator refused {what}")
-        header = APIHeaderSection_MakeHeader(writer.ChangeWriter().Model())
-        header.SetOriginatingSystem(TCollection_HAsciiString(MARKER))
-        header.SetAuthorisation(TCollection_HAsciiString(MARKER))
-        if writer.Write(str(tmp)) != IFSelect_RetDone:
-            raise ExportError(f"{path}: the STEP writer failed")
-
-    return atomic_write(path, write)
+    Interface_Static.SetCVal_s("write.step.schema", "AP214IS")
+    Interface_Static.SetCVal_s("write.step.unit", "MM")
+    Interface_Static.SetIVal_s("write.precision.mode", 0)
+    writer = STEPCAFControl_Writer()
+    writer.SetNameMode(True)
+    if not writer.Transfer(doc, STEPControl_AsIs):
+        raise ExportError(f"{path}: the STEP translator refused {what}")
+    header = APIHeaderSection_MakeHeader(writer.ChangeWriter().Model())
+    header.SetOriginatingSystem(TCollection_HAsciiString(MARKER))
+    header.SetAuthorisation(TCollection_HAsciiString(MARKER))
+    if writer.Write(str(tmp)) != IFSelect_RetDone:
+        raise ExportError(f"{path}: the STEP writer failed")
 
 
 def read_xcaf_step(path):
