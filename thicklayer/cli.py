@@ -290,6 +290,15 @@ def build_command(
         "--stock", metavar="MM,MM,...", show_default=False, rich_help_panel="Layers",
         help="The sheet thicknesses you have (mm), e.g. 6,9,12,18,25: every slab is one of them. With "
              "--tolerance the fewest slabs that meet it; with --layers N the most accurate N.")] = None,
+    scheduler: Annotated[str | None, typer.Option(
+        "--scheduler", metavar="local|tcp://HOST:PORT", show_default=False,
+        help="Loft and check the slabs on a Dask cluster: 'local' starts one on this machine for the run, "
+             "tcp://HOST:PORT uses a running scheduler. The same part as without (the default: in this "
+             "process); slicing stays here.")] = None,
+    cluster_workers: Annotated[int, typer.Option(
+        "--cluster-workers", min=1, max=1024, help="With --scheduler local: worker processes.")] = 2,
+    worker_memory: Annotated[str, typer.Option(
+        "--worker-memory", help="With --scheduler local: memory limit of each worker (Dask's units).")] = "3GiB",
 ):
     """Build a thick-layer part from a point cloud: slice, loft the slabs, unite them, write STEP
     (and STL, 3MF), and measure how far the part is from the cloud.
@@ -322,13 +331,18 @@ def build_command(
         if path is not None:
             targets[key] = preflight(path, (suffix,), flag)
     opts.slicer.setdefault("close_gaps", True)
+    cluster = None
+    if scheduler is not None:  # checked before the cloud is read
+        from .distributed.building import cluster_arguments
+        cluster = cluster_arguments(scheduler, {"workers": cluster_workers, "memory_limit": worker_memory})
     with progress_bars(opts) as bars:
         cloud_ = read_input(cloud, opts, bars)
         h = layer_height_for(cloud_, opts) if tolerance is None and stock_mm is None else \
             adaptive_checks(cloud_, opts, tolerance, stock_mm)
         from .core.slicer import Slicer
         slicer = Slicer(cloud_, opts.slice_params(), bars)
-        part = build_from_options(slicer, h, opts, sides, vertical, bars, tolerance=tolerance, stock=stock_mm)
+        part = build_from_options(slicer, h, opts, sides, vertical, bars, tolerance=tolerance, stock=stock_mm,
+                                  scheduler=scheduler, cluster=cluster)
         files = {k: str(v) for k, v in targets.items()}
         with outputs.together():  # every file in place at the end, or none
             with bars.stage("step"):

@@ -639,7 +639,8 @@ def interrupt_after():
         raise KeyboardInterrupt
 
 
-def build_from_options(slicer, h: float, opts: Options, sides: Sides, vertical: Vertical, bars, tolerance=None, stock=None):
+def build_from_options(slicer, h: float, opts: Options, sides: Sides, vertical: Vertical, bars, tolerance=None, stock=None,
+                       scheduler=None, cluster=None):
     with interrupt_after():  # load the CAD kernel whole, before any of it is used
         from .kernel import load
 
@@ -647,11 +648,12 @@ def build_from_options(slicer, h: float, opts: Options, sides: Sides, vertical: 
     from .build import build_part
     if tolerance is not None or stock is not None:
         part = build_part(slicer, layers=opts.layers, tolerance=tolerance, stock=stock, sides=sides.value,
-                          vertical=vertical.value, progress=bars, z_start=opts.z_start, strict=opts.strict)
+                          vertical=vertical.value, progress=bars, z_start=opts.z_start, strict=opts.strict,
+                          scheduler=scheduler, cluster=cluster)
     else:
         part = build_part(slicer, layer_height=h if opts.layers is None else None, layers=opts.layers,
                           sides=sides.value, vertical=vertical.value, progress=bars, z_start=opts.z_start,
-                          strict=opts.strict)
+                          strict=opts.strict, scheduler=scheduler, cluster=cluster)
     opts.warnings = list(part.warnings)
     return part
 

@@ -22,9 +22,11 @@ A worker lost mid-build costs a retry of its tasks (the scheduler reruns them el
 from __future__ import annotations
 
 import os
+import pickle
 import re
 import tempfile
 import threading
+import weakref
 from collections.abc import Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -91,20 +93,25 @@ def _children_allowed():
             config["daemon"] = was
 
 
-def build_task(plans: list, params) -> tuple:
-    """Runs on a worker: :func:`~thicklayer.kernel.slabs.build_slabs` of a run of planned slabs, as
+def build_task(job: bytes) -> bytes:
+    """Runs on a worker: :func:`~thicklayer.kernel.slabs.build_slabs` of a run of planned slabs
+    (``job``: the pickled plans and parameters), pickled as
     ``("ok", [(plan, [BRep bytes, ...], volumes, vertices, triangles), ...])``, or a ThickLayerError as
-    ``("error", class name, message, hint)`` (raised again by the driver as it was)."""
+    ``("error", class name, message, hint)`` (raised again by the driver as it was).
+
+    Both ways the task's data is one pickle of bytes: Dask sends numpy arrays as out-of-band buffers
+    that can arrive unaligned, which scipy's B-spline evaluation refuses."""
     from ..kernel import occ
     from ..kernel.slabs import build_slabs
 
+    plans, params = pickle.loads(job)
     try:
         with _children_allowed():
             built = build_slabs(plans, params)
     except ThickLayerError as e:
-        return ("error", type(e).__name__, e.message, e.hint)
-    return ("ok", [(b.plan, [occ.to_bytes(s) for s in b.shapes], list(b.volumes), b.vertices, b.triangles)
-                   for b in built])
+        return pickle.dumps(("error", type(e).__name__, e.message, e.hint))
+    return pickle.dumps(("ok", [(b.plan, [occ.to_bytes(s) for s in b.shapes], list(b.volumes), b.vertices,
+                                 b.triangles) for b in built]))
 
 
 # -- in the driver --------------------------------------------------------------------
@@ -115,6 +122,7 @@ class Spool:
         self._file = tempfile.TemporaryFile(prefix="thicklayer-brep-")
         self._lock = threading.Lock()
         self.size = 0
+        weakref.finalize(self, self._file.close)  # closed (and gone) with the last slab that reads it
 
     def put(self, data: bytes) -> tuple[int, int]:
         with self._lock:
@@ -186,13 +194,13 @@ def build_slabs_on_cluster(plans: list, params, progress: ProgressFn = None, *, 
         runs = [plans[i:i + per] for i in range(0, len(plans), per)]
         # each run's plans go with its task (what lets the scheduler rerun it on another worker)
         with dask.config.set({"distributed.admin.large-graph-warning-threshold": "1TiB"}):
-            futures = {c.submit(build_task, run, params, pure=False): k for k, run in enumerate(runs)}
+            futures = {c.submit(build_task, pickle.dumps((run, params)), pure=False): k for k, run in enumerate(runs)}
         done = 0
         try:
             for future in as_completed(futures):
                 k = futures[future]
                 try:
-                    answer = future.result()
+                    answer = pickle.loads(future.result())
                 except FutureCancelledError:  # pragma: no cover - the cluster went away under the run
                     raise LoftError("the cluster cancelled the build's tasks (its scheduler or workers went away)",
                                     hint="run again, or without --scheduler") from None
@@ -234,13 +242,16 @@ def _data_section(text: str, where: str) -> tuple[str, str]:
     return text[:start + 6], text[start + 6:end]
 
 
-def write_step_batched(path, named_shapes, batch: int = STEP_BATCH) -> Path:
+def write_step_batched(path, named_shapes, batch: int | None = None) -> Path:
     """STEP AP214 (mm) of ``(name, shape)`` pairs (any iterable, read one batch at a time), atomically:
     each batch written by OCCT's writer as :func:`thicklayer.kernel.export.write_step` writes a whole
     part, then the batches' entities put in one file, renumbered after each other. The file is one
-    product per name, as ``write_step``'s; the driver holds one batch's shapes at a time."""
+    product per name, as ``write_step``'s; the driver holds one batch's shapes at a time (``batch``
+    slabs, default :data:`STEP_BATCH`)."""
     from ..kernel.export import slab_document, write_xcaf_file
     from ..outputs import atomic_write
+
+    batch = STEP_BATCH if batch is None else batch
 
     def write(tmp: Path) -> None:
         with open(tmp, "w", encoding="utf-8", newline="") as out, \

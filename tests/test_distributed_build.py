@@ -1,0 +1,175 @@
+"""Building on a real Dask cluster (a LocalCluster of worker processes started by the test): the
+same part as the in-process build (volumes, slabs, genus, deviation, STEP and STL read back), the
+driver holding BRep bytes in a spool rather than shapes, and a worker killed mid-build costs a
+retry, not the run."""
+
+from __future__ import annotations
+
+import os
+import signal
+
+import numpy as np
+import pytest
+
+distributed = pytest.importorskip("distributed")
+
+from thicklayer.build import build_part  # noqa: E402
+from thicklayer.core.analytic import Torus  # noqa: E402
+from thicklayer.core.io import cloud_from_array  # noqa: E402
+from thicklayer.errors import InputError  # noqa: E402
+
+#: a torus lying flat (a hole through every slab: genus 1), 5 mm slanted slabs: 4 slabs
+KW = dict(layer_height=5.0, sides="slanted")
+
+
+@pytest.fixture(scope="module")
+def cloud():
+    return cloud_from_array(Torus(30.0, 10.0).sample(3000, seed=2), recenter=False)
+
+
+@pytest.fixture(scope="module")
+def client():
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, memory_limit="2GiB",
+                                  dashboard_address=":0") as cluster, distributed.Client(cluster) as c:
+        # the workers load the CAD kernel while the in-process part is built
+        warm = [c.submit(_load_kernel, workers=[w], pure=False) for w in c.scheduler_info()["workers"]]
+        yield c
+        del warm
+
+
+def _load_kernel():
+    from thicklayer.kernel import load
+
+    load()
+
+
+@pytest.fixture(scope="module")
+def parts(cloud, client):
+    """The in-process part and the one built on the cluster, one slab per task."""
+    return build_part(cloud, **KW), build_part(cloud, **KW, scheduler=client, cluster={"slabs_per_task": 1})
+
+
+def test_the_cluster_builds_the_in_process_part(parts, cloud):
+    ref, got = parts
+    assert len(ref.slabs) == len(got.slabs) == 4
+    assert got.volume == pytest.approx(ref.volume, rel=1e-6)
+    assert [s.volume for s in got.slabs] == pytest.approx([s.volume for s in ref.slabs], rel=1e-9)
+    assert [s.name for s in got.slabs] == [s.name for s in ref.slabs]
+    assert ref.genus == got.genus == 1 and ref.bodies == got.bodies == 1
+    assert got.notes == ref.notes and got.warnings == ref.warnings == []
+    for a, b in zip(ref.slabs, got.slabs):  # the meshes the union and the deviation are made of
+        assert np.array_equal(a.mesh_vertices, b.mesh_vertices) and np.array_equal(a.mesh_triangles, b.mesh_triangles)
+        assert a.kinds == b.kinds
+    dr, dg = ref.deviation(cloud), got.deviation(cloud)
+    assert dg.overall == pytest.approx(dr.overall, rel=1e-12)
+    assert np.array_equal(dr.distances, dg.distances)
+
+
+def test_the_driver_keeps_brep_bytes_and_the_solids_read_back_are_the_kernels(parts):
+    from thicklayer.distributed.building import StoredSolids
+
+    ref, got = parts
+    for a, b in zip(ref.slabs, got.slabs):
+        assert isinstance(b.solids, StoredSolids) and not isinstance(a.solids, StoredSolids)
+        assert len(b.solids) == len(a.solids)
+        assert sum(s.Volume() for s in b.solids) == pytest.approx(sum(s.Volume() for s in a.solids), rel=1e-12)
+        assert all(s.isValid() for s in b.solids)
+
+
+def test_step_in_batches_and_stl_read_back_as_the_in_process_files(parts, tmp_path, monkeypatch):
+    """Two slabs per STEP batch (2 batches merged): the same products, names and volumes as the
+    in-process file; the STL the same bytes (both the same union body)."""
+    import cadquery as cq
+
+    from thicklayer.distributed import building
+    from thicklayer.kernel.export import read_step
+
+    monkeypatch.setattr(building, "STEP_BATCH", 2)
+    ref, got = parts
+    files = []
+    for k, part in enumerate(parts):
+        step, stl = tmp_path / f"p{k}.step", tmp_path / f"p{k}.stl"
+        part.export_step(step)
+        part.export_stl(stl)
+        files.append((step, stl))
+    (a_step, a_stl), (b_step, b_stl) = files
+    text = b_step.read_text()
+    assert text.startswith("ISO-10303-21;") and text.count("END-ISO-10303-21;") == 1 and text.count("\nDATA;") == 1 and text.rstrip().endswith("END-ISO-10303-21;")
+    ids = [int(line.split("=")[0][1:]) for line in text.splitlines() if line.startswith("#") and "=" in line]
+    assert len(ids) == len(set(ids))  # renumbered after each other, no entity twice
+    a, b = read_step(a_step), read_step(b_step)
+    assert [n for n, _ in b] == [n for n, _ in a] == [s.name for s in got.slabs]
+    va = [cq.Shape.cast(s).Volume() for _, s in a]
+    vb = [cq.Shape.cast(s).Volume() for _, s in b]
+    assert vb == pytest.approx(va, rel=1e-9)
+    assert sum(vb) == pytest.approx(got.volume, rel=1e-3)  # the STEP round trip (as tests/test_build.py)
+    assert all(s.isValid() for s in cq.importers.importStep(str(b_step)).solids().vals())
+    assert a_stl.read_bytes() == b_stl.read_bytes()
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(scheduler="udp://nowhere:1"), "scheduler"),
+    (dict(scheduler=3), "scheduler"),
+    (dict(cluster={"workers": 2}), "without a scheduler"),
+    (dict(scheduler="local", cluster={"threads": 2}), "unknown option"),
+    (dict(scheduler="local", cluster={"slabs_per_task": 0}), "slabs_per_task"),
+    (dict(scheduler="local", cluster={"workers": 0}), "workers"),
+    (dict(scheduler="local", cluster=[2]), "cluster must be a dict"),
+])
+def test_bad_cluster_arguments_are_refused_before_any_slicing(kwargs, match, monkeypatch):
+    import thicklayer.core.slicer as slicer_module
+
+    monkeypatch.setattr(slicer_module.Slicer, "__init__", lambda *a, **k: pytest.fail("sliced"))
+    with pytest.raises(InputError, match=match):
+        build_part(Torus(30.0, 10.0).sample(500, seed=1), **KW, **kwargs)
+
+
+def test_no_scheduler_answering_is_an_input_error_naming_the_option(monkeypatch):
+    from thicklayer.distributed import cluster as cluster_module
+    from thicklayer.distributed.building import build_slabs_on_cluster
+    from thicklayer.planning.params import BuildParams
+
+    monkeypatch.setattr(cluster_module, "CONNECT_TIMEOUT", 1.0)
+    with pytest.raises(InputError, match=r"--scheduler tcp://127\.0\.0\.1:9: no Dask scheduler answered"):
+        build_slabs_on_cluster([], BuildParams(), scheduler="tcp://127.0.0.1:9")
+    with pytest.raises(InputError, match="--worker-memory"):
+        build_slabs_on_cluster([], BuildParams(), scheduler="local", memory_limit="lots")
+
+
+def test_build_command_with_a_bad_scheduler_is_a_one_line_error(tmp_path, capsys):
+    from thicklayer import cli
+
+    f = tmp_path / "torus.xyz"
+    np.savetxt(f, Torus(30.0, 10.0).sample(1500, seed=3), fmt="%.6f")
+    out = tmp_path / "p.step"
+    rc = cli.main(["build", str(f), "--layer-height", "5", "-o", str(out), "--scheduler", "udp://x:1", "-q"])
+    err = capsys.readouterr().err
+    assert rc != 0 and not out.exists()
+    assert "error:" in err and "--scheduler" in err and "Traceback" not in err
+
+
+def test_a_worker_killed_mid_build_costs_a_retry_not_the_run(client, parts):
+    """SIGKILL a worker process building a slab when the first slab is back (the planned slabs of the
+    in-process part built again, one per task): the nanny restarts it, the scheduler reruns its
+    tasks, and every slab is the in-process one. (Last in the file: the module's cluster is left
+    with a new worker.)"""
+    from thicklayer.distributed.building import build_slabs_on_cluster
+
+    ref, _ = parts
+    pids = client.run(os.getpid)
+    killed = []
+
+    def progress(stage, done, total):
+        if stage == "slabs" and done < total and not killed:
+            busy = [w for w, keys in client.processing().items() if keys]  # a worker building a slab now
+            if busy:
+                os.kill(pids[busy[0]], signal.SIGKILL)
+                killed.append(pids[busy[0]])
+
+    got = build_slabs_on_cluster([s.plan for s in ref.slabs], ref.params, progress, scheduler=client,
+                                 slabs_per_task=1)
+    assert killed and killed[0] not in client.run(os.getpid).values()  # the worker killed is gone
+    assert [b.plan.index for b in got] == [s.index for s in ref.slabs]
+    assert [b.volume for b in got] == pytest.approx([s.volume for s in ref.slabs], rel=1e-9)
+    for a, b in zip(ref.slabs, got):
+        assert np.array_equal(a.mesh_vertices, b.vertices) and np.array_equal(a.mesh_triangles, b.triangles)
