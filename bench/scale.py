@@ -16,6 +16,11 @@ runs of a pair are measured back to back. Usage::
     python bench/scale.py [--points 2000000] [--planes 500] [--part-points 400000] [--no-inprocess]
                           [--from-file] [--no-weak]
 
+``--build [--slabs 200] [--workers 2]``: building instead of slicing, a tall ellipsoid in ``--slabs``
+slanted slabs built in process and on a local cluster (``build_part(scheduler=...)``): both
+builds' wall times, STEP + STL export times, the driver's peak, and the two parts compared
+(volume, slabs, genus, deviation, STEP read back, STL bytes).
+
 ``--from-file`` writes the cloud to a binary PLY a million points at a time (never whole in memory)
 and times reading it too; the cluster's workers read it, so the driver's peak is that of a driver
 that never holds the cloud (``--points 10000000 --planes 500 --from-file --no-inprocess``: the
@@ -168,8 +173,102 @@ def worst_difference(a: str, b: str) -> float:
     return max([float(np.abs(x[k].astype(float) - y[k].astype(float)).max()) for k in x.files] or [0.0])
 
 
+def build_cloud(slabs: int, seed: int = 0) -> tuple[np.ndarray, float]:
+    """A tall ellipsoid (semi-axes 30, 20 mm and 3 mm of height per slab) sampled at about 1.5 mm, and
+    the layer height that cuts it into ``slabs`` slabs."""
+    from thicklayer.core.analytic import Ellipsoid
+
+    c = 3.0 * slabs / 2.0
+    n = int(2.5 * np.pi * 25.0 * 2.0 * c / 1.5 ** 2 * 1.2)
+    return Ellipsoid(30.0, 20.0, c).sample(n, noise=0.01, seed=seed), 2.0 * c / slabs
+
+
+def one_build(mode: str, slabs: int, workers: int, out: str) -> None:
+    """One measured build (``mode`` build-inprocess or build-cluster) in this process: the build, its
+    STEP and STL, the deviation; figures to ``out``.json. The driver's peak is ``ru_maxrss`` (with the
+    LocalCluster's scheduler, which runs in this process); the workers' peaks come from the workers."""
+    from thicklayer.build import build_part
+    from thicklayer.core.io import cloud_from_array
+    from thicklayer.kernel import load
+
+    load()  # the CAD kernel imported before the clock starts, here and (below) on the workers
+    pts, h = build_cloud(slabs)
+    cloud = cloud_from_array(pts, recenter=False)
+    workers_peak: list = []
+    t = time.perf_counter()
+    if mode == "build-inprocess":
+        part = build_part(cloud, layer_height=h, sides="slanted")
+        wall = time.perf_counter() - t
+        t = time.perf_counter()
+        part.export_step(out + ".step")
+        part.export_stl(out + ".stl")
+        t_out = time.perf_counter() - t
+    else:
+        import distributed
+
+        with distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                      memory_limit="3GiB", dashboard_address=":0") as lc, \
+                distributed.Client(lc) as c:
+            c.run(load)
+            t = time.perf_counter()  # the cluster's start not counted (a running cluster would be used)
+            part = build_part(cloud, layer_height=h, sides="slanted", scheduler=c)
+            wall = time.perf_counter() - t
+            workers_peak = list(c.run(lambda: resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024).values())
+        t = time.perf_counter()
+        part.export_step(out + ".step")
+        part.export_stl(out + ".stl")
+        t_out = time.perf_counter() - t
+    dev = part.deviation(cloud).overall
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    meshes = sum(s.mesh_vertices.nbytes + s.mesh_triangles.nbytes for s in part.slabs)
+    spool = getattr(getattr(part.slabs[0].solids, "spool", None), "size", 0)
+    Path(out + ".json").write_text(json.dumps({
+        "mode": mode, "points": len(pts), "slabs": len(part.slabs), "wall_s": wall, "exports_s": t_out,
+        "timings_s": {k: v for k, v in part.timings.items()}, "volume": part.volume, "genus": part.genus,
+        "deviation": dev, "driver_peak_bytes": peak, "worker_peak_bytes": workers_peak,
+        "mesh_bytes": meshes, "spool_bytes": spool, "warnings": part.warnings}))
+
+
+def step_volume(path: str) -> float:
+    from thicklayer.kernel.export import read_step
+    from thicklayer.kernel.occ import cq_solids
+
+    return float(sum(s.Volume() for _, shape in read_step(path) for s in cq_solids([shape])))
+
+
+def build_main(a) -> None:
+    """``--build``: the same part built in process and on a local cluster, side by side."""
+    mib = 1024 ** 2
+    rows = {}
+    for mode in ("build-inprocess", "build-cluster"):
+        out = str(ROOT / "bench" / "results" / f"scale_{mode}")
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        subprocess.run([sys.executable, __file__, "--one", mode, "--slabs", str(a.slabs), "--workers",
+                        str(a.workers), "--out", out], check=True)
+        rows[mode] = r = {**json.loads(Path(out + ".json").read_text()), "out": out}
+        t = r["timings_s"]
+        print(f"{mode}: {r['slabs']} slabs from {r['points']:,} points: build {r['wall_s']:.1f} s (slicing "
+              f"{t['slicing']:.1f}, planning {t['planning']:.1f}, kernel {t['kernel']:.1f}, union {t['union']:.1f}), "
+              f"STEP + STL {r['exports_s']:.1f} s; driver peak {r['driver_peak_bytes'] / mib:.0f} MiB (meshes "
+              f"{r['mesh_bytes'] / mib:.0f} MiB, BRep spool on disk {r['spool_bytes'] / mib:.0f} MiB)"
+              + (f", workers' peaks {', '.join(f'{w / mib:.0f}' for w in r['worker_peak_bytes'])} MiB"
+                 if r["worker_peak_bytes"] else ""))
+    ip, cl = rows["build-inprocess"], rows["build-cluster"]
+    sv = [step_volume(r["out"] + ".step") for r in (ip, cl)]
+    same_stl = Path(ip["out"] + ".stl").read_bytes() == Path(cl["out"] + ".stl").read_bytes()
+    print(f"cluster / in-process: build time {cl['wall_s'] / ip['wall_s']:.2f}, kernel time "
+          f"{cl['timings_s']['kernel'] / ip['timings_s']['kernel']:.2f}; volume difference "
+          f"{abs(cl['volume'] / ip['volume'] - 1):.2g} (relative), slabs {ip['slabs']} / {cl['slabs']}, genus "
+          f"{ip['genus']} / {cl['genus']}, deviation max {ip['deviation']['max']:.4f} / {cl['deviation']['max']:.4f} mm, "
+          f"STEP read back {sv[0]:.6g} / {sv[1]:.6g} mm^3, STL {'the same bytes' if same_stl else 'DIFFERENT'}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--build", action="store_true",
+                    help="build mode: a part of --slabs slabs built in process and on a local cluster of "
+                         "--workers workers (wall times, the driver's peak, the parts compared)")
+    ap.add_argument("--slabs", type=int, default=200)
     ap.add_argument("--points", type=int, default=2_000_000)
     ap.add_argument("--planes", type=int, default=500)
     ap.add_argument("--part-points", type=int, default=400_000)
@@ -185,6 +284,12 @@ def main() -> None:
     ap.add_argument("--out")
     ap.add_argument("--source")
     a = ap.parse_args()
+    if a.one and a.one.startswith("build-"):
+        one_build(a.one, a.slabs, a.workers, a.out)
+        return
+    if a.build:
+        build_main(a)
+        return
     if a.one:
         one_run(a.one, a.points, a.planes, a.workers, a.part_points, a.out, a.source)
         return
