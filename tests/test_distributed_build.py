@@ -18,6 +18,11 @@ from thicklayer.core.analytic import Torus  # noqa: E402
 from thicklayer.core.io import cloud_from_array  # noqa: E402
 from thicklayer.errors import InputError  # noqa: E402
 
+#: The tests on the module's LocalCluster: starting it, loading the CAD kernel in its workers and the
+#: two builds of the fixture take 20 to 36 s on the shared 2-core machine (load 6 to 12), 1 to 11 s a
+#: test after that.
+CLUSTER = pytest.mark.slow
+
 #: a torus lying flat (a hole through every slab: genus 1), 5 mm slanted slabs: 4 slabs
 KW = dict(layer_height=5.0, sides="slanted")
 
@@ -49,6 +54,7 @@ def parts(cloud, client):
     return build_part(cloud, **KW), build_part(cloud, **KW, scheduler=client, cluster={"slabs_per_task": 1})
 
 
+@CLUSTER
 def test_the_cluster_builds_the_in_process_part(parts, cloud):
     ref, got = parts
     assert len(ref.slabs) == len(got.slabs) == 4
@@ -65,6 +71,7 @@ def test_the_cluster_builds_the_in_process_part(parts, cloud):
     assert np.array_equal(dr.distances, dg.distances)
 
 
+@CLUSTER
 def test_the_driver_keeps_brep_bytes_and_the_solids_read_back_are_the_kernels(parts):
     from thicklayer.distributed.building import StoredSolids
 
@@ -76,6 +83,7 @@ def test_the_driver_keeps_brep_bytes_and_the_solids_read_back_are_the_kernels(pa
         assert all(s.isValid() for s in b.solids)
 
 
+@CLUSTER
 def test_step_in_batches_and_stl_read_back_as_the_in_process_files(parts, tmp_path, monkeypatch):
     """Two slabs per STEP batch (2 batches merged): the same products, names and volumes as the
     in-process file; the STL the same bytes (both the same union body)."""
@@ -136,18 +144,53 @@ def test_no_scheduler_answering_is_an_input_error_naming_the_option(monkeypatch)
         build_slabs_on_cluster([], BuildParams(), scheduler="local", memory_limit="lots")
 
 
-def test_build_command_with_a_bad_scheduler_is_a_one_line_error(tmp_path, capsys):
+@pytest.mark.parametrize("scheduler", ["udp://x:1", "tcp://127.0.0.1:9"])
+def test_build_command_with_a_bad_scheduler_is_a_one_line_error(scheduler, tmp_path, capsys, monkeypatch):
+    """Refused (an address no scheduler answers at, within the timeout) before the cloud is read."""
+    import thicklayer.core.slicer as slicer_module
     from thicklayer import cli
+    from thicklayer.distributed import cluster as cluster_module
 
+    monkeypatch.setattr(cluster_module, "CONNECT_TIMEOUT", 1.0)
+    monkeypatch.setattr(slicer_module.Slicer, "__init__", lambda *a, **k: pytest.fail("sliced"))
     f = tmp_path / "torus.xyz"
     np.savetxt(f, Torus(30.0, 10.0).sample(1500, seed=3), fmt="%.6f")
     out = tmp_path / "p.step"
-    rc = cli.main(["build", str(f), "--layer-height", "5", "-o", str(out), "--scheduler", "udp://x:1", "-q"])
+    rc = cli.main(["build", str(f), "--layer-height", "5", "-o", str(out), "--scheduler", scheduler, "-q"])
     err = capsys.readouterr().err
     assert rc != 0 and not out.exists()
-    assert "error:" in err and "--scheduler" in err and "Traceback" not in err
+    assert err.count("\n") == 1 and err.startswith("thicklayer: error: --scheduler") and "Traceback" not in err
 
 
+@CLUSTER
+def test_build_command_on_a_running_cluster_writes_the_in_process_part(client, tmp_path, capsys):
+    """``thicklayer build --scheduler tcp://...`` (the module's cluster): the report's figures and the
+    STEP file read back are those of the build without it."""
+    import json
+
+    from thicklayer import cli
+    from thicklayer.kernel.export import read_step
+    from thicklayer.kernel.occ import cq_solids
+
+    f = tmp_path / "torus.xyz"
+    np.savetxt(f, Torus(30.0, 10.0).sample(2000, seed=3), fmt="%.6f")
+    got = []
+    for k, extra in enumerate(([], ["--scheduler", client.scheduler.address])):
+        step, report = tmp_path / f"p{k}.step", tmp_path / f"r{k}.json"
+        rc = cli.main(["build", str(f), "--layer-height", "5", "-o", str(step), "--report", str(report), "-q",
+                       *extra])
+        capsys.readouterr()
+        assert rc == 0
+        doc = json.loads(report.read_text())
+        vol = sum(s.Volume() for _, shape in read_step(step) for s in cq_solids([shape]))
+        got.append((doc, vol))
+    (a, va), (b, vb) = got
+    assert len(b["slabs"]) == len(a["slabs"]) >= 3 and b["genus"] == a["genus"] and b["bodies"] == a["bodies"]
+    assert b["volume_mm3"] == pytest.approx(a["volume_mm3"], rel=1e-9) and vb == pytest.approx(va, rel=1e-9)
+    assert b["deviation"]["overall"] == pytest.approx(a["deviation"]["overall"], rel=1e-9)
+
+
+@CLUSTER
 def test_a_worker_killed_mid_build_costs_a_retry_not_the_run(client, parts):
     """SIGKILL a worker process building a slab when the first slab is back (the planned slabs of the
     in-process part built again, one per task): the nanny restarts it, the scheduler reruns its

@@ -331,18 +331,20 @@ def build_command(
         if path is not None:
             targets[key] = preflight(path, (suffix,), flag)
     opts.slicer.setdefault("close_gaps", True)
-    cluster = None
-    if scheduler is not None:  # checked before the cloud is read
+    cluster = contextlib.nullcontext()
+    if scheduler is not None:  # checked, and the cluster reached (or started), before the cloud is read
         from .distributed.building import cluster_arguments
-        cluster = cluster_arguments(scheduler, {"workers": cluster_workers, "memory_limit": worker_memory})
-    with progress_bars(opts) as bars:
+        from .distributed.cluster import cluster_client
+        cluster_arguments(scheduler, {"workers": cluster_workers})
+        cluster = cluster_client(scheduler, cluster_workers, worker_memory)
+    with progress_bars(opts) as bars, cluster as client:
         cloud_ = read_input(cloud, opts, bars)
         h = layer_height_for(cloud_, opts) if tolerance is None and stock_mm is None else \
             adaptive_checks(cloud_, opts, tolerance, stock_mm)
         from .core.slicer import Slicer
         slicer = Slicer(cloud_, opts.slice_params(), bars)
         part = build_from_options(slicer, h, opts, sides, vertical, bars, tolerance=tolerance, stock=stock_mm,
-                                  scheduler=scheduler, cluster=cluster)
+                                  scheduler=client)
         files = {k: str(v) for k, v in targets.items()}
         with outputs.together():  # every file in place at the end, or none
             with bars.stage("step"):
