@@ -216,3 +216,25 @@ def test_a_worker_killed_mid_build_costs_a_retry_not_the_run(client, parts):
     assert [b.volume for b in got] == pytest.approx([s.volume for s in ref.slabs], rel=1e-9)
     for a, b in zip(ref.slabs, got):
         assert np.array_equal(a.mesh_vertices, b.vertices) and np.array_equal(a.mesh_triangles, b.triangles)
+
+
+def test_a_kernel_error_on_a_worker_comes_back_as_it_was(monkeypatch):
+    """A LoftError raised by a task (workers in this process, threads, so the kernel can be patched):
+    the driver raises that LoftError, message and hint whole, and cancels the other tasks."""
+    from types import SimpleNamespace
+
+    import thicklayer.kernel.slabs as slabs_module
+    from thicklayer.distributed.building import build_slabs_on_cluster
+    from thicklayer.errors import LoftError
+    from thicklayer.planning.params import BuildParams
+
+    def refuse(plans, params, progress=None):
+        raise LoftError(f"layer {plans[0].index} (z 0 to 5 mm): a twisted loft", hint="try sides='slanted'")
+
+    monkeypatch.setattr(slabs_module, "build_slabs", refuse)
+    plans = [SimpleNamespace(index=k, specs=[1]) for k in range(3)]
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                                  dashboard_address=":0") as cluster, distributed.Client(cluster) as c:
+        with pytest.raises(LoftError, match=r"^layer \d \(z 0 to 5 mm\): a twisted loft") as got:
+            build_slabs_on_cluster(plans, BuildParams(), scheduler=c, slabs_per_task=1)
+    assert got.value.hint == "try sides='slanted'"

@@ -74,23 +74,33 @@ def cluster_arguments(scheduler, cluster) -> dict:
 
 
 # -- on the worker ------------------------------------------------------------------
+_ALLOWED = {"lock": threading.Lock(), "count": 0, "was": None}
+
+
 @contextmanager
 def _children_allowed():
     """Let this (Dask worker) process fork the kernel's time-limited child. Dask's worker processes are
     daemonic, which multiprocessing takes to forbid children lest they outlive it; the kernel's child
-    dies with its parent (:func:`thicklayer.children.die_with_parent`)."""
+    dies with its parent (:func:`thicklayer.children.die_with_parent`). Counted, for a worker of
+    several threads: the flag comes back when the last task holding it ends."""
     import multiprocessing
 
     config = multiprocessing.current_process()._config
-    was = config.get("daemon")
-    config["daemon"] = False
+    with _ALLOWED["lock"]:
+        if _ALLOWED["count"] == 0:
+            _ALLOWED["was"] = config.get("daemon")
+            config["daemon"] = False
+        _ALLOWED["count"] += 1
     try:
         yield
     finally:
-        if was is None:
-            config.pop("daemon", None)
-        else:
-            config["daemon"] = was
+        with _ALLOWED["lock"]:
+            _ALLOWED["count"] -= 1
+            if _ALLOWED["count"] == 0:
+                if _ALLOWED["was"] is None:
+                    config.pop("daemon", None)
+                else:
+                    config["daemon"] = _ALLOWED["was"]
 
 
 def build_task(job: bytes) -> bytes:
