@@ -194,7 +194,7 @@ def test_build_command_on_a_running_cluster_writes_the_in_process_part(client, t
 def test_a_worker_killed_mid_build_costs_a_retry_not_the_run(client, parts):
     """SIGKILL a worker process building a slab when the first slab is back (the planned slabs of the
     in-process part built again, one per task): the nanny restarts it, the scheduler reruns its
-    tasks, and every slab is the in-process one. (Last in the file: the module's cluster is left
+    tasks, and every slab is the in-process one. (The last test on the module's cluster: it is left
     with a new worker.)"""
     from thicklayer.distributed.building import build_slabs_on_cluster
 
