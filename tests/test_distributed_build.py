@@ -238,3 +238,21 @@ def test_a_kernel_error_on_a_worker_comes_back_as_it_was(monkeypatch):
         with pytest.raises(LoftError, match=r"^layer \d \(z 0 to 5 mm\): a twisted loft") as got:
             build_slabs_on_cluster(plans, BuildParams(), scheduler=c, slabs_per_task=1)
     assert got.value.hint == "try sides='slanted'"
+
+
+def test_step_batches_renumber_references_not_the_text_of_names(tmp_path):
+    """Names holding '#12' and a quote survive the merge of 3 batches; every box comes back where it was."""
+    import cadquery as cq
+
+    from thicklayer.distributed.building import write_step_batched
+    from thicklayer.kernel.export import read_step
+
+    named = [(f"slab #{k}2 'q'", cq.Workplane().box(10, 10, 2 + k).translate((0, 0, 10 * k)).val().wrapped)
+             for k in range(5)]
+    write_step_batched(tmp_path / "b.step", iter(named), batch=2)
+    back = read_step(tmp_path / "b.step")
+    assert [n for n, _ in back] == [n for n, _ in named]
+    for k, (_, shape) in enumerate(back):
+        s = cq.Shape.cast(shape)
+        assert s.Volume() == pytest.approx(100.0 * (2 + k), rel=1e-9)
+        assert s.Center().z == pytest.approx(10.0 * k, abs=1e-9)
