@@ -16,8 +16,8 @@ runs of a pair are measured back to back. Usage::
     python bench/scale.py [--points 2000000] [--planes 500] [--part-points 400000] [--no-inprocess]
                           [--from-file] [--no-weak]
 
-``--build [--slabs 200] [--workers 2]``: building instead of slicing, a tall ellipsoid in ``--slabs``
-slanted slabs built in process and on a local cluster (``build_part(scheduler=...)``): both
+``--build [--slabs 200] [--workers 2] [--sides slanted]``: building instead of slicing, a tall
+ellipsoid in ``--slabs`` slabs built in process and on a local cluster (``build_part(scheduler=...)``): both
 builds' wall times, STEP + STL export times, the driver's peak, and the two parts compared
 (volume, slabs, genus, deviation, STEP read back, STL bytes).
 
@@ -183,7 +183,12 @@ def build_cloud(slabs: int, seed: int = 0) -> tuple[np.ndarray, float]:
     return Ellipsoid(30.0, 20.0, c).sample(n, noise=0.01, seed=seed), 2.0 * c / slabs
 
 
-def one_build(mode: str, slabs: int, workers: int, out: str) -> None:
+def _rss() -> int:
+    """This process's resident memory now, bytes."""
+    return int(Path("/proc/self/statm").read_text().split()[1]) * resource.getpagesize()
+
+
+def one_build(mode: str, slabs: int, workers: int, out: str, sides: str = "slanted") -> None:
     """One measured build (``mode`` build-inprocess or build-cluster) in this process: the build, its
     STEP and STL, the deviation; figures to ``out``.json. The driver's peak is ``ru_maxrss`` (with the
     LocalCluster's scheduler, which runs in this process); the workers' peaks come from the workers."""
@@ -197,7 +202,7 @@ def one_build(mode: str, slabs: int, workers: int, out: str) -> None:
     workers_peak: list = []
     t = time.perf_counter()
     if mode == "build-inprocess":
-        part = build_part(cloud, layer_height=h, sides="slanted")
+        part = build_part(cloud, layer_height=h, sides=sides)
         wall = time.perf_counter() - t
         t = time.perf_counter()
         part.export_step(out + ".step")
@@ -211,7 +216,7 @@ def one_build(mode: str, slabs: int, workers: int, out: str) -> None:
                 distributed.Client(lc) as c:
             c.run(load)
             t = time.perf_counter()  # the cluster's start not counted (a running cluster would be used)
-            part = build_part(cloud, layer_height=h, sides="slanted", scheduler=c)
+            part = build_part(cloud, layer_height=h, sides=sides, scheduler=c)
             wall = time.perf_counter() - t
             workers_peak = list(c.run(lambda: resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024).values())
         t = time.perf_counter()
@@ -222,11 +227,17 @@ def one_build(mode: str, slabs: int, workers: int, out: str) -> None:
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     meshes = sum(s.mesh_vertices.nbytes + s.mesh_triangles.nbytes for s in part.slabs)
     spool = getattr(getattr(part.slabs[0].solids, "spool", None), "size", 0)
+    shapes = 0
+    if spool:  # what holding every slab's shapes, as the in-process part does, would add here
+        before = _rss()
+        held = [list(s.solids) for s in part.slabs]
+        shapes = _rss() - before
+        del held
     Path(out + ".json").write_text(json.dumps({
         "mode": mode, "points": len(pts), "slabs": len(part.slabs), "wall_s": wall, "exports_s": t_out,
         "timings_s": {k: v for k, v in part.timings.items()}, "volume": part.volume, "genus": part.genus,
         "deviation": dev, "driver_peak_bytes": peak, "worker_peak_bytes": workers_peak,
-        "mesh_bytes": meshes, "spool_bytes": spool, "warnings": part.warnings}))
+        "mesh_bytes": meshes, "spool_bytes": spool, "all_shapes_bytes": shapes, "warnings": part.warnings}))
 
 
 def step_volume(path: str) -> float:
@@ -244,13 +255,15 @@ def build_main(a) -> None:
         out = str(ROOT / "bench" / "results" / f"scale_{mode}")
         Path(out).parent.mkdir(parents=True, exist_ok=True)
         subprocess.run([sys.executable, __file__, "--one", mode, "--slabs", str(a.slabs), "--workers",
-                        str(a.workers), "--out", out], check=True)
+                        str(a.workers), "--out", out, "--sides", a.sides], check=True)
         rows[mode] = r = {**json.loads(Path(out + ".json").read_text()), "out": out}
         t = r["timings_s"]
         print(f"{mode}: {r['slabs']} slabs from {r['points']:,} points: build {r['wall_s']:.1f} s (slicing "
               f"{t['slicing']:.1f}, planning {t['planning']:.1f}, kernel {t['kernel']:.1f}, union {t['union']:.1f}), "
               f"STEP + STL {r['exports_s']:.1f} s; driver peak {r['driver_peak_bytes'] / mib:.0f} MiB (meshes "
-              f"{r['mesh_bytes'] / mib:.0f} MiB, BRep spool on disk {r['spool_bytes'] / mib:.0f} MiB)"
+              f"{r['mesh_bytes'] / mib:.0f} MiB, BRep spool on disk {r['spool_bytes'] / mib:.0f} MiB"
+              + (f"; every slab's shapes loaded at once would add {r['all_shapes_bytes'] / mib:.0f} MiB"
+                 if r["spool_bytes"] else "") + ")"
               + (f", workers' peaks {', '.join(f'{w / mib:.0f}' for w in r['worker_peak_bytes'])} MiB"
                  if r["worker_peak_bytes"] else ""))
     ip, cl = rows["build-inprocess"], rows["build-cluster"]
@@ -269,6 +282,8 @@ def main() -> None:
                     help="build mode: a part of --slabs slabs built in process and on a local cluster of "
                          "--workers workers (wall times, the driver's peak, the parts compared)")
     ap.add_argument("--slabs", type=int, default=200)
+    ap.add_argument("--sides", default="slanted", choices=["vertical", "slanted", "curved"],
+                    help="build mode: the slabs' sides")
     ap.add_argument("--points", type=int, default=2_000_000)
     ap.add_argument("--planes", type=int, default=500)
     ap.add_argument("--part-points", type=int, default=400_000)
@@ -285,7 +300,7 @@ def main() -> None:
     ap.add_argument("--source")
     a = ap.parse_args()
     if a.one and a.one.startswith("build-"):
-        one_build(a.one, a.slabs, a.workers, a.out)
+        one_build(a.one, a.slabs, a.workers, a.out, a.sides)
         return
     if a.build:
         build_main(a)
