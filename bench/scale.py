@@ -183,9 +183,20 @@ def build_cloud(slabs: int, seed: int = 0) -> tuple[np.ndarray, float]:
     return Ellipsoid(30.0, 20.0, c).sample(n, noise=0.01, seed=seed), 2.0 * c / slabs
 
 
-def _rss() -> int:
-    """This process's resident memory now, bytes."""
-    return int(Path("/proc/self/statm").read_text().split()[1]) * resource.getpagesize()
+def _heap_in_use() -> int:
+    """Bytes malloc has handed out and not had back (glibc's mallinfo2: C++ shapes included; the
+    resident size does not show them, freed heap being reused)."""
+    import ctypes
+
+    class MallInfo2(ctypes.Structure):
+        _fields_ = [(name, ctypes.c_size_t) for name in ("arena", "ordblks", "smblks", "hblks", "hblkhd",
+                                                           "usmblks", "fsmblks", "uordblks", "fordblks",
+                                                           "keepcost")]
+
+    libc = ctypes.CDLL("libc.so.6")
+    libc.mallinfo2.restype = MallInfo2
+    info = libc.mallinfo2()
+    return int(info.uordblks + info.hblkhd)
 
 
 def one_build(mode: str, slabs: int, workers: int, out: str, sides: str = "slanted") -> None:
@@ -229,9 +240,9 @@ def one_build(mode: str, slabs: int, workers: int, out: str, sides: str = "slant
     spool = getattr(getattr(part.slabs[0].solids, "spool", None), "size", 0)
     shapes = 0
     if spool:  # what holding every slab's shapes, as the in-process part does, would add here
-        before = _rss()
+        before = _heap_in_use()
         held = [list(s.solids) for s in part.slabs]
-        shapes = _rss() - before
+        shapes = _heap_in_use() - before
         del held
     Path(out + ".json").write_text(json.dumps({
         "mode": mode, "points": len(pts), "slabs": len(part.slabs), "wall_s": wall, "exports_s": t_out,
