@@ -340,13 +340,10 @@ def test_prism_sections_keep_their_corners(name, seed):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="issue 14: the kernel refits every section into its shared uniform "
-                   "periodic space (kernel/sections.py refit), which rounds the corners: the cloud lies up to "
-                   "0.075 mm off the built L prism at the largest pole count (its sections are within 0.05 mm); "
-                   "a cornered section needs its own knots there")
 def test_prism_built_with_vertical_sides():
-    """Built with vertical sides: volume within 0.1 % (it is: 7e-8 relative) and the surface within
-    0.05 mm of the true solid."""
+    """Built with vertical sides: volume within 0.1 % and the surface within 0.05 mm of the true
+    solid (the prisms are the contours' own splines: 0.0001 mm; refitted into the uniform
+    periodic space, the corners were rounded, 0.075 mm)."""
     from thicklayer.build import build_part
     pts, poly, area, height = _prism("L", 0)
     part = build_part(pts, layers=2, sides="vertical")

@@ -126,7 +126,8 @@ class SlabFaces:
 
 
 def _row(patch, z: float) -> Curve:
-    return Curve(np.asarray(patch.row(z), float), int(patch.u_degree), bool(patch.hole), float(z))
+    # a cornered side (SidePatch.u_knots) is drawn in the uniform space the curves here use
+    return Curve(np.asarray(patch.periodic_row(z), float), int(patch.u_degree), bool(patch.hole), float(z))
 
 
 def _flip(c: Curve) -> Curve:
@@ -226,11 +227,10 @@ def _bevels(patch, flip: bool = False, per_span: int = 8) -> np.ndarray:
     zs = patch.z_rows() if patch.v_degree == 1 else np.linspace(patch.z0, patch.z1, 9)
     if len(zs) < 2 or patch.z1 - patch.z0 <= Z_EPS:
         return np.zeros(0)
-    n = patch.n_u
-    u = np.arange(n * per_span) / per_span
     out = []
     for za, zb in zip(zs[:-1], zs[1:]):
         ca, cb = _row(patch, za), _row(patch, zb)
+        u = np.arange(ca.n * per_span) / per_span
         pa, pb = ca.points(u), cb.points(u)
         d = 0.5 * (ca.points(u, 1) + cb.points(u, 1))
         nrm = np.c_[d[:, 1], -d[:, 0]] / np.maximum(np.linalg.norm(d, axis=1), 1e-300)[:, None]

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 from manifold3d import triangulate
+from scipy.interpolate import BSpline
 
 from ..errors import LoftError
 from ..planning.patches import PieceSpec, SidePatch, SolidSpec, URows
@@ -26,7 +27,15 @@ from ..planning.sections import evaluate, periodic_design
 MAX_EDGE_MM = 4.0
 
 
-def _row_points(poles: np.ndarray, u: np.ndarray, u_degree: int) -> np.ndarray:
+def _knotted_design(u: np.ndarray, u_knots: np.ndarray):
+    """Basis matrix (len(u), m) of the clamped cubic on ``u_knots`` (a cornered row)."""
+    t = np.asarray(u_knots, float)
+    return BSpline.design_matrix(np.clip(u, t[3], t[-4]), t, 3)
+
+
+def _row_points(poles: np.ndarray, u: np.ndarray, u_degree: int, u_knots: np.ndarray | None = None) -> np.ndarray:
+    if u_knots is not None:
+        return np.asarray(_knotted_design(u, u_knots) @ np.asarray(poles, float))
     if u_degree == 1:
         n = len(poles)
         i = np.floor(u).astype(int) % n
@@ -36,24 +45,36 @@ def _row_points(poles: np.ndarray, u: np.ndarray, u_degree: int) -> np.ndarray:
 
 
 def u_samples(rows: list[np.ndarray], tolerance: float, u_degree: int = 3,
-              max_edge: float = MAX_EDGE_MM) -> np.ndarray:
-    """Parameters in [0, n) at which to sample section curves with these poles.
+              max_edge: float = MAX_EDGE_MM, u_knots: np.ndarray | None = None) -> np.ndarray:
+    """Parameters in [0, n) (on ``u_knots``: in its domain, without its end) at which to sample
+    section curves with these poles.
 
-    Starting from one sample per pole, every interval whose chord is farther
-    than ``tolerance / 2`` from the curve at its middle (on any of the rows)
+    Starting from one sample per pole (per knot span: every corner is a sample), every interval
+    whose chord is farther than ``tolerance / 2`` from the curve at its middle (on any of the rows)
     or longer than ``max_edge`` mm is halved, until none is.
     """
     n = len(rows[0])
     if u_degree == 1:
         return np.arange(n, dtype=float)
     flat = np.concatenate([np.asarray(r, float) for r in rows], axis=1)  # (n, 2 m)
-    u = np.arange(n, dtype=float)
+    if u_knots is None:
+        u, period = np.arange(n, dtype=float), float(n)
+
+        def design(x):
+            return periodic_design(x, n)
+    else:
+        t = np.asarray(u_knots, float)
+        br = np.unique(t[3:len(t) - 3])
+        u, period = br[:-1], float(br[-1] - br[0])
+
+        def design(x):
+            return _knotted_design(x, t)
     for _ in range(16):
-        nxt = np.append(u[1:], u[0] + n)
+        nxt = np.append(u[1:], u[0] + period)
         mid = 0.5 * (u + nxt)
-        p = (periodic_design(u, n) @ flat).reshape(len(u), -1, 2)
+        p = (design(u) @ flat).reshape(len(u), -1, 2)
         q = np.roll(p, -1, axis=0)
-        c = (periodic_design(mid, n) @ flat).reshape(len(u), -1, 2)
+        c = (design(mid) @ flat).reshape(len(u), -1, 2)
         d = q - p
         length = np.linalg.norm(d, axis=2)
         cross = np.abs(d[..., 0] * (c - p)[..., 1] - d[..., 1] * (c - p)[..., 0])
@@ -80,7 +101,7 @@ def v_rows(patch: SidePatch, u: np.ndarray, tolerance: float) -> np.ndarray:
 def _span_rows(patch: SidePatch, u: np.ndarray, z0: float, z1: float, tolerance: float) -> int:
     m = 1
     probe = np.linspace(z0, z1, 9 if patch.v_degree > 1 else 2)
-    pts = np.stack([_row_points(patch.row(z), u, patch.u_degree) for z in probe])  # (k, nu, 2)
+    pts = np.stack([_row_points(patch.row(z), u, patch.u_degree, patch.u_knots) for z in probe])  # (k, nu, 2)
     if patch.v_degree > 1:
         dz = probe[1] - probe[0]
         second = np.abs(pts[2:] - 2 * pts[1:-1] + pts[:-2]).max() / (dz * dz)
@@ -101,7 +122,8 @@ def _span_rows(patch: SidePatch, u: np.ndarray, z0: float, z1: float, tolerance:
 
 def _grid(patch: SidePatch, u: np.ndarray, tolerance: float):
     zs = v_rows(patch, u, tolerance)
-    pts = [np.column_stack([_row_points(patch.row(z), u, patch.u_degree), np.full(len(u), z)]) for z in zs]
+    pts = [np.column_stack([_row_points(patch.row(z), u, patch.u_degree, patch.u_knots), np.full(len(u), z)])
+           for z in zs]
     v = np.vstack(pts)
     nu, nv = len(u), len(zs)
     j = np.arange(nu)
@@ -118,10 +140,10 @@ def _grid(patch: SidePatch, u: np.ndarray, tolerance: float):
 def patch_u(patch: SidePatch, tolerance: float) -> np.ndarray:
     """u parameters at which a side is sampled: shared by every patch of its chain."""
     if patch.u_rows is None:
-        patch.u_rows = URows([patch.row(patch.z0), patch.row(patch.z1)], patch.u_degree)
+        patch.u_rows = URows([patch.row(patch.z0), patch.row(patch.z1)], patch.u_degree, patch.u_knots)
     rows = patch.u_rows
     if tolerance not in rows.cache:
-        rows.cache[tolerance] = u_samples(rows.rows, tolerance, rows.u_degree)
+        rows.cache[tolerance] = u_samples(rows.rows, tolerance, rows.u_degree, u_knots=rows.u_knots)
     return rows.cache[tolerance]
 
 

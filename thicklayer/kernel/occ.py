@@ -71,8 +71,12 @@ def side_surface(patch: SidePatch) -> Geom_BSplineSurface:
         for i in range(n_u):
             x, y, z = p3[j, i]
             poles.SetValue(i + 1, j + 1, gp_Pnt(float(x), float(y), float(z)))
-    uk, um = _u_knots(n_u)
     vk, vm = _knots_mults(patch.v_knots)
+    if patch.u_knots is not None:  # closed clamped in u (its first and last columns equal): corners kept
+        uv, umult = _knots_mults(patch.u_knots)
+        return Geom_BSplineSurface(poles, _reals(uv), _reals(vk), _ints(umult), _ints(vm), patch.u_degree,
+                                   patch.v_degree, False, False)
+    uk, um = _u_knots(n_u)
     return Geom_BSplineSurface(poles, uk, _reals(vk), um, _ints(vm), patch.u_degree, patch.v_degree,
                                True, False)
 
@@ -86,16 +90,20 @@ def bspline_curve(poles3d: np.ndarray, knots, mults, degree: int, periodic: bool
     return Geom_BSplineCurve(arr, _reals(knots), _ints(mults), int(degree), bool(periodic))
 
 
-def section_curve(poles2d: np.ndarray, z: float, u_degree: int) -> Geom_BSplineCurve:
-    """The exact periodic B-spline curve of a section's poles at height ``z``."""
+def section_curve(poles2d: np.ndarray, z: float, u_degree: int, u_knots=None) -> Geom_BSplineCurve:
+    """The exact B-spline curve of a section's poles at height ``z``: periodic, or closed clamped
+    on ``u_knots`` (a cornered row)."""
     n = len(poles2d)
     p3 = np.column_stack([np.asarray(poles2d, float), np.full(n, float(z))])
+    if u_knots is not None:
+        vals, mults = _knots_mults(u_knots)
+        return bspline_curve(p3, vals, mults, u_degree, False)
     return bspline_curve(p3, np.arange(n + 1, dtype=float), np.ones(n + 1, int), u_degree, True)
 
 
 def _wire(patch: SidePatch, top: bool):
     z = patch.z1 if top else patch.z0
-    edge = BRepBuilderAPI_MakeEdge(section_curve(patch.row(z), z, patch.u_degree))
+    edge = BRepBuilderAPI_MakeEdge(section_curve(patch.row(z), z, patch.u_degree, patch.u_knots))
     if not edge.IsDone():
         raise LoftError(f"could not make the section edge at z = {z:g} mm")
     wire = BRepBuilderAPI_MakeWire(edge.Edge())

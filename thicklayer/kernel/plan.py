@@ -63,7 +63,7 @@ from ..core.geometry import point_in_polygon, signed_area
 from ..core.types import Contour
 from ..errors import InputError, LoftError
 from ..planning.params import BuildParams
-from ..planning.patches import Chain, PieceSpec, SidePatch, SolidSpec, prism
+from ..planning.patches import Chain, PieceSpec, SidePatch, SolidSpec, prism, section_prism
 from ..planning.sections import Section, align
 from ..progress import ProgressFn, report
 
@@ -1054,12 +1054,12 @@ class Planner:
         a, b = patch.row(patch.z0), patch.row(patch.z1)
         if patch.v_degree > 1:
             p = SidePatch(np.stack([a, b]), np.array([patch.z0, patch.z0, patch.z1, patch.z1]), 1,
-                          patch.z0, patch.z1, patch.hole, patch.u_degree, patch.u_rows)
+                          patch.z0, patch.z1, patch.hole, patch.u_degree, patch.u_rows, patch.u_knots)
             if _sound(p):
                 self.notes.append(f"{where} overshot; made ruled")
                 return p
         self.notes.append(f"{where} crossed itself; made vertical")
-        p = prism(patch.row(plane), patch.z0, patch.z1, patch.hole, patch.u_degree)
+        p = prism(patch.row(plane), patch.z0, patch.z1, patch.hole, patch.u_degree, patch.u_knots)
         p.u_rows = patch.u_rows
         return p
 
@@ -1109,7 +1109,7 @@ class Planner:
                 if s.hole:
                     continue
                 sides = [s] + [h for h, p in zip(secs, parent) if h.hole and p == k]
-                patches = [prism(x.poles, pz0, pz1, x.hole, 3) for x in sides]
+                patches = [section_prism(x, pz0, pz1) for x in sides]  # a contour's corners kept
                 fit = _inside_faces(patches[0], patches[1:])
                 if not all(fit):
                     self.notes.append(f"{label}: {fit.count(False)} hole(s) of contour {k} run outside it "

@@ -24,19 +24,46 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.interpolate import BSpline, make_interp_spline, make_lsq_spline
+from scipy.sparse.linalg import splu
 
 from ..core.geometry import signed_area
+from ..core.types import Contour
 from ..errors import LoftError
-from .sections import Section, check_pair, curve_area, evaluate
+from .sections import (
+    DEGREE,
+    Section,
+    check_pair,
+    cornered_rows,
+    cornered_source,
+    curve_area,
+    evaluate,
+    periodic_design,
+)
 
 
 class URows:
     """Section poles that the patches of one chain share: their tessellation samples u from
-    all of them, so two slabs stacked on a plane get the same points on it (see :mod:`.mesh`)."""
+    all of them, so two slabs stacked on a plane get the same points on it (see :mod:`.mesh`).
+    ``u_knots``: the rows' clamped knot vector (cornered sections), None for the uniform space."""
 
-    def __init__(self, rows: list[np.ndarray], u_degree: int = 3):
-        self.rows, self.u_degree = rows, u_degree
+    def __init__(self, rows: list[np.ndarray], u_degree: int = 3, u_knots: np.ndarray | None = None):
+        self.rows, self.u_degree, self.u_knots = rows, u_degree, u_knots
         self.cache: dict[float, np.ndarray] = {}
+
+
+def knotted_curve(poles: np.ndarray, u_knots: np.ndarray) -> Contour:
+    """The closed clamped cubic of a cornered row: ``poles`` (m, 2), the last equal to the first,
+    on the knot vector ``u_knots`` (a knot of multiplicity 3 at each corner)."""
+    return Contour(DEGREE, np.asarray(u_knots, float), np.asarray(poles, float), closed=True)
+
+
+def knotted_params(u_knots: np.ndarray, per_span: int) -> np.ndarray:
+    """``per_span`` parameters evenly spaced on every knot span of ``u_knots``, from the domain's
+    start, without its end (every knot, so every corner, is one of them)."""
+    t = np.asarray(u_knots, float)
+    br = np.unique(t[DEGREE:len(t) - DEGREE])
+    f = np.arange(per_span) / per_span
+    return (br[:-1, None] + np.diff(br)[:, None] * f[None, :]).ravel()
 
 
 @dataclass
@@ -56,6 +83,10 @@ class SidePatch:
         An inner side (clockwise in u seen from +z).
     u_degree : int
         3 (uniform periodic cubic, the section space) or 1 (a polygon).
+    u_knots : (n_u + 4,) float64 or None
+        A cubic whose sections keep their corners: every row is a closed clamped cubic on
+        these knots (a knot of multiplicity 3 at each corner, the seam at one, the last
+        column of poles equal to the first). None: the uniform periodic space.
     """
 
     poles: np.ndarray
@@ -66,10 +97,25 @@ class SidePatch:
     hole: bool
     u_degree: int = 3
     u_rows: "URows | None" = None
+    u_knots: np.ndarray | None = None
 
     @property
     def n_u(self) -> int:
         return self.poles.shape[1]
+
+    def periodic_row(self, z: float, n: int | None = None) -> np.ndarray:
+        """Poles of the section at ``z`` in a uniform periodic space (the row itself if the patch
+        is in one; a cornered row is fitted by least squares at equal fractions of its parameter,
+        ``n`` poles, default about twice its own, so that rows of one patch keep their pairing)."""
+        p = self.row(z)
+        if self.u_knots is None:
+            return p
+        n = n or 16 * int(np.ceil(2 * len(p) / 16))
+        a, b = float(self.u_knots[DEGREE]), float(self.u_knots[-DEGREE - 1])
+        f = np.arange(8 * n) / (8 * n)
+        pts = knotted_curve(p, self.u_knots).evaluate(a + (b - a) * f)
+        m = periodic_design(f * n, n)
+        return np.asarray(splu((m.T @ m).tocsc()).solve(np.asarray(m.T @ pts)))
 
     def row(self, z: float) -> np.ndarray:
         """Poles (n_u, 2) of the iso-curve at height ``z`` (a section of the patch)."""
@@ -83,6 +129,8 @@ class SidePatch:
     def curve_points(self, z: float, per_pole: int = 4) -> np.ndarray:
         """Points of the section at ``z`` (m, 2), evenly spaced in u."""
         p = self.row(z)
+        if self.u_knots is not None:
+            return knotted_curve(p, self.u_knots).evaluate(knotted_params(self.u_knots, per_pole))
         if self.u_degree == 1:
             t = np.arange(per_pole) / per_pole
             nxt = np.roll(p, -1, axis=0)
@@ -92,6 +140,8 @@ class SidePatch:
     def area(self, z: float) -> float:
         """Exact enclosed area of the section at ``z``, mm^2 (positive)."""
         p = self.row(z)
+        if self.u_knots is not None:
+            return abs(knotted_curve(p, self.u_knots).signed_area())
         return abs(curve_area(p) if self.u_degree == 3 else signed_area(p))
 
     def z_rows(self) -> np.ndarray:
@@ -109,8 +159,12 @@ class SidePatch:
 
     def reversed(self) -> "SidePatch":
         """The same surface with u running the other way (an inner side becomes an outer one)."""
+        knots = None
+        if self.u_knots is not None:
+            t = np.asarray(self.u_knots, float)
+            knots = (t[DEGREE] + t[-DEGREE - 1]) - t[::-1]
         return SidePatch(self.poles[:, ::-1].copy(), self.v_knots, self.v_degree, self.z0, self.z1,
-                         not self.hole, self.u_degree)
+                         not self.hole, self.u_degree, u_knots=knots)
 
     def volume(self) -> float:
         """Volume this side encloses between z0 and z1 (mm^3), exactly: the section area is a
@@ -128,10 +182,23 @@ class SidePatch:
 _G4 = np.polynomial.legendre.leggauss(4)
 
 
-def prism(points: np.ndarray, z0: float, z1: float, hole: bool, u_degree: int) -> SidePatch:
-    """A vertical side: the same curve (poles or polygon ``points`` (n, 2)) at both heights."""
+def prism(points: np.ndarray, z0: float, z1: float, hole: bool, u_degree: int,
+          u_knots: np.ndarray | None = None) -> SidePatch:
+    """A vertical side: the same curve (poles or polygon ``points`` (n, 2), on ``u_knots`` if
+    given) at both heights."""
     p = np.asarray(points, float)
-    return SidePatch(np.stack([p, p]), np.array([z0, z0, z1, z1], float), 1, z0, z1, hole, u_degree)
+    return SidePatch(np.stack([p, p]), np.array([z0, z0, z1, z1], float), 1, z0, z1, hole, u_degree,
+                     u_knots=None if u_knots is None else np.asarray(u_knots, float))
+
+
+def section_prism(sec: Section, z0: float, z1: float) -> SidePatch:
+    """The vertical side of a section: the extrusion of the contour it was refitted from, its own
+    spline (knots and multiplicities as they are, no refit), where that contour has corners
+    (:func:`~.sections.cornered_source`); else of the section's poles."""
+    own = cornered_source(sec)
+    if own is None:
+        return prism(sec.poles, z0, z1, sec.hole, 3)
+    return prism(own.control_points, z0, z1, sec.hole, 3, own.knots)
 
 
 def ruled(lower: Section, upper: Section) -> SidePatch:
@@ -167,6 +234,11 @@ class Chain:
     simple : callable or None
         ``simple(patch) -> bool``, whether a ruled side's sections between its
         ends stay simple; a pairing whose rulings cross is not taken.
+    corners : bool
+        Where the sections' contours have corners that pair up from section to section, build
+        the surface in their common cornered space (:func:`~.sections.cornered_rows`): a corner
+        runs to the matching corner, a sharp edge. Taken when its fits are within the
+        refit tolerance (or the sections' own refit error, if larger); else the uniform space.
 
     Attributes
     ----------
@@ -176,7 +248,8 @@ class Chain:
     """
 
     def __init__(self, sections: list[Section], degree: int, twist_tolerance: float = 0.05,
-                 align: bool = True, refit_tolerance: float | None = None, planes=None, simple=None):
+                 align: bool = True, refit_tolerance: float | None = None, planes=None, simple=None,
+                 corners: bool = True):
         from .pairing import pair
         from .sections import align as align_pair
 
@@ -191,10 +264,19 @@ class Chain:
             check_pair(out[-1], s, twist_tolerance, where=s.label)
             out.append(s)
         self.degree = int(min(degree, len(out) - 1))
+        # contours whose corners pair up: one cornered space for all (sharp edges corner to corner)
+        self.u_knots: np.ndarray | None = None
+        rows = [s.poles for s in out]
+        if corners:
+            tol = max([refit_tolerance or 0.0] + [s.refit_error for s in out])
+            got = cornered_rows(out, tol, max(len(out[0].poles), 4))
+            if got is not None and got[2] <= tol:
+                self.u_knots, rows = got[0], got[1]
         # ruled spans between two slab planes: their own low-twist rows (lower, upper)
         self.pairings: dict = {}
         self._paired: dict[int, tuple[np.ndarray, np.ndarray, URows]] = {}
-        if degree == 1 and refit_tolerance is not None and planes is not None:  # slanted sides only
+        if degree == 1 and refit_tolerance is not None and planes is not None \
+                and self.u_knots is None:  # slanted sides only (a cornered chain is paired by its corners)
             on_plane = [bool(np.any(np.asarray(planes, float) == s.z)) for s in out]
             for k in range(len(out) - 1):
                 if not (on_plane[k] and on_plane[k + 1]):
@@ -207,12 +289,13 @@ class Chain:
                 if a is not lo:  # its own rows (maybe more poles), tessellated on their own
                     self._paired[k] = (a.poles, b.poles, URows([a.poles, b.poles]))
         self.sections = out
+        self.rows = rows
         self.hole = out[0].hole
         self.z = np.array([s.z for s in out])
-        rows = np.stack([s.poles for s in out])
-        self._shape = rows.shape[1:]
-        self.spline = make_interp_spline(self.z, rows.reshape(len(out), -1), k=self.degree)
-        self.u_rows = URows([s.poles for s in out])  # so that all its slabs are tessellated alike
+        stacked = np.stack(rows)
+        self._shape = stacked.shape[1:]
+        self.spline = make_interp_spline(self.z, stacked.reshape(len(out), -1), k=self.degree)
+        self.u_rows = URows(list(rows), 3, self.u_knots)  # so that all its slabs are tessellated alike
 
     @property
     def z0(self) -> float:
@@ -248,8 +331,8 @@ class Chain:
         # so that two segments that meet at a height share their boundary bit for bit
         for end, z in ((0, za), (-1, zb)):
             hit = np.flatnonzero(self.z == z)
-            rows[end] = self.sections[hit[0]].poles if len(hit) else self.spline(z).reshape(self._shape)
-        return SidePatch(rows, knots, k, float(za), float(zb), self.hole, u_rows=self.u_rows)
+            rows[end] = self.rows[hit[0]] if len(hit) else self.spline(z).reshape(self._shape)
+        return SidePatch(rows, knots, k, float(za), float(zb), self.hole, u_rows=self.u_rows, u_knots=self.u_knots)
 
     def pairing(self, za: float, zb: float):
         """The :class:`~thicklayer.planning.pairing.Pairing` of the span from ``za`` to ``zb`` (two

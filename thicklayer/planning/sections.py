@@ -221,3 +221,126 @@ def check_pair(lower: Section, upper: Section, tolerance: float, where: str) -> 
         raise LoftError(f"{where}: sections {lower.label!r} and {upper.label!r} are twisted by "
                         f"{360 * shift:.0f} deg of their period (seams not lined up)",
                         hint="line the seams up (sections.align) before lofting")
+
+
+# -- sections that keep their corners ----------------------------------------------------------
+def cornered_source(sec: Section) -> Contour | None:
+    """The contour ``sec`` was refitted from, run the section's way, where it has corners (a closed
+    clamped cubic with a knot of multiplicity 3 at each, :mod:`thicklayer.core.corners`); else None."""
+    if sec.source is None:
+        return None
+    c, sign, _ = sec.source
+    if not (c.closed and c.degree == DEGREE and not c.periodic):
+        return None
+    cp = np.asarray(c.control_points, float)
+    if len(cp) < 2 * DEGREE or not np.array_equal(cp[0], cp[-1]):
+        return None
+    return c if sign > 0 else c.reversed()
+
+
+def _normalised(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """``points`` relative to the area centroid of the closed polygon ``poly``, over the square root
+    of its area (so that corners of a section and of the same profile scaled compare)."""
+    x, y = poly[:, 0], poly[:, 1]
+    xn, yn = np.roll(x, -1), np.roll(y, -1)
+    cross = x * yn - xn * y
+    a = 0.5 * cross.sum()
+    c = np.array([((x + xn) * cross).sum(), ((y + yn) * cross).sum()]) / (6.0 * a)
+    return (points - c) / np.sqrt(abs(a))
+
+
+def corner_shift(lower: np.ndarray, upper: np.ndarray) -> int | None:
+    """Cyclic shift r pairing the corners ``lower`` (k, 2) with ``upper`` (k, 2), corner i with
+    corner (i + r) mod k (both in running order, normalised by :func:`_normalised`): the shift of
+    least squared distance, taken only if it pairs every corner with its nearest one; else None."""
+    k = len(lower)
+    if k == 0 or len(upper) != k:
+        return None
+    cost = [float(((lower - np.roll(upper, -r, axis=0)) ** 2).sum()) for r in range(k)]
+    r = int(np.argmin(cost))
+    near = np.argmin(np.linalg.norm(lower[:, None] - upper[None], axis=2), axis=1)
+    return r if np.array_equal(near, (np.arange(k) + r) % k) else None
+
+
+def _pieces(contour: Contour, params: np.ndarray, count: int) -> list[tuple[np.ndarray, np.ndarray, float]]:
+    """Per piece between consecutive corners (contour order, from its seam): dense points without
+    the piece's end, their arc-length fractions along the piece, and its length (mm)."""
+    a, b = contour.domain
+    br = np.r_[params, b]
+    out = []
+    for t0, t1 in zip(br[:-1], br[1:]):
+        m = max(16, int(np.ceil(count * (t1 - t0) / (b - a))))
+        p = contour.evaluate(np.linspace(t0, t1, m + 1))
+        s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))]
+        out.append((p[:-1], s[:-1] / s[-1], float(s[-1])))
+    return out
+
+
+def cornered_rows(sections: list[Section], tolerance: float, max_spans: int,
+                  samples: int = 4000) -> tuple[np.ndarray, list[np.ndarray], float] | None:
+    """One cornered space for the contours of ``sections`` (at increasing heights, aligned), where
+    their corners pair up; None where they do not.
+
+    Each section's contour must have corners (:func:`cornered_source`), all the same number of
+    them, and consecutive sections' corners pair in running order by nearest position
+    (:func:`corner_shift`, after their centroids and sizes are taken out). The shared knot vector
+    has a knot of multiplicity 3 at each corner, at the fraction of the perimeter the corners sit
+    at on average, with uniform spans between; every contour is fitted in it with its corners held
+    (:func:`thicklayer.core.corners.fit_cornered`), parametrised by arc length piecewise between
+    its corners, so that matched corners land on the same parameter: a ruled or lofted side
+    between them runs a sharp edge from corner to corner. The span count is doubled from four
+    per corner until every fit is within ``tolerance`` (mm) of its contour or ``max_spans`` is
+    reached.
+
+    Returns
+    -------
+    (knots, rows, error) or None
+        The clamped knot vector (m + 4,), each section's poles (m, 2) (the last equal to the
+        first, the seam at the matched first corner), and the largest distance (mm) from the
+        contours' dense samples to their fits.
+    """
+    from ..core.corners import fit_cornered
+    from ..errors import ContourError
+
+    own = [cornered_source(s) for s in sections]
+    if not own or any(c is None for c in own):
+        return None
+    params = [c.corner_params() for c in own]
+    k = len(params[0])
+    if any(len(p) != k for p in params):
+        return None
+    pts = [c.evaluate(p) for c, p in zip(own, params)]
+    norm = [_normalised(q, s.polygon(4)) for q, s in zip(pts, sections)]
+    start = [0]
+    for j in range(1, len(own)):
+        r = corner_shift(norm[j - 1], norm[j])
+        if r is None:
+            return None
+        start.append((start[-1] + r) % k)
+    pieces = [_pieces(c, p, samples) for c, p in zip(own, params)]
+    lengths = np.array([np.roll([q[2] for q in pc], -s0) for pc, s0 in zip(pieces, start)])
+    frac = lengths / lengths.sum(axis=1, keepdims=True)
+    breaks = np.r_[0.0, np.cumsum(frac.mean(axis=0))]
+    breaks[-1] = 1.0
+    data = []
+    for pc, s0 in zip(pieces, start):
+        order = np.roll(np.arange(k), -s0)
+        data.append((np.vstack([pc[i][0] for i in order]),
+                     np.concatenate([breaks[j] + (breaks[j + 1] - breaks[j]) * pc[i][1]
+                                     for j, i in enumerate(order)])))
+    spans = 4 * k
+    while True:
+        try:
+            fits = [fit_cornered(p, u, breaks[:-1], n_poles=spans, smooth=1e-6, iterations=1,
+                                 corner_points=np.roll(q, -s0, axis=0))
+                    for (p, u), q, s0 in zip(data, pts, start)]
+        except ContourError:
+            return None
+        err = max(float(f.residuals.max()) for f in fits)
+        if err <= tolerance or spans >= max_spans:
+            break
+        spans = min(2 * spans, max_spans)
+    knots = np.asarray(fits[0].knots, float)
+    if any(not np.array_equal(np.asarray(f.knots, float), knots) for f in fits):
+        return None
+    return knots, [np.asarray(f.control_points, float) for f in fits], err
