@@ -174,3 +174,20 @@ def test_corners_that_do_not_pair_keep_the_uniform_space():
     assert cornered_rows([Section.from_contour(a, 0.0, 64), Section.from_contour(b, 10.0, 64)], 0.05, 256) is None
     part = build_part([Layer(0, 0.0, [a]), Layer(1, 10.0, [b])], sides="slanted")
     assert part.volume > 0 and len(part.slabs) == 1
+
+
+@pytest.mark.parametrize("name,seed", [("L", 5), ("star", 5)])
+def test_prism_from_plane_contours_with_vertical_sides(name, seed):
+    """Contours given at the two planes only (no slicer): the vertical prism of the section half-way
+    between them, here the same cornered profile on both: its faces and edges within 0.01 mm of
+    the part, the volume within 0.1 %. (The mean of the uniform refits rounded the corners.)"""
+    from thicklayer.build import build_part
+
+    rng = np.random.default_rng(700 + seed)
+    poly = PROFILES[name] * rng.uniform(30, 120) @ _rotation(rng.uniform(0, 2 * np.pi)).T
+    solid = ExactFrustum(poly, 1.0, rng.uniform(10, 30))
+    c = _contour(poly)
+    part = build_part([Layer(0, 0.0, [c]), Layer(1, solid.h, [c])], sides="vertical")
+    assert abs(part.volume - solid.volume) < 1e-3 * solid.volume
+    truth = np.vstack([_truth_points(solid.bottom, solid.top, solid.h, rng), solid.cloud.points])
+    assert part.deviation(truth).overall["max"] < 0.01

@@ -63,8 +63,17 @@ from ..core.geometry import point_in_polygon, signed_area
 from ..core.types import Contour
 from ..errors import InputError, LoftError
 from ..planning.params import BuildParams
-from ..planning.patches import Chain, PieceSpec, SidePatch, SolidSpec, prism, section_prism
-from ..planning.sections import Section, align
+from ..planning.patches import (
+    Chain,
+    PieceSpec,
+    SidePatch,
+    SolidSpec,
+    knotted_curve,
+    knotted_params,
+    prism,
+    section_prism,
+)
+from ..planning.sections import Section, align, cornered_rows
 from ..progress import ProgressFn, report
 
 Sampler = Callable[[np.ndarray], list[list[Contour]]]
@@ -75,6 +84,19 @@ def region(sec: Section) -> CrossSection:
     """The region a section encloses (holes as their own filled region)."""
     p = sec.polygon(2)
     return CrossSection([p[::-1] if sec.hole else p])
+
+
+def mid_region(lower: Section, upper: Section, tolerance: float) -> CrossSection:
+    """The region of the section half-way between ``lower`` and ``upper`` (aligned outer
+    sections): in their common cornered space where their contours' corners pair up
+    (:func:`~thicklayer.planning.sections.cornered_rows`; the polygon has every corner among its
+    vertices), else the mean of their poles in the uniform space."""
+    got = cornered_rows([lower, upper], max(tolerance, lower.refit_error, upper.refit_error),
+                        max(len(lower.poles), 4))
+    if got is None or got[2] > max(tolerance, lower.refit_error, upper.refit_error):
+        return region(Section(0.5 * (lower.z + upper.z), 0.5 * (lower.poles + upper.poles), False, 0.0))
+    knots, rows, _ = got
+    return CrossSection([knotted_curve(0.5 * (rows[0] + rows[1]), knots).evaluate(knotted_params(knots, 8))])
 
 
 def overlap_matrix(lower: list[Section], upper: list[Section]) -> np.ndarray:
@@ -1128,7 +1150,7 @@ class Planner:
             for lo, up, pairs in comps:
                 if len(lo) == 1 and len(up) == 1:
                     a, b = self.secs[i][lo[0]], self.secs[i + 1][up[0]]
-                    parts.append(region(Section(0.5 * (z0 + z1), 0.5 * (a.poles + align(a, b).poles), False, 0.0)))
+                    parts.append(mid_region(a, align(a, b), self.params.refit_tolerance))
                 else:
                     parts += [region(self.secs[i][k]) for k in lo] + [region(self.secs[i + 1][k]) for k in up]
             cs = _union(parts) - _union([region(s) for s in self.secs[i] + self.secs[i + 1] if s.hole])
