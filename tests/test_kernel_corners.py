@@ -191,3 +191,27 @@ def test_prism_from_plane_contours_with_vertical_sides(name, seed):
     assert abs(part.volume - solid.volume) < 1e-3 * solid.volume
     truth = np.vstack([_truth_points(solid.bottom, solid.top, solid.h, rng), solid.cloud.points])
     assert part.deviation(truth).overall["max"] < 0.01
+
+
+def test_tapered_frame_with_a_cornered_hole():
+    """A rectangle with a rectangular hole, scaled by 0.8 from z 0 to 15 mm (slanted sides): the hole
+    (clockwise, its section reversed from its contour) keeps its corners too: the outer and inner
+    lateral edges within 0.01 mm of the part, the volume within 0.1 % of the frustum's."""
+    from dataclasses import replace
+
+    from thicklayer.build import build_part
+
+    rot = _rotation(0.4)
+    outer = np.array([[0, 0], [80, 0], [80, 60], [0, 60]], float) @ rot.T
+    hole = np.array([[20, 15], [20, 45], [55, 45], [55, 15]], float) @ rot.T  # clockwise
+    c = outer.mean(axis=0)
+
+    def layer(k, f, z):
+        return Layer(k, z, [_contour(c + f * (outer - c)), replace(_contour(c + f * (hole - c)), hole=True, parent=0)])
+
+    part = build_part([layer(0, 1.0, 0.0), layer(1, 0.8, 15.0)], sides="slanted")
+    a0 = 80 * 60 - 35 * 30
+    exact = 15.0 / 3 * (a0 + 0.64 * a0 + 0.8 * a0)
+    assert abs(part.volume - exact) < 1e-3 * exact
+    edges = np.vstack([_edge_points(p, c + 0.8 * (p - c), 15.0) for p in (outer, hole)])
+    assert part.deviation(edges).overall["max"] < 0.01

@@ -1,7 +1,9 @@
 """Side patches and chains: the B-spline surfaces of slab sides (numpy only).
 
 A :class:`SidePatch` is one side surface of one slab piece: periodic in u (the
-contour direction, uniform knots shared by every section), clamped in v
+contour direction, uniform knots shared by every section; or, for sections that
+keep their corners, closed clamped on a knot vector with a knot of multiplicity 3
+at each corner, :attr:`SidePatch.u_knots`), clamped in v
 (the build direction) between two heights. Its z coordinate is exactly
 linear in v (``z = v``, the control rows sit at the Greville abscissae of the
 v knots, the end rows exactly at the plane heights), so every iso-curve
@@ -103,19 +105,26 @@ class SidePatch:
     def n_u(self) -> int:
         return self.poles.shape[1]
 
-    def periodic_row(self, z: float, n: int | None = None) -> np.ndarray:
-        """Poles of the section at ``z`` in a uniform periodic space (the row itself if the patch
-        is in one; a cornered row is fitted by least squares at equal fractions of its parameter,
-        ``n`` poles, default about twice its own, so that rows of one patch keep their pairing)."""
+    def periodic_row(self, z: float, tolerance: float = 0.01, max_poles: int = 1024) -> np.ndarray:
+        """Poles of the section at ``z`` in a uniform periodic space: the row itself if the patch
+        is in one; a cornered row fitted by least squares at equal fractions of its parameter (so
+        that the rows of one patch keep their pairing), its pole count (from twice its own, a
+        multiple of 16) doubled until the fit is within ``tolerance`` (mm) at its samples or
+        reaches ``max_poles`` (the corners are rounded as in the builder's uniform space)."""
         p = self.row(z)
         if self.u_knots is None:
             return p
-        n = n or 16 * int(np.ceil(2 * len(p) / 16))
         a, b = float(self.u_knots[DEGREE]), float(self.u_knots[-DEGREE - 1])
-        f = np.arange(8 * n) / (8 * n)
-        pts = knotted_curve(p, self.u_knots).evaluate(a + (b - a) * f)
-        m = periodic_design(f * n, n)
-        return np.asarray(splu((m.T @ m).tocsc()).solve(np.asarray(m.T @ pts)))
+        curve = knotted_curve(p, self.u_knots)
+        n = 16 * int(np.ceil(2 * len(p) / 16))
+        while True:
+            f = np.arange(8 * n) / (8 * n)
+            pts = curve.evaluate(a + (b - a) * f)
+            m = periodic_design(f * n, n)
+            poles = np.asarray(splu((m.T @ m).tocsc()).solve(np.asarray(m.T @ pts)))
+            if n >= max_poles or np.linalg.norm(m @ poles - pts, axis=1).max() <= tolerance:
+                return poles
+            n = min(2 * n, max_poles)
 
     def row(self, z: float) -> np.ndarray:
         """Poles (n_u, 2) of the iso-curve at height ``z`` (a section of the patch)."""

@@ -20,6 +20,18 @@ A slanted side then re-pairs its two sections for low twist
 (:mod:`.pairing`): both are refitted from their contours with parameters
 that join points of nearly parallel tangents (:attr:`Section.source` keeps
 the contour and where the section's parameter sits on it).
+
+Corners: the uniform space rounds a contour's corners (a knot of multiplicity 3,
+:mod:`thicklayer.core.corners`), so the sides are not built in it where the
+contours have them. A vertical side is the extrusion of the contour's own spline
+(:func:`cornered_source`); sections whose corners pair up from height to height
+(same count, matched in running order by nearest position) are fitted into one
+cornered space of their own (:func:`cornered_rows`): a shared clamped knot vector
+with a knot of multiplicity 3 at each corner, each contour parametrised by arc
+length piecewise between its corners, so that matched corners sit at the same
+parameter and a ruled or lofted side runs a sharp edge from corner to corner.
+Sections still serve the planning (regions, matching, seams, twist checks) in the
+uniform space, and sides whose corners do not pair are built there.
 """
 
 from __future__ import annotations
