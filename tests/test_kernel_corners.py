@@ -215,3 +215,24 @@ def test_tapered_frame_with_a_cornered_hole():
     assert abs(part.volume - exact) < 1e-3 * exact
     edges = np.vstack([_edge_points(p, c + 0.8 * (p - c), 15.0) for p in (outer, hole)])
     assert part.deviation(edges).overall["max"] < 0.01
+
+
+def test_corners_kept_on_the_spans_where_they_pair():
+    """Ruled sides through three planes: an L, the L scaled by 0.8, then a rectangle (6 corners
+    against 4). The first span's corners pair: its lateral edges (up to just below the middle plane)
+    within 0.01 mm of the part; the second span is built in the uniform space; the part closes."""
+    from thicklayer.build import build_part
+
+    rot = _rotation(1.1)
+    ell = PROFILES["L"] * 70 @ rot.T
+    c, a0 = _centroid(ell)
+    mid = c + 0.8 * (ell - c)
+    rect = c + (np.array([[-20, -15], [20, -15], [20, 15], [-20, 15]], float) @ rot.T)
+    part = build_part([Layer(0, 0.0, [_contour(ell)]), Layer(1, 10.0, [_contour(mid)]),
+                       Layer(2, 20.0, [_contour(rect)])], sides="slanted")
+    assert len(part.slabs) == 2
+    t = np.linspace(0, 0.9, 10)
+    edges = np.vstack([np.c_[b + t[:, None] * (u - b), 10.0 * t] for b, u in zip(ell, mid)])
+    assert part.deviation(edges).overall["max"] < 0.01
+    exact0 = 10.0 / 3 * (a0 + 0.64 * a0 + 0.8 * a0)
+    assert abs(part.slabs[0].volume - exact0) < 1e-3 * exact0

@@ -247,7 +247,10 @@ class Chain:
         Where the sections' contours have corners that pair up from section to section, build
         the surface in their common cornered space (:func:`~.sections.cornered_rows`): a corner
         runs to the matching corner, a sharp edge. Taken when its fits are within the
-        refit tolerance (or the sections' own refit error, if larger); else the uniform space.
+        refit tolerance (or the sections' own refit error, if larger); else the uniform space,
+        except that a ruled chain builds each span whose two sections' corners pair in their
+        own cornered space (its rows on a plane then differ from the next span's, within the
+        tolerance, as a low-twist pairing's do).
 
     Attributes
     ----------
@@ -284,11 +287,20 @@ class Chain:
         # ruled spans between two slab planes: their own low-twist rows (lower, upper)
         self.pairings: dict = {}
         self._paired: dict[int, tuple[np.ndarray, np.ndarray, URows]] = {}
+        self._span_knots: dict[int, np.ndarray] = {}
+        if corners and self.u_knots is None and degree == 1 and len(out) > 2:
+            # ruled, the corners pairing on some spans only: those spans in their own cornered space
+            for k in range(len(out) - 1):
+                tol = max(refit_tolerance or 0.0, out[k].refit_error, out[k + 1].refit_error)
+                got = cornered_rows(out[k:k + 2], tol, max(len(out[0].poles), 4))
+                if got is not None and got[2] <= tol:
+                    self._span_knots[k] = got[0]
+                    self._paired[k] = (got[1][0], got[1][1], URows(got[1], 3, got[0]))
         if degree == 1 and refit_tolerance is not None and planes is not None \
                 and self.u_knots is None:  # slanted sides only (a cornered chain is paired by its corners)
             on_plane = [bool(np.any(np.asarray(planes, float) == s.z)) for s in out]
             for k in range(len(out) - 1):
-                if not (on_plane[k] and on_plane[k + 1]):
+                if not (on_plane[k] and on_plane[k + 1]) or k in self._span_knots:
                     continue
                 lo, up = out[k], out[k + 1]
                 ok = None if simple is None else \
@@ -372,7 +384,7 @@ class Chain:
             return (1 - f) * lo + f * up
 
         return SidePatch(np.stack([row(za), row(zb)]), np.array([za, za, zb, zb], float), 1, float(za), float(zb),
-                         self.hole, u_rows=u_rows)
+                         self.hole, u_rows=u_rows, u_knots=self._span_knots.get(k))
 
 
 @dataclass
