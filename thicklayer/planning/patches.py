@@ -138,8 +138,10 @@ class SidePatch:
     def curve_points(self, z: float, per_pole: int = 4) -> np.ndarray:
         """Points of the section at ``z`` (m, 2), evenly spaced in u."""
         p = self.row(z)
-        if self.u_knots is not None:
-            return knotted_curve(p, self.u_knots).evaluate(knotted_params(self.u_knots, per_pole))
+        if self.u_knots is not None:  # per span, as densely as 256 uniform poles at least (spans can be few)
+            spans = len(np.unique(self.u_knots)) - 1
+            per = per_pole * max(1, -(-256 // spans))
+            return knotted_curve(p, self.u_knots).evaluate(knotted_params(self.u_knots, per))
         if self.u_degree == 1:
             t = np.arange(per_pole) / per_pole
             nxt = np.roll(p, -1, axis=0)
