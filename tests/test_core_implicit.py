@@ -182,6 +182,29 @@ def test_tilted_lbracket_sections_are_closed_and_complete(seed):
         assert c_to_t < 1.0 and t_to_c < 1.0, (layer.z, c_to_t, t_to_c)
 
 
+@pytest.mark.parametrize("seed", [0, 3, 4])
+def test_tilted_lbracket_sections_within_a_band_of_its_ends(seed):
+    """The planes within a vote band of the scan's lowest and highest points (the end slabs' own
+    sections): there the check takes a trusted zero-level loop (it drops no closed contour, which
+    may be the end face's section). The votes alone gave open pieces 1.4-3.8 mm off there."""
+    rng = np.random.default_rng(seed)
+    L, t = rng.uniform(30, 50), rng.uniform(5, 8)
+    W, Hv = L * rng.uniform(0.4, 0.8), L * rng.uniform(0.5, 0.9)
+    part = (cq.Workplane("XZ").polyline([(0, 0), (L, 0), (L, t), (t, t), (t, Hv), (0, Hv)]).close()
+            .extrude(-W).val())
+    rot = Rotation.random(random_state=seed).as_rotvec()
+    part = part.rotate(cq.Vector(0, 0, 0), cq.Vector(*rot), float(np.degrees(np.linalg.norm(rot))))
+    part = part.translate(-part.Center())
+    pts = sample(part, 25_000, rng)
+    slicer = Slicer(cloud_from_array(pts, recenter=False), SliceParams())
+    lo, hi = float(pts[:, 2].min()), float(pts[:, 2].max())
+    zs = [lo + 0.9 * slicer.band, hi - 0.9 * slicer.band]
+    for layer in slicer.slice_at(zs, workers=1):
+        assert layer.contours and all(c.closed for c in layer.contours), layer.z
+        c_to_t, t_to_c = both_ways(layer.contours, section(part, layer.z))
+        assert c_to_t < 0.5 and t_to_c < 0.5, (layer.z, c_to_t, t_to_c)
+
+
 def test_the_check_is_a_checked_switch():
     """implicit_check=False slices on votes alone (no implicit surface is made); a non-bool is refused."""
     from thicklayer.errors import InputError

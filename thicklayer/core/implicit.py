@@ -367,7 +367,7 @@ def walk_loop(graph, members: np.ndarray) -> np.ndarray:
 
 def reconcile(contours: list[Contour], imp: ImplicitSurface, z: float, anchors_xy: np.ndarray, *,
               cell: float, pad: float, tol: float, match: float, deviation: float, min_feature: float,
-              pole_spacing: float, smooth: float, crossed=None) -> tuple[list[Contour], int, int]:
+              pole_spacing: float, smooth: float, crossed=None, drop: bool = True) -> tuple[list[Contour], int, int]:
     """The voted ``contours`` of the plane ``z`` checked against the implicit surface's zero level.
 
     ``anchors_xy``: where the surface meets the plane (:func:`plane_anchors`; the
@@ -376,7 +376,8 @@ def reconcile(contours: list[Contour], imp: ImplicitSurface, z: float, anchors_x
     near a voted contour must pass to follow a zero-level loop (mm); ``deviation``:
     how far it may stray from a trusted loop it follows before the loop is taken
     instead (mm); ``crossed``: see ``Slicer._crossed`` (a loop is taken only where
-    the scan is on both sides of the plane). Returns the
+    the scan is on both sides of the plane); ``drop``: whether a closed contour off the surface
+    is dropped (not on a plane at the scan's end, whose end face it may be; an open one is). Returns the
     contours (not yet nested), and how many were dropped and how many loops taken.
     """
     samples = [c.sample(max(64, int(c.length() / cell))) for c in contours]
@@ -386,10 +387,10 @@ def reconcile(contours: list[Contour], imp: ImplicitSurface, z: float, anchors_x
         # samples beyond every surfel's reach (a gap closed on request) do not count
         # against it; a contour mostly that far from the scan does
         seen = np.isfinite(d)
-        if seen.mean() < 0.2 or float((d <= tol).sum()) < ON_SURFACE_SHARE * seen.sum():
+        if (drop or not c.closed) and (seen.mean() < 0.2 or float((d <= tol).sum()) < ON_SURFACE_SHARE * seen.sum()):
             dropped += 1
             continue
-        strayed |= float((d[seen] > deviation).mean()) > STRAY_SHARE
+        strayed |= bool(seen.any()) and float((d[seen] > deviation).mean()) > STRAY_SHARE
         kept.append(c)
         kept_samples.append(s)
     if not dropped and not strayed and all(c.closed for c in kept) and _all_followed(anchors_xy, kept_samples, match):

@@ -420,11 +420,12 @@ class Slicer:
                              close_gaps=p.close_gaps, smooth=p.smooth, support=self._support(z),
                              crossed=self._crossed(z), at_end=self._at_end(z),
                              min_width=self.narrowest)
-        if p.implicit_check and not notes and not self._at_end(z):
-            # (a plane through a near-horizontal face: the section there is set by the scan's
-            # noise, for the zero level as for the votes; the note says so, and nothing is changed;
-            # nor within a band of the scan's ends, where the end slab takes the end face's section)
-            contours = self._reconciled(contours, z)
+        if p.implicit_check and not notes:
+            # (not on a plane through a near-horizontal face: the section there is set by the
+            # scan's noise, for the zero level as for the votes; the note says so, and nothing is
+            # changed. Within a band of the scan's ends the end slab takes the end face's section,
+            # which the scan does not cross: no closed contour is dropped there)
+            contours = self._reconciled(contours, z, drop=not self._at_end(z))
         t2 = time.perf_counter()
         return contours, (votes if keep_votes else None), notes, t1 - t0, t2 - t1
 
@@ -438,7 +439,7 @@ class Slicer:
         zs = self._zsorted
         return bool(len(zs)) and (z - zs[0] < self.band or zs[-1] - z < self.band)
 
-    def _reconciled(self, contours, z: float):
+    def _reconciled(self, contours, z: float, drop: bool = True):
         """The plane's voted contours checked against the implicit surface (:func:`reconcile`)."""
         p = self.params
         s = max(self.spacing, 1e-9)
@@ -449,7 +450,8 @@ class Slicer:
                                          pad=max(2.0 * cell, float(p.voter_spacing)) + cell,
                                          match=max(4.0 * tol, 2.0 * cell), deviation=max(3.0 * tol, cell),
                                          min_feature=p.min_feature,
-                                         pole_spacing=p.pole_spacing, smooth=p.smooth, crossed=self._crossed(z))
+                                         pole_spacing=p.pole_spacing, smooth=p.smooth, crossed=self._crossed(z),
+                                         drop=drop)
         return nest(kept) if (dropped or taken) else contours
 
     def slice_at(self, z_values, keep_votes: bool = False, workers: int | None = None) -> list[Layer]:
