@@ -157,12 +157,9 @@ def test_box_with_a_pocket_near_its_floor_keeps_every_loop(seed):
         assert c_to_t < 0.5 and t_to_c < 0.5, (layer.z, c_to_t, t_to_c)
 
 
-@pytest.mark.parametrize("seed", [6, 13])
-def test_tilted_lbracket_sections_are_closed_and_complete(seed):
-    """An L-bracket in a random orientation (every face slanted, sharp edges crossing the planes):
-    every section closed and following the truth within 1 mm both ways (the smooth cubic fit
-    rounds a sharp corner by a fraction of its pole spacing, 1 mm here: issue 14's corner
-    knots are what brings that down)."""
+def tilted_lbracket(seed: int):
+    """An L-bracket of random proportions (CadQuery) in a random orientation, centred, and 25,000
+    area-uniform points on it."""
     rng = np.random.default_rng(seed)
     L, t = rng.uniform(30, 50), rng.uniform(5, 8)
     W, Hv = L * rng.uniform(0.4, 0.8), L * rng.uniform(0.5, 0.9)
@@ -171,7 +168,16 @@ def test_tilted_lbracket_sections_are_closed_and_complete(seed):
     rot = Rotation.random(random_state=seed).as_rotvec()
     part = part.rotate(cq.Vector(0, 0, 0), cq.Vector(*rot), float(np.degrees(np.linalg.norm(rot))))
     part = part.translate(-part.Center())
-    pts = sample(part, 25_000, rng)
+    return part, sample(part, 25_000, rng)
+
+
+@pytest.mark.parametrize("seed", [6, 13])
+def test_tilted_lbracket_sections_are_closed_and_complete(seed):
+    """An L-bracket in a random orientation (every face slanted, sharp edges crossing the planes):
+    every section closed and following the truth within 1 mm both ways (the smooth cubic fit
+    rounds a sharp corner by a fraction of its pole spacing, 1 mm here: issue 14's corner
+    knots are what brings that down)."""
+    part, pts = tilted_lbracket(seed)
     slicer = Slicer(cloud_from_array(pts), SliceParams())
     bb = part.BoundingBox()
     zs = np.linspace(bb.zmin + 2, bb.zmax - 2, 6)
@@ -187,15 +193,7 @@ def test_tilted_lbracket_sections_within_a_band_of_its_ends(seed):
     """The planes within a vote band of the scan's lowest and highest points (the end slabs' own
     sections): there the check takes a trusted zero-level loop (it drops no closed contour, which
     may be the end face's section). The votes alone gave open pieces 1.4-3.8 mm off there."""
-    rng = np.random.default_rng(seed)
-    L, t = rng.uniform(30, 50), rng.uniform(5, 8)
-    W, Hv = L * rng.uniform(0.4, 0.8), L * rng.uniform(0.5, 0.9)
-    part = (cq.Workplane("XZ").polyline([(0, 0), (L, 0), (L, t), (t, t), (t, Hv), (0, Hv)]).close()
-            .extrude(-W).val())
-    rot = Rotation.random(random_state=seed).as_rotvec()
-    part = part.rotate(cq.Vector(0, 0, 0), cq.Vector(*rot), float(np.degrees(np.linalg.norm(rot))))
-    part = part.translate(-part.Center())
-    pts = sample(part, 25_000, rng)
+    part, pts = tilted_lbracket(seed)
     slicer = Slicer(cloud_from_array(pts, recenter=False), SliceParams())
     lo, hi = float(pts[:, 2].min()), float(pts[:, 2].max())
     zs = [lo + 0.9 * slicer.band, hi - 0.9 * slicer.band]
