@@ -420,12 +420,12 @@ class Slicer:
                              close_gaps=p.close_gaps, smooth=p.smooth, support=self._support(z),
                              crossed=self._crossed(z), at_end=self._at_end(z),
                              min_width=self.narrowest)
-        if p.implicit_check and not notes:
-            # (not on a plane through a near-horizontal face: the section there is set by the
-            # scan's noise, for the zero level as for the votes; the note says so, and nothing is
-            # changed. Within a band of the scan's ends the end slab takes the end face's section,
-            # which the scan does not cross: no closed contour is dropped there)
-            contours = self._reconciled(contours, z, drop=not self._at_end(z))
+        if p.implicit_check:
+            # (on a plane through a near-horizontal face, whose section there is set by the scan's
+            # noise (the note says so), and within a band of the scan's ends, where the end slab
+            # takes the end face's section, which the scan does not cross, no closed contour is
+            # dropped: trusted loops are taken where the votes break)
+            contours = self._reconciled(contours, z, drop=not (notes or self._at_end(z)))
         t2 = time.perf_counter()
         return contours, (votes if keep_votes else None), notes, t1 - t0, t2 - t1
 
