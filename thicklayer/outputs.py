@@ -430,7 +430,75 @@ def write_text(path: str | os.PathLike, text: str, encoding: str = "utf-8", **kw
 
 def write_json(path: str | os.PathLike, data, indent: int | None = 1, **kw) -> Path:
     """:func:`atomic_write` of a JSON document (strict JSON: no NaN)."""
-    return write_text(path, json.dumps(data, indent=indent, allow_nan=False) + "\n", **kw)
+    return write_text(path, dumps_json(data, indent) + "\n", **kw)
+
+
+class _NotPlain(Exception):
+    """A value :func:`dumps_json`'s own encoder leaves to :func:`json.dumps`."""
+
+
+def dumps_json(data, indent: int | None = 1) -> str:
+    """``json.dumps(data, indent=indent, allow_nan=False)``, the same text, faster on large documents.
+
+    With an indent the standard library encodes in Python, a generator per
+    value (0.3-0.7 s for the contours of 100 planes). Here a list of numbers,
+    or of lists of numbers, is encoded at once by the compact C encoder and
+    its separators are then spread over lines; dicts and other lists are
+    walked as ``json`` walks them. Anything else (keys that are not strings,
+    a NaN, a type ``json`` cannot encode) goes to ``json.dumps`` itself:
+    the same text, the same errors.
+    """
+    if type(indent) is not int or indent < 0:
+        return json.dumps(data, indent=indent, allow_nan=False)
+    try:
+        return _encode(data, "\n", " " * indent)
+    except (_NotPlain, ValueError, TypeError, RecursionError):
+        return json.dumps(data, indent=indent, allow_nan=False)
+
+
+_COMPACT = json.JSONEncoder(allow_nan=False).encode
+
+
+def _encode(v, nl: str, step: str) -> str:
+    inner = nl + step
+    if type(v) is dict:
+        if not v:
+            return "{}"
+        items = []
+        for k, x in v.items():
+            if type(k) is not str:
+                raise _NotPlain
+            items.append(json.encoder.encode_basestring_ascii(k) + ": " + _encode(x, inner, step))
+        return "{" + inner + ("," + inner).join(items) + nl + "}"
+    if type(v) is list or type(v) is tuple:
+        if not v:
+            return "[]"
+        if type(v[0]) is not dict and type(v[0]) is not str:
+            text = _spread(_COMPACT(v), nl, step)
+            if text is not None:
+                return text
+        return "[" + inner + ("," + inner).join(_encode(x, inner, step) for x in v) + nl + "]"
+    return _COMPACT(v)
+
+
+def _spread(c: str, nl: str, step: str) -> str | None:
+    """The compact text ``c`` of a list of scalars (or of non-empty lists of scalars) laid out as
+    ``json.dumps`` with an indent lays it out; None for any other list."""
+    if '"' in c or "{" in c:
+        return None
+    inner = nl + step
+    opens = c.count("[")
+    if opens == 1:
+        return "[" + inner + c[1:-1].replace(", ", "," + inner) + nl + "]"
+    if not (c.startswith("[[") and c.endswith("]]")) or "[]" in c:
+        return None
+    rows = c[2:-2].split("], [")
+    if opens != len(rows) + 1:
+        return None  # deeper lists
+    deeper = inner + step
+    sep = "," + deeper
+    return "[" + inner + ("," + inner).join(["[" + deeper + r.replace(", ", sep) + inner + "]" for r in rows]) \
+        + nl + "]"
 
 
 # -- a set of files --------------------------------------------------------------------------------

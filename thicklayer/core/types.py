@@ -330,8 +330,8 @@ class Contour:
         res = np.asarray(self.residuals, float)
         return {
             "degree": int(self.degree),
-            "knots": [float(v) for v in self.knots],
-            "control_points": [[float(x), float(y)] for x, y in self.control_points],
+            "knots": np.asarray(self.knots, float).ravel().tolist(),
+            "control_points": np.asarray(self.control_points, float).reshape(-1, 2).tolist(),
             "closed": bool(self.closed),
             "hole": bool(self.hole),
             "parent": self.parent,
