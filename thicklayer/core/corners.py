@@ -187,14 +187,16 @@ def fit_cornered(points: np.ndarray, params: np.ndarray, corners: np.ndarray, *,
 MIN_TURN_DEG = 30.0
 
 
-def _window_lines(x, y, s, lo, hi):
+def _running_sums(x, y):
+    """Cumulative sums (from 0) of x, y, x^2, xy, y^2 for :func:`_window_lines`."""
+    return tuple(np.concatenate([[0.0], np.cumsum(v)]) for v in (x, y, x * x, x * y, y * y))
+
+
+def _window_lines(x, y, s, lo, hi, sums=None):
     """Principal lines of the points with ``lo <= s < hi`` (per row): count, mean, unit direction
-    along increasing ``s``, and the RMS distance of the points to the line."""
-    cx = np.concatenate([[0.0], np.cumsum(x)])
-    cy = np.concatenate([[0.0], np.cumsum(y)])
-    cxx = np.concatenate([[0.0], np.cumsum(x * x)])
-    cxy = np.concatenate([[0.0], np.cumsum(x * y)])
-    cyy = np.concatenate([[0.0], np.cumsum(y * y)])
+    along increasing ``s``, and the RMS distance of the points to the line (``sums``: the
+    :func:`_running_sums` of x and y, if at hand)."""
+    cx, cy, cxx, cxy, cyy = _running_sums(x, y) if sums is None else sums
     i0 = np.searchsorted(s, lo, side="left")
     i1 = np.searchsorted(s, hi, side="left")
     cnt = (i1 - i0).astype(float)
@@ -264,7 +266,8 @@ def find_corners(points: np.ndarray, closed: bool, *, window: float, max_radius:
     else:
         ext, es = p, s
     x, y = ext[:, 0], ext[:, 1]
-    data = cKDTree(p if votes is None else np.asarray(votes, float))
+    sums = _running_sums(x, y)
+    data = None  # (a KD-tree of the data, built at the first candidate)
     min_turn = np.deg2rad(min_turn_deg)
     found_i: list[int] = []
     found_x: list[np.ndarray] = []
@@ -274,8 +277,8 @@ def find_corners(points: np.ndarray, closed: bool, *, window: float, max_radius:
         # a quarter of the window is left out on each side of a candidate: the
         # points nearest a corner are averages across it (or out of order)
         gap = max(2.0 * h, 0.25 * w)
-        lc, lm, ld, lr = _window_lines(x, y, es, s - w, s - gap)
-        rc, rm, rd, rr = _window_lines(x, y, es, s + gap, s + w)
+        lc, lm, ld, lr = _window_lines(x, y, es, s - w, s - gap, sums)
+        rc, rm, rd, rr = _window_lines(x, y, es, s + gap, s + w, sums)
         turn = np.arccos(np.clip((ld * rd).sum(1), -1.0, 1.0))
         # the middle of a fillet of max_radius is r (1 - cos(turn / 2)) off its two sides
         # (its samples, a spacing apart, about half that): the data may leave the sides by a
@@ -294,6 +297,8 @@ def find_corners(points: np.ndarray, closed: bool, *, window: float, max_radius:
             # every datum near the corner lies on the two sides (a fillet's leave them)
             # (within two fillet radii at least: on a shorter window lines that cut across a
             # fillet's arc pass close to all of it)
+            if data is None:
+                data = cKDTree(p if votes is None else np.asarray(votes, float))
             near = data.query_ball_point(corner, max(w, 2.0 * max_radius))
             if len(near) < 8 or _two_rays(corner, -ld[i], rd[i], data.data[near]).max() > tol[i]:
                 continue
