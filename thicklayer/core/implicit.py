@@ -166,12 +166,8 @@ class ImplicitSurface:
         gradient (m, 2), the unsigned distance to the heaviest surfel's quadric (mm, inf farther than ``reach`` from every surfel), and the distance to the nearest
         surfel's point (mm)."""
         m = len(x)
-        k = min(BLEND, len(self.surfels))
-        dist, idx = self.tree.query(x, k=k, distance_upper_bound=self.reach)
-        if k == 1:
-            dist, idx = dist[:, None], idx[:, None]
-        ok = np.isfinite(dist)
-        safe = np.where(ok, idx, 0)
+        dist, safe, ok, w = self._neighbours(x)
+        k = safe.shape[1]
         val, grad = self.surfels.value_gradient(safe.ravel(), np.repeat(x, k, axis=0))
         size = np.maximum(np.linalg.norm(grad, axis=1), 1e-12)
         sg = self.signs[safe.ravel()]
@@ -184,8 +180,6 @@ class ImplicitSurface:
         t = self.trust[safe]
         d = t * d_quadric + (1.0 - t) * d_plane
         g = t[..., None] * g + (1.0 - t[..., None]) * plane
-        res = self.surfels.residual[safe]
-        w = np.where(ok, np.exp(-(dist / self.sigma) ** 2) * self.trust[safe] / (res ** 2 + self.floor ** 2), 0.0)
         heaviest = np.argmax(w, axis=1)
         rows = np.arange(m)
         # two faces: the heaviest surfel's, and the one whose normal differs most from it;
@@ -218,10 +212,31 @@ class ImplicitSurface:
         take_b = two & np.where(convex, fb > fa, fb < fa)
         f = np.where(has, np.where(take_b, fb, fa), np.nan)
         gxy = np.where(take_b[:, None], gb, ga)
-        # the heaviest surfel's own quadric, where it models the surface best
-        val, grad = self.surfels.value_gradient(safe[rows, heaviest], x)
-        near = np.where(ok[:, 0], np.abs(val) / np.maximum(np.linalg.norm(grad, axis=1), 1e-12), np.inf)
-        return f, gxy, near, dist[:, 0]
+        return f, gxy, self._heaviest_distance(x, safe, ok, w), dist[:, 0]
+
+    def near(self, x: np.ndarray) -> np.ndarray:
+        """:meth:`evaluate`'s third value alone, without the blend (m,): the unsigned distance to
+        the heaviest surfel's quadric (mm, inf farther than ``reach`` from every surfel)."""
+        _, safe, ok, w = self._neighbours(x)
+        return self._heaviest_distance(x, safe, ok, w)
+
+    def _neighbours(self, x: np.ndarray):
+        """The ``BLEND`` surfels nearest x within ``reach``: distances and indices (m, k; an index
+        of 0 where there is none), which are there, and their blend weights (0 where none)."""
+        k = min(BLEND, len(self.surfels))
+        dist, idx = self.tree.query(x, k=k, distance_upper_bound=self.reach)
+        if k == 1:
+            dist, idx = dist[:, None], idx[:, None]
+        ok = np.isfinite(dist)
+        safe = np.where(ok, idx, 0)
+        res = self.surfels.residual[safe]
+        w = np.where(ok, np.exp(-(dist / self.sigma) ** 2) * self.trust[safe] / (res ** 2 + self.floor ** 2), 0.0)
+        return dist, safe, ok, w
+
+    def _heaviest_distance(self, x, safe, ok, w) -> np.ndarray:
+        """The distance from x to the heaviest surfel's own quadric, where it models the surface best."""
+        val, grad = self.surfels.value_gradient(safe[np.arange(len(x)), np.argmax(w, axis=1)], x)
+        return np.where(ok[:, 0], np.abs(val) / np.maximum(np.linalg.norm(grad, axis=1), 1e-12), np.inf)
 
 
 def plane_anchors(imp: ImplicitSurface, idx: np.ndarray, z: float) -> np.ndarray:
@@ -382,7 +397,7 @@ def reconcile(contours: list[Contour], imp: ImplicitSurface, z: float, anchors_x
     samples = [c.sample(max(64, int(c.length() / cell))) for c in contours]
     kept, kept_samples, dropped, strayed = [], [], 0, False
     for c, s in zip(contours, samples):
-        _, _, d, _ = imp.evaluate(np.column_stack([s, np.full(len(s), float(z))]))
+        d = imp.near(np.column_stack([s, np.full(len(s), float(z))]))
         # samples beyond every surfel's reach (a gap closed on request) do not count
         # against it; a contour mostly that far from the scan does
         seen = np.isfinite(d)
