@@ -81,7 +81,7 @@ def orient(surfels: Surfels, k: int = ORIENT_NEIGHBOURS) -> np.ndarray:
         return np.ones(n)
     k = min(k + 1, n)
     pts = surfels.points
-    dist, nb = cKDTree(pts).query(pts, k=k)
+    dist, nb = cKDTree(pts).query(pts, k=k, workers=-1)  # (in the parent, before the planes: every core)
     rows = np.repeat(np.arange(n), k - 1)
     cols = nb[:, 1:].ravel()
     ok = cols < n
