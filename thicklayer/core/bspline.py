@@ -10,7 +10,6 @@ distances rather than distances at the initial chord-length parameters.
 from __future__ import annotations
 
 import numpy as np
-from scipy.interpolate import BSpline
 from scipy.linalg import lapack
 from scipy.sparse import coo_matrix, csr_matrix
 from scipy.sparse.linalg import splu
@@ -35,6 +34,8 @@ def clamped_knots(n_poles: int, degree: int = 3) -> np.ndarray:
 
 def _design(u: np.ndarray, knots: np.ndarray, degree: int, n_poles: int, periodic: bool):
     """Sparse basis matrix (len(u), n_poles); periodic columns folded modulo n_poles."""
+    from scipy.interpolate import BSpline  # (lazily: the closed contours' fast path never needs it)
+
     m = BSpline.design_matrix(u, knots, degree).tocoo()
     cols = m.col % n_poles if periodic else m.col
     return csr_matrix((m.data, (m.row, cols)), shape=(len(u), n_poles))
@@ -203,6 +204,8 @@ def closest_params(knots, poles_full, degree, pts, domain, periodic, samples_per
     """
     if periodic and degree == 3 and uniform:
         return _closest_periodic_cubic(np.asarray(poles_full)[:-3], pts, samples_per_span, seeds=seeds)
+    from scipy.interpolate import BSpline
+
     a, b = domain
     spl = BSpline(knots, poles_full, degree)
     ns = max(64, int((b - a) * samples_per_span))

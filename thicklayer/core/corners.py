@@ -20,7 +20,6 @@ not at a datum.
 from __future__ import annotations
 
 import numpy as np
-from scipy.interpolate import BSpline
 from scipy.sparse import coo_matrix, csr_matrix
 from scipy.sparse.linalg import splu
 from scipy.spatial import cKDTree
@@ -83,6 +82,8 @@ def fit_cornered(points: np.ndarray, params: np.ndarray, corners: np.ndarray, *,
         Clamped; closed: the seam at the first corner, the parameter
         running from it, the last control point equal to the first.
     """
+    from scipy.interpolate import BSpline  # (lazily: most slices have no corner)
+
     pts = np.asarray(points, float)
     w = np.ones(len(pts)) if weights is None else np.asarray(weights, float)
     u = np.asarray(params, float)

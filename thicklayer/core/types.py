@@ -13,12 +13,14 @@ from __future__ import annotations
 import json
 import os
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from scipy.interpolate import BSpline
 
 from . import cubic
+
+if TYPE_CHECKING:
+    from scipy.interpolate import BSpline
 
 SCHEMA_VERSION = 1
 
@@ -253,13 +255,18 @@ class Contour:
         return inner
 
     def bspline(self) -> BSpline:
+        from scipy.interpolate import BSpline  # (lazily: a slice of closed curves never needs it)
+
         return BSpline(np.asarray(self.knots, float), np.asarray(self.control_points, float), self.degree, extrapolate=False)
 
     def evaluate(self, u: np.ndarray) -> np.ndarray:
         """Points (len(u), 2) at parameters ``u`` (clipped to the domain)."""
+        return self._evaluate(u, self._uniform_spans())
+
+    def _evaluate(self, u: np.ndarray, coeffs: np.ndarray | None) -> np.ndarray:
+        """:meth:`evaluate` with this curve's :meth:`_uniform_spans` at hand."""
         a, b = self.domain
         u = np.clip(np.asarray(u, float), a, b)
-        coeffs = self._uniform_spans()
         if coeffs is not None:
             return cubic.evaluate(coeffs, u)
         return self.bspline()(u)
@@ -270,11 +277,12 @@ class Contour:
         if endpoint is None:
             endpoint = not self.closed
         u = np.linspace(a, b, n, endpoint=endpoint)
-        if self._uniform_spans() is None and n > 1:
+        coeffs = self._uniform_spans()
+        if coeffs is None and n > 1:
             # a corner is sampled exactly: the nearest sample moves onto it
             for c in self.corner_params():
                 u[int(np.argmin(np.abs(u - c)))] = c
-        return self.evaluate(u)
+        return self._evaluate(u, coeffs)
 
     @property
     def poles(self) -> np.ndarray:
