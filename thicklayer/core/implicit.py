@@ -31,7 +31,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import binary_dilation
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import breadth_first_order, connected_components, minimum_spanning_tree
 from scipy.spatial import cKDTree
@@ -278,6 +277,8 @@ def zero_level(imp: ImplicitSurface, z: float, anchors_xy: np.ndarray, cell: flo
     hit = np.zeros(shape, bool)
     ij = np.floor((anchors_xy - lo) / cell).astype(int)
     hit[ij[:, 0], ij[:, 1]] = True
+    from scipy.ndimage import binary_dilation  # (lazily: most planes never get here)
+
     mask = binary_dilation(hit, iterations=pad)
     nodes = np.argwhere(mask)
     xy = lo + nodes * cell
