@@ -592,16 +592,19 @@ def main(argv: list[str] | None = None) -> int:
 def console() -> None:
     """The ``thicklayer`` console script: :func:`main`, and the process ends with its code.
 
-    An interrupted run (130) ends at once, its files already cleaned up and its children gone: a
-    normal interpreter shutdown while a surfel fit's threads are still inside a native library
-    can crash the process (exit -11 after the 'interrupted' line). Tests call :func:`main`.
+    The process ends at once (``os._exit``) after flushing its output: by then its files are
+    written or cleaned up and its children gone. A normal interpreter shutdown while a surfel
+    fit's threads are still inside a native library can crash an interrupted run (exit -11 after
+    the 'interrupted' line), and on a finished one it only tears down numpy and scipy (about 0.1 s
+    of a 3 s slice). Tests call :func:`main`.
     """
     code = main()
-    if code == EXIT_CODES["interrupted"]:
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(code)
-    sys.exit(code)
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # (a closed pipe: the code Python's own shutdown gives then)
+            code = code or 120
+    os._exit(code)
 
 
 if __name__ == "__main__":  # python -m thicklayer.cli
