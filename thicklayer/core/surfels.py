@@ -133,10 +133,19 @@ def fit_surfels(points: np.ndarray, k: int = 20, attenuation: float = 0.7, ridge
     reg[[3, 4, 5], [3, 4, 5]] = ridge
     reg[np.arange(9), np.arange(9)] += 1e-10
 
+    # surfels are fitted in the KD-tree's order of their points, each written back to its own row
+    # (every fit is independent of the others in its chunk): a chunk's neighbour queries then walk
+    # the same nodes, which in the file's order they need not (points in random order)
+    ranks = np.empty(len(allpts), np.int64)
+    ranks[tree.indices] = np.arange(len(allpts))
+    order = np.argsort(ranks if centres is None else ranks[np.asarray(centres)], kind="stable")
+
     def fit_chunk(s: int, e: int, kd_workers: int) -> None:
-        dist, nb = tree.query(pts[s:e], k=k, workers=kd_workers)
+        rows = order[s:e]
+        at = pts[rows]
+        dist, nb = tree.query(at, k=k, workers=kd_workers)
         r = np.maximum(dist[:, -1], 1e-12)
-        neigh = allpts[nb] - pts[s:e, None, :]
+        neigh = allpts[nb] - at[:, None, :]
         wts = np.exp(-(dist / (attenuation * r[:, None])) ** 2)
         if pw is not None:
             wts *= pw[nb]
@@ -175,7 +184,7 @@ def fit_surfels(points: np.ndarray, k: int = 20, attenuation: float = 0.7, ridge
             coef = np.linalg.solve(lhs, rhs)
             res = w - np.matmul(coef.transpose(0, 2, 1), M)[:, 0]
         coef = coef[..., 0]
-        resid[s:e] = np.sqrt((wts * res ** 2).sum(1) / wts.sum(1)) * r
+        resid[rows] = np.sqrt((wts * res ** 2).sum(1) / wts.sum(1)) * r
         a, bb, cc, g, h, ii, d, ee, f = coef.T
         # F in scaled local coords; multiply by r to get F in mm with y_loc in mm
         A_loc = -np.stack([
@@ -184,10 +193,10 @@ def fit_surfels(points: np.ndarray, k: int = 20, attenuation: float = 0.7, ridge
             np.stack([g / 2, h / 2, ii], -1),
         ], -2) / r[:, None, None]
         b_loc = 0.5 * np.stack([-d, -ee, np.ones_like(d)], -1)
-        A[s:e] = np.matmul(np.matmul(frames, A_loc), frames.transpose(0, 2, 1))
-        B[s:e] = np.matmul(frames, b_loc[..., None])[..., 0]
-        C[s:e] = -f * r
-        rad[s:e] = r
+        A[rows] = np.matmul(np.matmul(frames, A_loc), frames.transpose(0, 2, 1))
+        B[rows] = np.matmul(frames, b_loc[..., None])[..., 0]
+        C[rows] = -f * r
+        rad[rows] = r
 
     starts = list(range(0, n, chunk))
     if workers is None:
