@@ -352,15 +352,12 @@ def isolated_points(pts: np.ndarray, k: int = 6, factor: float = OUTLIER_FACTOR)
     """
     from scipy.spatial import cKDTree
 
+    from .stats import self_neighbours
+
     n = len(pts)
     if n <= 4 * k:
         return np.zeros(n, bool)
-    tree = cKDTree(pts)
-    # queried in the tree's own order (the same distances for every point): neighbouring queries
-    # walk the same nodes, 2.7x faster than in the file's order on a million points in random order
-    order = tree.indices
-    d = np.empty((n, k + 1))
-    d[order] = tree.query(pts[order], k=k + 1, workers=-1)[0]
+    d, _ = self_neighbours(cKDTree(pts), k + 1)
     m = d[:, 1:].mean(axis=1)
     med = float(np.median(m))
     if not med > 0:

@@ -250,11 +250,12 @@ def incidence_weights(points: np.ndarray, views: np.ndarray, normals: np.ndarray
     if normals is None:
         tree = tree if tree is not None else cKDTree(pts)
         normals = np.empty_like(pts)
+        order = tree.indices  # (chunks of points in the tree's order: see fit_surfels)
 
         def chunk(s: int) -> None:
-            e = min(len(pts), s + 16_384)
-            _, nb = tree.query(pts[s:e], k=min(k, len(pts)))
-            normals[s:e] = local_frames(pts[nb] - pts[s:e, None, :])[:, :, 2]
+            rows = order[s:s + 16_384]
+            _, nb = tree.query(pts[rows], k=min(k, len(pts)))
+            normals[rows] = local_frames(pts[nb] - pts[rows, None, :])[:, :, 2]
 
         with ThreadPoolExecutor(max(1, default_workers())) as pool:
             list(pool.map(chunk, range(0, len(pts), 16_384)))
