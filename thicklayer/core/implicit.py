@@ -36,6 +36,7 @@ from scipy.sparse.csgraph import breadth_first_order, connected_components, mini
 from scipy.spatial import cKDTree
 
 from .bspline import fit_bspline
+from .stats import self_neighbours
 from .surfels import Surfels
 from .types import Contour
 
@@ -80,7 +81,7 @@ def orient(surfels: Surfels, k: int = ORIENT_NEIGHBOURS) -> np.ndarray:
         return np.ones(n)
     k = min(k + 1, n)
     pts = surfels.points
-    dist, nb = cKDTree(pts).query(pts, k=k, workers=-1)  # (in the parent, before the planes: every core)
+    dist, nb = self_neighbours(cKDTree(pts), k)  # (in the parent, before the planes: every core)
     rows = np.repeat(np.arange(n), k - 1)
     cols = nb[:, 1:].ravel()
     ok = cols < n
