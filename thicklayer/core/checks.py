@@ -352,10 +352,12 @@ def isolated_points(pts: np.ndarray, k: int = 6, factor: float = OUTLIER_FACTOR)
     """
     from scipy.spatial import cKDTree
 
+    from .stats import self_neighbours
+
     n = len(pts)
     if n <= 4 * k:
         return np.zeros(n, bool)
-    d, _ = cKDTree(pts).query(pts, k=k + 1, workers=-1)
+    d, _ = self_neighbours(cKDTree(pts), k + 1)
     m = d[:, 1:].mean(axis=1)
     med = float(np.median(m))
     if not med > 0:

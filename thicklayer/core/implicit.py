@@ -31,12 +31,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import binary_dilation
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import breadth_first_order, connected_components, minimum_spanning_tree
 from scipy.spatial import cKDTree
 
 from .bspline import fit_bspline
+from .stats import self_neighbours
 from .surfels import Surfels
 from .types import Contour
 
@@ -81,7 +81,7 @@ def orient(surfels: Surfels, k: int = ORIENT_NEIGHBOURS) -> np.ndarray:
         return np.ones(n)
     k = min(k + 1, n)
     pts = surfels.points
-    dist, nb = cKDTree(pts).query(pts, k=k)
+    dist, nb = self_neighbours(cKDTree(pts), k)  # (in the parent, before the planes: every core)
     rows = np.repeat(np.arange(n), k - 1)
     cols = nb[:, 1:].ravel()
     ok = cols < n
@@ -166,12 +166,8 @@ class ImplicitSurface:
         gradient (m, 2), the unsigned distance to the heaviest surfel's quadric (mm, inf farther than ``reach`` from every surfel), and the distance to the nearest
         surfel's point (mm)."""
         m = len(x)
-        k = min(BLEND, len(self.surfels))
-        dist, idx = self.tree.query(x, k=k, distance_upper_bound=self.reach)
-        if k == 1:
-            dist, idx = dist[:, None], idx[:, None]
-        ok = np.isfinite(dist)
-        safe = np.where(ok, idx, 0)
+        dist, safe, ok, w = self._neighbours(x)
+        k = safe.shape[1]
         val, grad = self.surfels.value_gradient(safe.ravel(), np.repeat(x, k, axis=0))
         size = np.maximum(np.linalg.norm(grad, axis=1), 1e-12)
         sg = self.signs[safe.ravel()]
@@ -184,8 +180,6 @@ class ImplicitSurface:
         t = self.trust[safe]
         d = t * d_quadric + (1.0 - t) * d_plane
         g = t[..., None] * g + (1.0 - t[..., None]) * plane
-        res = self.surfels.residual[safe]
-        w = np.where(ok, np.exp(-(dist / self.sigma) ** 2) * self.trust[safe] / (res ** 2 + self.floor ** 2), 0.0)
         heaviest = np.argmax(w, axis=1)
         rows = np.arange(m)
         # two faces: the heaviest surfel's, and the one whose normal differs most from it;
@@ -218,10 +212,31 @@ class ImplicitSurface:
         take_b = two & np.where(convex, fb > fa, fb < fa)
         f = np.where(has, np.where(take_b, fb, fa), np.nan)
         gxy = np.where(take_b[:, None], gb, ga)
-        # the heaviest surfel's own quadric, where it models the surface best
-        val, grad = self.surfels.value_gradient(safe[rows, heaviest], x)
-        near = np.where(ok[:, 0], np.abs(val) / np.maximum(np.linalg.norm(grad, axis=1), 1e-12), np.inf)
-        return f, gxy, near, dist[:, 0]
+        return f, gxy, self._heaviest_distance(x, safe, ok, w), dist[:, 0]
+
+    def near(self, x: np.ndarray) -> np.ndarray:
+        """:meth:`evaluate`'s third value alone, without the blend (m,): the unsigned distance to
+        the heaviest surfel's quadric (mm, inf farther than ``reach`` from every surfel)."""
+        _, safe, ok, w = self._neighbours(x)
+        return self._heaviest_distance(x, safe, ok, w)
+
+    def _neighbours(self, x: np.ndarray):
+        """The ``BLEND`` surfels nearest x within ``reach``: distances and indices (m, k; an index
+        of 0 where there is none), which are there, and their blend weights (0 where none)."""
+        k = min(BLEND, len(self.surfels))
+        dist, idx = self.tree.query(x, k=k, distance_upper_bound=self.reach)
+        if k == 1:
+            dist, idx = dist[:, None], idx[:, None]
+        ok = np.isfinite(dist)
+        safe = np.where(ok, idx, 0)
+        res = self.surfels.residual[safe]
+        w = np.where(ok, np.exp(-(dist / self.sigma) ** 2) * self.trust[safe] / (res ** 2 + self.floor ** 2), 0.0)
+        return dist, safe, ok, w
+
+    def _heaviest_distance(self, x, safe, ok, w) -> np.ndarray:
+        """The distance from x to the heaviest surfel's own quadric, where it models the surface best."""
+        val, grad = self.surfels.value_gradient(safe[np.arange(len(x)), np.argmax(w, axis=1)], x)
+        return np.where(ok[:, 0], np.abs(val) / np.maximum(np.linalg.norm(grad, axis=1), 1e-12), np.inf)
 
 
 def plane_anchors(imp: ImplicitSurface, idx: np.ndarray, z: float) -> np.ndarray:
@@ -263,6 +278,8 @@ def zero_level(imp: ImplicitSurface, z: float, anchors_xy: np.ndarray, cell: flo
     hit = np.zeros(shape, bool)
     ij = np.floor((anchors_xy - lo) / cell).astype(int)
     hit[ij[:, 0], ij[:, 1]] = True
+    from scipy.ndimage import binary_dilation  # (lazily: most planes never get here)
+
     mask = binary_dilation(hit, iterations=pad)
     nodes = np.argwhere(mask)
     xy = lo + nodes * cell
@@ -383,7 +400,7 @@ def reconcile(contours: list[Contour], imp: ImplicitSurface, z: float, anchors_x
     samples = [c.sample(max(64, int(c.length() / cell))) for c in contours]
     kept, kept_samples, dropped, strayed = [], [], 0, False
     for c, s in zip(contours, samples):
-        _, _, d, _ = imp.evaluate(np.column_stack([s, np.full(len(s), float(z))]))
+        d = imp.near(np.column_stack([s, np.full(len(s), float(z))]))
         # samples beyond every surfel's reach (a gap closed on request) do not count
         # against it; a contour mostly that far from the scan does
         seen = np.isfinite(d)
