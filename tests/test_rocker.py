@@ -46,7 +46,7 @@ def test_clean_slice_accuracy_and_through_hole(rocker):
     contour must follow it within 1 mm everywhere, both ways, and where every
     contour of the plane is closed it must also be labelled a hole. (Where
     the outer contour is open, at a near-horizontal face, the slicer cannot
-    tell the hole from an outer contour; the benchmark counts those planes.)
+    tell the hole from an outer contour: every section is closed now, see below.)
     """
     bench, v, f, pts = rocker
     zmin, zmax = float(v[:, 2].min()), float(v[:, 2].max())
@@ -68,8 +68,10 @@ def test_clean_slice_accuracy_and_through_hole(rocker):
             checked += 1
             traced = bench.hole_contour(layer.contours, p)
             assert traced is not None, f"z {layer.z:.2f}: no closed contour within 1 mm of the reference hole"
-            if all(c.closed for c in layer.contours):
-                assert traced, f"z {layer.z:.2f}: the hole is traced but not labelled a hole"
+            assert traced, f"z {layer.z:.2f}: the hole is traced but not labelled a hole"
+        # the mesh is watertight: every section closed, also where the plane runs through a
+        # near-horizontal face (the implicit check takes the zero-level loop where the votes break)
+        assert all(c.closed for c in layer.contours), f"z {layer.z:.2f}: an open contour"
     assert checked >= 45, checked  # the hole runs through the whole part
 
 

@@ -394,7 +394,8 @@ def reconcile(contours: list[Contour], imp: ImplicitSurface, z: float, anchors_x
     how far it may stray from a trusted loop it follows before the loop is taken
     instead (mm); ``crossed``: see ``Slicer._crossed`` (a loop is taken only where
     the scan is on both sides of the plane); ``drop``: whether a closed contour off the surface
-    is dropped (not on a plane at the scan's end, whose end face it may be; an open one is). Returns the
+    is dropped (not at the scan's end, whose end face it may be, nor on a plane through a
+    near-horizontal face, whose section there the noise sets; an open one is). Returns the
     contours (not yet nested), and how many were dropped and how many loops taken.
     """
     samples = [c.sample(max(64, int(c.length() / cell))) for c in contours]
