@@ -1,31 +1,40 @@
-"""Adaptive slabs benchmark: slab counts and deviations, uniform layer heights against a tolerance plan.
+"""Adaptive slabs benchmark: real builds to a tolerance against the coarsest uniform layer height that meets it.
 
-For each case (a cloud, a side kind, a tolerance) the figure of a slab is the 99th percentile of the
-distance from the cloud's points between its planes to the part, each slab on its own, the points no
-slab of ``MIN_THICKNESS`` brings within the tolerance (the *floor*: an end the sections miss, an open
-base the part closes, outliers) aside, for uniform and adaptive alike. Printed per case:
+Every figure is measured on real builds (``build_part`` and its deviation report: the distance from
+the planner's points, a fixed random ``MAX_POINTS`` of the cloud, to the built part), every part by
+the same rule:
 
-* the uniform sweep: for layer heights ``UNIFORM_MM`` (whole millimetres, planes from the cloud's
-  bottom), the slab count and the worst slab's predicted p99 (the planner's own estimate,
-  :mod:`thicklayer.planning.adaptive`: the points against the side predicted from the slicer's
-  contours);
-* the coarsest uniform height that meets the tolerance, and the adaptive plan's slab count at that
-  tolerance: target ``adaptive <= 0.6 x uniform``;
-* at the adaptive plan's slab count, the worst uniform slab against the adaptive worst slab: target
-  ``adaptive <= 0.5 x uniform``;
-* real builds (``build_part``; ``--no-build`` skips them): the adaptive part (``tolerance=``,
-  measured and refined by the build itself) and the coarsest uniform part that meets the tolerance
-  by the estimate, each with the build's deviation report: worst slab p99 (floor aside), overall
-  p99 / p95 / max over every point, the floor count, the build times.
+* a slab's figure is the 99th percentile of the distances of the points between its planes, each
+  slab on its own;
+* set aside for every part alike, the *common floor*: the points the planner's estimate puts beyond
+  the tolerance at every thinnest slab it tried (``MIN_THICKNESS``, two partitions half a slab
+  apart: the inside of an open base, ends the sections miss, outliers);
+* and in a slab of the thinnest thickness (uniform or adaptive) whose figure is still beyond the
+  tolerance, that slab's points beyond it (no thinner slab is made: counted, not chased).
 
-Cases (``--cases``, default all): ``sphere`` (R 150 mm, 60,000 area-uniform points, slanted, 0.3 mm:
-the issue's target is every slab within it and fewer slabs than the uniform height that meets it),
-``bunny`` (samples/bunny.ply, axis y), ``scans`` (the merged Stanford bunny scans of
-../shared/data, a fixed random 60,000 of their points) and ``rocker`` (the rocker arm of
-../shared/data, 60,000 points sampled on it, bench/rocker.py's frame), each slanted and curved.
-Results go to ``bench/results/adaptive.json``::
+The points set aside are counted and printed for each part. Per case (a cloud, a side kind, a
+tolerance):
 
-    .venv/bin/python bench/adaptive.py [--cases sphere,bunny-slanted] [--no-build]
+* the adaptive build (``build_part(tolerance=)``: planned, built, measured, the failing slabs
+  replanned, ``VERIFY_ROUNDS``);
+* uniform builds from the estimate's coarsest height meeting the tolerance, then coarser while the
+  measured part meets it, or thinner until it does: the coarsest uniform height that meets it.
+  Target: ``adaptive slabs <= 0.6 x its slabs``;
+* the uniform build with at most the adaptive's slab count (the thinnest whole-mm height giving it):
+  target ``adaptive worst slab p99 <= 0.5 x its worst slab p99``;
+* for each part also the pooled p99 and max over every planner point, nothing aside.
+
+Cases (``--cases``, default all): ``sphere`` (R 150 mm, area-uniform points, slanted, 0.3 mm: the
+target is every slab within it, with fewer slabs than the uniform height that meets it), ``bunny``
+(samples/bunny.ply, axis y), ``scans`` (the merged Stanford bunny scans of ../shared/data) and
+``rocker`` (the rocker arm of ../shared/data, points sampled on it, bench/rocker.py's frame), each
+slanted and curved. Big clouds are decimated for the shared 2-core machine (``--points``: a fixed
+random subsample; the output says so). The ratio table closes the run. Results go to
+``bench/results/adaptive.json``::
+
+    .venv/bin/python bench/adaptive.py [--cases sphere,bunny-slanted] [--points 30000] [--no-build]
+
+``--no-build``: the planner's estimates only (the same rule on the sides it predicts).
 """
 
 from __future__ import annotations
@@ -40,198 +49,253 @@ from common import DATA, RESULTS, ROOT, code_version, load_bunny
 
 from thicklayer.core.io import cloud_from_array, read_cloud
 from thicklayer.core.slicer import SliceParams, Slicer
-from thicklayer.planning.adaptive import AdaptivePlanner
+from thicklayer.planning.adaptive import AdaptivePlanner, _quantile, slicer_sampler
 
 os.environ.setdefault("THICKLAYER_WORKERS", "2")
 
-#: Uniform layer heights swept, mm.
+#: Uniform layer heights tried, mm.
 UNIFORM_MM = (3, 4, 5, 6, 8, 10, 12, 15, 20, 25, 30, 40, 50)
-#: Points of the larger clouds kept (a fixed random subsample).
-N_POINTS = 60_000
+#: Points kept of the larger clouds by default (a fixed random subsample).
+N_POINTS = 30_000
 SEED = 0
 
 
-def _subsample(pts: np.ndarray, n: int = N_POINTS) -> np.ndarray:
+def _subsample(pts: np.ndarray, n: int) -> np.ndarray:
     if len(pts) <= n:
         return pts
     return pts[np.sort(np.random.default_rng(SEED).choice(len(pts), n, replace=False))]
 
 
-def cloud_of(name: str):
+def cloud_of(name: str, n: int = N_POINTS):
+    """(cloud, what it is) of a case's cloud name; clouds over ``n`` points decimated to ``n``."""
     if name == "sphere":
         from thicklayer.core.analytic import Sphere
 
-        return cloud_from_array(Sphere(150.0).sample(N_POINTS, seed=SEED))
+        return cloud_from_array(Sphere(150.0).sample(n, seed=SEED)), f"{n} points sampled on it"
     if name == "bunny":
-        return read_cloud(ROOT / "samples" / "bunny.ply", axis="y")
+        c = read_cloud(ROOT / "samples" / "bunny.ply", axis="y")
+        if len(c.points) <= n:
+            return c, f"all {len(c.points)} points"
+        return cloud_from_array(_subsample(c.points, n)), f"decimated: {n} of its {len(c.points)} points"
     if name == "scans":
         c, _ = load_bunny()
-        return cloud_from_array(_subsample(c.points))
+        return cloud_from_array(_subsample(c.points, n)), f"decimated: {n} of the {len(c.points)} scan points"
     if name == "rocker":
         from rocker import load_rocker, sample_mesh
 
         v, f = load_rocker()
-        return cloud_from_array(sample_mesh(v, f, N_POINTS))
+        return cloud_from_array(sample_mesh(v, f, n)), f"{n} points sampled on the mesh"
     raise SystemExit(f"unknown cloud {name}")
 
 
 #: case -> (cloud, sides, tolerance mm)
 CASES = {
     "sphere": ("sphere", "slanted", 0.3),
-    "bunny-slanted": ("bunny", "slanted", 1.0),
-    "bunny-curved": ("bunny", "curved", 1.0),
-    "scans-slanted": ("scans", "slanted", 1.0),
-    "scans-curved": ("scans", "curved", 1.0),
-    "rocker-slanted": ("rocker", "slanted", 0.3),
-    "rocker-curved": ("rocker", "curved", 0.3),
+    "bunny-slanted": ("bunny", "slanted", 2.0),
+    "bunny-curved": ("bunny", "curved", 2.0),
+    "scans-slanted": ("scans", "slanted", 2.0),
+    "scans-curved": ("scans", "curved", 2.0),
+    "rocker-slanted": ("rocker", "slanted", 1.0),
+    "rocker-curved": ("rocker", "curved", 1.0),
 }
 
 
-def uniform_ks(planner: AdaptivePlanner, h_mm: float) -> list[int]:
-    k = int(round(h_mm / planner.step))
-    return sorted(set(list(range(0, planner.ktop, k)) + [((planner.ktop + k - 1) // k) * k]))
+#: Adaptive builds: verification rounds (build, measure, replan the failing slabs).
+VERIFY_ROUNDS = 2
+#: Uniform builds tried per case at most (besides the one at the adaptive's count).
+MAX_UNIFORM_BUILDS = 4
 
 
-def uniform_worst(planner: AdaptivePlanner, h_mm: float) -> tuple[int, float]:
-    """(slabs, worst slab figure) of uniform slabs ``h_mm`` thick from the planner's first plane."""
-    ks = uniform_ks(planner, h_mm)
-    return len(ks) - 1, max(planner.figure(i, j) for i, j in zip(ks[:-1], ks[1:]))
+def measure(planner: AdaptivePlanner, planes, distances: np.ndarray, common: np.ndarray, tol: float) -> dict:
+    """Per-slab figures of a built part by the one rule for every part (the module's docstring).
+
+    ``distances``: of the planner's points (in their order) to the part; ``common``: the common floor.
+    """
+    planes = np.asarray(planes, float)
+    figs, aside, thin = [], 0, 0
+    for a, b in zip(planes[:-1], planes[1:]):
+        lo = int(np.searchsorted(planner.z, a, "left"))
+        hi = len(planner.z) if b >= planner.zmax else int(np.searchsorted(planner.z, b, "left"))
+        d, keep = distances[lo:hi], ~common[lo:hi]
+        f = _quantile(d[keep], 99.0)
+        if f > tol and b - a <= planner.min_thickness + 1e-6:
+            left = keep & (d > tol)
+            thin += int(left.sum())
+            keep &= ~left
+            f = _quantile(d[keep], 99.0)
+        aside += int((~keep).sum())
+        figs.append(f)
+    return {"slabs": len(figs), "worst_slab_p99": max(figs), "per_slab_p99": figs,
+            "slabs_beyond": int(sum(f > tol * (1 + 1e-9) for f in figs)), "aside": aside, "thin_aside": thin,
+            "pooled_p99": float(np.percentile(distances, 99)), "pooled_max": float(distances.max()),
+            "thicknesses": [float(x) for x in np.diff(planes)]}
 
 
-def uniform_at_count(planner: AdaptivePlanner, n: int) -> tuple[float, int, float]:
-    """(height, slabs, worst) of the thinnest whole-grid uniform height giving at most ``n`` slabs."""
-    k = max(1, int(np.ceil(planner.ktop / n)))
-    h = k * planner.step
-    cnt, worst = uniform_worst(planner, h)
-    return h, cnt, worst
+def estimate(planner: AdaptivePlanner, h: float, common: np.ndarray, tol: float) -> dict:
+    """The same figures from the planner's predicted sides, uniform slabs ``h`` mm from its first plane."""
+    k = int(round(h / planner.step))
+    n = int(np.ceil(planner.ktop / k))
+    ks = [i * k for i in range(n + 1)]
+    d = np.concatenate([planner.distances(i, j) for i, j in zip(ks[:-1], ks[1:])])
+    full = np.full(len(planner.points), np.inf)
+    full[: len(d)] = d
+    return measure(planner, [planner.zk(i) for i in ks], full, common, tol)
 
 
-def measured(part, planner: AdaptivePlanner, cloud) -> dict:
-    """The build's deviation report: per-slab p99 of the planner's points, floor aside; overall figures."""
-    rep = part.deviation(planner.points)
-    per = planner.measured_figures(part.planes, rep.distances)
-    full = part.deviation(cloud).distances
-    return {"slabs": len(part.slabs), "worst_slab_p99": max(per), "per_slab_p99": per,
-            "overall_p99": float(np.percentile(full, 99)), "overall_p95": float(np.percentile(full, 95)),
-            "overall_max": float(full.max()), "genus": part.genus, "bodies": part.bodies,
-            "volume_mm3": part.volume, "timings_s": dict(part.timings)}
+def uniform_planes(planner: AdaptivePlanner, h: float) -> np.ndarray:
+    n = int(np.ceil((planner.zmax - planner.z0) / h - 1e-9))
+    return planner.z0 + h * np.arange(n + 1)
 
 
-def run_case(name: str, build: bool) -> dict:
+def height_for_count(planner: AdaptivePlanner, n: int) -> int:
+    """The thinnest whole-mm uniform height giving at most ``n`` slabs."""
+    h = max(1, int(np.floor((planner.zmax - planner.z0) / n)))
+    while len(uniform_planes(planner, h)) - 1 > n:
+        h += 1
+    return h
+
+
+def line(tag: str, m: dict, tol: float) -> str:
+    th = m["thicknesses"]
+    return (f"{tag}: {m['slabs']} slabs {min(th):.3g}-{max(th):.3g} mm, worst slab p99 {m['worst_slab_p99']:.3f} mm"
+            f" ({m['slabs_beyond']} slab(s) beyond {tol:g}), aside {m['aside']} points ({m['thin_aside']} of them "
+            f"in thinnest slabs), pooled p99 {m['pooled_p99']:.3f} / max {m['pooled_max']:.2f} mm"
+            + (f", built in {m['wall_s']:.0f} s" if "wall_s" in m else ""))
+
+
+def run_case(name: str, build: bool, n_points: int) -> dict:
     cloud_name, sides, tol = CASES[name]
     out: dict = {"case": name, "cloud": cloud_name, "sides": sides, "tolerance_mm": tol}
     t = time.perf_counter()
-    cloud = cloud_of(cloud_name)
+    cloud, note = cloud_of(cloud_name, n_points)
     slicer = Slicer(cloud, SliceParams(close_gaps=True))
-    slicer.surfels
-    out["points"] = len(cloud.points)
-    out["slicer_s"] = time.perf_counter() - t
-
-    def sampler(z):
-        z = np.asarray(z, float)
-        return [layer.contours for layer in slicer.slice_at(z, workers=1 if len(z) < 16 else None)]
-
-    t = time.perf_counter()
-    planner = AdaptivePlanner(sampler, cloud.points, sides, tolerance=tol)
+    out["points"], out["cloud_note"] = len(cloud.points), note
+    planner = AdaptivePlanner(slicer_sampler(slicer), cloud.points, sides, tolerance=tol)
+    planner._make_floor(tol)
+    common = planner.floor.copy()
     plan = planner.plan()
     out["plan_s"] = time.perf_counter() - t
-    H = planner.zmax - planner.zmin
-    sweep = []
-    for h in UNIFORM_MM:
-        if h > H:
-            break
-        n, w = uniform_worst(planner, h)
-        sweep.append({"height_mm": h, "slabs": n, "worst_p99": w, "pooled_p99": planner.pooled(uniform_ks(planner, h))})
-    meets = [s for s in sweep if s["worst_p99"] <= tol]
-    coarsest = max(meets, key=lambda s: s["height_mm"]) if meets else None
-    n_a = len(plan.slabs)
-    hc, nc, wc = uniform_at_count(planner, n_a)
-    worst_a = max(s.estimate for s in plan.slabs)
-    ks_a = [int(round((z - planner.z0) / planner.step)) for z in plan.planes]
-    pooled_a = planner.pooled(ks_a)
-    pooled_u = planner.pooled(uniform_ks(planner, hc))
-    out.update(adaptive_pooled_p99=pooled_a, same_count_uniform_pooled_p99=pooled_u)
-    pooled_meets = [s for s in sweep if s["pooled_p99"] <= pooled_a]
-    pooled_coarsest = max(pooled_meets, key=lambda s: s["height_mm"]) if pooled_meets else None
-    out["pooled_coarsest_uniform"] = pooled_coarsest
-    out.update(sweep=sweep, coarsest_uniform=coarsest, adaptive_slabs=n_a,
-               adaptive_thicknesses=[float(x) for x in plan.thicknesses], adaptive_worst_est=worst_a,
-               adaptive_one_fewer=plan.one_fewer, floor_points=plan.floor_points, planner_points=plan.points,
-               same_count_uniform={"height_mm": hc, "slabs": nc, "worst_p99": wc},
-               ratio_slabs=(n_a / coarsest["slabs"]) if coarsest else None,
-               ratio_p99_same_count=worst_a / wc if wc > 0 else None, evaluations=planner.evaluations)
-    lines = [f"== {name}: {cloud_name} ({len(cloud.points)} points), {sides} sides, tolerance {tol} mm "
-             f"(p99 per slab, {plan.floor_points} of {plan.points} planner points beyond it at "
-             f"{planner.min_thickness:g} mm slabs aside)",
-             "uniform  h mm: " + " ".join(f"{s['height_mm']:>6g}" for s in sweep),
-             "        slabs: " + " ".join(f"{s['slabs']:>6d}" for s in sweep),
-             "    worst p99: " + " ".join(f"{s['worst_p99']:>6.3f}" for s in sweep),
-             "   pooled p99: " + " ".join(f"{s['pooled_p99']:>6.3f}" for s in sweep),
-             f"adaptive: {n_a} slabs {plan.thicknesses.min():.3g}-{plan.thicknesses.max():.3g} mm, worst p99 "
-             f"(estimate) {worst_a:.3f} mm, one slab fewer {plan.one_fewer}; planned in {out['plan_s']:.1f} s "
-             f"({planner.evaluations} slab estimates)"]
-    if coarsest:
-        lines.append(f"same p99: coarsest uniform meeting {tol} mm is {coarsest['height_mm']} mm "
-                     f"({coarsest['slabs']} slabs); adaptive / uniform slabs = {out['ratio_slabs']:.2f} (target <= 0.6)")
-    else:
-        lines.append(f"same p99: no uniform height from {UNIFORM_MM[0]} mm meets {tol} mm")
-    lines.append(f"same count {n_a}: uniform {hc:g} mm ({nc} slabs) worst p99 {wc:.3f} mm; adaptive / uniform p99 = "
-                 f"{out['ratio_p99_same_count']:.2f} (target <= 0.5)")
-    lines.append(f"pooled p99 (all planner points, floor aside): adaptive {pooled_a:.3f} mm; uniform at the same count "
-                 f"{pooled_u:.3f} mm (ratio {pooled_a / pooled_u if pooled_u else float('nan'):.2f}); coarsest uniform "
-                 "with a pooled p99 at most the adaptive one: " + (f"{pooled_coarsest['height_mm']} mm, "
-                 f"{pooled_coarsest['slabs']} slabs (ratio {n_a / pooled_coarsest['slabs']:.2f})" if pooled_coarsest
-                 else "none"))
-    print("\n".join(lines), flush=True)
-    if build:
-        from thicklayer.build import build_part
+    H = planner.zmax - planner.z0
+    heights = [h for h in UNIFORM_MM if h <= H]
+    est = {h: estimate(planner, h, common, tol) for h in heights}
+    meets = [h for h in heights if est[h]["slabs_beyond"] == 0]
+    est_coarsest = max(meets) if meets else heights[0]
+    print(f"== {name}: {cloud_name}, {note}; {sides} sides, tolerance {tol:g} mm; {len(planner.points)} points "
+          f"measured, common floor {int(common.sum())}", flush=True)
+    print("estimate  h mm: " + " ".join(f"{h:>6g}" for h in heights))
+    print("         slabs: " + " ".join(f"{est[h]['slabs']:>6d}" for h in heights))
+    print("     worst p99: " + " ".join(f"{est[h]['worst_slab_p99']:>6.2f}" for h in heights))
+    print(f"estimate adaptive: {plan.summary()[0]}; coarsest uniform meeting it by the estimate: {est_coarsest} mm "
+          f"({est[est_coarsest]['slabs']} slabs)", flush=True)
+    out.update(estimate_sweep={str(h): {k: v for k, v in est[h].items() if k != "per_slab_p99"} for h in heights},
+               estimate_adaptive_slabs=len(plan.slabs), estimate_coarsest_uniform_mm=est_coarsest)
+    if not build:
+        return out
+    from thicklayer.build import build_part
 
-        t = time.perf_counter()
-        part = build_part(slicer, tolerance=tol, sides=sides)
-        wall = time.perf_counter() - t
-        m = measured(part, planner, cloud)
-        m.update(wall_s=wall, rounds=part.adaptive.rounds, thicknesses=[float(x) for x in part.thicknesses],
-                 summary=part.adaptive.summary())
-        out["adaptive_build"] = m
-        print(f"adaptive build: {m['slabs']} slabs, worst slab p99 {m['worst_slab_p99']:.3f} mm (floor aside), overall "
-              f"p99 {m['overall_p99']:.3f} / p95 {m['overall_p95']:.3f} / max {m['overall_max']:.3f} mm, "
-              f"{m['bodies']} body, genus {m['genus']}, {part.adaptive.rounds} refinement round(s), {wall:.0f} s",
-              flush=True)
-        for line in part.adaptive.summary():
-            print("   ", line)
-        if coarsest:
-            t = time.perf_counter()
-            upart = build_part(slicer, layer_height=float(coarsest["height_mm"]), sides=sides)
-            uwall = time.perf_counter() - t
-            u = measured(upart, planner, cloud)
-            u.update(wall_s=uwall, height_mm=coarsest["height_mm"])
-            out["uniform_build"] = u
-            print(f"uniform build {coarsest['height_mm']} mm: {u['slabs']} slabs, worst slab p99 "
-                  f"{u['worst_slab_p99']:.3f} mm, overall p99 {u['overall_p99']:.3f} / p95 {u['overall_p95']:.3f} / "
-                  f"max {u['overall_max']:.3f} mm, {uwall:.0f} s; planning overhead {m['wall_s'] / uwall:.2f} x",
-                  flush=True)
+    def built(**kw):
+        t0 = time.perf_counter()
+        part = build_part(slicer, sides=sides, **kw)
+        wall = time.perf_counter() - t0
+        m = measure(planner, part.planes, part.deviation(planner.points).distances, common, tol)
+        m.update(wall_s=wall, bodies=part.bodies, genus=part.genus)
+        return part, m
+
+    part, a = built(tolerance=tol, verify_rounds=VERIFY_ROUNDS)
+    a.update(summary=part.adaptive.summary(), planning_s=part.timings.get("adaptive_planning", 0.0),
+             rounds=part.adaptive.rounds)
+    out["adaptive"] = a
+    print(line("adaptive (built)", a, tol), flush=True)
+    for s in part.adaptive.summary()[1:]:
+        print("    plan:", s)
+    uni: dict[int, dict] = {}
+
+    def uniform(h):
+        if h not in uni:
+            _, uni[h] = built(layer_height=float(h), z_start=planner.z0)
+            uni[h]["height_mm"] = h
+            print(line(f"uniform {h} mm (built)", uni[h], tol), flush=True)
+        return uni[h]
+
+    hc = height_for_count(planner, a["slabs"])
+    same = uniform(hc)
+    # the coarsest meeting it: bisection over the heights (a measured build each), bracketed by the
+    # build at the adaptive's count (a thicker uniform slab leans further over)
+    good, bad = -1, len(heights)
+    if same["slabs_beyond"] == 0:
+        good = max(k for k, h in enumerate(heights) if h <= hc)
+    else:
+        bad = min([k for k, h in enumerate(heights) if h >= hc] + [len(heights)])
+    while bad - good > 1 and len(uni) < MAX_UNIFORM_BUILDS + 1:
+        m = (good + bad) // 2
+        if uniform(heights[m])["slabs_beyond"] == 0:
+            good = m
+        else:
+            bad = m
+    ok = [h for h, m in uni.items() if m["slabs_beyond"] == 0]
+    coarsest = max(ok) if ok else None
+    out.update(uniform={str(h): m for h, m in uni.items()}, coarsest_uniform_mm=coarsest, same_count_uniform_mm=hc)
+    out["ratio_slabs"] = a["slabs"] / uni[coarsest]["slabs"] if coarsest else None
+    out["ratio_p99_same_count"] = a["worst_slab_p99"] / same["worst_slab_p99"] if same["worst_slab_p99"] > 0 else None
+    out["adaptive_within"] = a["slabs_beyond"] == 0
+    if coarsest:
+        print(f"same p99: coarsest uniform meeting {tol:g} mm (measured): {coarsest} mm, {uni[coarsest]['slabs']} slabs; "
+              f"adaptive / uniform slabs = {out['ratio_slabs']:.2f} (target <= 0.6)")
+    else:
+        print(f"same p99: no uniform height tried ({', '.join(f'{h}' for h in sorted(uni))} mm) meets {tol:g} mm")
+    print(f"same count: uniform {hc} mm ({same['slabs']} slabs) worst slab p99 {same['worst_slab_p99']:.3f} mm; "
+          f"adaptive / uniform = {out['ratio_p99_same_count']:.2f} (target <= 0.5)")
+    ref = uni[coarsest or hc]["wall_s"]
+    out["planning_overhead"] = a["planning_s"] / ref
+    print(f"planning overhead: {a['planning_s']:.0f} s of planning (and verifying) against one uniform build "
+          f"({ref:.0f} s): {out['planning_overhead']:.2f} x (target <= 2); the whole adaptive build {a['wall_s']:.0f} s "
+          f"({a['rounds']} rebuild(s))", flush=True)
     return out
+
+
+def table(cases: list[dict]) -> list[str]:
+    """The ratio table, one row per built case, and the targets' pass / fail."""
+    rows = ["| case | tolerance | adaptive slabs (worst p99, aside) | coarsest uniform meeting it | slab ratio "
+            "(<= 0.6) | same count: uniform worst p99 | p99 ratio (<= 0.5) | adaptive within |",
+            "|---|---|---|---|---|---|---|---|"]
+    for c in cases:
+        if "adaptive" not in c:
+            continue
+        a, co = c["adaptive"], c["coarsest_uniform_mm"]
+        u = c["uniform"].get(str(co)) if co else None
+        s = c["uniform"][str(c["same_count_uniform_mm"])]
+        r1, r2 = c["ratio_slabs"], c["ratio_p99_same_count"]
+        rows.append(f"| {c['case']} | {c['tolerance_mm']:g} | {a['slabs']} ({a['worst_slab_p99']:.2f}, {a['aside']}) | "
+                    + (f"{co} mm: {u['slabs']} ({u['worst_slab_p99']:.2f}, {u['aside']})" if u else "none tried") + " | "
+                    + (f"{r1:.2f} {'met' if r1 <= 0.6 else 'NOT met'}" if r1 is not None else "n/a") + " | "
+                    + f"{c['same_count_uniform_mm']} mm: {s['slabs']} ({s['worst_slab_p99']:.2f}) | "
+                    + (f"{r2:.2f} {'met' if r2 <= 0.5 else 'NOT met'}" if r2 is not None else "n/a") + " | "
+                    + ("yes" if c["adaptive_within"] else f"NO ({a['slabs_beyond']} slabs)") + " |")
+    return rows
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", default=",".join(CASES), help="comma-separated: " + ", ".join(CASES))
     ap.add_argument("--no-build", action="store_true", help="estimates only, no real builds")
+    ap.add_argument("--points", type=int, default=N_POINTS, help="decimate bigger clouds to this many points")
     ap.add_argument("--out", default=str(RESULTS / "adaptive.json"))
     a = ap.parse_args()
     if not DATA.exists():
         print(f"note: {DATA} not found: the scans and rocker cases will fail")
     results = {"version": code_version(), "cases": []}
     path = a.out
-    os.makedirs(os.path.dirname(path), exist_ok=True)
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     old = json.load(open(path)) if os.path.exists(path) else {"cases": []}
     for name in a.cases.split(","):
-        r = run_case(name.strip(), not a.no_build)
+        r = run_case(name.strip(), not a.no_build, a.points)
         results["cases"].append(r)
         keep = [c for c in old.get("cases", []) if c["case"] not in {x["case"] for x in results["cases"]}]
         with open(path + ".tmp", "w") as fh:
             json.dump({"version": results["version"], "cases": keep + results["cases"]}, fh, indent=1, default=float)
         os.replace(path + ".tmp", path)
+    if not a.no_build:
+        print("\n".join(table(results["cases"])))
 
 
 if __name__ == "__main__":

@@ -33,9 +33,14 @@ Floor
 -----
 Points that no thickness brings within the tolerance (the inside of an open
 hollow base that the part closes, scanner outliers) are found once: the
-distances with every slab ``min_thickness`` thick. Those beyond the
-tolerance are the *floor*: counted and shown, left out of every slab's
-figure, never chased with thinner slabs.
+distances with every slab ``min_thickness`` thick, in two partitions half a
+slab apart. Those beyond the tolerance in both are the *floor*: counted and
+shown, left out of every slab's figure, never chased with thinner slabs.
+Where the plan itself lays a slab of the thinnest thickness whose figure is
+still beyond the tolerance (a point may be within it at one placement of a
+thin slab and not at the next), that slab's points beyond it join the floor
+too (``thin_floor_points``, counted per slab): no thinner slab can do more,
+and a slab count driven by them would be chasing them.
 
 Choice
 ------
@@ -165,6 +170,7 @@ class AdaptivePlan:
     deciding: list[int] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     rounds: int = 0
+    thin_floor_points: int = 0  # of floor_points, those a thinnest slab of this plan leaves beyond the tolerance
     floor_xyz: np.ndarray = field(default=None, repr=False)  # (f, 3) mm: the floor's points (build frame)
 
     @property
@@ -189,7 +195,7 @@ class AdaptivePlan:
         return {"tolerance_mm": self.tolerance, "quantile": self.quantile, "sides": self.sides,
                 "stock_mm": list(self.stock) if self.stock else None, "slabs": [s.to_dict() for s in self.slabs],
                 "planes_mm": [float(z) for z in self.planes], "points": self.points,
-                "floor_points": self.floor_points, "one_fewer_mm": _finite(self.one_fewer),
+                "floor_points": self.floor_points, "thin_floor_points": self.thin_floor_points, "one_fewer_mm": _finite(self.one_fewer),
                 "deciding": self.deciding, "stock_count": {f"{k:g}": v for k, v in self.stock_count().items()},
                 "verification_rounds": self.rounds, "notes": self.notes}
 
@@ -221,9 +227,11 @@ class AdaptivePlan:
         if self.floor_points:
             where = ", ".join(f"{s.floor} in slab {s.index}" for s in sorted(self.slabs, key=lambda s: -s.floor)[:4]
                               if s.floor)
+            thin = (f"; {self.thin_floor_points} of them left by a thinnest slab of this plan that is beyond it"
+                    if self.thin_floor_points else "")
             lines.append(f"{self.floor_points} of {self.points} points ({100 * self.floor_points / self.points:.2g} %) "
                          f"are beyond the tolerance even with the thinnest slabs ({where}; an end the sections "
-                         "miss, an open base the part closes, outliers): counted, not chased")
+                         f"miss, an open base the part closes, outliers{thin}): counted, not chased")
         measured = [s.measured for s in self.slabs if s.measured is not None]
         if measured:
             lines.append(f"built and measured: worst slab {q} {max(measured):.3g} mm"
@@ -530,6 +538,9 @@ class AdaptivePlanner:
         self._dist: dict[tuple[int, int], np.ndarray] = {}
         self.penalties: list[tuple[float, float, float]] = []
         self.floor = np.zeros(len(self.points), bool)
+        #: Of the floor, the points a thinnest slab of the plan leaves beyond the tolerance (the rest are beyond
+        #: it at every thinnest slab tried: both partitions of :meth:`_make_floor`).
+        self.thin_floor = np.zeros(len(self.points), bool)
         self._floor_done = False
         self.evaluations = 0
 
@@ -762,18 +773,38 @@ class AdaptivePlanner:
                 bad = m
         return max(good, lo)
 
-    def _greedy(self, tol: float) -> list[int]:
+    def _greedy(self, tol: float, absorb: bool = False) -> list[int]:
+        """Furthest-reach slabs from the bottom. ``absorb``: where even the thinnest slab is beyond
+        ``tol``, its points beyond it join the floor (counted per slab, not chased: :meth:`_absorb`)."""
         ks = [0]
         prev = self.kmin
         while ks[-1] < self.ktop:
             i = ks[-1]
             if self.ktop - i <= self.kmin:  # the rest fits in the thinnest slab
                 ks.append(i + self.kmin)
+                if absorb:
+                    self._absorb(i, i + self.kmin, tol)
                 break
             k = self._reach(i, tol, prev)
+            if absorb and k == self.kmin:
+                self._absorb(i, i + k, tol)
             ks.append(i + k)
             prev = k
         return ks
+
+    def _absorb(self, i: int, j: int, tol: float) -> int:
+        """Points of the thinnest slab (i, j) beyond ``tol`` join the floor if its figure fails it
+        (no thinner slab is made: counted, not chased); how many joined."""
+        if self._ok(i, j, tol):
+            return 0
+        sl = self._span(i, j)
+        add = (self.distances(i, j) > tol) & ~self.floor[sl]
+        n = int(add.sum())
+        if n:
+            self.floor[sl] |= add
+            self.thin_floor[sl] |= add
+            self._cache.clear()
+        return n
 
     #: Boundaries kept per slab count in the stock search (the highest reached).
     BEAM = 6
@@ -863,7 +894,8 @@ class AdaptivePlanner:
             slabs.append(SlabChoice(n, float(zs[n]), float(zs[n + 1]), float(zs[n + 1] - zs[n]), stock,
                                     self.figure(i, j), sl.stop - sl.start, int(self.floor[sl].sum())))
         return AdaptivePlan(zs, slabs, tol, self.quantile, self.sides, self.stock, len(self.points),
-                            int(self.floor.sum()), notes=notes, floor_xyz=self.points[self.floor])
+                            int(self.floor.sum()), notes=notes, floor_xyz=self.points[self.floor],
+                            thin_floor_points=int(self.thin_floor.sum()))
 
     def _minmax(self, count: int, lo: float, hi: float, iters: int = 8) -> tuple[list[int], float] | None:
         """The plan of at most ``count`` slabs with the lowest worst figure, by bisection on the tolerance."""
@@ -911,7 +943,7 @@ class AdaptivePlanner:
             ks = got[0] if got else hi_ks
             return self._deciding(self._result(ks, None, notes))
         self._make_floor(tol)
-        ks = self._choose(tol, strict=True)
+        ks = self._search(tol, True) if self.stock else self._greedy(tol, absorb=True)
         out = self._result(ks, tol, notes)
         if costs and len(ks) > 2:
             out.one_fewer = self._one_fewer(len(ks) - 1, tol)
@@ -965,6 +997,7 @@ class AdaptivePlanner:
             keep = ~self.floor[lo:hi]
             m = _quantile(d[keep], self.quantile)
             if m > tol and s.thickness <= max(thinnest, min(self.stock) if self.stock else 0.0) + 1e-9:
+                self.thin_floor[lo:hi] |= (d > tol) & ~self.floor[lo:hi]
                 self.floor[lo:hi] |= d > tol
                 grew = True
                 keep = ~self.floor[lo:hi]
@@ -978,6 +1011,7 @@ class AdaptivePlanner:
         if grew:
             self._cache.clear()
             plan.floor_points = int(self.floor.sum())
+            plan.thin_floor_points = int(self.thin_floor.sum())
             plan.floor_xyz = self.points[self.floor]
         return failed
 
