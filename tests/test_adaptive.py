@@ -216,3 +216,41 @@ def test_an_end_the_sections_miss_gives_finite_figures_not_nan():
         assert all(np.isfinite(s.estimate) and s.estimate <= 0.5 for s in plan.slabs)
         assert 0 < plan.floor_points < 0.15 * plan.points  # the blind end's points, counted, not chased
         assert plan.planes[0] <= pts[:, 2].min() + 1e-9 and plan.planes[-1] >= pts[:, 2].max() - 1e-9
+
+
+def test_a_thinnest_slab_beyond_the_tolerance_sets_its_points_aside_not_chased():
+    """A shelf (the radius falls by 30 mm over about 6 mm of height, a surface leaning nearly flat):
+    no 3 mm slab with a ruled side across it is within 0.3 mm, and where a point lands within it
+    depends on where the planes fall. The plan's thinnest slabs there set their points beyond the
+    tolerance aside (counted per slab, said in the summary) instead of reporting slabs at p99 0.65
+    to 0.9 mm (the plan before); everywhere else nothing is set aside."""
+    sampler, pts = revolution(lambda z: 45.0 - 15.0 * np.tanh((z - 30.0) / 1.5), 0.0, 60.0, n=4000, seed=1)
+    plan = AdaptivePlanner(sampler, pts, "slanted", tolerance=0.3).plan(costs=False)
+    assert all(s.estimate <= 0.3 for s in plan.slabs), [s.estimate for s in plan.slabs]
+    shelf = [s for s in plan.slabs if s.z1 > 24.0 and s.z0 < 36.0 and s.floor]
+    assert shelf and all(s.thickness == pytest.approx(3.0) for s in shelf)
+    assert all(s.floor == 0 for s in plan.slabs if s.z1 <= 24.0 or s.z0 >= 36.0)
+    assert 0 < plan.thin_floor_points <= plan.floor_points == sum(s.floor for s in plan.slabs)
+    assert plan.floor_points < 0.15 * len(pts)
+    assert np.all(np.abs(plan.floor_xyz[:, 2] - 30.0) < 6.0)  # the shelf's points only
+    assert "left by a thinnest slab of this plan" in " ".join(plan.summary())
+    assert plan.to_dict()["thin_floor_points"] == plan.thin_floor_points
+
+
+def test_planted_outliers_are_counted_and_not_chased():
+    """1.3 % scanner outliers 3 to 8 mm off a hemisphere: every one counted in the floor, the plan's
+    planes exactly those of the clean cloud (the outliers never make a slab thinner)."""
+    R, tol = 60.0, 0.3
+    radius = lambda z: np.sqrt(np.maximum(R * R - z * z, 0.0))  # noqa: E731
+    sampler, pts = revolution(radius, 0.0, R, n=3000)
+    clean = AdaptivePlanner(sampler, pts, "slanted", tolerance=tol, step=0.5).plan(costs=False)
+    rng = np.random.default_rng(7)
+    z, t, off = rng.uniform(2.0, 50.0, 40), rng.uniform(0, 2 * np.pi, 40), rng.uniform(3.0, 8.0, 40)
+    r = radius(z) + off
+    outliers = np.column_stack([r * np.cos(t), r * np.sin(t), z])
+    plan = AdaptivePlanner(sampler, np.vstack([pts, outliers]), "slanted", tolerance=tol, step=0.5).plan(costs=False)
+    assert np.array_equal(plan.planes, clean.planes)
+    floor = {tuple(p) for p in plan.floor_xyz}
+    assert all(tuple(p) in floor for p in outliers) and plan.floor_points - clean.floor_points == 40
+    assert all(s.estimate <= tol for s in plan.slabs)
+    assert any("40" in line or str(plan.floor_points) in line for line in plan.summary())
