@@ -337,3 +337,63 @@ def test_bad_tolerance_or_stock_exit_1_with_one_line(tmp_path, shapes, env, mess
     code, line = run_macro({"THICKLAYER_CLOUD": shapes["ellipsoid"], "THICKLAYER_OUT": tmp_path / "o.step", **env})
     assert code == 1 and line.startswith("ThickLayer: error: ") and message in line, line
     assert not (tmp_path / "o.step").exists()
+
+
+@pytest.mark.slow  # ranking, planning and a FreeCAD build: 33 s on the loaded shared machine
+def test_axis_auto_with_tolerance_and_stock_builds_along_the_library_choice(tmp_path, shapes):
+    """THICKLAYER_AXIS=auto with a tolerance and a stock list: a real build whose direction is the one
+    ``thicklayer.planning.orientation.read_auto`` picks (printed), every slab a stock thickness."""
+    import re
+
+    from thicklayer.planning.orientation import read_auto
+
+    cloud = _xyz(tmp_path / "egg.xyz", Ellipsoid(50.0, 35.0, 25.0).sample(3000, seed=3))
+    out = tmp_path / "auto.step"
+    code, line = run_macro({"THICKLAYER_CLOUD": cloud, "THICKLAYER_OUT": out,
+                            "THICKLAYER_TOLERANCE": "1.5", "THICKLAYER_STOCK": "6,12", "THICKLAYER_AXIS": "auto"},
+                           timeout=240)
+    assert code == 0, line
+    _, ranking = read_auto(cloud, tolerance=1.5)
+    got = re.search(r"axis auto: (\S+) \(of (\d+) directions", line)
+    assert got and got.group(1) == ranking[0].axis_text and int(got.group(2)) == len(ranking), line
+    names = re.findall(r"PRODUCT\('(layer_\d{3}_[0-9.]+mm)_slab_0'", out.read_text(errors="replace"))
+    assert len(names) >= 4 and {float(n.split("_")[2][:-2]) for n in names} <= {6.0, 12.0}, names
+    solids, volume = read_step(out)
+    assert len(solids) == len(names) and all(s.isValid() for s in solids)
+    ellipsoid = 4 / 3 * math.pi * 50 * 35 * 25
+    assert 0.9 * ellipsoid < volume < 1.05 * ellipsoid  # the whole part, whichever way it was built
+
+
+def test_dialog_settings_path(tmp_path):
+    """settings_from_form (what the dialog's OK does, and the scripted path) in FreeCAD's own Python:
+    a tolerance with a stock list, a layer height, and the refusals, each one clear line."""
+    script = tmp_path / "form.py"
+    script.write_text(f"""
+import os, sys
+sys.path[:0] = [{str(ROOT)!r}, {str(MACRO.parent)!r}]
+import thicklayer_freecad as tf
+def show(values):
+    try:
+        s = tf.settings_from_form(values)
+        print("OK", s.layer_height, s.tolerance, s.stock, s.axis, s.sides)
+    except Exception as exc:
+        print("ERR", type(exc).__name__, str(exc).splitlines()[0].split(" (hint:")[0])
+show({{"slabs": "tolerance", "tolerance": 0.5, "stock": "6, 9,12", "axis": "auto", "sides": "curved"}})
+show({{"slabs": "layer height", "layer_height": 8.0, "tolerance": 0.5, "stock": "6"}})
+show({{"slabs": "tolerance", "tolerance": 0.5, "stock": "6,x"}})
+show({{"slabs": "tolerance", "tolerance": 0.0}})
+show({{"slabs": "thickness"}})
+show({{"slabs": "tolerance", "tolerance": 1.0, "colour": "red"}})
+sys.stdout.flush()
+os._exit(0)
+""")
+    p = subprocess.run([FREECADCMD, str(script)], capture_output=True, text=True, timeout=120)
+    got = [ln for ln in p.stdout.splitlines() if ln.startswith(("OK", "ERR"))]
+    assert got == [
+        "OK None 0.5 (6.0, 9.0, 12.0) auto curved",
+        "OK 8.0 None None z slanted",  # a layer height: the tolerance and stock fields are not used
+        "ERR InputError stock='6,x' is not a list of thicknesses in mm",
+        "ERR InputError tolerance must be a positive number of mm, got 0",
+        "ERR InputError slabs must be 'layer height' or 'tolerance', got 'thickness'",
+        "ERR InputError unknown setting(s) colour",
+    ], p.stdout[-2000:] + p.stderr[-2000:]

@@ -54,7 +54,8 @@ ENVIRONMENT = {
                         "THICKLAYER_TOLERANCE or THICKLAYER_LAYERS)",
     "THICKLAYER_SIDES": "vertical | slanted | curved (default slanted)",
     "THICKLAYER_UNITS": "mm | cm | m | in, units of the file (default mm)",
-    "THICKLAYER_AXIS": "build direction in the file's frame (default z)",
+    "THICKLAYER_AXIS": "build direction in the file's frame (default z), or auto: the direction needing the "
+                       "fewest slabs at THICKLAYER_TOLERANCE (else the lowest estimated deviation), as --axis auto",
     "THICKLAYER_CLOSE_GAPS": "0 to refuse contours left open by gaps in the scan instead of closing them (default 1)",
     "THICKLAYER_PATH": "folder holding the thicklayer package (optional)",
 }
@@ -126,6 +127,66 @@ class Settings:
         return self
 
 
+#: The dialog's fields (and :func:`settings_from_form`'s keys), what each holds.
+FORM = {
+    "slabs": '"layer height" (equal slabs of layer_height) or "tolerance" (unequal slabs within tolerance)',
+    "layer_height": "slab thickness, mm (slabs = layer height)",
+    "tolerance": "each slab within this 99th-percentile distance of the cloud, mm (slabs = tolerance)",
+    "stock": "sheet thicknesses you have, mm, comma separated, or empty (slabs = tolerance)",
+    "sides": "vertical | slanted | curved",
+    "units": "mm | cm | m | in",
+    "axis": "build direction: x, y, z, -y, three numbers 0,1,0, or auto",
+    "close_gaps": "close contours left open by gaps in the scan (True / False)",
+}
+
+
+def stock_list(text: str, name: str = "stock") -> tuple | None:
+    """Stock thicknesses from ``"6, 9,12"`` (None for empty); a clear error naming ``name`` otherwise."""
+    text = (text or "").strip()
+    if not text:
+        return None
+    try:
+        return tuple(float(v) for v in text.replace(";", ",").split(",") if v.strip())
+    except ValueError:
+        raise InputError(f"{name}={text!r} is not a list of thicknesses in mm",
+                         hint="e.g. 6,9,12,18,25") from None
+
+
+def settings_from_form(values: dict) -> Settings:
+    """:class:`Settings` from the dialog's values (keys of ``FORM``), checked: what the dialog's OK does.
+
+    The same path serves a script: ``settings_from_form({"slabs": "tolerance", "tolerance": 0.5,
+    "stock": "6,12", "axis": "auto"})``.
+    """
+    unknown = sorted(set(values) - set(FORM))
+    if unknown:
+        raise InputError(f"unknown setting(s) {', '.join(unknown)}", hint="use " + ", ".join(FORM))
+    mode = str(values.get("slabs", "layer height")).strip().lower()
+    if mode not in ("layer height", "tolerance"):
+        raise InputError(f"slabs must be 'layer height' or 'tolerance', got {mode!r}")
+    adaptive = mode == "tolerance"
+    s = Settings(layer_height=None if adaptive else float(values.get("layer_height", 10.0)),
+                 tolerance=float(values["tolerance"]) if adaptive and values.get("tolerance") is not None else None,
+                 stock=stock_list(str(values.get("stock", "") or "")) if adaptive else None,
+                 sides=str(values.get("sides", "slanted")), units=str(values.get("units", "mm")),
+                 axis=str(values.get("axis", "z")).strip() or "z", close_gaps=bool(values.get("close_gaps", True)))
+    if adaptive and s.tolerance is None:
+        raise InputError("slabs = tolerance needs a tolerance (mm)")
+    return s.check()
+
+
+def read_for(path: str, s: Settings) -> Cloud:
+    """The cloud file read as ``s`` says; ``axis="auto"`` picks the build direction
+    (:func:`thicklayer.planning.orientation.read_auto`) and the cloud's ``axis_lines`` say why."""
+    if s.axis.strip().lower() == "auto":
+        from thicklayer.planning.orientation import read_auto
+
+        cloud, _ = read_auto(path, s.units, tolerance=s.tolerance, layer_height=s.layer_height, layers=s.layers,
+                             sides=s.sides)
+        return cloud
+    return read_cloud(path, units=s.units, axis=s.axis)
+
+
 def settings_from_env(env=None) -> tuple[str, str, Settings]:
     """Cloud path, STEP path and :class:`Settings` from ``THICKLAYER_*`` variables (see ``ENVIRONMENT``)."""
     env = os.environ if env is None else env
@@ -146,12 +207,7 @@ def settings_from_env(env=None) -> tuple[str, str, Settings]:
         except ValueError:
             raise InputError(f"{name}={text!r} is not a {'whole ' if kind is int else ''}number") from None
 
-    stock_text = env.get("THICKLAYER_STOCK", "").strip()
-    try:
-        stock = tuple(float(v) for v in stock_text.split(",")) if stock_text else None
-    except ValueError:
-        raise InputError(f"THICKLAYER_STOCK={stock_text!r} is not a list of thicknesses in mm",
-                         hint="e.g. THICKLAYER_STOCK=6,9,12,18,25") from None
+    stock = stock_list(env.get("THICKLAYER_STOCK", ""), "THICKLAYER_STOCK")
     s = Settings(layer_height=number("THICKLAYER_LAYER_HEIGHT", float), layers=number("THICKLAYER_LAYERS", int),
                  tolerance=number("THICKLAYER_TOLERANCE", float), stock=stock,
                  sides=env.get("THICKLAYER_SIDES", "slanted").strip().lower() or "slanted",
@@ -591,7 +647,7 @@ def run_headless(env=None) -> int:
     """The ``freecadcmd`` path: inputs from the environment, one line out, exit code back."""
     try:
         cloud_path, out, s = settings_from_env(env)
-        cloud = read_cloud(cloud_path, units=s.units, axis=s.axis)
+        cloud = read_for(cloud_path, s)
         doc = FreeCAD.newDocument("ThickLayer")
         rep = build_document(doc, cloud, s)
         export_step(rep, out)
@@ -601,8 +657,11 @@ def run_headless(env=None) -> int:
         sys.stdout.write(f"ThickLayer: error: {name}{_one_line(exc)}\n")
         return 1
     plan = "" if rep.adaptive is None else f" ({rep.adaptive.summary()[0]}, estimated)"
+    choice = getattr(cloud, "axis_choice", None)
+    axis = "" if not choice else (f", axis auto: {choice[0].axis_text} (of {len(choice)} directions; next "
+                                  + ", ".join(c.axis_text for c in choice[1:3]) + ")")
     sys.stdout.write(f"ThickLayer: wrote {out} and {fcstd}: {rep.solids} solids in {rep.layers} layers{plan}, "
-                     f"{rep.contours} contours, {s.sides} sides, in {rep.seconds:.1f} s\n")
+                     f"{rep.contours} contours, {s.sides} sides{axis}, in {rep.seconds:.1f} s\n")
     return 0
 
 
@@ -618,11 +677,19 @@ def main(found: str | None = None) -> None:
         os._exit(code)  # freecadcmd would exit 0 whatever happened
 
 
-def points_cloud(obj, units: str, axis: str) -> Cloud:
+def points_cloud(obj, units: str, axis: str, tolerance: float | None = None) -> Cloud:
     """A Cloud from a FreeCAD ``Points::Feature`` (its points in document coordinates)."""
     pts = np.array([(p.x, p.y, p.z) for p in obj.Points.Points], float)
     if not len(pts):
         raise InputError(f"{obj.Label}: the Points object has no points")
+    if axis.strip().lower() == "auto":  # as read_for: the direction rank_axes puts first
+        from thicklayer.planning.orientation import DEFAULT_LAYERS, rank_axes
+
+        raw = cloud_from_array(pts, units=units, axis="z", source=obj.Label)
+        ranking = rank_axes(raw.points, tolerance=tolerance, layers=None if tolerance is not None else DEFAULT_LAYERS)
+        cloud = cloud_from_array(pts, units=units, axis=ranking[0].direction, source=obj.Label)
+        cloud.axis_choice = ranking
+        return cloud
     return cloud_from_array(pts, units=units, axis=axis, source=obj.Label)
 
 
@@ -634,22 +701,45 @@ CLOUD_FILTER = "Point clouds (*.ply *.xyz *.csv *.txt *.asc *.pcd *.las *.laz *.
 
 
 def _dialog(QtGui, default_step: str):
-    """The options dialog: layer height, sides, units, axis, STEP file. Returns (dialog, read-back)."""
+    """The options dialog: slabs by a layer height or by a tolerance (with a stock list), sides, units,
+    axis (or auto), STEP file. Returns (dialog, read-back); the read-back is :func:`settings_from_form`."""
     dlg = QtGui.QDialog()
     dlg.setWindowTitle("ThickLayer")
     form = QtGui.QFormLayout(dlg)
+    mode = QtGui.QComboBox()
+    mode.addItems(["layer height", "tolerance"])
+    mode.setToolTip("layer height: equal slabs; tolerance: as few unequal slabs as keep each within it")
     height = QtGui.QDoubleSpinBox()
     height.setRange(0.1, 10000.0)
     height.setDecimals(2)
     height.setSuffix(" mm")
     height.setValue(10.0)
+    tolerance = QtGui.QDoubleSpinBox()
+    tolerance.setRange(0.01, 1000.0)
+    tolerance.setDecimals(2)
+    tolerance.setSuffix(" mm")
+    tolerance.setValue(1.0)
+    tolerance.setToolTip(FORM["tolerance"])
+    stock = QtGui.QLineEdit("")
+    stock.setPlaceholderText("any thickness (or e.g. 6,9,12,18,25)")
+    stock.setToolTip(FORM["stock"])
+
+    def switch(_=None):
+        by_tol = mode.currentText() == "tolerance"
+        height.setEnabled(not by_tol)
+        tolerance.setEnabled(by_tol)
+        stock.setEnabled(by_tol)
+
+    mode.currentIndexChanged.connect(switch)
+    switch()
     sides = QtGui.QComboBox()
     sides.addItems(list(SIDES))
     sides.setCurrentIndex(SIDES.index("slanted"))
     units = QtGui.QComboBox()
     units.addItems(list(UNITS))
     axis = QtGui.QLineEdit("z")
-    axis.setToolTip("Build direction in the cloud's frame: x, y, z, -y or three numbers 0,1,0")
+    axis.setToolTip("Build direction in the cloud's frame: x, y, z, -y, three numbers 0,1,0, or auto "
+                    "(the direction needing the fewest slabs)")
     gaps = QtGui.QCheckBox("Close contours left open by gaps in the scan")
     gaps.setChecked(True)
     step = QtGui.QLineEdit(default_step)
@@ -664,7 +754,10 @@ def _dialog(QtGui, default_step: str):
             step.setText(path)
 
     browse.clicked.connect(pick)
+    form.addRow("Slabs by", mode)
     form.addRow("Layer height", height)
+    form.addRow("Tolerance (p99)", tolerance)
+    form.addRow("Stock thicknesses", stock)
     form.addRow("Sides", sides)
     form.addRow("Units of the cloud", units)
     form.addRow("Build axis", axis)
@@ -676,9 +769,10 @@ def _dialog(QtGui, default_step: str):
     form.addRow(buttons)
 
     def values():
-        s = Settings(layer_height=height.value(), sides=sides.currentText(), units=units.currentText(),
-                     axis=axis.text().strip() or "z", close_gaps=gaps.isChecked())
-        return s.check(), step.text().strip()
+        s = settings_from_form({"slabs": mode.currentText(), "layer_height": height.value(),
+                                "tolerance": tolerance.value(), "stock": stock.text(), "sides": sides.currentText(),
+                                "units": units.currentText(), "axis": axis.text(), "close_gaps": gaps.isChecked()})
+        return s, step.text().strip()
 
     return dlg, values
 
@@ -704,10 +798,10 @@ def run_gui() -> None:
         if not step.lower().endswith((".step", ".stp")):
             raise InputError(f"{step!r} is not a STEP file name", hint="end it in .step or .stp")
         if selected:
-            cloud = points_cloud(selected[0], s.units, s.axis)
+            cloud = points_cloud(selected[0], s.units, s.axis, s.tolerance)
             doc = selected[0].Document
         else:
-            cloud = read_cloud(path, units=s.units, axis=s.axis)
+            cloud = read_for(path, s)
             doc = FreeCAD.newDocument("ThickLayer")
         rep = build_document(doc, cloud, s)
         step = export_step(rep, step)
@@ -718,6 +812,10 @@ def run_gui() -> None:
         QtGui.QMessageBox.critical(None, "ThickLayer", _one_line(exc))
         return
     QtGui.QApplication.restoreOverrideCursor()
+    extra = "" if rep.adaptive is None else "\n" + "\n".join(rep.adaptive.summary()) + "\n(estimated, not measured)"
+    choice = getattr(cloud, "axis_choice", None)
+    if choice:
+        extra += f"\nBuild axis (auto): {choice[0].axis_text}"
     QtGui.QMessageBox.information(None, "ThickLayer",
                                   f"{rep.solids} slab solids in {rep.layers} layers ({rep.seconds:.1f} s).\n"
-                                  f"STEP: {step}\nDocument: {fcstd}")
+                                  f"STEP: {step}\nDocument: {fcstd}{extra}")
