@@ -254,3 +254,23 @@ def test_planted_outliers_are_counted_and_not_chased():
     assert all(tuple(p) in floor for p in outliers) and plan.floor_points - clean.floor_points == 40
     assert all(s.estimate <= tol for s in plan.slabs)
     assert any("40" in line or str(plan.floor_points) in line for line in plan.summary())
+
+
+def test_points_set_aside_on_the_estimate_are_measured_again():
+    """The build decides: points a thinnest slab set aside on the estimate are back in the figures
+    where the built part brings them within the tolerance, and set aside again where it does not."""
+    sampler, pts = revolution(lambda z: 45.0 - 15.0 * np.tanh((z - 30.0) / 1.5), 0.0, 60.0, n=4000, seed=1)
+    planner = AdaptivePlanner(sampler, pts, "slanted", tolerance=0.3)
+    plan = planner.plan(costs=False)
+    base = plan.floor_points - plan.thin_floor_points
+    assert plan.thin_floor_points > 0
+    # a build within 0.1 mm everywhere but the two-partition floor: nothing else is set aside
+    d = np.where(planner.floor & ~planner.thin_floor, 5.0, 0.1)
+    assert planner.verify(plan, d, 0.3) is False
+    assert plan.thin_floor_points == 0 and plan.floor_points == base == sum(s.floor for s in plan.slabs)
+    assert all(s.measured == pytest.approx(0.1) for s in plan.slabs)
+    # a build as bad as the estimate: the thinnest slabs' points beyond it are aside again, the rest within
+    est = np.concatenate([planner.distances(int(round((s.z0 - planner.z0) / planner.step)),
+                                            int(round((s.z1 - planner.z0) / planner.step))) for s in plan.slabs])
+    planner.verify(plan, est, 0.3)
+    assert plan.thin_floor_points > 0 and all(s.measured <= 0.3 for s in plan.slabs if s.thickness <= 3.0)

@@ -981,9 +981,11 @@ class AdaptivePlanner:
     def verify(self, plan: AdaptivePlan, distances: np.ndarray, tol: float) -> bool:
         """Take the build's measured ``distances`` (of the planner's points, in their order) into the plan.
 
-        Each slab's measured figure (floor aside) goes to ``SlabChoice.measured``. In a slab
-        already at the thinnest thickness, the points beyond ``tol`` join the floor (no thinner
-        slab is made: counted, not chased). Over every other slab that fails, the tolerance is
+        Each slab's measured figure (floor aside) goes to ``SlabChoice.measured``. The points the
+        plan set aside on its estimate in its thinnest slabs (``thin_floor``) are measured again: in
+        a slab already at the thinnest thickness whose measured figure is beyond ``tol``, the points
+        the build leaves beyond it join the floor (no thinner slab is made: counted, not chased);
+        elsewhere they are back in the figures. Over every other slab that fails, the tolerance is
         tightened (by ``PENALTY_MARGIN x tol / measured``) for the next :meth:`plan`.
         Returns whether a slab failed that a new plan can do something about.
         """
@@ -994,6 +996,10 @@ class AdaptivePlanner:
             lo = int(np.searchsorted(self.z, s.z0, "left"))
             hi = len(self.z) if s.z1 >= self.zmax else int(np.searchsorted(self.z, s.z1, "left"))
             d = distances[lo:hi]
+            if self.thin_floor[lo:hi].any():  # set aside on the estimate: the build decides now
+                self.floor[lo:hi] &= ~self.thin_floor[lo:hi]
+                self.thin_floor[lo:hi] = False
+                grew = True
             keep = ~self.floor[lo:hi]
             m = _quantile(d[keep], self.quantile)
             if m > tol and s.thickness <= max(thinnest, min(self.stock) if self.stock else 0.0) + 1e-9:
@@ -1002,7 +1008,7 @@ class AdaptivePlanner:
                 grew = True
                 keep = ~self.floor[lo:hi]
                 m = _quantile(d[keep], self.quantile)
-                s.floor = int(self.floor[lo:hi].sum())
+            s.floor = int(self.floor[lo:hi].sum())
             s.measured = m
             if m > tol:
                 i, j = int(round((s.z0 - self.z0) / self.step)), int(round((s.z1 - self.z0) / self.step))
