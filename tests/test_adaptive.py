@@ -274,3 +274,32 @@ def test_points_set_aside_on_the_estimate_are_measured_again():
                                             int(round((s.z1 - planner.z0) / planner.step))) for s in plan.slabs])
     planner.verify(plan, est, 0.3)
     assert plan.thin_floor_points > 0 and all(s.measured <= 0.3 for s in plan.slabs if s.thickness <= 3.0)
+
+
+@pytest.mark.slow  # the bundled bunny planned, built and measured: 6.5 min on the 2 cores shared with the bench
+def test_bunny_build_to_a_tolerance_measures_within_it():
+    """The bundled bunny (real merged scans, open base) built to p99 2 mm with slanted sides: every
+    slab's measured p99 (the build's own deviation report, the floor aside) within it, the floor
+    small and said, and fewer slabs than 0.6 x the 3 mm layers (bench/adaptive.py measured 27 slabs; uniform
+    4 mm slabs, 39, meet 2 mm, 5 mm ones do not: 2.06 mm)."""
+    from pathlib import Path
+
+    from scipy.spatial import cKDTree
+
+    from thicklayer.build import build_part
+    from thicklayer.core.io import read_cloud
+
+    tol = 2.0
+    cloud = read_cloud(Path(__file__).resolve().parents[1] / "samples" / "bunny.ply", axis="y")
+    part = build_part(cloud, tolerance=tol, sides="slanted")
+    plan = part.adaptive
+    assert all(s.measured is not None and s.measured <= tol for s in plan.slabs), [s.measured for s in plan.slabs]
+    height = np.ptp(cloud.points[:, 2])
+    assert len(part.slabs) <= 0.6 * math.ceil(height / 3.0)
+    assert plan.floor_points <= 0.03 * plan.points
+    assert any("counted, not chased" in line for line in plan.summary()) or plan.floor_points == 0
+    rep = part.deviation(cloud)  # every cloud point, not only the planner's: the same figure
+    floor = cKDTree(plan.floor_xyz).query(cloud.points)[0] == 0 if len(plan.floor_xyz) else np.zeros(len(rep.distances), bool)
+    for i in range(len(part.slabs)):
+        d = rep.distances[(rep.slab_of_point == i) & ~floor]
+        assert np.percentile(d, 99) <= tol * 1.1, i  # the planner measures a 20,000-point subsample
