@@ -49,6 +49,7 @@ from common import DATA, RESULTS, ROOT, code_version, load_bunny
 
 from thicklayer.core.io import cloud_from_array, read_cloud
 from thicklayer.core.slicer import SliceParams, Slicer
+from thicklayer.errors import ThickLayerError
 from thicklayer.planning.adaptive import AdaptivePlanner, _quantile, slicer_sampler
 
 os.environ.setdefault("THICKLAYER_WORKERS", "2")
@@ -127,7 +128,7 @@ def measure(planner: AdaptivePlanner, planes, distances: np.ndarray, common: np.
         figs.append(f)
     return {"slabs": len(figs), "worst_slab_p99": max(figs), "per_slab_p99": figs,
             "slabs_beyond": int(sum(f > tol * (1 + 1e-9) for f in figs)), "aside": aside, "thin_aside": thin,
-            "pooled_p99": float(np.percentile(distances, 99)), "pooled_max": float(distances.max()),
+            "pooled_p99": _quantile(distances, 99.0), "pooled_max": float(distances.max()),
             "thicknesses": [float(x) for x in np.diff(planes)]}
 
 
@@ -201,7 +202,12 @@ def run_case(name: str, build: bool, n_points: int) -> dict:
         m.update(wall_s=wall, bodies=part.bodies, genus=part.genus)
         return part, m
 
-    part, a = built(tolerance=tol, verify_rounds=VERIFY_ROUNDS)
+    try:
+        part, a = built(tolerance=tol, verify_rounds=VERIFY_ROUNDS)
+    except ThickLayerError as exc:  # said, and the case's other figures kept
+        out["adaptive_error"] = str(exc).splitlines()[0]
+        print(f"adaptive build failed: {out['adaptive_error']}", flush=True)
+        return out
     a.update(summary=part.adaptive.summary(), planning_s=part.timings.get("adaptive_planning", 0.0),
              rounds=part.adaptive.rounds)
     out["adaptive"] = a
@@ -212,7 +218,13 @@ def run_case(name: str, build: bool, n_points: int) -> dict:
 
     def uniform(h):
         if h not in uni:
-            _, uni[h] = built(layer_height=float(h), z_start=planner.z0)
+            try:
+                _, uni[h] = built(layer_height=float(h), z_start=planner.z0)
+            except ThickLayerError as exc:  # a failed build meets nothing; said
+                uni[h] = {"error": str(exc).splitlines()[0], "slabs_beyond": -1, "slabs": 0, "worst_slab_p99": np.inf,
+                          "wall_s": np.nan}
+                print(f"uniform {h} mm: build failed: {uni[h]['error']}", flush=True)
+                return uni[h]
             uni[h]["height_mm"] = h
             print(line(f"uniform {h} mm (built)", uni[h], tol), flush=True)
         return uni[h]
@@ -236,19 +248,21 @@ def run_case(name: str, build: bool, n_points: int) -> dict:
     coarsest = max(ok) if ok else None
     out.update(uniform={str(h): m for h, m in uni.items()}, coarsest_uniform_mm=coarsest, same_count_uniform_mm=hc)
     out["ratio_slabs"] = a["slabs"] / uni[coarsest]["slabs"] if coarsest else None
-    out["ratio_p99_same_count"] = a["worst_slab_p99"] / same["worst_slab_p99"] if same["worst_slab_p99"] > 0 else None
+    out["ratio_p99_same_count"] = (a["worst_slab_p99"] / same["worst_slab_p99"]
+                                   if 0 < same["worst_slab_p99"] < np.inf else None)
     out["adaptive_within"] = a["slabs_beyond"] == 0
     if coarsest:
         print(f"same p99: coarsest uniform meeting {tol:g} mm (measured): {coarsest} mm, {uni[coarsest]['slabs']} slabs; "
               f"adaptive / uniform slabs = {out['ratio_slabs']:.2f} (target <= 0.6)")
     else:
         print(f"same p99: no uniform height tried ({', '.join(f'{h}' for h in sorted(uni))} mm) meets {tol:g} mm")
+    r2 = out["ratio_p99_same_count"]
     print(f"same count: uniform {hc} mm ({same['slabs']} slabs) worst slab p99 {same['worst_slab_p99']:.3f} mm; "
-          f"adaptive / uniform = {out['ratio_p99_same_count']:.2f} (target <= 0.5)")
+          f"adaptive / uniform = " + (f"{r2:.2f}" if r2 is not None else "n/a") + " (target <= 0.5)")
     ref = uni[coarsest or hc]["wall_s"]
-    out["planning_overhead"] = a["planning_s"] / ref
+    out["planning_overhead"] = a["planning_s"] / ref if ref > 0 else None
     print(f"planning overhead: {a['planning_s']:.0f} s of planning (and verifying) against one uniform build "
-          f"({ref:.0f} s): {out['planning_overhead']:.2f} x (target <= 2); the whole adaptive build {a['wall_s']:.0f} s "
+          f"({ref:.0f} s): {a['planning_s'] / ref:.2f} x (target <= 2); the whole adaptive build {a['wall_s']:.0f} s "
           f"({a['rounds']} rebuild(s))", flush=True)
     return out
 
@@ -259,6 +273,8 @@ def table(cases: list[dict]) -> list[str]:
             "(<= 0.6) | same count: uniform worst p99 | p99 ratio (<= 0.5) | adaptive within |",
             "|---|---|---|---|---|---|---|---|"]
     for c in cases:
+        if "adaptive_error" in c:
+            rows.append(f"| {c['case']} | {c['tolerance_mm']:g} | build failed: {c['adaptive_error'][:80]} | | | | | |")
         if "adaptive" not in c:
             continue
         a, co = c["adaptive"], c["coarsest_uniform_mm"]
