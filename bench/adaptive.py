@@ -55,7 +55,7 @@ from thicklayer.planning.adaptive import AdaptivePlanner, _quantile, slicer_samp
 os.environ.setdefault("THICKLAYER_WORKERS", "2")
 
 #: Uniform layer heights tried, mm.
-UNIFORM_MM = (3, 4, 5, 6, 8, 10, 12, 15, 20, 25, 30, 40, 50)
+UNIFORM_MM = (3, 4, 5, 6, 7, 8, 9, 10, 12, 15, 20, 25, 30, 40, 50)
 #: Points kept of the larger clouds by default (a fixed random subsample).
 N_POINTS = 30_000
 SEED = 0
