@@ -17,9 +17,9 @@ tolerance):
 
 * the adaptive build (``build_part(tolerance=)``: planned, built, measured, the failing slabs
   replanned, ``VERIFY_ROUNDS``);
-* uniform builds from the estimate's coarsest height meeting the tolerance, then coarser while the
-  measured part meets it, or thinner until it does: the coarsest uniform height that meets it.
-  Target: ``adaptive slabs <= 0.6 x its slabs``;
+* uniform builds, a bisection over ``UNIFORM_MM`` bracketed by the build at the adaptive's count
+  (``MAX_UNIFORM_BUILDS`` more at most): the coarsest uniform height whose measured part meets the
+  tolerance. Target: ``adaptive slabs <= 0.6 x its slabs``;
 * the uniform build with at most the adaptive's slab count (the thinnest whole-mm height giving it):
   target ``adaptive worst slab p99 <= 0.5 x its worst slab p99``;
 * for each part also the pooled p99 and max over every planner point, nothing aside.
