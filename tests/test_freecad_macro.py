@@ -397,3 +397,40 @@ os._exit(0)
         "ERR InputError slabs must be 'layer height' or 'tolerance', got 'thickness'",
         "ERR InputError unknown setting(s) colour",
     ], p.stdout[-2000:] + p.stderr[-2000:]
+
+
+def test_the_dialog_offscreen_takes_a_tolerance_stock_and_axis_auto(tmp_path):
+    """The real Qt dialog (offscreen, in freecadcmd): by default a layer height; switched to
+    'tolerance' the layer height is greyed out and OK gives the tolerance, the stock and axis auto."""
+    script = tmp_path / "dialog.py"
+    script.write_text(f"""
+import os, sys
+sys.path[:0] = [{str(ROOT)!r}, {str(MACRO.parent)!r}]
+try:
+    from PySide import QtGui
+except ImportError:
+    print("NO PYSIDE")
+    sys.stdout.flush()
+    os._exit(0)
+app = QtGui.QApplication.instance() or QtGui.QApplication([])
+import thicklayer_freecad as tf
+dlg, values = tf._dialog(QtGui, "/tmp/x.step")
+find = lambda kind, name: dlg.findChild(kind, name)
+s, step = values()
+print("A", s.layer_height, s.tolerance, s.stock, s.axis, step)
+find(QtGui.QComboBox, "slabs").setCurrentIndex(1)
+find(QtGui.QDoubleSpinBox, "tolerance").setValue(0.75)
+find(QtGui.QLineEdit, "stock").setText("6, 12")
+find(QtGui.QLineEdit, "axis").setText("auto")
+s, _ = values()
+print("B", s.layer_height, s.tolerance, s.stock, s.axis, find(QtGui.QDoubleSpinBox, "layer_height").isEnabled())
+sys.stdout.flush()
+os._exit(0)
+""")
+    env = dict(os.environ, QT_QPA_PLATFORM="offscreen")
+    p = subprocess.run([FREECADCMD, str(script)], capture_output=True, text=True, timeout=120, env=env)
+    if "NO PYSIDE" in p.stdout.splitlines():
+        pytest.skip("FreeCAD's PySide is not installed (the dialog needs it)")
+    got = [ln for ln in p.stdout.splitlines() if ln.startswith(("A ", "B "))]
+    assert got == ["A 10.0 None None z /tmp/x.step", "B None 0.75 (6.0, 12.0) auto False"], \
+        p.stdout[-2000:] + p.stderr[-2000:]

@@ -724,6 +724,9 @@ def _dialog(QtGui, default_step: str):
     stock.setPlaceholderText("any thickness (or e.g. 6,9,12,18,25)")
     stock.setToolTip(FORM["stock"])
 
+    for widget, name in ((mode, "slabs"), (height, "layer_height"), (tolerance, "tolerance"), (stock, "stock")):
+        widget.setObjectName(name)  # the FORM key each field fills
+
     def switch(_=None):
         by_tol = mode.currentText() == "tolerance"
         height.setEnabled(not by_tol)
@@ -740,6 +743,7 @@ def _dialog(QtGui, default_step: str):
     axis = QtGui.QLineEdit("z")
     axis.setToolTip("Build direction in the cloud's frame: x, y, z, -y, three numbers 0,1,0, or auto "
                     "(the direction needing the fewest slabs)")
+    axis.setObjectName("axis")
     gaps = QtGui.QCheckBox("Close contours left open by gaps in the scan")
     gaps.setChecked(True)
     step = QtGui.QLineEdit(default_step)
