@@ -216,3 +216,90 @@ def test_an_end_the_sections_miss_gives_finite_figures_not_nan():
         assert all(np.isfinite(s.estimate) and s.estimate <= 0.5 for s in plan.slabs)
         assert 0 < plan.floor_points < 0.15 * plan.points  # the blind end's points, counted, not chased
         assert plan.planes[0] <= pts[:, 2].min() + 1e-9 and plan.planes[-1] >= pts[:, 2].max() - 1e-9
+
+
+def test_a_thinnest_slab_beyond_the_tolerance_sets_its_points_aside_not_chased():
+    """A shelf (the radius falls by 30 mm over about 6 mm of height, a surface leaning nearly flat):
+    no 3 mm slab with a ruled side across it is within 0.3 mm, and where a point lands within it
+    depends on where the planes fall. The plan's thinnest slabs there set their points beyond the
+    tolerance aside (counted per slab, said in the summary) instead of reporting slabs at p99 0.65
+    to 0.9 mm (the plan before); everywhere else nothing is set aside."""
+    sampler, pts = revolution(lambda z: 45.0 - 15.0 * np.tanh((z - 30.0) / 1.5), 0.0, 60.0, n=4000, seed=1)
+    plan = AdaptivePlanner(sampler, pts, "slanted", tolerance=0.3).plan(costs=False)
+    assert all(s.estimate <= 0.3 for s in plan.slabs), [s.estimate for s in plan.slabs]
+    shelf = [s for s in plan.slabs if s.z1 > 24.0 and s.z0 < 36.0 and s.floor]
+    assert shelf and all(s.thickness == pytest.approx(3.0) for s in shelf)
+    assert all(s.floor == 0 for s in plan.slabs if s.z1 <= 24.0 or s.z0 >= 36.0)
+    assert 0 < plan.thin_floor_points <= plan.floor_points == sum(s.floor for s in plan.slabs)
+    assert plan.floor_points < 0.15 * len(pts)
+    assert np.all(np.abs(plan.floor_xyz[:, 2] - 30.0) < 6.0)  # the shelf's points only
+    assert "left by a thinnest slab of this plan" in " ".join(plan.summary())
+    assert plan.to_dict()["thin_floor_points"] == plan.thin_floor_points
+
+
+def test_planted_outliers_are_counted_and_not_chased():
+    """1.3 % scanner outliers 3 to 8 mm off a hemisphere: every one counted in the floor, the plan's
+    planes exactly those of the clean cloud (the outliers never make a slab thinner)."""
+    R, tol = 60.0, 0.3
+    radius = lambda z: np.sqrt(np.maximum(R * R - z * z, 0.0))  # noqa: E731
+    sampler, pts = revolution(radius, 0.0, R, n=3000)
+    clean = AdaptivePlanner(sampler, pts, "slanted", tolerance=tol, step=0.5).plan(costs=False)
+    rng = np.random.default_rng(7)
+    z, t, off = rng.uniform(2.0, 50.0, 40), rng.uniform(0, 2 * np.pi, 40), rng.uniform(3.0, 8.0, 40)
+    r = radius(z) + off
+    outliers = np.column_stack([r * np.cos(t), r * np.sin(t), z])
+    plan = AdaptivePlanner(sampler, np.vstack([pts, outliers]), "slanted", tolerance=tol, step=0.5).plan(costs=False)
+    assert np.array_equal(plan.planes, clean.planes)
+    floor = {tuple(p) for p in plan.floor_xyz}
+    assert all(tuple(p) in floor for p in outliers) and plan.floor_points - clean.floor_points == 40
+    assert all(s.estimate <= tol for s in plan.slabs)
+    assert any("40" in line or str(plan.floor_points) in line for line in plan.summary())
+
+
+def test_points_set_aside_on_the_estimate_are_measured_again():
+    """The build decides: points a thinnest slab set aside on the estimate are back in the figures
+    where the built part brings them within the tolerance, and set aside again where it does not."""
+    sampler, pts = revolution(lambda z: 45.0 - 15.0 * np.tanh((z - 30.0) / 1.5), 0.0, 60.0, n=4000, seed=1)
+    planner = AdaptivePlanner(sampler, pts, "slanted", tolerance=0.3)
+    plan = planner.plan(costs=False)
+    base = plan.floor_points - plan.thin_floor_points
+    assert plan.thin_floor_points > 0
+    # a build within 0.1 mm everywhere but the two-partition floor: nothing else is set aside
+    d = np.where(planner.floor & ~planner.thin_floor, 5.0, 0.1)
+    assert planner.verify(plan, d, 0.3) is False
+    assert plan.thin_floor_points == 0 and plan.floor_points == base == sum(s.floor for s in plan.slabs)
+    assert all(s.measured == pytest.approx(0.1) for s in plan.slabs)
+    # a build as bad as the estimate: the thinnest slabs' points beyond it are aside again, the rest within
+    est = np.concatenate([planner.distances(int(round((s.z0 - planner.z0) / planner.step)),
+                                            int(round((s.z1 - planner.z0) / planner.step))) for s in plan.slabs])
+    planner.verify(plan, est, 0.3)
+    assert plan.thin_floor_points > 0 and all(s.measured <= 0.3 for s in plan.slabs if s.thickness <= 3.0)
+
+
+@pytest.mark.slow  # the bundled bunny planned, built and measured: 6.5 min on the 2 cores shared with the bench
+def test_bunny_build_to_a_tolerance_measures_within_it():
+    """The bundled bunny (real merged scans, open base) built to p99 2 mm with slanted sides: every
+    slab's measured p99 (the build's own deviation report, the floor aside) within it, the floor
+    small and said, and fewer slabs than 0.6 x the 3 mm layers (bench/adaptive.py measured 27 slabs; uniform
+    4 mm slabs, 39, meet 2 mm, 5 mm ones do not: 2.06 mm)."""
+    from pathlib import Path
+
+    from scipy.spatial import cKDTree
+
+    from thicklayer.build import build_part
+    from thicklayer.core.io import read_cloud
+
+    tol = 2.0
+    cloud = read_cloud(Path(__file__).resolve().parents[1] / "samples" / "bunny.ply", axis="y")
+    part = build_part(cloud, tolerance=tol, sides="slanted")
+    plan = part.adaptive
+    assert all(s.measured is not None and s.measured <= tol for s in plan.slabs), [s.measured for s in plan.slabs]
+    height = np.ptp(cloud.points[:, 2])
+    assert len(part.slabs) <= 0.6 * math.ceil(height / 3.0)
+    assert plan.floor_points <= 0.03 * plan.points
+    assert any("counted, not chased" in line for line in plan.summary()) or plan.floor_points == 0
+    rep = part.deviation(cloud)  # every cloud point, not only the planner's: the same figure
+    floor = cKDTree(plan.floor_xyz).query(cloud.points)[0] == 0 if len(plan.floor_xyz) else np.zeros(len(rep.distances), bool)
+    for i in range(len(part.slabs)):
+        d = rep.distances[(rep.slab_of_point == i) & ~floor]
+        assert np.percentile(d, 99) <= tol * 1.1, i  # the planner measures a 20,000-point subsample
