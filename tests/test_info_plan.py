@@ -31,13 +31,17 @@ def test_info_estimates_slab_counts_that_follow_the_sphere_sag(capsys, clouds):
 def test_info_with_tolerance_and_stock_prints_the_plan(capsys, clouds):
     from test_cli import run
 
-    rc, out, err = run(capsys, "info", clouds.sphere, "--tolerance", "1", "--stock", "6,9,12", "--json")
+    # (at 1 mm the 6 mm polar slab of this 40 mm sphere is estimated at p99 1.12 mm: refused, with
+    # the thinner stock that would do; 1.5 mm is within what the stock can meet)
+    rc, out, err = run(capsys, "info", clouds.sphere, "--tolerance", "1.5", "--stock", "6,9,12", "--json")
     assert rc == 0, err
     plan = json.loads(out)["adaptive"]
     th = np.diff(plan["planes_mm"])
-    assert plan["tolerance_mm"] == 1.0 and set(np.round(th, 6)) <= {6.0, 9.0, 12.0}
+    assert plan["tolerance_mm"] == 1.5 and set(np.round(th, 6)) <= {6.0, 9.0, 12.0}
     assert sum(plan["stock_count"].values()) == len(th) and th.sum() >= 2 * clouds.R - 1e-6
-    assert all(s["estimate_mm"] <= 1.0 for s in plan["slabs"])
+    assert all(s["estimate_mm"] <= 1.5 for s in plan["slabs"])
+    rc, out, err = run(capsys, "info", clouds.sphere, "--tolerance", "1", "--stock", "6,9,12", "--json")
+    assert rc != 0 and "even the thinnest, 6 mm" in err and "mm would meet it" in err, err
 
 
 @pytest.mark.parametrize("argv, needle", [
