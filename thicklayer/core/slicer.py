@@ -414,18 +414,19 @@ class Slicer:
         t0 = time.perf_counter()
         votes = self.votes_at(z)
         notes = self.notes_at(z)
+        at_end = self._at_end(z)
         t1 = time.perf_counter()
+        crossed = self._crossed(z)
         contours = fit_layer(votes, separation=p.separation, min_feature=p.min_feature,
                              min_weight=p.min_weight, pole_spacing=p.pole_spacing,
                              close_gaps=p.close_gaps, smooth=p.smooth, support=self._support(z),
-                             crossed=self._crossed(z), at_end=self._at_end(z),
-                             min_width=self.narrowest)
+                             crossed=crossed, at_end=at_end, min_width=self.narrowest)
         if p.implicit_check:
             # (on a plane through a near-horizontal face, whose section there is set by the scan's
             # noise (the note says so), and within a band of the scan's ends, where the end slab
             # takes the end face's section, which the scan does not cross, no closed contour is
             # dropped: trusted loops are taken where the votes break)
-            contours = self._reconciled(contours, z, drop=not (notes or self._at_end(z)))
+            contours = self._reconciled(contours, z, drop=not (notes or at_end), crossed=crossed)
         t2 = time.perf_counter()
         return contours, (votes if keep_votes else None), notes, t1 - t0, t2 - t1
 
@@ -439,8 +440,9 @@ class Slicer:
         zs = self._zsorted
         return bool(len(zs)) and (z - zs[0] < self.band or zs[-1] - z < self.band)
 
-    def _reconciled(self, contours, z: float, drop: bool = True):
-        """The plane's voted contours checked against the implicit surface (:func:`reconcile`)."""
+    def _reconciled(self, contours, z: float, drop: bool = True, crossed=None):
+        """The plane's voted contours checked against the implicit surface (:func:`reconcile`);
+        ``crossed``: :meth:`_crossed` of the plane, if made already."""
         p = self.params
         s = max(self.spacing, 1e-9)
         tol = max(3.0 * self.noise, 0.25 * s)
@@ -450,8 +452,8 @@ class Slicer:
                                          pad=max(2.0 * cell, float(p.voter_spacing)) + cell,
                                          match=max(4.0 * tol, 2.0 * cell), deviation=max(3.0 * tol, cell),
                                          min_feature=p.min_feature,
-                                         pole_spacing=p.pole_spacing, smooth=p.smooth, crossed=self._crossed(z),
-                                         drop=drop)
+                                         pole_spacing=p.pole_spacing, smooth=p.smooth,
+                                         crossed=self._crossed(z) if crossed is None else crossed, drop=drop)
         return nest(kept) if (dropped or taken) else contours
 
     def slice_at(self, z_values, keep_votes: bool = False, workers: int | None = None) -> list[Layer]:
