@@ -6,18 +6,28 @@ the builder made it (a row of a side patch, :mod:`thicklayer.planning.patches`):
 * ``degree == 3``: the uniform periodic cubic B-spline of the shared section
   space, parameter ``u`` in ``[0, n)`` with ``n`` poles, C2 everywhere;
 * ``degree == 1``: the closed polygon through the poles (``vertical="outer"``
-  prisms), parameter ``u`` in ``[0, n)``, vertex ``k`` at ``u = k``.
+  prisms), parameter ``u`` in ``[0, n)``, vertex ``k`` at ``u = k``;
+* ``degree == 3`` with ``knots``: a contour that keeps its corners (a side patch
+  with :attr:`~thicklayer.planning.patches.SidePatch.u_knots`): the closed clamped
+  cubic on those knots (a knot of multiplicity 3 at each corner, C0 there, the
+  seam at one, the last pole equal to the first), exactly as the builder made it.
+  Its parameter ``u`` counts knot spans: ``u`` in ``[0, n)`` with ``n`` the number
+  of non-empty spans, span ``k`` (knots ``s_k`` to ``s_(k+1)``) at ``u`` in
+  ``[k, k + 1)``, mapped linearly; so every knot, every corner among them, is an
+  integer ``u`` (:meth:`Curve.corners`), as a polygon's vertices are.
 
 Outer curves run counter-clockwise seen from +z, holes clockwise. Every form
 written to a file is either exact (:meth:`Curve.bezier`, :meth:`Curve.clamped`)
 or within a stated chord tolerance of the curve (:meth:`Curve.polyline`,
 :meth:`Curve.arcs`): the largest distance between the approximation and the
-exact curve, both ways.
+exact curve, both ways. Corners (:meth:`Curve.corners`) are vertices of every
+form: a Bezier segment, a polyline vertex or an arc end sits on each, exactly.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -34,23 +44,72 @@ class Curve:
     Attributes
     ----------
     poles : (n, 2) float64, mm
-        Poles of the uniform periodic cubic (``degree`` 3) or vertices of the polygon (1).
+        Poles of the uniform periodic cubic (``degree`` 3), vertices of the polygon (1), or
+        (``knots`` given) the poles of the closed clamped cubic, the last equal to the first.
     degree : int
         3 or 1.
     hole : bool
         An inner boundary (clockwise; material outside it).
     z : float, mm
         Height of the face the curve bounds.
+    knots : (len(poles) + 4,) float64 or None
+        The clamped knot vector of a cubic that keeps its corners; None: uniform periodic.
     """
 
     poles: np.ndarray
     degree: int = 3
     hole: bool = False
     z: float = 0.0
+    knots: np.ndarray | None = None
 
     @property
     def n(self) -> int:
-        return len(self.poles)
+        """The parameter's period: the pole count (uniform cubic, polygon) or the knot spans (knotted)."""
+        if self.knots is None:
+            return len(self.poles)
+        return len(self._breaks) - 1
+
+    @cached_property
+    def _breaks(self) -> np.ndarray:
+        """The distinct knots of a knotted curve's domain (span ends), from its start to its end."""
+        t = np.asarray(self.knots, float)
+        return np.unique(t[3:len(t) - 3])
+
+    @cached_property
+    def _segments(self) -> np.ndarray:
+        """A knotted curve's spans as Bezier segments (n, 4, 2), one per unit of u: each span's cubic
+        from four points on it (the ends evaluated, so that segments meet bit for bit)."""
+        from scipy.interpolate import BSpline
+
+        br = self._breaks
+        spl = BSpline(np.asarray(self.knots, float), np.asarray(self.poles, float), 3, extrapolate=False)
+        f = np.arange(4) / 3.0
+        s = br[:-1, None] + np.diff(br)[:, None] * f[None, :]
+        s[:, -1] = br[1:]
+        # evaluate each span's points on that span (an end knot belongs to the span on its right)
+        pts = np.empty(s.shape + (2,))
+        for j in range(4):
+            x = s[:, j]
+            pts[:, j] = spl(x) if j < 3 else _left_limit(spl, x, br)
+        # Bernstein weights at t = 0, 1/3, 2/3, 1: solve for the control points
+        tt = f[:, None]
+        m = np.hstack([(1 - tt) ** 3, 3 * (1 - tt) ** 2 * tt, 3 * (1 - tt) * tt ** 2, tt ** 3])
+        b = np.einsum("ij,njd->nid", np.linalg.inv(m), pts)
+        b[:, 0], b[:, 3] = pts[:, 0], pts[:, 3]
+        b[1:, 0] = b[:-1, 3]  # shared ends: one point where two spans meet
+        b[0, 0] = b[-1, 3] = self.poles[0]
+        return b
+
+    def corners(self) -> np.ndarray:
+        """Parameters u (integers, ascending) of the curve's corners: a knotted curve's knots of
+        multiplicity 3 and its seam, a polygon's vertices; none on a uniform cubic (C2)."""
+        if self.degree == 1:
+            return np.arange(self.n, dtype=float)
+        if self.knots is None:
+            return np.zeros(0)
+        vals, mult = np.unique(np.asarray(self.knots, float), return_counts=True)
+        at = np.flatnonzero(np.isin(self._breaks, vals[mult >= 3]))
+        return at[at < self.n].astype(float)
 
     # -- evaluation ----------------------------------------------------------
     def _span(self, u) -> tuple[np.ndarray, np.ndarray]:
@@ -59,10 +118,15 @@ class Curve:
         return i, u - i
 
     def points(self, u, order: int = 0) -> np.ndarray:
-        """Points (or ``order``-th derivatives in u) (len(u), 2) at parameters ``u`` (taken modulo n)."""
+        """Points (or ``order``-th derivatives in u) (len(u), 2) at parameters ``u`` (taken modulo n).
+
+        On a knotted curve an integer u is the start of its span: a derivative there is the one on
+        the span after the knot (at a corner, the outgoing one)."""
         i, t = self._span(np.atleast_1d(u))
         p = np.asarray(self.poles, float)
         n = self.n
+        if self.knots is not None:
+            return _bezier_at(self._segments[i], t, order)
         if self.degree == 1:
             a, b = p[i], p[(i + 1) % n]
             if order == 0:
@@ -76,8 +140,13 @@ class Curve:
         return self.points(np.arange(self.n * per_span) / per_span)
 
     def reversed(self) -> "Curve":
-        """The same curve run the other way (for a cubic, u -> n - 3 - u up to a shift)."""
-        return Curve(np.asarray(self.poles, float)[::-1].copy(), self.degree, self.hole, self.z)
+        """The same curve run the other way (for a cubic, u -> n - 3 - u up to a shift; knotted:
+        u -> n - u)."""
+        knots = None
+        if self.knots is not None:
+            t = np.asarray(self.knots, float)
+            knots = (t[3] + t[-4]) - t[::-1]
+        return Curve(np.asarray(self.poles, float)[::-1].copy(), self.degree, self.hole, self.z, knots)
 
     # -- measures ------------------------------------------------------------
     @property
@@ -87,6 +156,13 @@ class Curve:
         from ..planning.sections import curve_area
 
         p = np.asarray(self.poles, float)
+        if self.knots is not None:
+            from ..core import cubic
+
+            b = self._segments  # power coefficients of each Bezier span
+            c = np.stack([b[:, 0], 3 * (b[:, 1] - b[:, 0]), 3 * (b[:, 0] - 2 * b[:, 1] + b[:, 2]),
+                          -b[:, 0] + 3 * b[:, 1] - 3 * b[:, 2] + b[:, 3]], 1)
+            return cubic.signed_area(c)
         return curve_area(p) if self.degree == 3 else signed_area(p)
 
     @property
@@ -118,9 +194,12 @@ class Curve:
 
     # -- exact forms ----------------------------------------------------------
     def bezier(self) -> np.ndarray:
-        """The cubic as ``n`` Bezier segments (n, 4, 2), exactly (span k is u in [k, k+1])."""
+        """The cubic as ``n`` Bezier segments (n, 4, 2), exactly (span k is u in [k, k+1]; a knotted
+        curve's segments meet at its knots, so a corner is a segment end)."""
         if self.degree != 3:
             raise ValueError("bezier() is for the cubic; a polygon is its own exact form")
+        if self.knots is not None:
+            return self._segments.copy()
         p = np.asarray(self.poles, float)
         p1, p2, p3 = np.roll(p, -1, 0), np.roll(p, -2, 0), np.roll(p, -3, 0)
         return np.stack([(p + 4 * p1 + p2) / 6, (2 * p1 + p2) / 3, (p1 + 2 * p2) / 3, (p1 + 4 * p2 + p3) / 6], 1)
@@ -128,9 +207,12 @@ class Curve:
     def clamped(self) -> tuple[np.ndarray, np.ndarray]:
         """The cubic as a clamped (open) B-spline: control points (n + 3, 2) and knots
         ``[0, 0, 0, 0, 1, ..., n - 1, n, n, n, n]``, exactly the same curve over u in [0, n]
-        (the form CAD and CAM programs read from DXF)."""
+        (the form CAD and CAM programs read from DXF). A knotted curve is already clamped: its
+        own poles and knots (domain ``[knots[3], knots[-4]]``, corners where knots repeat 3 times)."""
         if self.degree != 3:
             raise ValueError("clamped() is for the cubic")
+        if self.knots is not None:
+            return np.asarray(self.poles, float).copy(), np.asarray(self.knots, float).copy()
         n = self.n
         p = np.asarray(self.poles, float)
         knots = list(np.arange(-3, n + 4, dtype=float))
@@ -148,14 +230,14 @@ class Curve:
     def polyline(self, tolerance: float, max_depth: int = 24) -> np.ndarray:
         """Vertices (m, 2) of a closed polygon within ``tolerance`` (mm) of the curve, both ways.
 
-        Starts from 16 intervals and halves every interval whose chord is
+        Starts from 16 intervals (and every corner) and halves every interval whose chord is
         farther than 0.9 ``tolerance`` from the curve at eight interior probes
         per knot span it covers (a polygon is returned as it is: its corners
         are its vertices). The first vertex is not repeated.
         """
         if self.degree == 1:
             return np.asarray(self.poles, float).copy()
-        u = _refine(self, _start(self.n), lambda a, b: _chord_error(self, a, b), 0.9 * tolerance, max_depth)
+        u = _refine(self, _start(self), lambda a, b: _chord_error(self, a, b), 0.9 * tolerance, max_depth)
         return self.points(u[:-1])
 
     def arcs(self, tolerance: float, max_depth: int = 24) -> tuple[np.ndarray, np.ndarray]:
@@ -165,21 +247,40 @@ class Curve:
         from vertex k to vertex k + 1 (cyclically) has ``bulge = tan(angle / 4)``,
         positive counter-clockwise, 0 for a straight segment. Each arc passes
         through the curve's ends and its mid-parameter point; from 16
-        intervals, each is halved until eight interior probes per knot span
+        intervals (and every corner: an arc ends on each), each is halved until eight interior probes per knot span
         are within 0.9 ``tolerance`` of its arc.
         """
         if self.degree == 1:
             p = np.asarray(self.poles, float).copy()
             return p, np.zeros(len(p))
-        u = _refine(self, _start(self.n), lambda a, b: _arc_error(self, a, b), 0.9 * tolerance, max_depth)
+        u = _refine(self, _start(self), lambda a, b: _arc_error(self, a, b), 0.9 * tolerance, max_depth)
         bulges = np.array([_arc_through(*self.points([a, 0.5 * (a + b), b]))[2] for a, b in zip(u[:-1], u[1:])])
         return self.points(u[:-1]), bulges
 
 
-def _bezier_at(b: np.ndarray, t: np.ndarray) -> np.ndarray:
+def _bezier_at(b: np.ndarray, t: np.ndarray, order: int = 0) -> np.ndarray:
+    """Points (or ``order``-th derivatives in t, 0 to 2) of Bezier segments ``b`` (m, 4, 2) at ``t`` (m,)."""
     s = (1 - t)[:, None]
     t = t[:, None]
-    return s ** 3 * b[:, 0] + 3 * s * s * t * b[:, 1] + 3 * s * t * t * b[:, 2] + t ** 3 * b[:, 3]
+    if order == 0:
+        return s ** 3 * b[:, 0] + 3 * s * s * t * b[:, 1] + 3 * s * t * t * b[:, 2] + t ** 3 * b[:, 3]
+    d = 3 * (b[:, 1:] - b[:, :-1])  # the derivative's quadratic Bezier
+    if order == 1:
+        return s * s * d[:, 0] + 2 * s * t * d[:, 1] + t * t * d[:, 2]
+    if order == 2:
+        e = 2 * (d[:, 1:] - d[:, :-1])
+        return s * e[:, 0] + t * e[:, 1]
+    raise ValueError(f"derivative order {order} not supported (0, 1 or 2)")
+
+
+def _left_limit(spl, x: np.ndarray, br: np.ndarray) -> np.ndarray:
+    """Points of the spline at ``x`` (span ends) taken from the span on their left (a C0 curve is
+    continuous, so this is the point; evaluated inside the span to avoid the knot's other side)."""
+    out = spl(x)
+    bad = ~np.all(np.isfinite(out), axis=1)
+    if bad.any():  # the domain's end: scipy may leave it out with extrapolate=False
+        out[bad] = spl(np.nextafter(x[bad], -np.inf))
+    return out
 
 
 def _insert_knot(knots: list, ctrl: list, x: float, p: int = 3) -> tuple[list, list]:
@@ -198,8 +299,10 @@ def _insert_knot(knots: list, ctrl: list, x: float, p: int = 3) -> tuple[list, l
     return knots[:k + 1] + [x] + knots[k + 1:], new
 
 
-def _start(n: int) -> np.ndarray:
-    return np.linspace(0.0, float(n), min(n, 16) + 1)
+def _start(curve: "Curve") -> np.ndarray:
+    """First intervals of an approximation: 16 (or one per span) and one end at every corner."""
+    n = curve.n
+    return np.unique(np.r_[np.linspace(0.0, float(n), min(n, 16) + 1), curve.corners()])
 
 
 def _probes(a: float, b: float) -> np.ndarray:

@@ -126,13 +126,19 @@ class SlabFaces:
 
 
 def _row(patch, z: float) -> Curve:
-    # a cornered side (SidePatch.u_knots) is drawn in the uniform space the curves here use
+    """The patch's section at ``z`` as a face curve: a cornered side (SidePatch.u_knots) keeps its
+    own knots (its corners exact, every row of the patch on the same knots, so that equal u pairs
+    the rulings as in the part), else the uniform periodic row (or the polygon)."""
+    if getattr(patch, "u_knots", None) is not None:
+        return Curve(np.asarray(patch.row(z), float), 3, bool(patch.hole), float(z),
+                     np.asarray(patch.u_knots, float))
     return Curve(np.asarray(patch.periodic_row(z), float), int(patch.u_degree), bool(patch.hole), float(z))
 
 
 def _flip(c: Curve) -> Curve:
     """A cut piece's outer side bounds a hole of the slab: run it clockwise, mark it a hole."""
-    return Curve(np.asarray(c.poles, float)[::-1].copy(), c.degree, True, c.z)
+    r = c.reversed()
+    return Curve(r.poles, r.degree, True, r.z, r.knots)
 
 
 def slab_faces(slab) -> SlabFaces:

@@ -339,8 +339,12 @@ class Program:
 _FIT_T = np.linspace(0.0, 1.0, 5)
 
 
-def _offset_lines(side: RuledSide, u: np.ndarray, r: float) -> tuple[np.ndarray, np.ndarray]:
+def _offset_lines(side: RuledSide, u: np.ndarray, r: float, how: str = "normal") -> tuple[np.ndarray, np.ndarray]:
     """Face-plane crossings (len(u), 2) at z0 and z1 of the wire's line for the rulings at ``u``.
+
+    ``how``: ``"normal"`` the side's normal at u (at a corner, of the face after it), ``"before"``
+    the normal of the face before u (a corner's incoming face), ``"miter"`` the miter of the two
+    (:func:`_miter`: the point ``r`` from both faces' planes).
 
     The line is fitted (least squares in x, y against z) to the ruling's points
     moved ``r`` along the side's normal, away from the material, at five
@@ -355,7 +359,10 @@ def _offset_lines(side: RuledSide, u: np.ndarray, r: float) -> tuple[np.ndarray,
         return side.bottom.points(u), side.top.points(u)
     t = _FIT_T
     uu, tt = np.repeat(u, len(t)), np.tile(t, len(u))
-    nrm = _miter(side, uu, tt) if side.bottom.degree == 1 else side.normal(uu, tt)
+    if side.bottom.degree == 1 or how == "miter":
+        nrm = _miter(side, uu, tt)
+    else:
+        nrm = side.normal(uu - (_EPS if how == "before" else 0.0), tt)
     q = (side.point(uu, tt) + r * nrm).reshape(len(u), len(t), 3)
     z = q[:, :, 2]
     zc = z - z.mean(axis=1, keepdims=True)
@@ -417,11 +424,17 @@ def _held_lines(side: RuledSide, b: np.ndarray, t: np.ndarray, r: float,
     return best[:, :2], best[:, 2:], float(score.max())
 
 
+#: Parameter step (in knot spans) to the face before a corner: its normal there, to ~1e-9.
+_EPS = 1e-9
+
+
 def _miter(side: RuledSide, u: np.ndarray, t) -> np.ndarray:
-    """Polygon sides: at a corner the offset that keeps both edges' offsets exact (a miter)."""
-    eps = 1e-7
+    """At a corner the offset that keeps both faces' offsets exact: ``(a + b) / (1 + a . b)`` for the
+    unit normals ``a``, ``b`` of the faces before and after it, the point ``r`` from both faces'
+    planes (beyond a convex corner, a miter; in a concave one, where the two offsets cross)."""
+    eps = 1e-7 if side.bottom.degree == 1 else _EPS
     a = side.normal(u - eps, t)
-    b = side.normal(u + eps, t)
+    b = side.normal(u + (eps if side.bottom.degree == 1 else 0.0), t)
     m = a + b
     return m / np.maximum(1.0 + np.einsum("ij,ij->i", a, b), 1e-3)[:, None]
 
@@ -430,25 +443,34 @@ def sample_side(side: RuledSide, r: float, tolerance: float, max_depth: int = 24
     """Parameters u (closed: last = first + n) at which the wire's path keeps to ``tolerance``.
 
     Starts from 16 intervals (a polygon: its corners, where the rulings between
-    straight edges interpolate exactly); an interval is halved while, at 7
+    straight edges interpolate exactly; a side with corners: also every corner,
+    :func:`side_corners`); an interval is halved while, at 7
     interior probes per knot span it covers, the face crossings the machine
     interpolates linearly between its ends are farther than ``tolerance`` from
-    the ideal crossings at the same fraction.
+    the ideal crossings at the same fraction (an interval ending on a corner:
+    the offset of the face before it there).
     """
     n = side.n
     if side.bottom.degree == 1:
         return np.arange(n + 1, dtype=float)
-    u = np.linspace(0.0, float(n), min(n, 16) + 1)
+    corners = side_corners(side)
+    u = np.unique(np.r_[np.linspace(0.0, float(n), min(n, 16) + 1), corners, corners + n])
+    u = u[u <= n]
     for _ in range(max_depth):
         a, b = u[:-1], u[1:]
         m = 7 * np.maximum(1, np.ceil(b - a - 1e-9)).astype(int)
         k = np.repeat(np.arange(len(a)), m)
         start = np.r_[0, np.cumsum(m)[:-1]]
         s = (np.arange(len(k)) - start[k] + 1) / (m[k] + 1)
-        ends0, ends1 = _offset_lines(side, u, r)
+        lo0, lo1 = _offset_lines(side, a, r)
+        # an interval ending on a corner ends on the offset of the face before it
+        at = np.isin(np.mod(b, n), corners)
+        hi0, hi1 = _offset_lines(side, b, r)
+        if at.any():
+            hi0[at], hi1[at] = _offset_lines(side, b[at], r, "before")
         q0, q1 = _offset_lines(side, a[k] + s * (b - a)[k], r)
-        m0 = ends0[k] + s[:, None] * (ends0[k + 1] - ends0[k])
-        m1 = ends1[k] + s[:, None] * (ends1[k + 1] - ends1[k])
+        m0 = lo0[k] + s[:, None] * (hi0[k] - lo0[k])
+        m1 = lo1[k] + s[:, None] * (hi1[k] - lo1[k])
         err = np.maximum(np.linalg.norm(m0 - q0, axis=1), np.linalg.norm(m1 - q1, axis=1))
         bad = np.zeros(len(a), bool)
         np.logical_or.at(bad, k, err > tolerance)
@@ -456,6 +478,98 @@ def sample_side(side: RuledSide, r: float, tolerance: float, max_depth: int = 24
             break
         u = np.sort(np.r_[u, 0.5 * (a[bad] + b[bad])])
     return u
+
+
+def side_corners(side: RuledSide) -> np.ndarray:
+    """Parameters u of a ruled side's corners (knots of multiplicity 3 of its face curves, shared by
+    both: a corner ruling joins the bottom face's corner to the paired top one); none for a
+    uniform cubic side. A polygon side's are its vertices."""
+    return side.bottom.corners()
+
+
+def corner_convex(side: RuledSide, u: float) -> bool:
+    """Is the side's corner at ``u`` convex (the material's angle there below 180 degrees)?
+
+    The material lies left of the running direction (outers counter-clockwise, holes clockwise),
+    so a convex corner turns left: the cross product of the incoming and outgoing directions,
+    summed over both faces, is positive."""
+    turn = 0.0
+    for c in (side.bottom, side.top):
+        a = c.points(np.array([u - _EPS]), 1)[0]
+        b = c.points(np.array([u]), 1)[0]
+        turn += float(a[0] * b[1] - a[1] * b[0]) / max(float(np.linalg.norm(a) * np.linalg.norm(b)), 1e-300)
+    return turn > 0
+
+
+def _plane_gap(side: RuledSide, uc: float, before: bool, b: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Least distance (k,) over five heights of wire lines (face crossings ``b``, ``t``) to the plane of
+    the face before (``before``) or after the corner at ``uc``, positive on the air side."""
+    f = _FIT_T
+    z = side.z0 + f * (side.z1 - side.z0)
+    q = (1 - f)[None, :, None] * b[:, None, :] + f[None, :, None] * t[:, None, :]
+    q3 = np.concatenate([q, np.broadcast_to(z[None, :, None], q.shape[:2] + (1,))], axis=2)
+    e = side.point(np.full(len(f), uc), f)
+    nrm = side.normal(np.full(len(f), uc - (_EPS if before else 0.0)), f)
+    return np.einsum("kjd,jd->kj", q3 - e[None], nrm).min(axis=1)
+
+
+def _swallowed(side: RuledSide, u: np.ndarray, r: float, b: np.ndarray | None = None,
+               t: np.ndarray | None = None) -> np.ndarray:
+    """Which samples ``u`` (ascending) lie next to a concave corner with their offset (face crossings
+    ``b``, ``t``; computed if not given) past the crossing of the two faces' offsets: closer than
+    ``r`` to the other face's plane, where the wire would cut into that face."""
+    n = side.n
+    at = np.isin(np.mod(u, n), side_corners(side))
+    drop = np.zeros(len(u), bool)
+    if r <= 0 or not at.any():
+        return drop
+    if b is None or t is None:
+        b, t = _offset_lines(side, u, r)
+    for j in np.flatnonzero(at):
+        if corner_convex(side, float(u[j])):
+            continue
+        for step, before in ((-1, False), (1, True)):
+            i = j + step
+            while 0 <= i < len(u) and not at[i] and \
+                    _plane_gap(side, float(u[j]), before, b[i:i + 1], t[i:i + 1])[0] < r * (1 - 1e-6):
+                drop[i] = True
+                i += step
+    return drop
+
+
+def _cornered_lines(side: RuledSide, u: np.ndarray, r: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Wire lines (face crossings at z0, z1) for the samples ``u`` (ascending, one lap) of a side with
+    corners, and which of them are corner lines (a line set by a corner, not by its own ruling).
+
+    At a corner ``uc`` the side's normal jumps from the face before to the face after:
+
+    * convex: three lines, the offset of the face before (its end at the corner), the miter (the
+      point ``r`` from both faces' planes) and the offset of the face after; the wire runs along
+      each face's offset to the miter and on, so the corner is cut sharp, both faces up to it;
+    * concave: one line where the two faces' offsets cross (the miter formula again); the samples
+      on either side whose offset would pass that crossing (closer than ``r`` to the other face's
+      plane: the wire would cut into it) are left out;
+    * no kerf (``r`` 0): the corner ruling itself.
+    """
+    n = side.n
+    corners = side_corners(side)
+    b, t = _offset_lines(side, u, r)
+    at = np.isin(np.mod(u, n), corners)
+    if r <= 0 or not at.any():
+        return b, t, at
+    drop = _swallowed(side, u, r, b, t)
+    rows: list[tuple[int, np.ndarray, np.ndarray, bool]] = []  # (sample index, bottom, top, corner line)
+    for j in range(len(u)):
+        if not at[j]:
+            if not drop[j]:
+                rows.append((j, b[j], t[j], False))
+            continue
+        uc = np.array([u[j]])
+        for how in ("before", "miter", "normal") if corner_convex(side, float(u[j])) else ("miter",):
+            x, y = _offset_lines(side, uc, r, how)
+            rows.append((j, x[0], y[0], True))
+    return (np.array([row[1] for row in rows]), np.array([row[2] for row in rows]),
+            np.array([row[3] for row in rows], bool))
 
 
 # -- leads ------------------------------------------------------------------------
@@ -642,7 +756,13 @@ def plan_loops(faces: SlabFaces, machine: Machine, pl: Placement) -> list[Loop]:
             hole = j > 0
             us = sample_side(side, r, machine.tolerance)
             what = f"{faces.label}: piece {k}" + (f" hole {j - 1}" if hole else "")
-            found = _hole_lead(side, us, r, polys) if hole else _outside_lead(side, us, r, pl, polys)
+            corners = side_corners(side) if side.bottom.degree == 3 else np.zeros(0)
+            # a lead meets the side between corners (a corner's lines are set by its two faces)
+            entries = us
+            if len(corners):
+                bad = np.isin(np.mod(us, side.n), corners) | _swallowed(side, us, r)
+                entries = np.r_[us[:-1][~bad[:-1]], us[-1]]
+            found = _hole_lead(side, entries, r, polys) if hole else _outside_lead(side, entries, r, pl, polys)
             if found is None:
                 if hole:
                     raise HotWireError(f"{what}: found no straight lead from a start hole to the side",
@@ -654,10 +774,15 @@ def plan_loops(faces: SlabFaces, machine: Machine, pl: Placement) -> list[Loop]:
             n = side.n
             u = np.unique(np.r_[np.mod(us[:-1] - u0, n), 0.0]) + u0  # start at u0, keep every sample
             u = np.r_[u, u0 + n]
-            b, t = _offset_lines(side, u, r)
+            if len(corners):  # sharp corners: miters and crossings, each corner on one line
+                b, t, fixed = _cornered_lines(side, u, r)
+            else:
+                b, t = _offset_lines(side, u, r)
+                fixed = np.zeros(len(u), bool)
             held = None
             if r > 0 and side.bottom.degree != 1:
-                b, t, held = _held_lines(side, b, t, r)
+                free = ~fixed
+                b[free], t[free], held = _held_lines(side, b[free], t[free], r)
             b[-1], t[-1] = b[0], t[0]
             lines = [Line(x, y) for x, y in zip(b, t)]
             loop = Loop(side, u, lines, [_lead_line(starts), lines[0]], hole, what, held)
@@ -940,8 +1065,31 @@ def parse_gcode(text: str) -> list[dict]:
     return out
 
 
+def _miter_distance(side: RuledSide, q: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Distances ``d`` (m,) of points ``q`` (m, 3) from the side, where a point lies beyond a convex corner
+    (past the end of the face before it and before the start of the face after it: its nearest
+    point of the side is the corner's ruling) taken to the nearer of the two faces' planes instead:
+    what the wire keeps to going round the corner on its miter (:func:`_cornered_lines`)."""
+    out = d.copy()
+    f = np.clip((q[:, 2] - side.z0) / (side.z1 - side.z0), 0.0, 1.0)
+    for uc in side_corners(side):
+        if not corner_convex(side, float(uc)):
+            continue
+        u = np.full(len(q), float(uc))
+        e = side.point(u, f)
+        w = q - e
+        na, nb = side.normal(u - _EPS, f), side.normal(u, f)
+        ta = e - side.point(u - 1e-3, f)  # along the face before, towards the corner
+        tb = side.point(u + 1e-3, f) - e  # along the face after, away from it
+        wedge = (np.einsum("ij,ij->i", w, ta) > 0) & (np.einsum("ij,ij->i", w, tb) < 0)
+        gap = np.maximum(np.einsum("ij,ij->i", w, na), np.einsum("ij,ij->i", w, nb))
+        out[wedge] = np.sign(d[wedge]) * gap[wedge]
+    return out
+
+
 def measure_program(text: str, sides: list[RuledSide], pl: Placement, r: float) -> dict:
-    """Largest ``|d - r|`` (mm) of the wire's points inside the block from the side each loop cuts."""
+    """Largest ``|d - r|`` (mm) of the wire's points inside the block from the side each loop cuts
+    (beyond a convex corner, from the nearer of its two faces' planes: :func:`_miter_distance`)."""
     moves = parse_gcode(text)
     worst, count, outside = 0.0, 0, True
     by_loop: dict[int, list[np.ndarray]] = {}
@@ -962,6 +1110,8 @@ def measure_program(text: str, sides: list[RuledSide], pl: Placement, r: float) 
         q = (right[:, None, :] + f[None, :, None] * (left - right)[:, None, :]).reshape(-1, 2)
         q3 = np.c_[q, np.tile(zs, len(p))]
         _, _, d = side.project(q3)
+        if r > 0 and side.bottom.degree == 3:
+            d = _miter_distance(side, q3, d)
         worst = max(worst, float(np.abs(d - r).max()))
         outside &= bool((d > 0).all()) if r > 0 else True
         count += len(q3)

@@ -30,6 +30,13 @@ rounding. For CAM that refuses splines, ``dxf_approx`` (mm) writes closed
 ``LWPOLYLINE`` s instead, of line segments or (``dxf_arcs``) circular arcs
 (bulges), within that distance of the exact curve both ways.
 
+A contour's sharp corners stay sharp in every form: such a curve is written on
+its own knots (a knot of multiplicity 3 at each corner, the SPLINE flagged
+closed and planar), an SVG Bezier and a polyline vertex or arc end sits on each
+corner, and the label says how many corners were kept. The curves are the
+slab's faces themselves, not offset for a kerf (the hot-wire G-code offsets
+its path, with miters at convex corners: :mod:`.hotwire`).
+
 The SVG's user unit is the millimetre (``width="...mm"`` matches the
 ``viewBox``); SVG's y runs down, so page coordinates are ``x - ox``,
 ``oy - y``, with ``ox``, ``oy`` written on the root as ``data-origin-x``,
@@ -115,6 +122,10 @@ def label_lines(faces: SlabFaces, dowels: list | None = None) -> list[str]:
     for z in sorted({round(e.curve.z, 6) for e in faces.inside}):
         whys = sorted({e.why for e in faces.inside if round(e.curve.z, 6) == z})
         lines.append(f"inside: {'/'.join(whys)} at z {z:.6g} mm ({z - faces.z0:.3g} mm above the bottom)")
+    corners = sum(len(c.corners()) for _, c in layered_curves(faces) if c.degree == 3)
+    if corners:
+        lines.append(f"corners: {corners} sharp corners kept exact, each a vertex of its curve (a knot of "
+                     "multiplicity 3 in the splines, C0 there); curves on the faces, not offset for a kerf")
     if dowels:
         d = dowels[0].diameter
         lines.append(f"dowel holes: {len(dowels)} x {d:g} mm through")
@@ -166,7 +177,9 @@ def closed_spline(msp, c: Curve, attrs: dict):
     (:meth:`~.curves.Curve.clamped`, its last control point the first one) with
     the closed and periodic flags set, so that CAM reading the flags takes it
     as one closed contour and any reader that evaluates the knots over
-    ``[knots[3], knots[-4]]`` draws the builder's curve.
+    ``[knots[3], knots[-4]]`` draws the builder's curve. A curve with corners
+    is written on its own knots (a knot of multiplicity 3 at each corner: the
+    spline passes through the corner, C0 there), flagged closed and planar.
     """
     from ezdxf.entities import Spline
 
@@ -174,7 +187,9 @@ def closed_spline(msp, c: Curve, attrs: dict):
     pts = [(float(x), float(y)) for x, y in ctrl]
     pts[-1] = pts[0]  # C(0) = C(n): the ends meet, bit-identical
     spline = msp.add_open_spline(pts, degree=3, knots=[float(k) for k in knots], dxfattribs=attrs)
-    spline.dxf.flags = Spline.CLOSED | Spline.PERIODIC
+    # a curve with corners (its own knots, a knot of multiplicity 3 at each, the seam at one) is
+    # closed but not smooth at its seam: flagged closed and planar, not periodic
+    spline.dxf.flags = Spline.CLOSED | (Spline.PLANAR if c.knots is not None else Spline.PERIODIC)
     return spline
 
 
