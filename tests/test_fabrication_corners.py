@@ -216,3 +216,58 @@ def test_gcode_concave_corner_does_not_gouge():
         f = np.clip(np.einsum("mkj,kj->mk", pts[:, None] - a[None], e) / np.einsum("kj,kj->k", e, e), 0, 1)
         d = np.linalg.norm(pts[:, None] - (a[None] + f[:, :, None] * e[None]), axis=2).min(axis=1)
         assert d.min() > 0.5 - 1e-3
+
+
+@functools.cache
+def frame(seed: int):
+    """(slab, [(bottom, top) of the outer and of the hole], height) of a rectangular frame (random
+    size, rotation; the hole clockwise) scaled by 0.7 to 0.9 about its centroid from z 0 to h."""
+    from dataclasses import replace
+
+    from thicklayer.kernel.plan import Planner
+    from thicklayer.planning.params import BuildParams
+
+    rng = np.random.default_rng(900 + seed)
+    w, d = rng.uniform(50, 120, 2)
+    ang = rng.uniform(0, 2 * np.pi)
+    rot = np.array([[np.cos(ang), -np.sin(ang)], [np.sin(ang), np.cos(ang)]])
+    outer = np.array([[0, 0], [w, 0], [w, d], [0, d]]) @ rot.T
+    hole = np.array([[0.25 * w, 0.25 * d], [0.25 * w, 0.7 * d], [0.6 * w, 0.7 * d], [0.6 * w, 0.25 * d]]) @ rot.T
+    c, f, h = outer.mean(axis=0), rng.uniform(0.7, 0.9), rng.uniform(10, 25)
+    polys = [(outer, c + f * (outer - c)), (hole, c + f * (hole - c))]
+
+    def contours(i):
+        return [polygon_contour(polys[0][i]), replace(polygon_contour(polys[1][i]), hole=True, parent=0)]
+
+    (plan,) = Planner([0.0, h], [contours(0), contours(1)], "slanted", "mid", BuildParams()).plan()
+    slab = SimpleNamespace(index=0, name="layer_000", z0=plan.z0, z1=plan.z1, plan=plan, stock=None,
+                           kinds=[s.kind for s in plan.specs], volume=sum(p.volume() for s in plan.specs for p in s.adds))
+    return slab, polys, h
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_frame_hole_corners_in_the_sheet_and_the_gcode(seed, tmp_path):
+    """A frame (a rectangle with a rectangular hole, slanted sides): the hole's four corners are concave
+    for the material. The DXF's hole SPLINE has its corners within 0.001 mm of the true ones; the G-code
+    (1 mm kerf) passes, on one line per corner, each corner's miter (outer) or offsets' crossing (hole)
+    within 0.001 mm at both faces, keeps to its offset within the tolerance and stays on the air side.
+    Before: 0.04 mm and more off the corners."""
+    slab, polys, h = frame(seed)
+    faces = slab_faces(slab)
+    out = write_sheets(tmp_path, [faces], [slab.volume])
+    ents = {e.dxf.layer: e for e in ezdxf.readfile(out["dxf"][0]).modelspace() if e.dxftype() == "SPLINE"}
+    for layer, truth in (("BOTTOM_HOLES", polys[1][0]), ("TOP_HOLES", polys[1][1]), ("BOTTOM", polys[0][0])):
+        tool = ents[layer].construction_tool()
+        vals, mult = np.unique(np.round(np.asarray(tool.knots()), 12), return_counts=True)
+        pts = np.array([(v.x, v.y) for v in tool.points(vals[mult >= 3][:-1])])
+        assert len(pts) == 4 and nearest(truth, pts)[0].max() < CORNER_MM
+    prog = hotwire_program(faces, Machine(span=300.0, block_offset=100.0, kerf=1.0, decimals=6))
+    b, t, lines = face_paths(prog)
+    for bottom, top in polys:
+        want_b, want_t = offset_corners(bottom, top, h, 0.5)
+        db, ib = nearest(want_b, b)
+        dt, it = nearest(want_t, t)
+        assert db.max() < CORNER_MM and dt.max() < CORNER_MM
+        assert np.array_equal(lines[ib], lines[it])
+    dev = prog.deviation()
+    assert dev["max_mm"] <= prog.machine.tolerance and dev["outside"]
