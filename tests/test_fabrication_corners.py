@@ -271,3 +271,26 @@ def test_frame_hole_corners_in_the_sheet_and_the_gcode(seed, tmp_path):
         assert np.array_equal(lines[ib], lines[it])
     dev = prog.deviation()
     assert dev["max_mm"] <= prog.machine.tolerance and dev["outside"]
+
+
+@pytest.mark.parametrize("sides", ["slanted", "vertical"])
+def test_right_angled_prism_reads_back_on_the_air_side(sides):
+    """A straight L prism (right-angled corners; the same fitted contour on both planes): slanted sides
+    are ruled on the contours' own knots, vertical ones here a polygon prism. The G-code (1 mm kerf)
+    read back keeps to its offset within the 0.01 mm tolerance and on the air side. Before: the
+    offsets of a face's end at a right-angled corner were measured along the next face's normal,
+    their sign the rounding's (read back 1.0 mm off and cut into, on both); the slanted sides were
+    also rounded (0.11 mm)."""
+    from thicklayer.kernel.plan import Planner
+    from thicklayer.planning.params import BuildParams
+
+    rng = np.random.default_rng(77)
+    ang = rng.uniform(0, 2 * np.pi)
+    rot = np.array([[np.cos(ang), -np.sin(ang)], [np.sin(ang), np.cos(ang)]])
+    c = _contour(np.array([[0, 0], [1, 0], [1, 0.33], [0.42, 0.33], [0.42, 0.75], [0, 0.75]]) * 80 @ rot.T)
+    (plan,) = Planner([0.0, 20.0], [[c], [c]], sides, "mid", BuildParams()).plan()
+    slab = SimpleNamespace(index=0, name="layer_000", z0=plan.z0, z1=plan.z1, plan=plan, stock=None,
+                           kinds=[s.kind for s in plan.specs])
+    prog = hotwire_program(slab_faces(slab), Machine(span=300.0, block_offset=100.0, kerf=1.0, decimals=6))
+    dev = prog.deviation()
+    assert dev["max_mm"] <= prog.machine.tolerance and dev["outside"]

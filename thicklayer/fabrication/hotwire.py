@@ -50,6 +50,19 @@ knot (corners and anchors) and are added until the wire's crossing of each
 face, linearly interpolated between samples as the machine moves, stays
 within ``tolerance`` of the ideal one.
 
+Sharp corners: a side whose contours keep their corners (face curves on their
+own knots, a knot of multiplicity 3 at each corner, :mod:`.curves`) has a
+corner ruling from the bottom face's corner to the paired top one (the same
+u), and the wire passes both ends of it on one G-code line, so it does not
+twist there. With a kerf the side's normal jumps at the corner: round a
+convex corner the wire runs along the offset of the face before it to the
+miter (the line ``kerf / 2`` from both faces' planes) and on along the offset
+of the face after it, so both faces are cut up to the sharp edge; in a
+concave corner it stops where the two faces' offsets cross, the samples
+whose offset lies past that crossing left out (:func:`_cornered_lines`).
+The read-back check measures a point beyond a convex corner from the nearer
+of the two faces' planes (the miter keeps to those), not from the edge.
+
 Each loop starts with a lead-in from outside the block (holes: from a start
 hole drilled through the block, the wire threaded through it during a pause)
 to the loop's start, and leaves along the same line. Feed is set at the foam:
@@ -1065,12 +1078,20 @@ def parse_gcode(text: str) -> list[dict]:
     return out
 
 
-def _miter_distance(side: RuledSide, q: np.ndarray, d: np.ndarray) -> np.ndarray:
+def _miter_distance(side: RuledSide, q: np.ndarray, d: np.ndarray, r: float) -> np.ndarray:
     """Distances ``d`` (m,) of points ``q`` (m, 3) from the side, where a point lies beyond a convex corner
     (past the end of the face before it and before the start of the face after it: its nearest
     point of the side is the corner's ruling) taken to the nearer of the two faces' planes instead:
-    what the wire keeps to going round the corner on its miter (:func:`_cornered_lines`)."""
+    what the wire keeps to going round the corner on its miter (:func:`_cornered_lines`; a polygon's
+    :func:`_miter`). The wedge is taken ``r / 10`` wider on both sides, so that it holds the offsets
+    of the faces' ends as the program rounds them: there the side's normal at the corner is the
+    next face's, and the sign of the distance taken along it was the rounding's (a right-angled
+    corner read as cut into). Near a convex corner the larger plane distance is the face's own."""
     out = d.copy()
+    off = np.flatnonzero(np.abs(d - r) > 1e-6)  # the points already at r need no second look
+    if not len(off):
+        return out
+    q = q[off]
     f = np.clip((q[:, 2] - side.z0) / (side.z1 - side.z0), 0.0, 1.0)
     for uc in side_corners(side):
         if not corner_convex(side, float(uc)):
@@ -1081,9 +1102,13 @@ def _miter_distance(side: RuledSide, q: np.ndarray, d: np.ndarray) -> np.ndarray
         na, nb = side.normal(u - _EPS, f), side.normal(u, f)
         ta = e - side.point(u - 1e-3, f)  # along the face before, towards the corner
         tb = side.point(u + 1e-3, f) - e  # along the face after, away from it
-        wedge = (np.einsum("ij,ij->i", w, ta) > 0) & (np.einsum("ij,ij->i", w, tb) < 0)
+        ta /= np.linalg.norm(ta, axis=1)[:, None]
+        tb /= np.linalg.norm(tb, axis=1)[:, None]
+        wedge = (np.einsum("ij,ij->i", w, ta) >= -0.1 * r) & (np.einsum("ij,ij->i", w, tb) <= 0.1 * r) & \
+            (np.linalg.norm(w, axis=1) <= 4 * r / max(1.0 + float(np.min(np.einsum("ij,ij->i", na, nb))), 1e-3))
+        # the material there is below both planes: the larger distance, signed, says which side
         gap = np.maximum(np.einsum("ij,ij->i", w, na), np.einsum("ij,ij->i", w, nb))
-        out[wedge] = np.sign(d[wedge]) * gap[wedge]
+        out[off[wedge]] = gap[wedge]
     return out
 
 
@@ -1110,8 +1135,8 @@ def measure_program(text: str, sides: list[RuledSide], pl: Placement, r: float) 
         q = (right[:, None, :] + f[None, :, None] * (left - right)[:, None, :]).reshape(-1, 2)
         q3 = np.c_[q, np.tile(zs, len(p))]
         _, _, d = side.project(q3)
-        if r > 0 and side.bottom.degree == 3:
-            d = _miter_distance(side, q3, d)
+        if r > 0:
+            d = _miter_distance(side, q3, d, r)
         worst = max(worst, float(np.abs(d - r).max()))
         outside &= bool((d > 0).all()) if r > 0 else True
         count += len(q3)
