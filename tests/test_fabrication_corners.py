@@ -294,3 +294,41 @@ def test_right_angled_prism_reads_back_on_the_air_side(sides):
     prog = hotwire_program(slab_faces(slab), Machine(span=300.0, block_offset=100.0, kerf=1.0, decimals=6))
     dev = prog.deviation()
     assert dev["max_mm"] <= prog.machine.tolerance and dev["outside"]
+
+
+@pytest.mark.parametrize("kind,seed", [("exact", 0), ("fitted", 2)])
+def test_knotted_face_curve_forms_are_the_patch_curve(kind, seed):
+    """A face curve on its own knots is the side patch's row exactly, in every form: its points (u
+    counts knot spans) against the patch's own clamped cubic at the mapped knot parameter, its
+    Bezier segments, its clamped form (scipy), the reversed curve, the exact area and box, the
+    distance to it (Newton held in each span: across a corner it had stopped 0.02 to 0.07 mm off
+    the foot); its polyline and arcs (0.01 mm) have a vertex on every corner."""
+    from scipy.interpolate import BSpline
+
+    from thicklayer.fabrication.measure import curve_distance
+    from thicklayer.planning.patches import knotted_curve
+
+    slab, bottom, top, _ = frustum(kind, seed)
+    patch = slab.plan.specs[0].adds[0].outer
+    c = slab_faces(slab).bottom[0]
+    assert c.knots is not None and len(c.corners()) == len(bottom)
+    br = np.unique(patch.u_knots)
+    u = np.linspace(0, c.n, 4001)[:-1]
+    i = np.floor(u).astype(int)
+    s = br[i] + (u - i) * (br[i + 1] - br[i])
+    own = knotted_curve(patch.row(0.0), patch.u_knots).evaluate(s)
+    assert np.abs(c.points(u) - own).max() < 1e-9
+    ctrl, knots = c.clamped()
+    assert np.abs(BSpline(knots, ctrl, 3)(s) - own).max() < 1e-9
+    b = c.bezier()
+    t = (u - i)[:, None]
+    bez = (1 - t) ** 3 * b[i, 0] + 3 * (1 - t) ** 2 * t * b[i, 1] + 3 * (1 - t) * t ** 2 * b[i, 2] + t ** 3 * b[i, 3]
+    assert np.abs(bez - own).max() < 1e-9
+    assert curve_distance(c, own).max() < 1e-9 and curve_distance(c.reversed(), own).max() < 1e-9
+    dense = c.points(np.linspace(0, c.n, 200_001))
+    x, y = dense[:, 0], dense[:, 1]
+    dense = np.vstack([dense, c.points(c.corners())])  # a corner is a vertex of the box
+    assert c.signed_area == pytest.approx(0.5 * float(np.sum(x[:-1] * y[1:] - x[1:] * y[:-1])), rel=1e-7)
+    assert np.allclose(c.bbox(), np.r_[dense.min(axis=0), dense.max(axis=0)], atol=1e-6)
+    assert nearest(bottom, c.polyline(0.01))[0].max() < CORNER_MM
+    assert nearest(bottom, c.arcs(0.01)[0])[0].max() < CORNER_MM

@@ -39,6 +39,12 @@ def curve_distance(curve: Curve, points: np.ndarray, iterations: int = 8) -> np.
             best = np.minimum(best, np.linalg.norm(q - a - t[:, None] * d, axis=1))
         return best
     h = 1.0 / per
+    if getattr(curve, "knots", None) is not None:
+        # C0 at its corners: Newton on each of the three spans about the nearest sample, held in
+        # that span (so that it cannot step across a corner), the nearest foot kept
+        i = np.floor(u + 0.5 * h)
+        return np.min([_newton_on(curve, q, np.clip(u, i + k, i + k + 1), i + k, iterations, h)
+                       for k in (-1, 0, 1)], axis=0)
     for _ in range(iterations):
         r = curve.points(u) - q
         d1, d2 = curve.points(u, 1), curve.points(u, 2)
@@ -47,6 +53,22 @@ def curve_distance(curve: Curve, points: np.ndarray, iterations: int = 8) -> np.
         step = np.where(fp > 0, -f / np.where(fp > 0, fp, 1.0), 0.0)
         u = u + np.clip(step, -h, h)
     return np.linalg.norm(curve.points(u) - q, axis=1)
+
+
+def _newton_on(curve: Curve, q: np.ndarray, u: np.ndarray, lo: np.ndarray, iterations: int, h: float) -> np.ndarray:
+    """Distances from ``q`` to the span ``[lo, lo + 1]`` of ``curve``: Newton steps from ``u`` held in it
+    (its polynomial continued to the span's ends: the end points are the span's own)."""
+    hi = lo + 1.0
+    for _ in range(2 * iterations):
+        # evaluate inside the span: at its right end, the span's own end point (not the next span's start)
+        x = np.minimum(u, np.nextafter(hi, lo))
+        r = curve.points(x) - q
+        d1, d2 = curve.points(x, 1), curve.points(x, 2)
+        f = np.einsum("ij,ij->i", r, d1)
+        fp = np.einsum("ij,ij->i", d1, d1) + np.einsum("ij,ij->i", r, d2)
+        step = np.where(fp > 0, -f / np.where(fp > 0, fp, 1.0), 0.0)
+        u = np.clip(u + np.clip(step, -4 * h, 4 * h), lo, hi)
+    return np.linalg.norm(curve.points(np.minimum(u, np.nextafter(hi, lo))) - q, axis=1)
 
 
 def hausdorff(curve: Curve, points: np.ndarray, closed_points: bool = True, per_span: int = 32) -> float:
