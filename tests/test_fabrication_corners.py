@@ -332,3 +332,27 @@ def test_knotted_face_curve_forms_are_the_patch_curve(kind, seed):
     assert np.allclose(c.bbox(), np.r_[dense.min(axis=0), dense.max(axis=0)], atol=1e-6)
     assert nearest(bottom, c.polyline(0.01))[0].max() < CORNER_MM
     assert nearest(bottom, c.arcs(0.01)[0])[0].max() < CORNER_MM
+
+
+def test_ruled_side_projection_near_corners_is_the_nearest_point():
+    """RuledSide.project (the G-code read-back's and the wire lines' distance) at points scattered
+    about the corner rulings of the cornered frustum's side (1 mm spread): never farther than a dense
+    sampling of the side about each corner (the foot may be the corner's ruling itself, where the
+    surface is C0). Before: Newton stepped across the corner and stopped up to 0.98 mm farther."""
+    slab, *_ = frustum("exact", 1)
+    side = slab_faces(slab).wire[0].outer
+    rng = np.random.default_rng(5)
+    for uc in side.bottom.corners():
+        u = uc + rng.uniform(-0.3, 0.3, 150)
+        q = side.point(u, rng.uniform(0, 1, 150)) + rng.normal(0, 0.7, (150, 3))
+        q[:, 2] = np.clip(q[:, 2], side.z0, side.z1)
+        # brute force: the nearest of 4001 rulings about the corner (each ruling's nearest point exactly)
+        gu = uc + np.linspace(-0.6, 0.6, 4001)
+        a, b = side.point(gu, 0.0), side.point(gu, 1.0)
+        e = b - a
+        w = q[:, None] - a[None]
+        f = np.clip(np.einsum("mkj,kj->mk", w, e) / np.einsum("kj,kj->k", e, e), -0.5, 1.5)
+        brute = np.linalg.norm(w - f[:, :, None] * e[None], axis=2).min(axis=1)
+        _, _, d = side.project(q)
+        assert (np.abs(d) - brute).max() < 1e-6
+        assert (brute - np.abs(d)).max() < 0.01  # the rulings' spacing (0.006 mm)

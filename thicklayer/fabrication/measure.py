@@ -183,9 +183,17 @@ class RuledSide:
         us = np.vstack([a for a, _ in starts])
         ts = np.vstack([b for _, b in starts])
         starts = [(us[:, j], ts[:, j]) for j in range(3)]
+        if self.bottom.knots is not None:
+            # C0 at its corners (where the nearest point may be the corner's ruling itself): from
+            # each start, Newton held in each of the three spans about it, the nearest foot kept
+            span = [np.floor(u0 + 1e-9) for u0, _ in starts]
+            starts = [(np.clip(u0, i + k, i + k + 1), t0, i + k) for (u0, t0), i in zip(starts, span)
+                      for k in (-1, 0, 1)]
+        else:
+            starts = [(u0, t0, None) for u0, t0 in starts]
         best = None
-        for u0, t0 in starts:
-            u, t = self._newton(q, u0.copy(), t0.copy(), iterations, extend)
+        for u0, t0, lo in starts:
+            u, t = self._newton(q, u0.copy(), t0.copy(), iterations, extend, lo)
             d = np.linalg.norm(q - self.point(u, t), axis=1)
             if best is None:
                 best = [u, t, d]
@@ -198,14 +206,17 @@ class RuledSide:
         sign = np.sign(np.einsum("ij,ij->i", q - s, self.normal(u, t)))
         return np.mod(u, self.n), t, np.where(sign == 0, 1.0, sign) * d
 
-    def _newton(self, q, u, t, iterations: int, extend: float):
-        """Newton steps on the squared distance from (u, t) (second derivatives included)."""
+    def _newton(self, q, u, t, iterations: int, extend: float, lo: np.ndarray | None = None):
+        """Newton steps on the squared distance from (u, t) (second derivatives included); with ``lo``,
+        u held in the span ``[lo, lo + 1]`` (evaluated on that span's own polynomial up to its end),
+        and where it rests on an end, t stepped alone (the distance along a ruling is quadratic in t)."""
         h = self.z1 - self.z0
         c0, c1 = self.bottom, self.top
         for _ in range(iterations):
-            p0, p1 = c0.points(u), c1.points(u)
-            d0, d1 = c0.points(u, 1), c1.points(u, 1)
-            e0, e1 = c0.points(u, 2), c1.points(u, 2)
+            x = u if lo is None else np.minimum(u, np.nextafter(lo + 1.0, lo))
+            p0, p1 = c0.points(x), c1.points(x)
+            d0, d1 = c0.points(x, 1), c1.points(x, 1)
+            e0, e1 = c0.points(x, 2), c1.points(x, 2)
             r = np.c_[(1 - t)[:, None] * p0 + t[:, None] * p1, self.z0 + t * h] - q
             su = np.c_[(1 - t)[:, None] * d0 + t[:, None] * d1, np.zeros(len(u))]
             st = np.c_[p1 - p0, np.full(len(u), h)]
@@ -220,5 +231,11 @@ class RuledSide:
             du = np.where(ok, -(c * g[:, 0] - b * g[:, 1]) / np.where(ok, det, 1), -g[:, 0] / np.maximum(a, 1e-12))
             dt = np.where(ok, -(a * g[:, 1] - b * g[:, 0]) / np.where(ok, det, 1), 0.0)
             u = u + np.clip(du, -0.25, 0.25)
+            if lo is not None:
+                out = (u < lo) | (u > lo + 1.0)
+                u = np.clip(u, lo, lo + 1.0)
+                dt = np.where(out, -g[:, 1] / np.maximum(c, 1e-300), dt)
             t = np.clip(t + np.clip(dt, -0.25, 0.25), -extend, 1.0 + extend)
+        if lo is not None:
+            u = np.minimum(u, np.nextafter(lo + 1.0, lo))
         return u, t
