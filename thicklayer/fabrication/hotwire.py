@@ -477,7 +477,7 @@ def sample_side(side: RuledSide, r: float, tolerance: float, max_depth: int = 24
         s = (np.arange(len(k)) - start[k] + 1) / (m[k] + 1)
         lo0, lo1 = _offset_lines(side, a, r)
         # an interval ending on a corner ends on the offset of the face before it
-        at = np.isin(np.mod(b, n), corners)
+        at = on_corner(b, n, corners)
         hi0, hi1 = _offset_lines(side, b, r)
         if at.any():
             hi0[at], hi1[at] = _offset_lines(side, b[at], r, "before")
@@ -498,6 +498,14 @@ def side_corners(side: RuledSide) -> np.ndarray:
     both: a corner ruling joins the bottom face's corner to the paired top one); none for a
     uniform cubic side. A polygon side's are its vertices."""
     return side.bottom.corners()
+
+
+def on_corner(u: np.ndarray, n: int, corners: np.ndarray) -> np.ndarray:
+    """Which parameters ``u`` (any lap) are on one of ``corners`` (to 1e-9 of a knot span)."""
+    if not len(corners):
+        return np.zeros(len(u), bool)
+    d = np.abs(np.mod(np.asarray(u, float)[:, None] - corners[None, :] + 0.5 * n, n) - 0.5 * n)
+    return d.min(axis=1) <= 1e-9
 
 
 def corner_convex(side: RuledSide, u: float) -> bool:
@@ -532,7 +540,7 @@ def _swallowed(side: RuledSide, u: np.ndarray, r: float, b: np.ndarray | None = 
     ``b``, ``t``; computed if not given) past the crossing of the two faces' offsets: closer than
     ``r`` to the other face's plane, where the wire would cut into that face."""
     n = side.n
-    at = np.isin(np.mod(u, n), side_corners(side))
+    at = on_corner(u, n, side_corners(side))
     drop = np.zeros(len(u), bool)
     if r <= 0 or not at.any():
         return drop
@@ -567,7 +575,7 @@ def _cornered_lines(side: RuledSide, u: np.ndarray, r: float) -> tuple[np.ndarra
     n = side.n
     corners = side_corners(side)
     b, t = _offset_lines(side, u, r)
-    at = np.isin(np.mod(u, n), corners)
+    at = on_corner(u, n, corners)
     if r <= 0 or not at.any():
         return b, t, at
     drop = _swallowed(side, u, r, b, t)
@@ -773,7 +781,7 @@ def plan_loops(faces: SlabFaces, machine: Machine, pl: Placement) -> list[Loop]:
             # a lead meets the side between corners (a corner's lines are set by its two faces)
             entries = us
             if len(corners):
-                bad = np.isin(np.mod(us, side.n), corners) | _swallowed(side, us, r)
+                bad = on_corner(us, side.n, corners) | _swallowed(side, us, r)
                 entries = np.r_[us[:-1][~bad[:-1]], us[-1]]
             found = _hole_lead(side, entries, r, polys) if hole else _outside_lead(side, entries, r, pl, polys)
             if found is None:
@@ -787,6 +795,12 @@ def plan_loops(faces: SlabFaces, machine: Machine, pl: Placement) -> list[Loop]:
             n = side.n
             u = np.unique(np.r_[np.mod(us[:-1] - u0, n), 0.0]) + u0  # start at u0, keep every sample
             u = np.r_[u, u0 + n]
+            if len(corners):  # a corner exactly on its knot (its lap's copy of it)
+                k = np.rint((u[:, None] - corners[None, :]) / n)
+                near = np.abs(u[:, None] - corners[None, :] - k * n) <= 1e-9
+                hit = near.any(axis=1)
+                j = near.argmax(axis=1)[hit]
+                u[hit] = corners[j] + k[hit, j] * n
             if len(corners):  # sharp corners: miters and crossings, each corner on one line
                 b, t, fixed = _cornered_lines(side, u, r)
             else:
