@@ -165,7 +165,8 @@ def register(app: typer.Typer) -> None:
 
         Layers: BOTTOM, BOTTOM_HOLES, TOP, TOP_HOLES, INSIDE (where a piece ends inside the slab), DOWELS,
         LABEL. Drawings are seen from above in the build frame (z along --axis). Contours are exact
-        B-splines (DXF SPLINE, SVG cubic Beziers) unless --dxf-approx asks for polylines or arcs.
+        B-splines (DXF SPLINE, SVG cubic Beziers) unless --dxf-approx asks for polylines or arcs; a contour's
+        sharp corners stay sharp in every form (a vertex of the curve; the label says how many).
 
         [bold]Example[/bold] (the bundled bunny, up = +y, 12 mm plywood, two dowels per joint):
 
@@ -266,7 +267,8 @@ def register(app: typer.Typer) -> None:
         The slab stands with its thickness along the wire: the left tower (X/Y) traces its top contour, the
         right tower (U/V) its bottom contour, at matching points of the builder's own ruling (equal
         arc-length parameter, corners and knots kept), the wire's line offset half the kerf off the sides
-        and extended from the block faces to the tower planes. Each loop has a straight lead-in and
+        and extended from the block faces to the tower planes. A sharp corner is passed at both faces on one
+        line (a miter round a convex corner, where the offsets cross in a concave one). Each loop has a straight lead-in and
         lead-out; holes are cut first from a drilled start hole (the program pauses with M0 to thread the
         wire). Feed is set at the foam. Every file is read back and its cut measured against the slab's
         ruled sides; the summary gives the largest deviation. Slabs a wire cannot cut in one pass (a
