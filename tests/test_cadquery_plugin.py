@@ -175,7 +175,9 @@ def test_cadquery_example_on_the_bunny(tmp_path):
     cloud = read_cloud(ROOT / "samples" / "bunny.ply", axis="y")
     z = cloud.points[:, 2]
     estimate = prismatoid(cloud, slab_planes(float(z.min()), float(z.max()), 20.0))
-    assert sum(exact_volume(s) for s in solids) == pytest.approx(estimate, rel=0.10)
+    # integrated to 1e-3 (relative) rather than 1e-6: 0.3 s instead of 5.4 s on these 11 solids, and
+    # 2e-4 off the 1e-6 value (measured), far inside the 10 % this checks against the slicer's estimate
+    assert sum(exact_volume(s, tolerance=1e-3) for s in solids) == pytest.approx(estimate, rel=0.10)
     # in the scan's frame: up is +y, so the solids span the cloud's y range
     bb = cq.Compound.makeCompound(solids).BoundingBox()
     raw = cloud.to_input_frame(cloud.points)
