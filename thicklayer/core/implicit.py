@@ -415,48 +415,56 @@ def reconcile(contours: list[Contour], imp: ImplicitSurface, z: float, anchors_x
         return kept, 0, 0  # every place the surface meets the plane is on a closed contour that keeps to it
     pts, near, slope, pieces, graph = zero_level(imp, z, anchors_xy, cell, reach=pad)
     taken = 0
-    for members, closed in pieces:
-        if not closed:
-            continue
-        loop = pts[members]
-        ext = loop.max(0) - loop.min(0)
-        if np.hypot(*ext) < min_feature:
-            continue
-        if float((near[members] <= tol + cell).mean()) < 0.98 or float((slope[members] >= MIN_SLOPE).mean()) < STEEP_SHARE:
-            continue
-        tree = cKDTree(loop)
-        near_loop = [float((tree.query(s, distance_upper_bound=match)[0] <= match).mean()) for s in kept_samples]
-        if kept_samples:
-            covered = np.zeros(len(loop), bool)
-            for s in kept_samples:
-                covered |= cKDTree(s).query(loop, distance_upper_bound=match)[0] <= match
-            coverage = float(covered.mean())
-        else:
-            coverage = 0.0
-        pieces_of_it = [i for i, share in enumerate(near_loop) if share >= 0.5]
-        broken = any(not kept[i].closed for i in pieces_of_it)
-        # a voted contour that follows the loop but strays from it in places (votes bent
-        # by the surfels of a face just past the plane, or cutting a corner)
-        strays = any(float((tree.query(kept_samples[i])[0] > deviation).mean()) > STRAY_SHARE
-                     for i in pieces_of_it)
-        if coverage >= COVERED_SHARE and not broken and not strays:
-            continue
-        if crossed is not None and float(crossed(loop).mean()) < 0.5:
-            continue
-        ordered = pts[walk_loop(graph, members)]
-        if len(ordered) < 8:
-            continue
-        length = float(np.linalg.norm(np.diff(np.vstack([ordered, ordered[:1]]), axis=0), axis=1).sum())
-        n_poles = int(np.clip(round(length / pole_spacing), 8, max(8, len(ordered) // 3)))
-        c = fit_bspline(ordered, n_poles=n_poles, closed=True, smooth=smooth, iterations=1)
-        if 2 * abs(c.signed_area()) / max(c.length(), 1e-12) < min_feature / 2:
-            continue  # a sliver, not a section
-        for i in sorted(pieces_of_it, reverse=True):
-            del kept[i], kept_samples[i]
-            dropped += 1
-        kept.append(c)
-        kept_samples.append(c.sample(max(64, int(c.length() / cell))))
-        taken += 1
+    done = set()
+    # a loop left alone as covered may have been covered by a voted piece that a loop taken
+    # after it replaced: look at the loops again until none is taken
+    while True:
+        before = taken
+        for j, (members, closed) in enumerate(pieces):
+            if not closed or j in done:
+                continue
+            loop = pts[members]
+            ext = loop.max(0) - loop.min(0)
+            if np.hypot(*ext) < min_feature:
+                continue
+            if float((near[members] <= tol + cell).mean()) < 0.98 or float((slope[members] >= MIN_SLOPE).mean()) < STEEP_SHARE:
+                continue
+            tree = cKDTree(loop)
+            near_loop = [float((tree.query(s, distance_upper_bound=match)[0] <= match).mean()) for s in kept_samples]
+            if kept_samples:
+                covered = np.zeros(len(loop), bool)
+                for s in kept_samples:
+                    covered |= cKDTree(s).query(loop, distance_upper_bound=match)[0] <= match
+                coverage = float(covered.mean())
+            else:
+                coverage = 0.0
+            pieces_of_it = [i for i, share in enumerate(near_loop) if share >= 0.5]
+            broken = any(not kept[i].closed for i in pieces_of_it)
+            # a voted contour that follows the loop but strays from it in places (votes bent
+            # by the surfels of a face just past the plane, or cutting a corner)
+            strays = any(float((tree.query(kept_samples[i])[0] > deviation).mean()) > STRAY_SHARE
+                         for i in pieces_of_it)
+            if coverage >= COVERED_SHARE and not broken and not strays:
+                continue
+            if crossed is not None and float(crossed(loop).mean()) < 0.5:
+                continue
+            ordered = pts[walk_loop(graph, members)]
+            if len(ordered) < 8:
+                continue
+            length = float(np.linalg.norm(np.diff(np.vstack([ordered, ordered[:1]]), axis=0), axis=1).sum())
+            n_poles = int(np.clip(round(length / pole_spacing), 8, max(8, len(ordered) // 3)))
+            c = fit_bspline(ordered, n_poles=n_poles, closed=True, smooth=smooth, iterations=1)
+            if 2 * abs(c.signed_area()) / max(c.length(), 1e-12) < min_feature / 2:
+                continue  # a sliver, not a section
+            for i in sorted(pieces_of_it, reverse=True):
+                del kept[i], kept_samples[i]
+                dropped += 1
+            kept.append(c)
+            kept_samples.append(c.sample(max(64, int(c.length() / cell))))
+            taken += 1
+            done.add(j)
+        if taken == before:
+            break
     return kept, dropped, taken
 
 
