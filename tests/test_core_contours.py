@@ -140,3 +140,45 @@ def test_fitted_contours_never_cross_themselves():
     cs = fit_layer(Votes(pos, tan, np.ones(5000), np.arange(5000)), **FIT)
     assert len(cs) == 1 and cs[0].closed
     assert self_crossings(cs[0].sample(8000)) == 0
+
+
+def _rib_votes(rng, length, width, step, angle):
+    """Votes every ``step`` mm round a ``length`` x ``width`` rectangle turned by ``angle``, tangents
+    of random sign, and the same tangents oriented counter-clockwise (the solid on their left)."""
+    corners = np.array([[-length / 2, -width / 2], [length / 2, -width / 2], [length / 2, width / 2],
+                        [-length / 2, width / 2]])
+    pts, tans = [], []
+    for a, b in zip(corners, np.roll(corners, -1, axis=0)):
+        m = max(2, int(np.linalg.norm(b - a) / step))
+        t = np.linspace(0.0, 1.0, m, endpoint=False)[:, None]
+        pts.append(a + t * (b - a))
+        tans.append(np.repeat(((b - a) / np.linalg.norm(b - a))[None], m, axis=0))
+    rot = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+    p = (np.vstack(pts) + rng.normal(0.0, 0.01, (sum(map(len, pts)), 2))) @ rot.T
+    facing = np.vstack(tans) @ rot.T
+    sign = rng.choice([-1.0, 1.0], len(p))
+    return Votes(p, facing * sign[:, None], np.ones(len(p)), np.arange(len(p))), facing, rot
+
+
+def _rectangle_distance(xy, length, width):
+    q = np.abs(xy) - [length / 2, width / 2]
+    return np.abs(np.linalg.norm(np.maximum(q, 0.0), axis=1) + np.minimum(np.maximum(q[:, 0], q[:, 1]), 0.0))
+
+
+def test_a_rib_narrower_than_the_separation_is_walked_round_its_own_walls():
+    # Sparse clouds have a separation (four point spacings) wider than a rib or blade: both
+    # walls fall in one group and the walk, on unsigned tangents, steps across or retires the
+    # far wall as "beside" it and breaks open. Oriented by the surface's outward side, the two
+    # walls run opposite ways and are walked round as one loop. Without ``facing``, 3 of
+    # these 5 random ribs (seeds 2, 3, 4) came out as one open piece of 58 to 66 % of the loop.
+    for seed in range(5):
+        rng = np.random.default_rng(seed)
+        length, width, sep = rng.uniform(30, 80), rng.uniform(1.5, 4.0), rng.uniform(4.5, 7.0)
+        votes, facing, rot = _rib_votes(rng, length, width, rng.uniform(0.25, 0.5), rng.uniform(0, np.pi))
+        contours = fit_layer(votes, separation=sep, min_feature=sep, min_weight=1.0, pole_spacing=1.0,
+                             min_width=0.5, facing=facing)
+        assert [c.closed for c in contours] == [True], seed
+        c = contours[0]
+        assert abs(c.length() - 2 * (length + width)) < 0.015 * 2 * (length + width), seed
+        # the four corners are rounded by the cubic (pole spacing 1 mm): at most 0.3 mm there
+        assert _rectangle_distance(c.sample(4000) @ rot, length, width).max() < 0.3, seed

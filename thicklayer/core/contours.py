@@ -11,7 +11,11 @@
    ahead (within 60 degrees of the walking direction). A walk that comes back
    to its start is a closed loop; one that dead-ends is walked the other way
    from its start and gives an open contour. A group that holds several loops
-   (two sections that nearly touch) is walked once per loop.
+   (two sections that nearly touch) is walked once per loop. Where walks
+   break, the group is walked again on tangents oriented by the surface's
+   outward side (:func:`sided_cells`): the two walls of a rib or blade
+   thinner than ``r`` run opposite ways, so each keeps its own cells and the
+   walk goes round the rib instead of across it.
 3. **Fit.** The votes of the group are averaged in small cells (a few per
    control span); every cell goes to its nearest loop with the parameter of
    its nearest point on that loop's polygon, and a weighted least-squares
@@ -40,7 +44,7 @@ from scipy.spatial import cKDTree
 
 from .bspline import arc_length_params, curve_distance, fit_bspline
 from .corners import contour_corners, fit_cornered
-from .geometry import point_in_polygon
+from .geometry import point_in_polygon, signed_area
 from .types import Contour, Votes
 
 #: a vote lighter than this is no evidence of where an open contour ends (see fit_layer)
@@ -125,7 +129,52 @@ def cell_means(inv: np.ndarray, pos: np.ndarray, tan: np.ndarray, w: np.ndarray,
     return np.stack([cx, cy], 1), np.stack([np.cos(a), np.sin(a)], 1), ws
 
 
-def _walk(chain, tang, nbrs, start, direction, used, reach):
+def sided_cells(vote_cell: np.ndarray, pos: np.ndarray, facing: np.ndarray, w: np.ndarray):
+    """Cell averages of votes kept apart by the way the surface faces: positions, oriented tangents, weights.
+
+    ``facing`` are the votes' tangents oriented by the surface's outward side
+    (the solid on one side of every one). The two walls of a rib or blade
+    thinner than a cell run opposite ways: each cell is split by the sign of
+    its votes' tangents against the cell's axis, so the walls keep their own
+    cells instead of averaging into one between them.
+    """
+    _, axis, _ = cell_means(vote_cell, pos, facing, w)
+    side = np.einsum("ij,ij->i", facing, axis[vote_cell]) >= 0
+    _, inv = np.unique(2 * vote_cell + side, return_inverse=True)
+    inv = inv.ravel()
+    m = inv.max() + 1
+    ws = np.maximum(np.bincount(inv, w, m), 1e-300)
+    centre = np.stack([np.bincount(inv, w * pos[:, 0], m), np.bincount(inv, w * pos[:, 1], m)], 1) / ws[:, None]
+    t = np.stack([np.bincount(inv, w * facing[:, 0], m), np.bincount(inv, w * facing[:, 1], m)], 1)
+    t /= np.maximum(np.linalg.norm(t, axis=1), 1e-300)[:, None]
+    return centre, t, ws
+
+
+def path_width(poly: np.ndarray) -> float:
+    """The mean width of a closed polygon: twice its area over its perimeter (mm)."""
+    return 2.0 * abs(signed_area(poly)) / max(float(np.linalg.norm(poly - np.roll(poly, -1, axis=0), axis=1).sum()), 1e-300)
+
+
+def overlapping(rings: list[np.ndarray]) -> bool:
+    """Whether two of the closed polygons cross (each is neither inside nor outside the other)."""
+    for i, a in enumerate(rings):
+        for b in rings[i + 1:]:
+            for p, q in ((a, b), (b, a)):
+                share = float(point_in_polygon(p, q).mean())
+                if 0.05 < share < 0.95:
+                    return True
+    return False
+
+
+def walked_weight(pos: np.ndarray, w: np.ndarray, chain: np.ndarray, loops: list, reach: float) -> float:
+    """The weight of the votes within half of ``reach`` of the walked loops' chain points."""
+    if not loops:
+        return 0.0
+    d, _ = cKDTree(chain[np.concatenate([p for p, _ in loops])]).query(pos, distance_upper_bound=0.5 * reach)
+    return float(w[np.isfinite(d)].sum())
+
+
+def _walk(chain, tang, nbrs, start, direction, used, reach, sense=0):
     """Walk the chain from ``start`` along ``direction``; returns (path, closed).
 
     From each point the next is the nearest unvisited chain point ahead
@@ -133,6 +182,11 @@ def _walk(chain, tang, nbrs, start, direction, used, reach):
     the current point are retired as the walk passes them, so a noisy band
     is walked once, not zig-zagged. The walk closes when its start is ahead
     and within reach after at least ``3 reach`` of travel.
+
+    With ``sense`` (+1 or -1) the tangents are oriented (:func:`sided_cells`)
+    and the walk goes along (+1) or against (-1) them: a point whose tangent
+    runs the other way is the far wall of a thin rib, neither a step nor
+    retired as beside.
 
     ``chain`` and ``tang`` are lists of (x, y) tuples and ``used`` a list of
     bools: the loop is scalar Python, where numpy scalars cost ten times more.
@@ -155,10 +209,13 @@ def _walk(chain, tang, nbrs, start, direction, used, reach):
             dist = hypot(ex, ey)
             ahead = (ex * dx + ey * dy) >= 0.5 * dist
             if j == start:
-                can_close = ahead and travelled > min_travel
+                can_close = ahead and travelled > min_travel and \
+                    (not sense or (tang[j][0] * dx + tang[j][1] * dy) * sense > 0)
                 continue
             if used[j]:
                 continue
+            if sense and (tang[j][0] * dx + tang[j][1] * dy) * sense <= 0:
+                continue  # (the far wall of a thin rib: it runs the other way)
             if dist == 0 or not ahead:
                 if dist < beside and (qx - x0) ** 2 + (qy - y0) ** 2 > retire_from_start:
                     used[j] = True  # beside or behind: part of the band just walked
@@ -173,12 +230,14 @@ def _walk(chain, tang, nbrs, start, direction, used, reach):
         ex, ey = (bx - px) / best_d, (by - py) / best_d
         tx, ty = tang[best]
         te = tx * ex + ty * ey
-        if te < 0:
+        if te < 0 and not sense:
             tx, ty = -tx, -ty
+        elif sense < 0:
+            tx, ty, te = -tx, -ty, -te
         # trust the vote tangent only where it agrees with the step (noisy
         # near-horizontal surfels give poor tangents); keep some momentum
         dx, dy = ex + 0.5 * dx, ey + 0.5 * dy
-        if abs(te) > 0.7:
+        if abs(te) > 0.7 if not sense else te > 0.7:
             dx, dy = dx + tx, dy + ty
         dn = max(hypot(dx, dy), 1e-300)
         dx, dy = dx / dn, dy / dn
@@ -190,8 +249,11 @@ def _walk(chain, tang, nbrs, start, direction, used, reach):
 
 def order_loops(chain: np.ndarray, tang: np.ndarray, weight: np.ndarray, reach: float,
                 close_gap: float, min_points: int = 6,
-                bridge_tol: float | None = None) -> list[tuple[np.ndarray, bool]]:
+                bridge_tol: float | None = None, oriented: bool = False) -> list[tuple[np.ndarray, bool]]:
     """Order chain points into loops: list of (indices in order, closed).
+
+    ``oriented``: ``tang`` are oriented (:func:`sided_cells`); walks follow
+    them (:func:`_walk`'s ``sense``) and only join fragments end to start.
 
     ``bridge_tol`` (default ``reach``) is the separation tolerance that
     :func:`bridge_covered_gaps` measures the cover of a gap with; a coarser
@@ -211,25 +273,28 @@ def order_loops(chain: np.ndarray, tang: np.ndarray, weight: np.ndarray, reach: 
         if used[start]:
             continue
         tx, ty = tans[start]
-        fwd, closed = _walk(pts, tans, nbrs, start, (tx, ty), used, reach)
+        fwd, closed = _walk(pts, tans, nbrs, start, (tx, ty), used, reach, sense=int(oriented))
         path = fwd
         if not closed:
-            path, closed = _trim_to_closure(chain, fwd, close_gap, reach)
+            path, closed = _trim_to_closure(chain, fwd, close_gap, reach, tang if oriented else None)
         if not closed:
-            back, _ = _walk(pts, tans, nbrs, start, (-tx, -ty), used, reach)
+            back, _ = _walk(pts, tans, nbrs, start, (-tx, -ty), used, reach, sense=-int(oriented))
             path = back[::-1] + fwd[1:]
-            path, closed = _trim_to_closure(chain, path, close_gap, reach)
+            path, closed = _trim_to_closure(chain, path, close_gap, reach, tang if oriented else None)
         path = np.asarray(path)
         if len(path) >= 2:
-            # chain points beside the walked path belong to it
-            for i in np.unique(np.concatenate(tree.query_ball_point(chain[path], 0.45 * reach))).tolist():
+            # chain points beside the walked path belong to it (facing its way, when oriented)
+            near = tree.query_ball_point(chain[path], 0.45 * reach)
+            if oriented:
+                near = [[i for i in nb if tang[i] @ tang[k] > 0] for nb, k in zip(near, path)]
+            for i in np.unique(np.concatenate(near).astype(np.int64)).tolist():
                 used[i] = True
             loops.append((path, closed))
     # walks break where the band of votes is ragged: join ends (nearest
     # first) within the tolerance; wider breaks are left to the coarser
     # retry in fit_layer (joining at 3 tolerances put fragments of a noisy
     # near-pole section in the wrong order: 1 mm errors)
-    loops = join_fragments(chain, loops, close_gap)
+    loops = join_fragments(chain, loops, close_gap, end_to_start=oriented)
     loops = bridge_covered_gaps(chain, tree, loops, reach if bridge_tol is None else bridge_tol)
     return [(p, c) for p, c in loops if len(p) >= min_points]
 
@@ -355,15 +420,21 @@ def open_vote_gaps(chain: np.ndarray, loops: list, votes: np.ndarray, tol: float
     return out
 
 
-def _trim_to_closure(chain, path, gap, reach):
-    """A walk that passed back by its start (beside it) is a closed loop: cut it there."""
+def _trim_to_closure(chain, path, gap, reach, oriented=None):
+    """A walk that passed back by its start (beside it) is a closed loop: cut it there.
+
+    ``oriented`` (the chain's oriented tangents): it passes back going the start's way.
+    """
     if len(path) < 4:
         return path, False
     p = chain[path]
     step = np.linalg.norm(np.diff(p, axis=0), axis=1)
     travelled = np.concatenate([[0.0], np.cumsum(step)])
     d0 = np.linalg.norm(p - p[0], axis=1)
-    cand = np.flatnonzero((travelled > 3 * reach) & (d0 <= gap))
+    cand = (travelled > 3 * reach) & (d0 <= gap)
+    if oriented is not None:
+        cand &= oriented[path] @ oriented[path[0]] > 0
+    cand = np.flatnonzero(cand)
     if cand.size == 0:
         return path, False
     # the first return near the start, at its closest approach
@@ -373,8 +444,11 @@ def _trim_to_closure(chain, path, gap, reach):
     return list(path[: j + 1]), True
 
 
-def join_fragments(chain: np.ndarray, loops: list, gap: float) -> list:
-    """Join open paths whose ends are within ``gap``; close a path whose own ends meet."""
+def join_fragments(chain: np.ndarray, loops: list, gap: float, end_to_start: bool = False) -> list:
+    """Join open paths whose ends are within ``gap``; close a path whose own ends meet.
+
+    ``end_to_start``: the paths are oriented, so one is only joined on at its start.
+    """
     closed = [lp for lp in loops if lp[1]]
     open_ = [np.asarray(p) for p, c in loops if not c]
     while open_:
@@ -387,6 +461,8 @@ def join_fragments(chain: np.ndarray, loops: list, gap: float) -> list:
                     best = (dself, i, i, 0)
             for j in range(i + 1, len(open_)):
                 for kind, (a, b) in enumerate(((1, 0), (1, 1), (0, 0), (0, 1))):
+                    if end_to_start and kind in (1, 2):
+                        continue
                     d = np.linalg.norm(ends[i][a] - ends[j][b])
                     if d <= gap and (best is None or d < best[0]):
                         best = (d, i, j, kind)
@@ -618,7 +694,7 @@ def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight
               pole_spacing: float, close_gaps: bool = False, smooth: float = 1e-4,
               support: Callable[[np.ndarray], np.ndarray] | None = None,
               crossed: Callable[[np.ndarray], np.ndarray] | None = None, at_end: bool = False,
-              min_width: float | None = None) -> list[Contour]:
+              min_width: float | None = None, facing: np.ndarray | None = None) -> list[Contour]:
     """All contours of one plane from its votes (steps 1 to 4 above).
 
     Separation runs on the cell averages of the votes (cells of
@@ -636,6 +712,10 @@ def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight
     width (twice its area over its length) is less is a sliver between two
     bands of votes of one surface, not a section; a thin wall, rib or blade
     wider than it is kept.
+    ``facing`` (the votes' tangents oriented by the surface's outward side, as
+    :func:`sided_cells` takes them): where the walks leave open pieces, the
+    walls of a rib or blade thinner than the separation are walked apart,
+    each along its own way round (kept if that leaves fewer open pieces).
     """
     if len(votes) < 8:
         return []
@@ -655,6 +735,17 @@ def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight
         pos, w, tan = votes.positions[g], votes.weights[g], votes.tangents[g]
         loops = order_loops(chain, ctan, cw, reach=separation, close_gap=separation)
         n_open = sum(not c for _, c in loops)
+        if n_open and facing is not None:
+            c2, t2, w2 = sided_cells(cell_index(pos, cell), pos, facing[g], w)
+            alt = order_loops(c2, t2, w2, reach=separation, close_gap=separation, oriented=True)
+            alt_open = sum(not c for _, c in alt)
+            # (kept only if it walks the same votes, and its loops are neither slivers nor cross each
+            # other: a face whose orientation flips part-way shows as two opposite walls)
+            rings = [c2[q] for q, c in alt if c]
+            if alt and alt_open < n_open and all(path_width(r) >= narrowest for r in rings) and \
+                    not overlapping(rings) and \
+                    walked_weight(pos, w, c2, alt, separation) >= 0.99 * walked_weight(pos, w, chain, loops, separation):
+                chain, ctan, cw, loops, n_open = c2, t2, w2, alt, alt_open
         for scale in (2.0, 3.0):
             # a multi-view scan can show one surface as two parallel bands of
             # votes (registration error); walks then follow both and break.
@@ -749,6 +840,7 @@ def fit_layer(votes: Votes, *, separation: float, min_feature: float, min_weight
                                          smooth=sm, iterations=1, with_residuals=False, corner_points=corners[1],
                                          clear=1.5 * pole_spacing / 6)
                         cu_fit = corners[2]  # (no seeds on a cornered curve: its feet are searched)
+
                 else:
                     c, cu_fit = _fit_open(cpos, cu, cwt, n_poles, sm), None
                 # the curve must stay with its votes: where data are thin an

@@ -420,7 +420,8 @@ class Slicer:
         contours = fit_layer(votes, separation=p.separation, min_feature=p.min_feature,
                              min_weight=p.min_weight, pole_spacing=p.pole_spacing,
                              close_gaps=p.close_gaps, smooth=p.smooth, support=self._support(z),
-                             crossed=crossed, at_end=at_end, min_width=self.narrowest)
+                             crossed=crossed, at_end=at_end, min_width=self.narrowest,
+                             facing=self._facing(votes) if p.implicit_check else None)
         if p.implicit_check:
             # (on a plane through a near-horizontal face, whose section there is set by the scan's
             # noise (the note says so), and within a band of the scan's ends, where the end slab
@@ -429,6 +430,11 @@ class Slicer:
             contours = self._reconciled(contours, z, drop=not (notes or at_end), crossed=crossed)
         t2 = time.perf_counter()
         return contours, (votes if keep_votes else None), notes, t1 - t0, t2 - t1
+
+    def _facing(self, votes):
+        """The votes' tangents oriented alike by the implicit surface's outward normals."""
+        surfel = np.searchsorted(self.voters, votes.source)  # (voters are sorted cloud indices)
+        return votes.tangents * self.implicit.signs[surfel][:, None]
 
     @property
     def narrowest(self) -> float:
