@@ -16,6 +16,7 @@ distributed = pytest.importorskip("distributed")
 from thicklayer.build import build_part  # noqa: E402
 from thicklayer.core.analytic import Torus  # noqa: E402
 from thicklayer.core.io import cloud_from_array  # noqa: E402
+from thicklayer.core.slicer import SliceParams  # noqa: E402
 from thicklayer.errors import InputError  # noqa: E402
 
 #: The tests on the module's LocalCluster: starting it, loading the CAD kernel in its workers and the
@@ -50,8 +51,10 @@ def _load_kernel():
 
 @pytest.fixture(scope="module")
 def parts(cloud, client):
-    """The in-process part and the one built on the cluster, one slab per task."""
-    return build_part(cloud, **KW), build_part(cloud, **KW, scheduler=client, cluster={"slabs_per_task": 1})
+    """The in-process part (on the votes alone, as the cluster slices) and the one built on the cluster,
+    one slab per task."""
+    return (build_part(cloud, **KW, slice_params=SliceParams(close_gaps=True, implicit_check=False)),
+            build_part(cloud, **KW, scheduler=client, cluster={"slabs_per_task": 1}))
 
 
 @CLUSTER
@@ -165,7 +168,7 @@ def test_build_command_with_a_bad_scheduler_is_a_one_line_error(scheduler, tmp_p
 @CLUSTER
 def test_build_command_on_a_running_cluster_writes_the_in_process_part(client, tmp_path, capsys):
     """``thicklayer build --scheduler tcp://...`` (the module's cluster): the report's figures and the
-    STEP file read back are those of the build without it."""
+    STEP file read back are those of the build without it (on the votes alone, as the cluster slices)."""
     import json
 
     from thicklayer import cli
@@ -175,7 +178,7 @@ def test_build_command_on_a_running_cluster_writes_the_in_process_part(client, t
     f = tmp_path / "torus.xyz"
     np.savetxt(f, Torus(30.0, 10.0).sample(2000, seed=3), fmt="%.6f")
     got = []
-    for k, extra in enumerate(([], ["--scheduler", client.scheduler.address])):
+    for k, extra in enumerate((["--no-implicit-check"], ["--scheduler", client.scheduler.address])):
         step, report = tmp_path / f"p{k}.step", tmp_path / f"r{k}.json"
         rc = cli.main(["build", str(f), "--layer-height", "5", "-o", str(step), "--report", str(report), "-q",
                        *extra])

@@ -163,3 +163,65 @@ def test_a_worker_killed_while_slicing_a_file_costs_a_rereading_not_the_run(tmp_
         got = slice_on_cluster(cloud, planes, client=c, part_points=3000, progress=progress)
     assert killed
     _same_layers(ref, got)
+
+
+@pytest.mark.slow
+def test_a_build_on_the_cluster_does_not_hold_the_cloud_in_the_driver(client, tmp_path, monkeypatch):
+    """``build_part(path, scheduler=...)`` of a torus file (slanted 5 mm slabs): the workers read, slice
+    and measure it. The driver's peak allocation (tracemalloc, numpy's arrays included; the scheduler
+    and the workers are other processes) in each stage that touches the cloud (reading, the whole
+    cloud's passes, the planes' and the planner's sections, the measuring of the part) grows by less
+    than a quarter of the coordinates' growth when the cloud grows from 10,000 to 60,000 points (1.2 MB
+    more); in process, slicing alone holds them and their k-d tree and surfels. (The build as a whole
+    grows by about 0.8 MB: the denser cloud's contours, plans and meshes, which the driver holds.)
+
+    The exact order statistics (median radius, isolated-point distances, deviation) bring at most
+    ORDER_GATHER values here, 100,000 (0.8 MB) at any cloud size: more than these clouds have, so it
+    is lowered to keep the figures below it proportional."""
+    import functools
+
+    from thicklayer.build import BuildParams, build_part
+    from thicklayer.core.analytic import Torus
+    from thicklayer.distributed import checks, cluster, files
+    from thicklayer.kernel import load
+
+    monkeypatch.setattr(cluster, "ORDER_GATHER", 1000)
+    peaks: dict = {}
+
+    def measured(mod, name):
+        fn = getattr(mod, name)
+
+        @functools.wraps(fn)
+        def wrapper(*args, **kw):
+            base = tracemalloc.get_traced_memory()[0]
+            tracemalloc.reset_peak()
+            try:
+                return fn(*args, **kw)
+            finally:
+                peak = tracemalloc.get_traced_memory()[1] - base
+                peaks[name] = max(peaks.get(name, 0), peak)
+        monkeypatch.setattr(mod, name, wrapper)
+    for mod, name in ((files, "read_on_cluster"), (cluster, "_prepare"), (cluster, "_slice_planes"),
+                      (checks, "check_on_cluster")):
+        measured(mod, name)
+    load()
+    client.run(load)
+    kw = dict(layer_height=5.0, sides="slanted", params=BuildParams(mesh_tolerance=0.05), scheduler=client)
+    grew = {}
+    tracemalloc.start()
+    try:
+        for n in (3000, 10_000, 60_000):  # the first: the imports made on the way, before measuring
+            path = tmp_path / f"torus{n}.ply"
+            write_ply(path, Torus(30.0, 10.0).sample(n, seed=2), fmt="binary_little_endian", dtype="f8", after=False)
+            peaks.clear()
+            part = build_part(path, **kw, cluster={"part_points": max(1000, n // 4)})
+            assert len(part.slabs) == 4 and part.genus == 1
+            grew[n] = dict(peaks)
+            del part
+    finally:
+        tracemalloc.stop()
+    assert len(grew[60_000]) == 4
+    coordinates = (60_000 - 10_000) * 3 * 8
+    for stage, peak in grew[60_000].items():
+        assert peak - grew[10_000][stage] < coordinates / 4, \
+            f"{stage}: driver peak {grew[10_000][stage] / 1e6:.2f} MB at 10k points, {peak / 1e6:.2f} MB at 60k"

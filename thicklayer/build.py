@@ -254,13 +254,18 @@ class Part:
 
         if self._deviation is not None and self._deviation[0] is cloud and self._deviation[1] is self.manifold:
             return self._deviation[2]  # measured once (check_part), reported again
-        pts = cloud.points if isinstance(cloud, Cloud) else _build_frame_points(cloud)
         t = time.perf_counter()
-        v, f = self._arrays(None)
-        rep = deviation_report(pts, v, f, self.planes, [s.name for s in self.slabs], self.volume,
-                               [s.index for s in self.slabs])
+        if getattr(cloud, "on_cluster", False):  # measured by the workers (no per-point arrays here)
+            from .distributed.checks import deviation_on_cluster
+
+            rep = deviation_on_cluster(self, cloud)
+        else:
+            pts = cloud.points if isinstance(cloud, Cloud) else _build_frame_points(cloud)
+            v, f = self._arrays(None)
+            rep = deviation_report(pts, v, f, self.planes, [s.name for s in self.slabs], self.volume,
+                                   [s.index for s in self.slabs])
         self.timings["deviation"] = time.perf_counter() - t
-        if isinstance(cloud, Cloud):
+        if isinstance(cloud, Cloud) or getattr(cloud, "on_cluster", False):
             self._deviation = (cloud, self.manifold, rep)
         return rep
 
@@ -345,6 +350,10 @@ def _build_adaptive(source, tolerance, stock, *, layer_height, layers, sides, ve
     if not hasattr(source, "slice_at"):
         raise InputError("a tolerance or stock list needs the cloud (or a Slicer): contours at fixed planes "
                          "cannot be measured between them")
+    if getattr(source.cloud, "on_cluster", False):  # the planner measures the points here
+        from .distributed.building import adaptive_refusal
+
+        adaptive_refusal(source.cloud)
 
     sampler = slicer_sampler(source)
     t = time.perf_counter()
@@ -472,9 +481,18 @@ def build_part(source, *, layer_height: float | None = None, layers: int | None 
     if progress is not None and not callable(progress):
         raise InputError(f"progress must be a function (stage, done, total) or None, got {progress!r}")
     if scheduler is not None or cluster is not None:  # checked before any slicing
-        from .distributed.building import cluster_arguments
+        from .distributed.building import (
+            build_sliced_on_cluster,
+            cluster_arguments,
+            slices_on_cluster,
+        )
 
         cluster = cluster_arguments(scheduler, cluster)
+        if slices_on_cluster(source):  # a cloud (or its file): sliced on the cluster too
+            return build_sliced_on_cluster(build_part, source, scheduler, cluster, slice_params, progress, dict(
+                layer_height=layer_height, layers=layers, sides=sides, vertical=vertical, params=params,
+                z_start=z_start, tolerance=tolerance, stock=stock, planes=planes, verify_rounds=verify_rounds,
+                strict=strict))
     if tolerance is not None or stock is not None:
         part = _build_adaptive(source, tolerance, stock, layer_height=layer_height, layers=layers, sides=sides,
                                vertical=vertical, params=params, progress=progress, z_start=z_start,
@@ -624,6 +642,23 @@ def void_notes(body, shells: list[dict] | None = None) -> list[str]:
 LEFT_OUT_SHARE = 0.01
 
 
+def _left_out_warnings(part: Part, left: int, n: int, nowhere: int, z_lo: float, z_hi: float, far_lo: float,
+                       far_hi: float) -> list[str]:
+    """check_part's first warning (the share of the cloud left out) from its counts: ``left`` of ``n``
+    points left out, ``nowhere`` in no slab, the heights of those left out and the distances they
+    were held to (of those in a slab)."""
+    share = left / n if n else 0.0
+    if not share > LEFT_OUT_SHARE:
+        return []
+    far_text = "" if not far_lo <= far_hi else f"{far_lo:.3g} mm" if far_hi - far_lo < 1e-9 else \
+        f"{far_lo:.3g} to {far_hi:.3g} mm"
+    return [f"the part leaves out {left:,} of the cloud's {n:,} points "
+            f"({100 * share:.1f} %, z {z_lo:.4g} to {z_hi:.4g} mm): farther than "
+            f"{far_text or 'half a slab plus the separation'} from it (half their slab's thickness "
+            "plus the slicer's separation), or in no slab "
+            f"({nowhere:,} points, {len(part.slabs)} slabs on {len(part.planes) - 1} plane intervals)"]
+
+
 def check_part(part: Part, slicer, planes: list | None = None, strict: bool = False) -> list[str]:
     """What makes a built part suspect, in ``part.warnings`` (and raised under ``strict``).
 
@@ -653,8 +688,21 @@ def check_part(part: Part, slicer, planes: list | None = None, strict: bool = Fa
     from .errors import PartCheckError
 
     cloud = slicer.cloud
-    pts = np.asarray(cloud.points, float)
     sep = float(sep)
+    if getattr(cloud, "on_cluster", False):  # counted by the workers; no topology check (a note says so)
+        from .distributed.checks import NO_TOPOLOGY_NOTE, check_on_cluster
+
+        rep, got = check_on_cluster(part, slicer, sep)
+        part._deviation = (cloud, part.manifold, rep)
+        part.warnings = _left_out_warnings(part, **got)
+        if NO_TOPOLOGY_NOTE not in part.notes:
+            part.notes.append(NO_TOPOLOGY_NOTE)
+        if strict and part.warnings:
+            raise PartCheckError("the part does not match the cloud: " + "; and ".join(part.warnings),
+                                 hint="see the notes; try another layer height or z_start, or build without the "
+                                      "strict check to keep the part with these warnings")
+        return part.warnings
+    pts = np.asarray(cloud.points, float)
     rep = part.deviation(cloud)
     d = rep.distances
     nowhere = (rep.slab_of_point < 0) | (rep.slab_of_point >= len(part.slabs))
@@ -662,19 +710,12 @@ def check_part(part: Part, slicer, planes: list | None = None, strict: bool = Fa
     half = 0.5 * np.array([s.z1 - s.z0 for s in part.slabs] + [0.0])
     far_of = half[np.where(nowhere, len(part.slabs), rep.slab_of_point)] + sep
     left = (d > far_of) | (nowhere & (d > sep))
-    warnings = []
-    share = float(left.mean()) if len(d) else 0.0
-    if share > LEFT_OUT_SHARE:
-        where = pts[left, 2]
-        far = far_of[left & ~nowhere]
-        far_text = "" if not len(far) else f"{far.min():.3g} mm" if np.ptp(far) < 1e-9 else \
-            f"{far.min():.3g} to {far.max():.3g} mm"
-        warnings.append(f"the part leaves out {int(left.sum()):,} of the cloud's {len(d):,} points "
-                        f"({100 * share:.1f} %, z {where.min():.4g} to {where.max():.4g} mm): farther than "
-                        f"{far_text or 'half a slab plus the separation'} from it (half their slab's thickness "
-                        "plus the slicer's separation), or in no slab "
-                        f"({int(nowhere.sum()):,} points, {len(part.slabs)} slabs on {len(part.planes) - 1} "
-                        "plane intervals)")
+    far = far_of[left & ~nowhere]
+    where = pts[left, 2]
+    warnings = _left_out_warnings(part, int(left.sum()), len(d), int(nowhere.sum()),
+                                  float(where.min()) if len(where) else np.inf,
+                                  float(where.max()) if len(where) else -np.inf,
+                                  float(far.min()) if len(far) else np.inf, float(far.max()) if len(far) else -np.inf)
     shells = part.shells
     bodies = sum(1 for s in shells if s["volume"] > 0)
     handles = sum(int(s["genus"]) for s in shells)

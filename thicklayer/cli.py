@@ -292,13 +292,16 @@ def build_command(
              "--tolerance the fewest slabs that meet it; with --layers N the most accurate N.")] = None,
     scheduler: Annotated[str | None, typer.Option(
         "--scheduler", metavar="local|tcp://HOST:PORT", show_default=False,
-        help="Loft and check the slabs on a Dask cluster: 'local' starts one on this machine for the run, "
-             "tcp://HOST:PORT uses a running scheduler. The same part as without (the default: in this "
-             "process); slicing stays here.")] = None,
+        help="Read, slice, loft and check on a Dask cluster: 'local' starts one on this machine for the run, "
+             "tcp://HOST:PORT uses a running scheduler. The workers read the file; the part is the one built "
+             "without from the same contours (the votes alone, as slice --scheduler).")] = None,
     cluster_workers: Annotated[int, typer.Option(
         "--cluster-workers", min=1, max=1024, help="With --scheduler local: worker processes.")] = 2,
     worker_memory: Annotated[str, typer.Option(
         "--worker-memory", help="With --scheduler local: memory limit of each worker (Dask's units).")] = "3GiB",
+    part_points: Annotated[int, typer.Option(
+        "--part-points", min=1000, help="With --scheduler: about how many points each part of the cloud "
+                                        "(one task) holds.")] = 400_000,
 ):
     """Build a thick-layer part from a point cloud: slice, loft the slabs, unite them, write STEP
     (and STL, 3MF), and measure how far the part is from the cloud.
@@ -338,11 +341,24 @@ def build_command(
         cluster_arguments(scheduler, {"workers": cluster_workers})
         cluster = cluster_client(scheduler, cluster_workers, worker_memory)
     with progress_bars(opts) as bars, cluster as client:
-        cloud_ = read_input(cloud, opts, bars)
+        if client is None:
+            cloud_ = read_input(cloud, opts, bars)
+        else:  # the workers read the file: this process holds its points only for --tolerance / --stock
+            from .distributed.files import read_on_cluster
+            cloud_ = read_on_cluster(cloud, client, units=opts.units, axis=opts.axis, part_points=part_points,
+                                     progress=bars)
+            if tolerance is not None or stock_mm is not None:
+                from .distributed.building import adaptive_refusal
+                adaptive_refusal(cloud_)
+                cloud_ = cloud_.gather()
         h = layer_height_for(cloud_, opts) if tolerance is None and stock_mm is None else \
             adaptive_checks(cloud_, opts, tolerance, stock_mm)
-        from .core.slicer import Slicer
-        slicer = Slicer(cloud_, opts.slice_params(), bars)
+        if client is None:
+            from .core.slicer import Slicer
+            slicer = Slicer(cloud_, opts.slice_params(), bars)
+        else:
+            from .distributed.cluster import ClusterSlicer
+            slicer = ClusterSlicer(cloud_, opts.slice_params(), client=client, part_points=part_points, progress=bars)
         part = build_from_options(slicer, h, opts, sides, vertical, bars, tolerance=tolerance, stock=stock_mm,
                                   scheduler=client)
         files = {k: str(v) for k, v in targets.items()}

@@ -60,10 +60,14 @@ def cluster_arguments(scheduler, cluster) -> dict:
     if not isinstance(cluster, dict):
         raise InputError(f"cluster must be a dict of options (workers, memory_limit, slabs_per_task) or None, "
                          f"got a {type(cluster).__name__}", hint="e.g. cluster={'workers': 2, 'memory_limit': '3GiB'}")
-    unknown = sorted(set(cluster) - {"workers", "memory_limit", "slabs_per_task"})
+    unknown = sorted(set(cluster) - {"workers", "memory_limit", "slabs_per_task", "part_points"})
     if unknown:
         raise InputError(f"cluster: unknown option(s) {', '.join(map(repr, unknown))}",
-                         hint="the options are workers, memory_limit (for scheduler='local') and slabs_per_task")
+                         hint="the options are workers, memory_limit (for scheduler='local'), slabs_per_task and "
+                              "part_points")
+    pp = cluster.get("part_points")
+    if pp is not None and not (isinstance(pp, int) and not isinstance(pp, bool) and pp >= 1000):
+        raise InputError(f"cluster['part_points'] (--part-points) must be a whole number >= 1000 or None, got {pp!r}")
     per = cluster.get("slabs_per_task")
     if per is not None and not (isinstance(per, int) and not isinstance(per, bool) and per >= 1):
         raise InputError(f"cluster['slabs_per_task'] must be a whole number >= 1 or None, got {per!r}")
@@ -71,6 +75,75 @@ def cluster_arguments(scheduler, cluster) -> dict:
     if not (isinstance(workers, int) and not isinstance(workers, bool) and workers >= 1):
         raise InputError(f"cluster['workers'] (--cluster-workers) must be a whole number >= 1, got {workers!r}")
     return dict(cluster)
+
+
+#: The most points a cloud on a cluster may have for a build to a tolerance or a stock list: the
+#: adaptive planner measures every point's distance to its trial parts in this process, so the
+#: cloud is brought here (about 50 bytes a point with its view directions).
+ADAPTIVE_DRIVER_POINTS = 5_000_000
+
+
+def slices_on_cluster(source) -> bool:
+    """Whether ``build_part(source, scheduler=...)`` slices on the cluster: a cloud, an array of points
+    or a scan file's path (not a slicer or contours given, which are sliced already or by their own)."""
+    import os
+
+    from ..core.types import Cloud
+
+    if isinstance(source, (Cloud, str, os.PathLike)) or getattr(source, "on_cluster", False):
+        return True
+    return hasattr(source, "__array__") or (isinstance(source, (list, tuple)) and len(source) > 0
+                                            and not any(type(x).__name__ == "Layer" for x in source))
+
+
+def adaptive_refusal(cloud) -> None:
+    """InputError for a build to a tolerance or stock list of a cloud on a cluster past
+    :data:`ADAPTIVE_DRIVER_POINTS` (below, the caller brings it here: :meth:`CloudOnCluster.gather`)."""
+    if len(cloud) > ADAPTIVE_DRIVER_POINTS:
+        raise InputError(f"{cloud.source}: a build to a tolerance or a stock list measures every point of the cloud "
+                         f"in this process (the adaptive planner), and this cloud has {len(cloud):,} points, more than "
+                         f"the {ADAPTIVE_DRIVER_POINTS:,} it brings here from the cluster",
+                         hint="build it with --layer-height (or --layers) on the cluster, or plan the thicknesses on "
+                              "a subsampled copy (thicklayer info --tolerance) and give them as planes")
+
+
+def build_sliced_on_cluster(build_part, source, scheduler, cluster: dict, slice_params, progress, kw: dict):
+    """``build_part(source, scheduler=..., **kw)`` of a cloud (a :class:`~thicklayer.core.types.Cloud`,
+    points, a path, a :class:`~thicklayer.distributed.files.CloudOnCluster`) sliced on the cluster: a
+    path is read by the workers (:func:`~thicklayer.distributed.files.read_on_cluster`, the defaults of
+    ``read_cloud``), the contours at the planes and the planner's sections come from a
+    :class:`~thicklayer.distributed.cluster.ClusterSlicer` (on the votes alone, as ``slice --scheduler``),
+    the slabs are lofted on the cluster. A cloud on the cluster is measured there (deviation, the share
+    left out); with a tolerance or a stock list its points are brought here (at most
+    :data:`ADAPTIVE_DRIVER_POINTS`), the planner measuring them."""
+    import os
+
+    from ..core.slicer import SliceParams
+    from ..core.types import Cloud
+    from .cluster import PART_POINTS, ClusterSlicer, cluster_client
+
+    opts = dict(cluster)
+    part_points = opts.pop("part_points", None) or PART_POINTS
+    client = None if isinstance(scheduler, str) else scheduler
+    with cluster_client(scheduler if client is None else "local", opts.get("workers", 2),
+                        opts.get("memory_limit", "3GiB"), client) as c:
+        if isinstance(source, (str, os.PathLike)):
+            from .files import read_on_cluster
+
+            source = read_on_cluster(source, c, part_points=part_points, progress=progress)
+        elif not (isinstance(source, Cloud) or getattr(source, "on_cluster", False)):
+            from ..core.arguments import as_cloud
+
+            source = as_cloud(source, name="source")
+        if (kw.get("tolerance") is not None or kw.get("stock") is not None) and getattr(source, "on_cluster", False):
+            adaptive_refusal(source)
+            source = source.gather()
+        slicer = ClusterSlicer(source, slice_params or SliceParams(close_gaps=True), client=c,
+                               part_points=part_points, progress=progress)
+        try:
+            return build_part(slicer, progress=progress, scheduler=c, cluster=opts, **kw)
+        finally:
+            slicer.close()
 
 
 # -- on the worker ------------------------------------------------------------------
@@ -179,12 +252,14 @@ def run_length(n: int, slots: int, given: int | None = None) -> int:
 
 
 def build_slabs_on_cluster(plans: list, params, progress: ProgressFn = None, *, scheduler="local",
-                           workers: int = 2, memory_limit: str = "3GiB", slabs_per_task: int | None = None) -> list:
+                           workers: int = 2, memory_limit: str = "3GiB", slabs_per_task: int | None = None,
+                           part_points: int | None = None) -> list:
     """:func:`thicklayer.kernel.slabs.build_slabs` as Dask tasks: the same ``BuiltSlab`` list (in
     order, empty slabs left out), each one's ``shapes`` a :class:`StoredSolids` instead of OCCT shapes.
 
     ``scheduler``: ``"local"`` (a LocalCluster of ``workers`` processes of ``memory_limit``, started and
     closed here), ``"tcp://HOST:PORT"`` (a running scheduler) or a ``distributed.Client``.
+    ``part_points`` is the slicing's (:func:`build_sliced_on_cluster`), not used here.
     """
     from ..kernel.slabs import BuiltSlab
     from .cluster import cluster_client

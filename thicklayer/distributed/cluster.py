@@ -93,11 +93,13 @@ class _Run:
             self._made = (self.halo, self.parts_of(self.cuts, self.halo))
         return self._made[1]
 
-    def map(self, fn, args_of, progress: ProgressFn = None, stage: str = "parts"):
-        """``fn(part, *args_of(i))`` for every part ``i``, results in part order; halos widened as asked."""
+    def map(self, fn, args_of, progress: ProgressFn = None, stage: str = "parts", which=None):
+        """``fn(part, *args_of(i))`` for every part ``i`` (or those of ``which``), results in part order;
+        halos widened as asked."""
         while True:
             parts = self.parts()
-            futures = [self.client.submit(guarded, fn, p, *args_of(i), pure=False) for i, p in enumerate(parts)]
+            asked = range(len(parts)) if which is None else which
+            futures = [self.client.submit(guarded, fn, parts[i], *args_of(i), pure=False) for i in asked]
             out = []
             for i, f in enumerate(futures):
                 out.append(f.result())
@@ -351,6 +353,14 @@ def slice_cloud_on_cluster(cloud: Cloud, *, layer_height: float | None = None, l
 
 def _slice(client, facts: ClusterFacts, parts_of, z_values: np.ndarray, given: SliceParams, part_points: int,
            progress: ProgressFn, resolved: dict) -> list[Layer]:
+    run, whole = _prepare(client, facts, parts_of, given, part_points, progress, resolved)
+    return _slice_planes(run, whole, z_values, progress)
+
+
+def _prepare(client, facts: ClusterFacts, parts_of, given: SliceParams, part_points: int, progress: ProgressFn,
+             resolved: dict) -> tuple[_Run, WholeCloud]:
+    """Passes 1 and 2 (what the slicer derives from the whole cloud): the parts (held on the cluster, at
+    the halo the contours pass checks for) and the :class:`WholeCloud` every part slices with."""
     n = facts.n
     if n < 30:
         raise InputError(f"{facts.source}: only {n} points; at least 30 are needed to slice")
@@ -395,12 +405,18 @@ def _slice(client, facts: ClusterFacts, parts_of, z_values: np.ndarray, given: S
     whole = WholeCloud(params, robust, spacing, spacing90, noise, tail, band, area, origin, reduce)
     resolved.update(asdict(params), band=band, point_spacing_mm=spacing, noise_mm=noise, noise_tail_share=tail,
                     robust=robust, voters=int(voters), parts=len(run.cuts) - 1, halo_mm=run.halo)
-    # pass 3: every part slices the planes of its core; the halo what slice_part will check for
+    # the contours pass: the halo what slice_part will check for
     hops = 2.0 if weighed else 1.0
     reach = band + max(hops * r_far, 1.5 * params.separation)  # r_far: at least the radii's 0.999 quantile
     run.halo = max(run.halo, snap(1.05 * reach, 0.0, cell, up=True))
+    return run, whole
+
+
+def _slice_planes(run: _Run, whole: WholeCloud, z_values: np.ndarray, progress: ProgressFn) -> list[Layer]:
+    """Pass 3: every part slices the planes of its core (only the parts that own a plane are asked)."""
     owner = np.searchsorted(run.cuts[1:-1], z_values, side="right")  # planes past the ends: the end parts
-    planes = run.map(slice_part, lambda i: (whole, z_values[owner == i]), progress, "contours")
+    asked = sorted(set(owner.tolist()))
+    planes = run.map(slice_part, lambda i: (whole, z_values[owner == i]), progress, "contours", which=asked)
     layers = [layer for part_layers in planes for layer in part_layers]
     layers.sort(key=lambda layer: layer.z)
     if len(layers) != len(z_values):
@@ -408,3 +424,71 @@ def _slice(client, facts: ClusterFacts, parts_of, z_values: np.ndarray, given: S
     for i, layer in enumerate(layers):
         layer.index = i
     return layers
+
+
+class ClusterSlicer:
+    """A slicer whose cloud and work are on a Dask cluster: ``slice_at(z_values)`` as
+    :class:`~thicklayer.core.slicer.Slicer`'s, contour for contour (on the votes alone: no implicit
+    check, see :func:`slice_on_cluster`), for ``build_part`` (its planes and its planner's sections).
+
+    What the slicer derives from the whole cloud (passes 1 and 2 of :func:`slice_on_cluster`) is
+    measured once, at the first ``slice_at`` (or the first look at ``params`` / ``resolved``); the parts
+    (their k-d trees and surfels) stay on the workers until :meth:`close`, and each ``slice_at`` asks
+    only the parts that own one of its planes.
+
+    ``cloud``: a :class:`~thicklayer.core.types.Cloud` (sent to the workers part by part) or a
+    :class:`~thicklayer.distributed.files.CloudOnCluster` (never in this process). ``client``: a
+    ``distributed.Client``, open for as long as the slicer is used.
+    """
+
+    def __init__(self, cloud, params: SliceParams | None = None, *, client, part_points: int = PART_POINTS,
+                 progress: ProgressFn = None):
+        if not (isinstance(part_points, int) and part_points >= 1000):
+            raise InputError(f"part_points must be a whole number >= 1000, got {part_points!r}")
+        if params is not None and not isinstance(params, SliceParams):
+            raise InputError(f"slice_params must be a SliceParams or None, got a {type(params).__name__}")
+        self.cloud, self.client, self.progress, self.part_points = cloud, client, progress, part_points
+        self._given = replace(params or SliceParams(), implicit_check=False)
+        self._ready: tuple | None = None
+        self._resolved: dict = {}
+        self.timings: dict = {}
+
+    def _prepared(self) -> tuple:
+        if self._ready is None:
+            t = time.perf_counter()
+            facts, parts_of = _facts_and_parts(self.cloud, self.client)
+            self._ready = _prepare(self.client, facts, parts_of, self._given, self.part_points, self.progress,
+                                   self._resolved)
+            self.timings["whole_cloud"] = time.perf_counter() - t
+        return self._ready
+
+    @property
+    def params(self) -> SliceParams:
+        """The parameters used (resolved: no None left)."""
+        return self._prepared()[1].params
+
+    @property
+    def resolved(self) -> dict:
+        """As ``Slicer.resolved``: the parameters used and the whole cloud's figures."""
+        self._prepared()
+        return self._resolved
+
+    @property
+    def parts(self) -> list:
+        """The parts' futures (on the cluster), at the halo of the last pass."""
+        return self._prepared()[0].parts()
+
+    def slice_at(self, z_values, workers=None) -> list[Layer]:
+        """The layers at ``z_values`` (mm, build frame); ``workers`` is ignored (the cluster's)."""
+        z_values = np.atleast_1d(np.asarray(z_values, float))
+        if not np.isfinite(z_values).all():
+            raise InputError("z_values must be finite heights in mm")
+        if not len(z_values):
+            return []
+        run, whole = self._prepared()
+        return _slice_planes(run, whole, z_values, self.progress)
+
+    def close(self) -> None:
+        """Let the cluster drop the parts (made again if the slicer is used after)."""
+        if self._ready is not None:
+            self._ready[0]._made = None

@@ -260,8 +260,25 @@ class CloudOnCluster:
         self.__dict__.update(summary)
         self.points = np.array([self.lo, self.hi])
 
+    on_cluster = True
+
     def __len__(self) -> int:
         return self.n
+
+    def gather(self):
+        """The cloud in this process: the :class:`~thicklayer.core.types.Cloud` ``read_cloud`` gives
+        (the same points in the same order, normals and view directions, frame and notes)."""
+        from ..core.types import Cloud
+
+        c = self.client
+        rows = c.gather([c.submit(build_rows, p, f0, self._frame, pure=False)
+                         for p, f0 in zip(self._pieces, self._firsts)])
+        rows = [r for r in rows if len(r[0])]
+
+        def cat(j):
+            return None if not rows or rows[0][j] is None else np.concatenate([r[j] for r in rows])
+        return Cloud(points=cat(0), rotation=self.rotation, offset=self.offset, normals=cat(2), views=cat(3),
+                     source=self.source, units=self.units, notes=list(self.notes))
 
     def frame_dict(self) -> dict:
         return {"source": self.source, "units": self.units, "rotation": self.rotation.tolist(),
