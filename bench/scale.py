@@ -99,7 +99,7 @@ def one_run(mode: str, n: int, planes: int, workers: int, part_points: int, out:
     ``source``: a PLY file to read (in-process: read_cloud; cluster: the workers read it), else the
     cloud is made in memory."""
     from thicklayer.core.io import cloud_from_array, read_cloud
-    from thicklayer.core.slicer import Slicer
+    from thicklayer.core.slicer import SliceParams, Slicer
 
     t = time.perf_counter()
     stages = Stages()
@@ -110,7 +110,7 @@ def one_run(mode: str, n: int, planes: int, workers: int, part_points: int, out:
         z = cloud.points[:, 2]
         zs = z.min() + (np.arange(planes) + 0.5) * (z.max() - z.min()) / planes
         t = time.perf_counter()
-        slicer = Slicer(cloud)
+        slicer = Slicer(cloud, SliceParams(implicit_check=False))  # what the cluster slices with: the votes alone
         layers = slicer.slice_at(zs)
         wall = time.perf_counter() - t + (t_read if source else 0.0)
         timings = {"reading": t_read, **slicer.timings}

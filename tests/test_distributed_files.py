@@ -225,3 +225,19 @@ def test_a_build_on_the_cluster_does_not_hold_the_cloud_in_the_driver(client, tm
     for stage, peak in grew[60_000].items():
         assert peak - grew[10_000][stage] < coordinates / 4, \
             f"{stage}: driver peak {grew[10_000][stage] / 1e6:.2f} MB at 10k points, {peak / 1e6:.2f} MB at 60k"
+
+
+def test_an_e57_read_on_the_cluster_scan_by_scan_is_read_cloud(client, tmp_path):
+    """Four posed scans (two spherical, 25 invalid points), one piece per scan read by the workers:
+    read_cloud's cloud, points and view directions bit for bit, its notes, in metres and up = +y."""
+    pytest.importorskip("pye57")
+    from test_e57 import make_e57
+
+    path = tmp_path / "scans.e57"
+    make_e57(path, spherical=(1, 3), invalid=25)
+    ref = read_cloud(path, units="m", axis="y")
+    cloud = read_on_cluster(path, client, units="m", axis="y", part_points=2000)
+    here = cloud.gather()
+    assert len(cloud._pieces) == 4 and cloud.has_views
+    assert np.array_equal(here.points, ref.points) and np.array_equal(here.views, ref.views)
+    assert here.notes == ref.notes and any("merged 4 scan(s)" in n for n in ref.notes)

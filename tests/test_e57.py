@@ -256,3 +256,57 @@ def test_e57_without_pye57(tmp_path, monkeypatch):
     make_e57(path, n=500)
     monkeypatch.setitem(sys.modules, "pye57", None)  # import pye57 now raises ImportError
     _raises(path, r"scan\.e57: reading E57 needs the pye57 package")
+
+
+def _read_by_scans(path):
+    """The file read a piece at a time as a cluster's workers read it: (chunks, raws, notes)."""
+    from thicklayer.core.io import chunk_notes, chunk_plan, read_chunk
+
+    chunks, plan_notes = chunk_plan(path, 100)
+    raws = [read_chunk(c) for c in chunks]
+    return chunks, raws, chunk_notes(chunks, [len(r.points) for r in raws]) + [n for r in raws for n in r.notes] + \
+        plan_notes
+
+
+@pytest.mark.parametrize("spherical", [(), (1, 3)])
+def test_e57_read_scan_by_scan_is_the_whole_file_read(tmp_path, spherical):
+    """One piece per scan (each read on its own, its pose turning it), put together: the whole-file
+    reader's points and view directions bit for bit, and its notes (the scans merged, the 25 invalid
+    points dropped)."""
+    from thicklayer.core.io import _read_any
+
+    path = tmp_path / "torus.e57"
+    make_e57(path, spherical=spherical, invalid=25)
+    whole = _read_any(path, str(path))
+    chunks, raws, notes = _read_by_scans(path)
+    assert [c.kind for c in chunks] == ["e57"] * len(STATIONS)
+    assert np.array_equal(np.concatenate([r.points for r in raws]), whole.points)
+    assert np.array_equal(np.concatenate([r.views for r in raws]), whole.views)
+    assert all(r.normals is None for r in raws) and whole.normals is None
+    assert notes == whole.notes and any("dropped 25 point(s)" in n for n in notes)
+
+
+def _corrupt(path):
+    make_e57(path, n=2000)
+    data = bytearray(path.read_bytes())
+    data[2000:2400] = bytes(400)
+    path.write_bytes(bytes(data))
+
+
+@pytest.mark.parametrize("make", [
+    _corrupt,
+    lambda p: _bad_scan_file(p, {f"cartesian{a}": np.zeros(0) for a in "XYZ"}),
+    lambda p: _bad_scan_file(p, {"intensity": np.ones(50)}),
+    lambda p: _bad_scan_file(p, {"cartesianX": np.ones(50), "cartesianY": np.ones(50), "cartesianZ": np.ones(50),
+                                 "cartesianInvalidState": np.full(50, 2, np.int8)}),
+], ids=["corrupt", "no-points", "no-coordinates", "all-invalid"])
+def test_e57_read_scan_by_scan_refuses_as_the_whole_file_read(tmp_path, make):
+    from thicklayer.core.io import _read_any
+
+    path = tmp_path / "scan.e57"
+    make(path)
+    with pytest.raises(InputError) as whole:
+        _read_any(path, str(path))
+    with pytest.raises(InputError) as pieces:
+        _read_by_scans(path)
+    assert str(pieces.value) == str(whole.value) and "scan" in str(whole.value)

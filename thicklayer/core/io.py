@@ -1282,6 +1282,48 @@ _E57_SPHERICAL = ("sphericalRange", "sphericalAzimuth", "sphericalElevation")
 
 
 def _read_e57(path: Path, source: str) -> _Raw:
+    e57 = _open_e57(path, source)
+    pts, views, counts = [], [], []
+    try:
+        count = _e57_count(e57, source)
+        for i in range(count):
+            world, view, n = _e57_world(e57, i, source)
+            pts.append(world)
+            views.append(view)
+            counts.append(n)
+    finally:
+        e57.close()
+    merged = np.concatenate(pts)
+    return _Raw(merged, None, e57_notes(path.name, counts, [len(p) for p in pts]), np.concatenate(views))
+
+
+def e57_notes(name: str, counts: list[int], kept: list[int]) -> list[str]:
+    """What reading an E57 whole notes, from its scans' point counts and the points read of each (the
+    others the file marks invalid): the same from the whole file or scan by scan (:func:`chunk_notes`)."""
+    notes = [f"merged {len(counts)} scan(s) ({sum(kept):,} points) from {name}"]
+    dropped = sum(counts) - sum(kept)
+    if dropped:
+        notes.append(f"dropped {dropped:,} point(s) that the E57 marks invalid")
+    return notes
+
+
+def _e57_world(e57, i: int, source: str) -> tuple[np.ndarray, np.ndarray, int]:
+    """Scan ``i`` of an open E57 in the file's frame: (points, view directions from the scan's origin,
+    the scan's point count with those marked invalid)."""
+    local, rot, t, n_invalid, label = _e57_scan(e57, i, source)
+    world = local @ rot.T  # from the scan's origin t to the point, before the shift
+    return world + t, world, len(local) + n_invalid
+
+
+def _e57_count(e57, source: str) -> int:
+    count = e57.scan_count
+    if not count:
+        raise InputError(f"{source}: the E57 file holds no scans", hint="export the scan again with its points")
+    return count
+
+
+def _open_e57(path: Path, source: str):
+    """An open ``pye57.E57`` of ``path``, its header checked (signature, length) first."""
     try:
         import pye57
     except ImportError:
@@ -1300,29 +1342,47 @@ def _read_e57(path: Path, source: str) -> _Raw:
         raise malformed(source, f"truncated: the E57 header announces {length:,} bytes, the file has {size:,}",
                         hint="the file is truncated: copy or export it again")
     try:
-        e57 = pye57.E57(str(path))
+        return pye57.E57(str(path))
     except MemoryError:
         raise
     except Exception as exc:  # libE57 raises its own exceptions: wrap them all
         raise malformed(source, f"pye57 cannot read it ({_e57_message(exc)})", hint="export the scan again") from None
-    pts, views, notes, dropped = [], [], [], 0
+
+
+def _plan_e57(path: Path, source: str, chunk_rows: int) -> tuple[list[Chunk], list[str]]:
+    """One piece per scan (libE57 reads a scan's compressed points from its start only: a scan is not
+    split), ``info``: (scan index, its point count with the invalid ones)."""
+    e57 = _open_e57(path, source)
     try:
-        count = e57.scan_count
-        if not count:
-            raise InputError(f"{source}: the E57 file holds no scans", hint="export the scan again with its points")
+        count = _e57_count(e57, source)
+        heads = []
         for i in range(count):
-            local, rot, t, n_invalid, label = _e57_scan(e57, i, source)
-            world = local @ rot.T
-            views.append(world)  # from the scan's origin t to the point, before the shift
-            pts.append(world + t)
-            dropped += n_invalid
+            try:
+                heads.append(int(e57.get_header(i).point_count))
+            except Exception:  # read it as the whole-file reader does, for its message
+                _e57_scan(e57, i, source)
+                raise
     finally:
         e57.close()
-    if dropped:
-        notes.append(f"dropped {dropped:,} point(s) that the E57 marks invalid")
-    merged = np.concatenate(pts)
-    notes.insert(0, f"merged {count} scan(s) ({len(merged):,} points) from {path.name}")
-    return _Raw(merged, None, notes, np.concatenate(views))
+    return [Chunk(source, str(path), "e57", -1, n, 0, -1, 1, (i, n)) for i, n in enumerate(heads)], []
+
+
+def _read_e57_piece(path: Path, source: str, chunk: Chunk) -> _Raw:
+    e57 = _open_e57(path, source)
+    try:
+        world, view, _ = _e57_world(e57, chunk.info[0], source)
+    finally:
+        e57.close()
+    return _Raw(world, None, [], view)
+
+
+def chunk_notes(chunks: list[Chunk], rows: list[int]) -> list[str]:
+    """The notes reading the file whole gives that only its pieces together tell, from the points each
+    piece gave (``rows``): an E57's scans merged and its invalid points dropped."""
+    scans = [(c.info[1], r) for c, r in zip(chunks, rows) if c.kind == "e57"]
+    if not scans:
+        return []
+    return e57_notes(Path(chunks[0].path).name, [n for n, _ in scans], [r for _, r in scans])
 
 
 def _e57_message(exc: BaseException) -> str:
@@ -1466,8 +1526,9 @@ class Chunk(NamedTuple):
 
     ``kind``: ``"records"`` (fixed-size binary records from byte ``start``), ``"rows"`` (``rows``
     lines of numbers from byte ``start``, PLY/PCD ASCII), ``"xyz"`` (the XYZ rows between bytes
-    ``start`` and ``end``), ``"las"`` (points ``first_row`` on, through laspy) or ``"whole"`` (the
-    file through its whole-file reader: E57, .conf, LZF-compressed PCD, PLY vertices with lists,
+    ``start`` and ``end``), ``"las"`` (points ``first_row`` on, through laspy), ``"e57"`` (one scan of an
+    E57, ``info`` its index and point count) or ``"whole"`` (the
+    file through its whole-file reader: .conf, LZF-compressed PCD, PLY vertices with lists,
     UTF-16/32 text). ``first_row``: the file's index of the piece's first point (-1 for XYZ, whose
     blank and comment lines are known only once read); ``line``: the file's line number at byte
     ``start``; ``end`` -1: the file's end.
@@ -1508,7 +1569,7 @@ def chunk_plan(path, chunk_rows: int = CHUNK_ROWS) -> tuple[list[Chunk], list[st
     if path.is_dir() or not path.exists() or path.suffix.lower() not in (".ply", ".xyz", ".txt", ".csv", ".asc",
                                                                           ".pcd", ".las", ".laz", ".e57", ".conf"):
         _read_any(path, source)  # raises the reader's message (folder, no such file, unknown extension)
-    planner = {".ply": _plan_ply, ".pcd": _plan_pcd, ".las": _plan_las, ".laz": _plan_las}.get(
+    planner = {".ply": _plan_ply, ".pcd": _plan_pcd, ".las": _plan_las, ".laz": _plan_las, ".e57": _plan_e57}.get(
         path.suffix.lower(), _plan_xyz if path.suffix.lower() in (".xyz", ".txt", ".csv", ".asc") else None)
     if planner is None:
         return [_whole(path, source)], []
@@ -1812,4 +1873,5 @@ def _read_las_piece(path: Path, source: str, c: Chunk) -> _Raw:
                                  np.asarray(pts.z, dtype=np.float64)]), None, [])
 
 
-_CHUNK_READERS = {"records": _read_records, "rows": _read_rows, "xyz": _read_xyz_piece, "las": _read_las_piece}
+_CHUNK_READERS = {"records": _read_records, "rows": _read_rows, "xyz": _read_xyz_piece, "las": _read_las_piece,
+                  "e57": _read_e57_piece}

@@ -41,6 +41,7 @@ from ..core.io import (
     MAX_COORDINATE,
     RECENTER_DISTANCE,
     canonical_unit,
+    chunk_notes,
     chunk_plan,
     read_chunk,
     reading_arguments,
@@ -315,7 +316,7 @@ def read_on_cluster(path, client, units: str = "mm", axis="z", recenter="auto", 
     for i, f in enumerate([c.submit(piece_summary, p, pure=False) for p in pieces]):
         sums.append(f.result())
         report(progress, "reading", i + 1, len(pieces))
-    notes = [n for s in sums for n in s["notes"]] + list(plan_notes)
+    notes = chunk_notes(chunks, [s["rows"] for s in sums]) + [n for s in sums for n in s["notes"]] + list(plan_notes)
     far = sum(s["far"] for s in sums)
     if far:
         raise InputError(f"{source}: {far:,} points lie more than {MAX_COORDINATE:g} mm from the origin (up to "
