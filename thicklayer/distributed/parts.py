@@ -82,8 +82,27 @@ class Part:
             tree = self.__dict__["_tree"] = cKDTree(self.points)
         return tree
 
+    def voters(self, cell: float, origin: np.ndarray, reduce: bool) -> np.ndarray:
+        """:func:`~thicklayer.core.slicer.voxel_subsample` of the part's points on the whole cloud's
+        grid, found once per part (every pass and every ``slice_part`` call asks for them)."""
+        key = (float(cell), tuple(np.asarray(origin, float)), bool(reduce))
+        got = self.__dict__.get("_voters")
+        if got is None or got[0] != key:
+            got = self.__dict__["_voters"] = (key, voxel_subsample(self.points, cell, origin, reduce))
+        return got[1]
+
     def __getstate__(self) -> dict:
-        return {k: v for k, v in self.__dict__.items() if k not in ("_tree", "_surfels")}  # made where needed
+        return {k: v for k, v in self.__dict__.items() if k not in _MADE_HERE}  # made where needed
+
+    def __setstate__(self, state: dict) -> None:
+        # Dask hands a task's arrays over as views of its message's buffers, which need not be aligned
+        # (numpy's and scipy's loops over unaligned float64 take a slower path, the k-d tree copies them)
+        self.__dict__.update({k: np.require(v, requirements="CA") if isinstance(v, np.ndarray) else v
+                              for k, v in state.items()})
+
+
+#: What a part computes where it is held, not sent with it.
+_MADE_HERE = ("_tree", "_surfels", "_voters", "_surface_checked")
 
 
 @dataclass(frozen=True)
@@ -151,7 +170,7 @@ def core_radii(part: Part, k: int, cell: float, origin: np.ndarray, reduce: bool
     radii are these), kept with the part for its contours (:class:`PartSlicer`), so that the
     neighbourhoods are searched once. Not for incidence-weighted surfels (their weights need more).
     """
-    voters = voxel_subsample(part.points, cell, origin, reduce)
+    voters = part.voters(cell, origin, reduce)
     in_core = part.core()[voters]
     if fit is None:
         core = voters[in_core]
@@ -200,7 +219,7 @@ class PartSlicer(Slicer):
         self._band = whole.band
         self._point_weights = None
         self._surfel_area = whole.surfel_area
-        voters = voxel_subsample(pts, whole.params.voter_spacing, whole.origin, whole.reduce)
+        voters = part.voters(whole.params.voter_spacing, whole.origin, whole.reduce)
         vz = pts[voters, 2]
         keep = (vz >= z_low - 2 * whole.band) & (vz <= z_high + 2 * whole.band)
         self.voters = voters[keep]
@@ -212,8 +231,9 @@ class PartSlicer(Slicer):
 
 def slice_part(part: Part, whole: WholeCloud, z_values: np.ndarray) -> list[Layer]:
     """The layers of the planes ``z_values`` (all in this part's core), as the whole cloud gives them."""
-    if len(part.points) >= 30:
-        check_surface_like(part.points, None, whole.spacing, whole.noise, part.source)
+    if len(part.points) >= 30 and not part.__dict__.get("_surface_checked"):  # once per part (the planner asks often)
+        check_surface_like(part.points, part.tree(), whole.spacing, whole.noise, part.source)
+        part.__dict__["_surface_checked"] = True
     z_values = np.asarray(z_values, float)
     if len(z_values) == 0:
         return []
