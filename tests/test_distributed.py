@@ -156,3 +156,47 @@ def test_the_contours_pass_takes_the_surfels_the_neighbourhoods_pass_fitted(monk
         got = slice_on_cluster(cloud, planes, client=c, part_points=3000)
     assert fits == []
     _same_layers(ref, got)
+
+
+def test_a_part_sent_as_dask_sends_it_arrives_with_aligned_arrays():
+    """Dask sends a part's arrays as out-of-band buffers and hands them over as views of its message,
+    at any byte offset: the part takes aligned, contiguous copies (numpy and scipy run slower on
+    unaligned float64). Here the buffers are put 3 bytes into a larger one, as a message may."""
+    import pickle
+
+    from thicklayer.distributed.cluster import make_parts
+
+    cloud = cloud_from_array(_tilted_torus(2000, 0.0, 1), recenter=False)
+    part = make_parts(cloud, np.array([cloud.points[:, 2].min(), cloud.points[:, 2].max()]), 1.0)[0]
+    buffers = []
+    data = pickle.dumps(part, protocol=5, buffer_callback=buffers.append)
+    shifted = []
+    for b in buffers:
+        raw = b.raw()
+        store = bytearray(len(raw) + 3)
+        store[3:] = raw
+        shifted.append(memoryview(store)[3:])
+    got = pickle.loads(data, buffers=shifted)
+    assert not np.frombuffer(shifted[0], np.uint8).ctypes.data % 8 == 0  # the buffers were unaligned
+    for name in ("points", "index"):
+        a = getattr(got, name)
+        assert a.flags.aligned and a.flags.c_contiguous and np.array_equal(a, getattr(part, name))
+
+
+def test_a_part_sliced_again_checks_its_surface_once(monkeypatch):
+    """The build's planner asks a part for sections many times: the surface check (a k-d tree query of
+    a sample) is made on its first slicing only, with the part's own tree."""
+    from thicklayer.distributed import parts as parts_module
+    from thicklayer.distributed.cluster import ClusterSlicer
+
+    cloud = cloud_from_array(_tilted_torus(3000, 0.0, 2), recenter=False)
+    z = cloud.points[:, 2]
+    seen = []
+    real = parts_module.check_surface_like
+    monkeypatch.setattr(parts_module, "check_surface_like", lambda pts, tree, *a: seen.append(tree) or real(pts, tree, *a))
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                                  dashboard_address=":0") as cluster, distributed.Client(cluster) as c:
+        slicer = ClusterSlicer(cloud, VOTES_ONLY, client=c, part_points=3000)
+        for k in range(3):
+            slicer.slice_at([z.min() + 10.0 + k, z.max() - 10.0 - k])
+    assert len(seen) == 1 and seen[0] is not None
