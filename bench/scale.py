@@ -117,11 +117,11 @@ def one_run(mode: str, n: int, planes: int, workers: int, part_points: int, out:
     else:
         import distributed
 
-        from thicklayer.distributed.cluster import slice_on_cluster
+        from thicklayer.distributed.cluster import slice_on_cluster, worker_environment
         from thicklayer.distributed.files import read_on_cluster
 
-        with distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                      memory_limit="3GiB", dashboard_address=":0") as lc, \
+        with worker_environment(), distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                                            memory_limit="3GiB", dashboard_address=":0") as lc, \
                 distributed.Client(lc) as c:
             if source:
                 t = time.perf_counter()
@@ -213,7 +213,11 @@ def one_build(mode: str, slabs: int, workers: int, out: str, sides: str = "slant
     workers_peak: list = []
     t = time.perf_counter()
     if mode == "build-inprocess":
-        part = build_part(cloud, layer_height=h, sides=sides)
+        from thicklayer.core.slicer import SliceParams
+
+        # what a cluster build slices with: the votes alone
+        part = build_part(cloud, layer_height=h, sides=sides, slice_params=SliceParams(close_gaps=True,
+                                                                                        implicit_check=False))
         wall = time.perf_counter() - t
         t = time.perf_counter()
         part.export_step(out + ".step")
@@ -222,8 +226,10 @@ def one_build(mode: str, slabs: int, workers: int, out: str, sides: str = "slant
     else:
         import distributed
 
-        with distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                      memory_limit="3GiB", dashboard_address=":0") as lc, \
+        from thicklayer.distributed.cluster import worker_environment
+
+        with worker_environment(), distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                                            memory_limit="3GiB", dashboard_address=":0") as lc, \
                 distributed.Client(lc) as c:
             c.run(load)
             t = time.perf_counter()  # the cluster's start not counted (a running cluster would be used)

@@ -243,6 +243,23 @@ def _cloud_facts(cloud: Cloud) -> ClusterFacts:
 
 
 @contextmanager
+def worker_environment():
+    """Dask's configuration for the worker processes a ``LocalCluster`` started in it spawns, without
+    ``MALLOC_TRIM_THRESHOLD_``: Dask sets it (to give freed memory back to the system at once), and
+    glibc then puts every allocation of 128 kB or more in pages of its own, mapped and zeroed anew
+    each time: the fits' temporaries (megabytes a chunk) ran 1.4 to 1.6 times slower than in this
+    process (a part's neighbourhoods, alternated on one worker and here; without it 0.9 times).
+    The results are the same. (A cluster started by hand: start its workers with
+    ``DASK_DISTRIBUTED__NANNY__PRE_SPAWN_ENVIRON='{}'``.)"""
+    import dask
+
+    env = dict(dask.config.get("distributed.nanny.pre-spawn-environ", {}) or {})
+    env.pop("MALLOC_TRIM_THRESHOLD_", None)
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": env}):
+        yield
+
+
+@contextmanager
 def cluster_client(scheduler: str = "local", workers: int = 2, memory_limit: str = "3GiB", client=None):
     """A ``distributed.Client``: ``client`` itself, a new ``LocalCluster``'s (``"local"``, closed after),
     or a running scheduler's (``"tcp://HOST:PORT"``)."""
@@ -262,8 +279,8 @@ def cluster_client(scheduler: str = "local", workers: int = 2, memory_limit: str
         except (TypeError, ValueError):
             raise InputError(f"--worker-memory / memory_limit must be a size like '3GiB' or '800MB', got "
                              f"{memory_limit!r}") from None
-        with LocalCluster(n_workers=workers, threads_per_worker=1, memory_limit=memory_limit,
-                          processes=True, dashboard_address=":0") as own, Client(own) as c:
+        with worker_environment(), LocalCluster(n_workers=workers, threads_per_worker=1, memory_limit=memory_limit,
+                                                processes=True, dashboard_address=":0") as own, Client(own) as c:
             yield c
     elif isinstance(scheduler, str) and scheduler.startswith("tcp://"):
         try:
