@@ -200,3 +200,13 @@ def test_a_part_sliced_again_checks_its_surface_once(monkeypatch):
         for k in range(3):
             slicer.slice_at([z.min() + 10.0 + k, z.max() - 10.0 - k])
     assert len(seen) == 1 and seen[0] is not None
+
+
+def test_a_local_cluster_spawns_its_workers_without_dasks_malloc_trim_threshold():
+    """Dask gives its worker processes MALLOC_TRIM_THRESHOLD_ (glibc then maps and zeroes every large
+    allocation anew: the fits ran 1.4-1.6x slower there); the LocalCluster of --scheduler local does not."""
+    from thicklayer.distributed.cluster import cluster_client
+
+    with cluster_client("local", workers=1, memory_limit="1GiB") as c:
+        env = list(c.run(lambda: os.environ.get("MALLOC_TRIM_THRESHOLD_")).values())
+    assert env == [None]

@@ -159,3 +159,19 @@ def test_percentiles_from_ranks_are_numpys():
         s = np.sort(d)
         lo, hi, gamma = percentile_ranks(n, 95)
         assert lerp(s[lo], s[hi], gamma) == float(np.percentile(d, 95)), n
+
+
+@pytest.mark.parametrize("command", ["build", "slice"])
+def test_axis_auto_with_a_scheduler_is_a_one_line_error(command, torus_file, tmp_path, capsys, monkeypatch):
+    """--axis auto compares directions on the cloud in this process, which a cluster run never holds:
+    refused before any cluster is started (it said "unknown axis 'auto'" from a worker before)."""
+    from thicklayer import cli
+    from thicklayer.distributed import cluster as cluster_module
+
+    monkeypatch.setattr(cluster_module, "LocalCluster", lambda *a, **k: pytest.fail("cluster started"), raising=False)
+    out = tmp_path / ("p.step" if command == "build" else "c.json")
+    rc = cli.main([command, str(torus_file), "--layer-height", "5", "--axis", "auto", "-o", str(out),
+                   "--scheduler", "local", "-q"])
+    err = capsys.readouterr().err
+    assert rc != 0 and not out.exists()
+    assert err.count("\n") == 1 and err.startswith("thicklayer: error: --axis auto needs the cloud in this process")

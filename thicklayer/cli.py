@@ -136,6 +136,16 @@ def _size(path: Path) -> str:
 # commands
 # ---------------------------------------------------------------------------
 
+def _no_auto_axis(opts) -> None:
+    """--axis auto compares directions on the cloud in this process: refused with --scheduler."""
+    if opts.axis.strip().lower() == "auto":
+        from .errors import InputError
+        raise InputError("--axis auto needs the cloud in this process (it compares the build directions on it); "
+                         "with --scheduler the workers read it",
+                         hint="give the axis (x, y, z, -z, or three numbers), e.g. the one 'thicklayer build --axis "
+                              "auto' chooses on a subsampled copy")
+
+
 @app.command("slice")
 @with_options(LAYERS, READING, SLICER, OUTPUT)
 def slice_command(
@@ -178,6 +188,7 @@ def slice_command(
             result = slice_cloud(cloud_, layer_height=h if opts.layers is None else None, layers=opts.layers,
                                  params=opts.slice_params(), progress=bars, z_start=opts.z_start)
         else:  # the workers read the file: this process never holds its points
+            _no_auto_axis(opts)
             from .distributed.cluster import cluster_client, slice_cloud_on_cluster
             from .distributed.files import read_on_cluster
             with cluster_client(scheduler, cluster_workers, worker_memory) as client:
@@ -336,6 +347,7 @@ def build_command(
     opts.slicer.setdefault("close_gaps", True)
     cluster = contextlib.nullcontext()
     if scheduler is not None:  # checked, and the cluster reached (or started), before the cloud is read
+        _no_auto_axis(opts)
         from .distributed.building import cluster_arguments
         from .distributed.cluster import cluster_client
         cluster_arguments(scheduler, {"workers": cluster_workers})

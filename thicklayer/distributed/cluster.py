@@ -251,12 +251,25 @@ def worker_environment():
     process (a part's neighbourhoods, alternated on one worker and here; without it 0.9 times).
     The results are the same. (A cluster started by hand: start its workers with
     ``DASK_DISTRIBUTED__NANNY__PRE_SPAWN_ENVIRON='{}'``.)"""
+    import os
+
     import dask
 
     env = dict(dask.config.get("distributed.nanny.pre-spawn-environ", {}) or {})
-    env.pop("MALLOC_TRIM_THRESHOLD_", None)
-    with dask.config.set({"distributed.nanny.pre-spawn-environ": env}):
-        yield
+    dasks = env.pop("MALLOC_TRIM_THRESHOLD_", None)
+    # a nanny puts its variables in this process's environment (its children inherit them), where
+    # a later nanny takes them over its configuration: Dask's value is left out while this cluster
+    # spawns its workers (a value of the user's own is kept)
+    was = os.environ.get("MALLOC_TRIM_THRESHOLD_")
+    ours = was is not None and dasks is not None and was == str(dasks)
+    if ours:
+        del os.environ["MALLOC_TRIM_THRESHOLD_"]
+    try:
+        with dask.config.set({"distributed.nanny.pre-spawn-environ": env}):
+            yield
+    finally:
+        if ours:
+            os.environ["MALLOC_TRIM_THRESHOLD_"] = was
 
 
 @contextmanager
