@@ -125,12 +125,15 @@ def test_step_in_batches_and_stl_read_back_as_the_in_process_files(parts, tmp_pa
     (dict(scheduler="local", cluster={"threads": 2}), "unknown option"),
     (dict(scheduler="local", cluster={"slabs_per_task": 0}), "slabs_per_task"),
     (dict(scheduler="local", cluster={"workers": 0}), "workers"),
+    (dict(scheduler="local", cluster={"part_points": 999}), r"part_points.*>= 1000"),
     (dict(scheduler="local", cluster=[2]), "cluster must be a dict"),
 ])
 def test_bad_cluster_arguments_are_refused_before_any_slicing(kwargs, match, monkeypatch):
     import thicklayer.core.slicer as slicer_module
+    from thicklayer.distributed.cluster import ClusterSlicer
 
     monkeypatch.setattr(slicer_module.Slicer, "__init__", lambda *a, **k: pytest.fail("sliced"))
+    monkeypatch.setattr(ClusterSlicer, "__init__", lambda *a, **k: pytest.fail("sliced on a cluster"))
     with pytest.raises(InputError, match=match):
         build_part(Torus(30.0, 10.0).sample(500, seed=1), **KW, **kwargs)
 
