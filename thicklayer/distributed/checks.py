@@ -21,7 +21,7 @@ import math
 
 import numpy as np
 
-from ..planning.deviation import DeviationReport, _stats
+from ..planning.deviation import DeviationReport, distance_stats
 from .cluster import order_statistics, part_count, part_cuts
 
 #: The note of a build whose cloud is on a cluster: the topology check is not made.
@@ -58,7 +58,7 @@ def slab_distances(m, k: int) -> np.ndarray:
 
 
 def slab_stats(*pieces) -> dict:
-    return _stats(np.concatenate(pieces))
+    return distance_stats(np.concatenate(pieces))
 
 
 def left_out(m, half: np.ndarray, sep: float) -> dict:
@@ -95,7 +95,7 @@ def lerp(a: float, b: float, t: float) -> float:
 
 def _measure(part, cloud, parts):
     """The per-part distances on the cluster: (their futures, their summaries, the slab bookkeeping)."""
-    from .cluster import _hold
+    from .cluster import hold_on_cluster
 
     c = cloud.client
     if parts is None:
@@ -103,7 +103,7 @@ def _measure(part, cloud, parts):
         parts = cloud.parts_of(part_cuts(cloud.z_sample, n_parts, 0.0, 0.0, float(cloud.lo[2]), float(cloud.hi[2])),
                                0.0)
     v, f = part._arrays(None)
-    mesh = _hold(c, [(v, f)])[0]
+    mesh = hold_on_cluster(c, [(v, f)])[0]
     names = len(part.slabs)
     index = [s.index for s in part.slabs]
     measured = [c.submit(part_distances, p, mesh, np.asarray(part.planes, float), names, index, pure=False)
@@ -124,7 +124,7 @@ def deviation_on_cluster(part, cloud, parts=None, measured=None) -> DeviationRep
     per = []
     for k, slab in enumerate(part.slabs):
         mine = [c.submit(slab_distances, m, k, pure=False) for m, s in zip(futures, sums) if s["counts"][k + 1]]
-        s = c.submit(slab_stats, *mine, pure=False).result() if mine else _stats(np.zeros(0))
+        s = c.submit(slab_stats, *mine, pure=False).result() if mine else distance_stats(np.zeros(0))
         i = slab.index
         s.update(index=k, name=slab.name, z0=float(planes[i]), z1=float(planes[i + 1]))
         per.append(s)
@@ -137,7 +137,7 @@ def deviation_on_cluster(part, cloud, parts=None, measured=None) -> DeviationRep
         overall = {"count": n, "median": float(np.median(np.array([got[(n - 1) // 2], got[n // 2]]))),
                    "p95": lerp(got[lo], got[hi], gamma), "max": max(s["hi"] for s in sums)}
     else:
-        overall = _stats(np.zeros(0))
+        overall = distance_stats(np.zeros(0))
     counts = np.sum([s["counts"] for s in sums], axis=0)
     z = np.asarray(planes)
     # beyond the planes: the slab index -1 (below the first of the part's slabs) or past its last

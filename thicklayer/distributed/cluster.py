@@ -349,11 +349,11 @@ def _facts_and_parts(cloud, client):
     if isinstance(cloud, Cloud):
         # each part sent once and held by a worker for every pass (with its k-d tree); a worker lost
         # with it costs a resending (the scheduler keeps the task that made it)
-        return _cloud_facts(cloud), lambda cuts, halo: _hold(client, make_parts(cloud, cuts, halo))
+        return _cloud_facts(cloud), lambda cuts, halo: hold_on_cluster(client, make_parts(cloud, cuts, halo))
     return cloud.facts(), cloud.parts_of
 
 
-def _hold(client, parts: list[Part]) -> list:
+def hold_on_cluster(client, parts: list[Part]) -> list:
     """Futures of ``parts``, each sent once (Dask's warning that a task's arguments are large is about
     sending them with every task: these are the one sending)."""
     import dask

@@ -177,7 +177,8 @@ def _nearest(p: np.ndarray, tri: np.ndarray, k: int, workers: int, bound: np.nda
     return best
 
 
-def _stats(d: np.ndarray) -> dict[str, float]:
+def distance_stats(d: np.ndarray) -> dict[str, float]:
+    """Count, median, p95 and max (mm) of distances (None for each but the count when there are none)."""
     if len(d) == 0:
         return {"count": 0, "median": None, "p95": None, "max": None}
     return {"count": int(len(d)), "median": float(np.median(d)), "p95": float(np.percentile(d, 95)),
@@ -213,7 +214,7 @@ class DeviationReport:
     def subset(self, slabs) -> dict[str, float]:
         """``count, median, p95, max`` over the points of the given slab indices only."""
         mask = np.isin(self.slab_of_point, np.asarray(list(slabs), int))
-        return _stats(self.distances[mask])
+        return distance_stats(self.distances[mask])
 
     def to_dict(self) -> dict[str, Any]:
         return {"units": "mm", "overall": self.overall, "per_slab": self.per_slab,
@@ -266,10 +267,10 @@ def deviation_report(points: np.ndarray, vertices: np.ndarray, triangles: np.nda
     slab = np.where(plane < (index[0] if index else 0), -1, slab)
     per = []
     for k, (i, name) in enumerate(zip(index, names)):
-        s = _stats(d[slab == k])
+        s = distance_stats(d[slab == k])
         s.update(index=k, name=name, z0=float(planes[i]), z1=float(planes[i + 1]))
         per.append(s)
-    overall = _stats(d)
+    overall = distance_stats(d)
     overall["outside_planes"] = int(beyond.sum())
     overall["outside_slabs"] = int(((slab < 0) | (slab >= len(names))).sum())
     return DeviationReport(overall, per, float(volume), d, slab)
