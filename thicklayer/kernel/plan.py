@@ -156,6 +156,9 @@ class SlabPlan:
     encloses: bool = False  # an enclosing prism (vertical="outer"): only a lower volume bound holds
     pairings: list = field(default_factory=list)  # Pairing of each low-twist ruled side (planning.pairing)
     withdrawn: list[str] = field(default_factory=list)  # planner notes that the kernel took back
+    #: (frustum estimate mm^3, why) where the mid-height section that ``prismatoid`` rests on is not a
+    #: section of this slab's pieces (:meth:`Planner.mid_mismatch`); the volume check takes either
+    alternative: tuple[float, str] | None = None
 
 
 @dataclass
@@ -353,6 +356,40 @@ class Planner:
             return None
         return material_area(self.mids[i][self.fracs[i].index(0.5)])
 
+    def mid_mismatch(self, i: int) -> str | None:
+        """Why slab ``i``'s mid-height section is no section of its pieces, or None.
+
+        Where both planes hold the same number of outer contours and of holes
+        and the section half-way between holds another number of either, yet
+        the slab's sides are lofted from the planes' contours alone (no curved
+        sides, no other section between), the section is not one of the solid
+        that is built: a plane through a near-horizontal face, where the
+        slicer's section is set by the scan's noise, can gain or lose a loop.
+        The prismatoid estimate then rests on a section the sides never pass.
+        """
+        if self.fracs[i] != [0.5] or self.sides == "curved":
+            return None
+
+        def counts(secs):
+            return sum(not s.hole for s in secs), sum(s.hole for s in secs)
+
+        ends, mid = counts(self.secs[i]), counts(self.mids[i][0])
+        if counts(self.secs[i + 1]) != ends or mid == ends:
+            return None
+        z = self.mid_z[i][0]
+        return (f"its mid-height section (z = {z:g} mm) holds {mid[0]} outer contour(s) and {mid[1]} hole(s), "
+                f"its planes {ends[0]} and {ends[1]}")
+
+    def _frustum(self, i: int, comps_outer) -> float:
+        """``h/6 (A0 + 4 Am + A1)`` with Am the frustum estimate of each matched region."""
+        h = self.zs[i + 1] - self.zs[i]
+        am = 0.0
+        for lo, up, _ in comps_outer:
+            x = sum(self._region_area(i, k) for k in lo)
+            y = sum(self._region_area(i + 1, k) for k in up)
+            am += (0.5 * (np.sqrt(max(x, 0)) + np.sqrt(max(y, 0)))) ** 2
+        return h / 6 * (material_area(self.secs[i]) + 4 * am + material_area(self.secs[i + 1]))
+
     def prismatoid(self, i: int, comps_outer) -> float:
         """``h/6 (A0 + 4 Am + A1)`` of slab ``i``'s sections (material areas), mm^3.
 
@@ -369,11 +406,7 @@ class Planner:
             return h / 12 * (a0 + 4 * a[0] + 2 * a[1] + 4 * a[2] + a1)
         am = self._mid_area(i)
         if am is None:
-            am = 0.0  # frustum estimate per matched region
-            for lo, up, _ in comps_outer:
-                x = sum(self._region_area(i, k) for k in lo)
-                y = sum(self._region_area(i + 1, k) for k in up)
-                am += (0.5 * (np.sqrt(max(x, 0)) + np.sqrt(max(y, 0)))) ** 2
+            return self._frustum(i, comps_outer)
         return h / 6 * (a0 + 4 * am + a1)
 
     def _covers(self, secs: list[Section], i: int) -> bool:
@@ -812,7 +845,12 @@ class Planner:
         end_of.update(split_ends)
         end_of.update(self._carry_holes(reqs, ends, seen))
         chains, chain_of = self._chains(comps, end_of, deg)
-        return [self._slab(i, comps, chains, chain_of) for i in range(self.n)]
+        plans = [self._slab(i, comps, chains, chain_of) for i in range(self.n)]
+        for i, plan in enumerate(plans):
+            why = self.mid_mismatch(i)
+            if why is not None:
+                plan.alternative = (self._frustum(i, comps[False][i]), why)
+        return plans
 
     def _chains(self, comps, end_of, deg):
         """Sections of every chain; chain_of[(hole, plane, k)] = chain index."""

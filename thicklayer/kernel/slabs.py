@@ -145,6 +145,14 @@ def check_slab_volume(slab: BuiltSlab, params: BuildParams, where: str) -> str |
         * params.side_tolerance
     low = p - allow
     high = np.inf if slab.plan.encloses else p + allow
+    if not (low <= v <= high) and slab.plan.alternative is not None:
+        q, why = slab.plan.alternative
+        allow_q = rel * abs(q) + params.volume_abs_tol + 0.5 * (slab.plan.z1 - slab.plan.z0) \
+            * slab.plan.perimeter * params.side_tolerance
+        if abs(v - q) <= allow_q:  # the sides agree with their planes' sections: the mid one is off
+            return (f"{where}: {why}, so the prismatoid estimate {p:.6g} mm^3 does not apply (the slab holds "
+                    f"{v:.6g} mm^3, {100 * (v / p - 1):+.1f} %); checked instead against the frustum of its "
+                    f"planes' sections, {q:.6g} mm^3 ({100 * (v / q - 1):+.1f} %)")
     if not (low <= v <= high):
         ruled = all(piece.outer.v_degree == 1 and all(h.v_degree == 1 for h in piece.holes)
                     for spec in slab.plan.specs for piece in spec.adds)
