@@ -303,3 +303,81 @@ def test_bunny_build_to_a_tolerance_measures_within_it():
     for i in range(len(part.slabs)):
         d = rep.distances[(rep.slab_of_point == i) & ~floor]
         assert np.percentile(d, 99) <= tol * 1.1, i  # the planner measures a 20,000-point subsample
+
+
+def _grid(planner, z: float) -> int:
+    return int(round((z - planner.z0) / planner.step))
+
+
+def test_a_build_measured_under_its_estimate_is_replanned_with_fewer_slabs():
+    """Measured relief: where a build measured every slab at half its estimate, the next plan lays
+    fewer, thicker slabs there (the estimate taken as that much high), and none where no build
+    measured (a slab reaching past the relieved range gets no relief)."""
+    R, tol = 40.0, 0.3
+    sampler, pts = revolution(lambda z: np.sqrt(np.maximum(R * R - z * z, 0.0)), 0.0, R, n=1500)
+    planner = AdaptivePlanner(sampler, pts, "slanted", tolerance=tol, step=0.5)
+    plan = planner.plan(costs=False)
+    est = np.concatenate([planner.distances(_grid(planner, s.z0), _grid(planner, s.z1)) for s in plan.slabs])
+    assert planner.verify(plan, 0.5 * est, tol) is False  # a build at half the estimate: within it
+    assert planner.relieve(plan, tol) is True
+    relieved = planner.plan(costs=False)
+    assert len(relieved.slabs) <= 0.85 * len(plan.slabs), (len(plan.slabs), len(relieved.slabs))
+    # where the relieved plan's slabs lie in the relieved range, their estimates stay within the relief
+    for s in relieved.slabs:
+        assert s.estimate <= tol * 2 * 0.95 * 1.001
+    # a slab over relieved and unrelieved heights: no relief; penalties still win over reliefs
+    half = _grid(planner, plan.slabs[1].z0)
+    planner.reliefs = [(plan.slabs[0].z0, plan.slabs[0].z1, 1.5)]
+    assert planner._scale(0, half) == 1.5 and planner._scale(0, half + 1) == 1.0
+    planner.penalties = [(plan.slabs[0].z0, plan.slabs[0].z1, 0.8)]
+    assert planner._scale(0, half) == 0.8
+    # nothing to relieve where the build measured as high as the estimate
+    p2 = AdaptivePlanner(sampler, pts, "slanted", tolerance=tol, step=0.5)
+    plan2 = p2.plan(costs=False)
+    est2 = np.concatenate([p2.distances(_grid(p2, s.z0), _grid(p2, s.z1)) for s in plan2.slabs])
+    p2.verify(plan2, est2, tol)
+    assert p2.relieve(plan2, tol) is False
+
+
+def test_a_relieved_plan_is_kept_only_if_its_build_measures_within_the_tolerance(monkeypatch):
+    """build_part's relief round (thicklayer.build._relieved) with the build replaced by a model:
+    a build whose deviation is a fixed fraction of the planner's estimate. At 0.5 x the relieved
+    plan (fewer slabs) is built, measured and kept; at 2.4 x, beyond the relief (the relieved slabs
+    measure over the tolerance) the first build stays, whatever the rounds."""
+    import thicklayer.build as build
+
+    R, tol = 40.0, 0.3
+    sampler, pts = revolution(lambda z: np.sqrt(np.maximum(R * R - z * z, 0.0)), 0.0, R, n=1500)
+
+    def run(factor_first: float, factor_relieved: float):
+        planner = AdaptivePlanner(sampler, pts, "slanted", tolerance=tol, step=0.5)
+        plan = planner.plan(costs=False)
+        built = []
+
+        class FakePart:
+            def __init__(self, planes):
+                self.planes, self.timings = np.asarray(planes), {}
+                f = factor_first if not built else factor_relieved
+                d = np.zeros(len(planner.points))
+                for a, b in zip(self.planes[:-1], self.planes[1:]):
+                    sl = planner._span(_grid(planner, a), _grid(planner, b))
+                    d[sl] = f * planner.distances(_grid(planner, a), _grid(planner, b))
+                self.d = d
+                built.append(len(self.planes) - 1)
+
+            def deviation(self, points):
+                return type("Rep", (), {"distances": self.d})()
+
+        first = FakePart(plan.planes)
+        assert planner.verify(plan, first.d, tol) is False
+        monkeypatch.setattr(build, "build_part", lambda source, planes, **kw: FakePart(planes))
+        part, kept, _ = build._relieved(None, planner, first, plan, tol, 2, 0.0, {})
+        return plan, part, kept, built
+
+    plan, part, kept, built = run(0.5, 0.5)
+    assert len(kept.slabs) < len(plan.slabs) and part is not None and kept.relieved >= 1
+    assert all(s.measured <= tol for s in kept.slabs)
+    assert any("measured relief" in n for n in kept.notes)
+    plan, part, kept, built = run(0.5, 2.4)  # the relieved builds measure 2.4 x the estimate
+    assert kept is plan and len(built) >= 2  # tried, measured beyond the tolerance, not kept
+    assert all(s.measured <= tol for s in kept.slabs)

@@ -54,7 +54,7 @@ from typing import Any, Literal
 import numpy as np
 
 from .core.types import Cloud, Layer, SliceResult
-from .errors import ContourError, InputError, PartCheckError
+from .errors import ContourError, InputError, LoftError, PartCheckError
 from .planning.params import BuildParams
 from .progress import ProgressFn, report
 
@@ -323,7 +323,8 @@ def _given_planes(planes, extent: tuple[float, float], layer_height, layers, z_s
 
 
 def _build_adaptive(source, tolerance, stock, *, layer_height, layers, sides, vertical, params, progress, z_start,
-                    slice_params, planes, rounds: int, scheduler=None, cluster=None) -> Part:
+                    slice_params, planes, rounds: int, relief_rounds: int = 0, scheduler=None,
+                    cluster=None) -> Part:
     """``build_part`` to a tolerance and/or a stock list: plan, build, measure, replan the slabs that fail."""
     from .planning.adaptive import AdaptivePlanner, slicer_sampler
 
@@ -338,6 +339,8 @@ def _build_adaptive(source, tolerance, stock, *, layer_height, layers, sides, ve
                          hint="e.g. tolerance=0.5, or layers=12")
     if int(rounds) != rounds or rounds < 0:
         raise InputError(f"verify_rounds must be a whole number >= 0, got {rounds}")
+    if int(relief_rounds) != relief_rounds or relief_rounds < 0:
+        raise InputError(f"relief_rounds must be a whole number >= 0, got {relief_rounds}")
     if isinstance(source, Cloud):
         from .core.slicer import SliceParams, Slicer
 
@@ -373,6 +376,9 @@ def _build_adaptive(source, tolerance, stock, *, layer_height, layers, sides, ve
         plan = planner.plan()
         plan.rounds = done + 1
         spent += time.perf_counter() - t
+    if tolerance is not None and not failed:
+        part, plan, spent = _relieved(source, planner, part, plan, tolerance, relief_rounds, spent, dict(
+            sides=sides, vertical=vertical, params=params, progress=progress, scheduler=scheduler, cluster=cluster))
     part.adaptive = plan
     from .planning.adaptive import slab_name
 
@@ -384,10 +390,45 @@ def _build_adaptive(source, tolerance, stock, *, layer_height, layers, sides, ve
     return part
 
 
+def _relieved(source, planner, part: Part, plan, tolerance: float, rounds: int, spent: float, kw: dict):
+    """Measured relief: a build within the tolerance whose slabs measured under their estimates
+    is planned again with the estimate relieved there (:meth:`AdaptivePlanner.relieve`); the new
+    plan, if it has fewer slabs, is built and measured, and kept only if every slab is within the
+    tolerance (else the build before it stays, and the slabs it failed keep a penalty for the next
+    try). Returns (part, plan, time spent planning and measuring)."""
+    for _ in range(int(rounds)):
+        t = time.perf_counter()
+        if not planner.relieve(plan, tolerance):
+            break
+        new = planner.plan()
+        spent += time.perf_counter() - t
+        if len(new.slabs) >= len(plan.slabs):
+            break
+        try:
+            got = build_part(source, planes=new.planes, **kw)
+        except LoftError:  # the kernel refused the thicker slabs: the measured build stays
+            break
+        t = time.perf_counter()
+        rep = got.deviation(planner.points)
+        got.timings.pop("deviation", None)
+        state = planner.floor_state()
+        failed = planner.verify(new, rep.distances, tolerance)
+        spent += time.perf_counter() - t
+        if failed:  # not kept; its failing slabs are penalised for the next round
+            planner.restore_floor(state)
+            continue
+        new.rounds = plan.rounds
+        new.relieved = plan.relieved + 1
+        new.notes.append(f"measured relief: {len(plan.slabs)} slabs measured under their estimates were "
+                         f"replanned as {len(new.slabs)}, built and measured within the tolerance")
+        part, plan = got, new
+    return part, plan, spent
+
+
 def build_part(source, *, layer_height: float | None = None, layers: int | None = None,
                sides: Sides = "slanted", vertical: Vertical = "mid", params: BuildParams | None = None,
                progress: ProgressFn = None, z_start: float | None = None, slice_params=None,
-               tolerance: float | None = None, stock=None, planes=None, verify_rounds: int = 1,
+               tolerance: float | None = None, stock=None, planes=None, verify_rounds: int = 1, relief_rounds: int = 2,
                strict: bool = False, scheduler=None, cluster: dict | None = None) -> Part:
     """Build a thick-layer part from a point cloud.
 
@@ -436,6 +477,11 @@ def build_part(source, *, layer_height: float | None = None, layers: int | None 
     verify_rounds : int
         With ``tolerance``: builds after the first, each replanning the slabs
         whose measured deviation exceeds it.
+    relief_rounds : int
+        With ``tolerance``, after a build within it: replans where slabs
+        measured under their estimates, keeping a plan of fewer slabs only
+        when its build measures within the tolerance too (at most this many
+        more builds; 0: the estimate's plan, verified).
     strict : bool
         Raise :class:`~thicklayer.errors.PartCheckError` instead of returning a
         part that :func:`check_part` finds suspect (one that leaves out a share of
@@ -479,7 +525,7 @@ def build_part(source, *, layer_height: float | None = None, layers: int | None 
         part = _build_adaptive(source, tolerance, stock, layer_height=layer_height, layers=layers, sides=sides,
                                vertical=vertical, params=params, progress=progress, z_start=z_start,
                                slice_params=slice_params, planes=planes, rounds=verify_rounds,
-                               scheduler=scheduler, cluster=cluster)
+                               relief_rounds=relief_rounds, scheduler=scheduler, cluster=cluster)
         if strict and part.warnings:  # the last build's own checks (check_part), raised as a plain build would
             raise PartCheckError("the part does not match the cloud: " + "; and ".join(part.warnings),
                                  hint="see the notes; try another tolerance, or build without the strict check "

@@ -96,6 +96,11 @@ SAMPLE_ARC = 1.0
 CURVED_ROWS = 8
 #: Factor on a slab's tolerance after its build failed it (times tolerance / measured).
 PENALTY_MARGIN = 0.85
+#: Relief after a build within the tolerance (:meth:`AdaptivePlanner.relieve`): over a slab whose
+#: measured figure is under its estimate, the tolerance on the estimate is raised by
+#: ``RELIEF_AIM x estimate / measured``, at most ``RELIEF_MAX`` times.
+RELIEF_AIM = 0.95
+RELIEF_MAX = 2.0
 
 
 @dataclass
@@ -170,6 +175,7 @@ class AdaptivePlan:
     deciding: list[int] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     rounds: int = 0
+    relieved: int = 0  # measured reliefs kept (builds with fewer slabs measured within the tolerance)
     thin_floor_points: int = 0  # of floor_points, those a thinnest slab of this plan leaves beyond the tolerance
     floor_xyz: np.ndarray = field(default=None, repr=False)  # (f, 3) mm: the floor's points (build frame)
 
@@ -197,7 +203,7 @@ class AdaptivePlan:
                 "planes_mm": [float(z) for z in self.planes], "points": self.points,
                 "floor_points": self.floor_points, "thin_floor_points": self.thin_floor_points, "one_fewer_mm": _finite(self.one_fewer),
                 "deciding": self.deciding, "stock_count": {f"{k:g}": v for k, v in self.stock_count().items()},
-                "verification_rounds": self.rounds, "notes": self.notes}
+                "verification_rounds": self.rounds, "relief_rounds": self.relieved, "notes": self.notes}
 
     def summary(self) -> list[str]:
         """Lines for a user: the count, what decides it, what the tolerance costs, the floor."""
@@ -537,6 +543,8 @@ class AdaptivePlanner:
         self._cache: dict[tuple[int, int], float] = {}
         self._dist: dict[tuple[int, int], np.ndarray] = {}
         self.penalties: list[tuple[float, float, float]] = []
+        #: (z0, z1, factor > 1) over slabs a build measured under their estimate (:meth:`relieve`)
+        self.reliefs: list[tuple[float, float, float]] = []
         self.floor = np.zeros(len(self.points), bool)
         #: Of the floor, the points a thinnest slab of the plan leaves beyond the tolerance (the rest are beyond
         #: it at every thinnest slab tried: both partitions of :meth:`_make_floor`).
@@ -700,12 +708,22 @@ class AdaptivePlanner:
         return self._cache[key]
 
     def _scale(self, i: int, j: int) -> float:
+        """Factor on the tolerance for the slab between grid indices ``i`` and ``j``: the lowest
+        penalty over it where a build failed any of it; else the lowest relief if reliefs cover
+        all of it (a slab reaching where no build measured under its estimate gets none); else 1."""
         a, b = self.zk(i), self.zk(j)
-        f = 1.0
-        for za, zb, s in self.penalties:
-            if za < b - 1e-9 and zb > a + 1e-9:
-                f = min(f, s)
-        return f
+        pen = [s for za, zb, s in self.penalties if za < b - 1e-9 and zb > a + 1e-9]
+        if pen:
+            return min(1.0, min(pen))
+        over = sorted((za, zb, s) for za, zb, s in self.reliefs if za < b - 1e-9 and zb > a + 1e-9)
+        reach = a
+        for za, zb, _ in over:
+            if za > reach + 1e-6:
+                break
+            reach = max(reach, zb)
+        if not over or reach < b - 1e-6:
+            return 1.0
+        return min(s for _, _, s in over)
 
     def _ok(self, i: int, j: int, tol: float) -> bool:
         return self.figure(i, j) <= tol * self._scale(i, j)
@@ -1020,6 +1038,38 @@ class AdaptivePlanner:
             plan.thin_floor_points = int(self.thin_floor.sum())
             plan.floor_xyz = self.points[self.floor]
         return failed
+
+
+    def relieve(self, plan: AdaptivePlan, tol: float) -> bool:
+        """After a build measured within ``tol`` (:meth:`verify` found no slab to fix): over each
+        slab measured under its estimate, the estimate is taken as that much high there for the
+        next :meth:`plan` (the tolerance on it raised by ``RELIEF_AIM x estimate / measured``, at
+        most ``RELIEF_MAX`` times; a slab a build failed keeps its penalty). The next plan is
+        built and measured again before it is kept (:func:`thicklayer.build.build_part`).
+        Returns whether any relief was added or raised."""
+        changed = False
+        for s in plan.slabs:
+            if s.measured is None or s.measured > tol or not (s.estimate > 0 and math.isfinite(s.estimate)):
+                continue
+            f = min(RELIEF_MAX, RELIEF_AIM * s.estimate / max(s.measured, 1e-9))
+            if f <= 1.0 + 1e-3:
+                continue
+            old = [r for r in self.reliefs if abs(r[0] - s.z0) < 1e-9 and abs(r[1] - s.z1) < 1e-9]
+            if old and old[0][2] >= f - 1e-9:
+                continue
+            self.reliefs = [r for r in self.reliefs if r not in old] + [(s.z0, s.z1, f)]
+            changed = True
+        if changed:
+            self._cache.clear()
+        return changed
+
+    def floor_state(self) -> tuple:
+        """What :meth:`verify` changes (floor, thin floor), to put back with :meth:`restore_floor`."""
+        return self.floor.copy(), self.thin_floor.copy()
+
+    def restore_floor(self, state: tuple) -> None:
+        self.floor, self.thin_floor = state[0].copy(), state[1].copy()
+        self._cache.clear()
 
 
 def plan_lines(cloud, tolerance: float | None, stock=None, progress=None) -> tuple[dict, list[str]]:
