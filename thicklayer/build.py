@@ -394,12 +394,14 @@ def _relieved(source, planner, part: Part, plan, tolerance: float, rounds: int, 
     """Measured relief: a build within the tolerance whose slabs measured under their estimates
     is planned again with the estimate relieved there (:meth:`AdaptivePlanner.relieve`); the new
     plan, if it has fewer slabs, is built and measured, and kept only if every slab is within the
-    tolerance (else the build before it stays, and the slabs it failed keep a penalty for the next
-    try). Returns (part, plan, time spent planning and measuring)."""
+    tolerance (else the build before it stays, and the next round plans again with the slabs it
+    failed penalised). Returns (part, plan, time spent planning and measuring)."""
+    retry = False
     for _ in range(int(rounds)):
         t = time.perf_counter()
-        if not planner.relieve(plan, tolerance):
+        if not retry and not planner.relieve(plan, tolerance):
             break
+        retry = False
         new = planner.plan()
         spent += time.perf_counter() - t
         if len(new.slabs) >= len(plan.slabs):
@@ -414,8 +416,9 @@ def _relieved(source, planner, part: Part, plan, tolerance: float, rounds: int, 
         state = planner.floor_state()
         failed = planner.verify(new, rep.distances, tolerance)
         spent += time.perf_counter() - t
-        if failed:  # not kept; its failing slabs are penalised for the next round
+        if failed:  # not kept; planned again with its failing slabs penalised (the reliefs elsewhere kept)
             planner.restore_floor(state)
+            retry = True
             continue
         new.rounds = plan.rounds
         new.relieved = plan.relieved + 1
