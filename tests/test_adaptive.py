@@ -13,7 +13,7 @@ import pytest
 
 from thicklayer.core.types import Contour
 from thicklayer.errors import InputError
-from thicklayer.planning.adaptive import AdaptivePlanner
+from thicklayer.planning.adaptive import RELIEF_AIM, RELIEF_MAX, AdaptivePlanner
 
 
 def circle(r: float, n: int = 96) -> Contour:
@@ -324,7 +324,7 @@ def test_a_build_measured_under_its_estimate_is_replanned_with_fewer_slabs():
     assert len(relieved.slabs) <= 0.85 * len(plan.slabs), (len(plan.slabs), len(relieved.slabs))
     # where the relieved plan's slabs lie in the relieved range, their estimates stay within the relief
     for s in relieved.slabs:
-        assert s.estimate <= tol * 2 * 0.95 * 1.001
+        assert s.estimate <= tol * RELIEF_MAX * RELIEF_AIM * 1.001
     # a slab over relieved and unrelieved heights: no relief; penalties still win over reliefs
     half = _grid(planner, plan.slabs[1].z0)
     planner.reliefs = [(plan.slabs[0].z0, plan.slabs[0].z1, 1.5)]

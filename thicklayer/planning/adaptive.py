@@ -98,8 +98,9 @@ CURVED_ROWS = 8
 PENALTY_MARGIN = 0.85
 #: Relief after a build within the tolerance (:meth:`AdaptivePlanner.relieve`): over a slab whose
 #: measured figure is under its estimate, the tolerance on the estimate is raised by
-#: ``RELIEF_AIM x estimate / measured``, at most ``RELIEF_MAX`` times.
-RELIEF_AIM = 0.95
+#: ``RELIEF_AIM x estimate / measured``, at most ``RELIEF_MAX`` times (the relieved plan is
+#: built and measured before it is kept, so the aim needs no margin).
+RELIEF_AIM = 1.0
 RELIEF_MAX = 2.0
 
 
