@@ -27,8 +27,9 @@ tolerance):
 Cases (``--cases``, default all): ``sphere`` (R 150 mm, area-uniform points, slanted, 0.3 mm: the
 target is every slab within it, with fewer slabs than the uniform height that meets it), ``bunny``
 (samples/bunny.ply, axis y), ``scans`` (the merged Stanford bunny scans of ../shared/data) and
-``rocker`` (the rocker arm of ../shared/data, points sampled on it, bench/rocker.py's frame), each
-slanted and curved. Big clouds are decimated for the shared 2-core machine (``--points``: a fixed
+``rocker`` (the rocker arm of ../shared/data, points sampled on it, bench/rocker.py's frame, built
+along its 45.5 mm hole axis), each slanted and curved, and ``rocker-long-slanted`` (the same points
+built along the part's 150 mm extent). Big clouds are decimated for the shared 2-core machine (``--points``: a fixed
 random subsample; the output says so). The ratio table closes the run. Results go to
 ``bench/results/adaptive.json``::
 
@@ -86,6 +87,12 @@ def cloud_of(name: str, n: int = N_POINTS):
 
         v, f = load_rocker()
         return cloud_from_array(sample_mesh(v, f, n)), f"{n} points sampled on the mesh"
+    if name == "rocker-long":  # the same points, built along the part's longest extent (150 mm)
+        from rocker import load_rocker, sample_mesh
+
+        v, f = load_rocker()
+        return (cloud_from_array(sample_mesh(v, f, n)[:, [2, 0, 1]]),
+                f"{n} points sampled on the mesh, build axis its 150 mm extent")
     raise SystemExit(f"unknown cloud {name}")
 
 
@@ -98,6 +105,7 @@ CASES = {
     "scans-curved": ("scans", "curved", 2.0),
     "rocker-slanted": ("rocker", "slanted", 1.0),
     "rocker-curved": ("rocker", "curved", 1.0),
+    "rocker-long-slanted": ("rocker-long", "slanted", 1.0),
 }
 
 
