@@ -16,7 +16,8 @@ The points set aside are counted and printed for each part. Per case (a cloud, a
 tolerance):
 
 * the adaptive build (``build_part(tolerance=)``: planned, built, measured, the failing slabs
-  replanned, ``VERIFY_ROUNDS``);
+  replanned, ``VERIFY_ROUNDS``; then measured relief, build_part's default ``relief_rounds``: a plan
+  of fewer slabs where they measured under their estimates, kept only if its build measures within);
 * uniform builds, a bisection over ``UNIFORM_MM`` bracketed by the build at the adaptive's count
   (``MAX_UNIFORM_BUILDS`` more at most): the coarsest uniform height whose measured part meets the
   tolerance. Target: ``adaptive slabs <= 0.6 x its slabs``;

@@ -63,6 +63,9 @@ part at the planned planes, measures every slab with the build's deviation
 report and tightens the tolerance over each slab that fails
 (:meth:`AdaptivePlanner.verify`) before planning again; in a slab already at the
 thinnest thickness the points the build leaves beyond the tolerance join the floor.
+After a build within the tolerance, slabs that measured under their estimates are planned again with
+the estimate relieved there (:meth:`AdaptivePlanner.relieve`); a plan of fewer slabs is kept only if
+its own build measures within the tolerance.
 """
 
 from __future__ import annotations
