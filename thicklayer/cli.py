@@ -146,6 +146,16 @@ def _no_auto_axis(opts) -> None:
                               "auto' chooses on a subsampled copy")
 
 
+# the options of a run on a Dask cluster, shared by slice and build (with --scheduler)
+ClusterWorkers = Annotated[int, typer.Option(
+    "--cluster-workers", min=1, max=1024, help="With --scheduler local: worker processes.")]
+WorkerMemory = Annotated[str, typer.Option(
+    "--worker-memory", help="With --scheduler local: memory limit of each worker (Dask's units).")]
+PartPoints = Annotated[int, typer.Option(
+    "--part-points", min=1000, help="With --scheduler: about how many points each part of the cloud "
+                                    "(one task) holds.")]
+
+
 @app.command("slice")
 @with_options(LAYERS, READING, SLICER, OUTPUT)
 def slice_command(
@@ -157,13 +167,9 @@ def slice_command(
         "--scheduler", metavar="local|tcp://HOST:PORT", show_default=False,
         help="Slice on a Dask cluster: 'local' starts one on this machine for the run, tcp://HOST:PORT "
              "uses a running scheduler. Same contours as without (the default: in this process).")] = None,
-    cluster_workers: Annotated[int, typer.Option(
-        "--cluster-workers", min=1, max=1024, help="With --scheduler local: worker processes.")] = 2,
-    worker_memory: Annotated[str, typer.Option(
-        "--worker-memory", help="With --scheduler local: memory limit of each worker (Dask's units).")] = "3GiB",
-    part_points: Annotated[int, typer.Option(
-        "--part-points", min=1000, help="With --scheduler: about how many points each part of the cloud "
-                                        "(one task) holds.")] = 400_000,
+    cluster_workers: ClusterWorkers = 2,
+    worker_memory: WorkerMemory = "3GiB",
+    part_points: PartPoints = 400_000,
 ):
     """Slice a point cloud into smooth B-spline contours, one set per layer.
 
@@ -306,13 +312,9 @@ def build_command(
         help="Read, slice, loft and check on a Dask cluster: 'local' starts one on this machine for the run, "
              "tcp://HOST:PORT uses a running scheduler. The workers read the file; the part is the one built "
              "without from the same contours (the votes alone, as slice --scheduler).")] = None,
-    cluster_workers: Annotated[int, typer.Option(
-        "--cluster-workers", min=1, max=1024, help="With --scheduler local: worker processes.")] = 2,
-    worker_memory: Annotated[str, typer.Option(
-        "--worker-memory", help="With --scheduler local: memory limit of each worker (Dask's units).")] = "3GiB",
-    part_points: Annotated[int, typer.Option(
-        "--part-points", min=1000, help="With --scheduler: about how many points each part of the cloud "
-                                        "(one task) holds.")] = 400_000,
+    cluster_workers: ClusterWorkers = 2,
+    worker_memory: WorkerMemory = "3GiB",
+    part_points: PartPoints = 400_000,
 ):
     """Build a thick-layer part from a point cloud: slice, loft the slabs, unite them, write STEP
     (and STL, 3MF), and measure how far the part is from the cloud.
