@@ -67,6 +67,19 @@ def nearest(truth: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return d.min(axis=1), d.argmin(axis=1)
 
 
+def assert_corners_on_one_line(prog, corner_pairs):
+    """Each (bottom, top) pair of corner sets is passed within CORNER_MM, each corner's bottom and top
+    point on the same G-code line, and the program reads back within its tolerance on the air side."""
+    b, t, lines = face_paths(prog)
+    for want_b, want_t in corner_pairs:
+        db, ib = nearest(want_b, b)
+        dt, it = nearest(want_t, t)
+        assert db.max() < CORNER_MM and dt.max() < CORNER_MM
+        assert np.array_equal(lines[ib], lines[it])
+    dev = prog.deviation()
+    assert dev["max_mm"] <= prog.machine.tolerance and dev["outside"]
+
+
 # -- DXF and SVG ----------------------------------------------------------------------------
 @functools.cache
 def sheets(kind: str, seed: int, approx: float | None, folder: str):
@@ -190,14 +203,8 @@ def test_gcode_wire_passes_the_paired_corners_on_one_line(kind, seed, kerf):
     slab, bottom, top, h = frustum(kind, seed)
     faces = slab_faces(slab)
     prog = hotwire_program(faces, Machine(span=300.0, block_offset=100.0, kerf=kerf, decimals=6))
-    b, t, lines = face_paths(prog)
     want_b, want_t = (bottom, top) if kerf == 0 else offset_corners(bottom, top, h, kerf / 2)
-    db, ib = nearest(want_b, b)
-    dt, it = nearest(want_t, t)
-    assert db.max() < CORNER_MM and dt.max() < CORNER_MM
-    assert np.array_equal(lines[ib], lines[it])
-    dev = prog.deviation()
-    assert dev["max_mm"] <= prog.machine.tolerance and dev["outside"]
+    assert_corners_on_one_line(prog, [(want_b, want_t)])
 
 
 def test_gcode_concave_corner_does_not_gouge():
@@ -262,15 +269,7 @@ def test_frame_hole_corners_in_the_sheet_and_the_gcode(seed, tmp_path):
         pts = np.array([(v.x, v.y) for v in tool.points(vals[mult >= 3][:-1])])
         assert len(pts) == 4 and nearest(truth, pts)[0].max() < CORNER_MM
     prog = hotwire_program(faces, Machine(span=300.0, block_offset=100.0, kerf=1.0, decimals=6))
-    b, t, lines = face_paths(prog)
-    for bottom, top in polys:
-        want_b, want_t = offset_corners(bottom, top, h, 0.5)
-        db, ib = nearest(want_b, b)
-        dt, it = nearest(want_t, t)
-        assert db.max() < CORNER_MM and dt.max() < CORNER_MM
-        assert np.array_equal(lines[ib], lines[it])
-    dev = prog.deviation()
-    assert dev["max_mm"] <= prog.machine.tolerance and dev["outside"]
+    assert_corners_on_one_line(prog, [offset_corners(bottom, top, h, 0.5) for bottom, top in polys])
 
 
 @pytest.mark.parametrize("sides", ["slanted", "vertical"])
