@@ -735,6 +735,7 @@ def check_part(part: Part, slicer, planes: list | None = None, strict: bool = Fa
         return []
     from .core.topology import cloud_topology, contour_topology
     from .errors import PartCheckError
+    from .planning.deviation import left_out_counts
 
     cloud = slicer.cloud
     sep = float(sep)
@@ -753,18 +754,10 @@ def check_part(part: Part, slicer, planes: list | None = None, strict: bool = Fa
         return part.warnings
     pts = np.asarray(cloud.points, float)
     rep = part.deviation(cloud)
-    d = rep.distances
-    nowhere = (rep.slab_of_point < 0) | (rep.slab_of_point >= len(part.slabs))
     # half of each point's own slab (unequal slabs: a thin one is held to its own thickness)
     half = 0.5 * np.array([s.z1 - s.z0 for s in part.slabs] + [0.0])
-    far_of = half[np.where(nowhere, len(part.slabs), rep.slab_of_point)] + sep
-    left = (d > far_of) | (nowhere & (d > sep))
-    far = far_of[left & ~nowhere]
-    where = pts[left, 2]
-    warnings = _left_out_warnings(part, int(left.sum()), len(d), int(nowhere.sum()),
-                                  float(where.min()) if len(where) else np.inf,
-                                  float(where.max()) if len(where) else -np.inf,
-                                  float(far.min()) if len(far) else np.inf, float(far.max()) if len(far) else -np.inf)
+    warnings = _left_out_warnings(part, n=len(rep.distances),
+                                  **left_out_counts(rep.distances, rep.slab_of_point, pts[:, 2], half, sep))
     shells = part.shells
     bodies = sum(1 for s in shells if s["volume"] > 0)
     handles = sum(int(s["genus"]) for s in shells)

@@ -21,7 +21,7 @@ import math
 
 import numpy as np
 
-from ..planning.deviation import DeviationReport, distance_stats
+from ..planning.deviation import DeviationReport, distance_stats, left_out_counts, plane_of
 from .cluster import order_statistics, part_count, part_cuts
 
 #: The note of a build whose cloud is on a cluster: the topology check is not made.
@@ -62,17 +62,8 @@ def slab_stats(*pieces) -> dict:
 
 
 def left_out(m, half: np.ndarray, sep: float) -> dict:
-    """What :func:`thicklayer.build.check_part` counts of these points: those the part leaves out
-    (farther than half their slab plus ``sep``, or in no slab and farther than ``sep``)."""
-    d, slab, z = m
-    s = len(half) - 1
-    nowhere = (slab < 0) | (slab >= s)
-    far_of = half[np.where(nowhere, s, slab)] + sep
-    left = (d > far_of) | (nowhere & (d > sep))
-    far = far_of[left & ~nowhere]
-    return {"left": int(left.sum()), "nowhere": int(nowhere.sum()),
-            "z_lo": float(z[left].min()) if left.any() else np.inf, "z_hi": float(z[left].max()) if left.any() else -np.inf,
-            "far_lo": float(far.min()) if len(far) else np.inf, "far_hi": float(far.max()) if len(far) else -np.inf}
+    """:func:`~thicklayer.planning.deviation.left_out_counts` of these points."""
+    return left_out_counts(*m, half, sep)
 
 
 # -- in the driver ---------------------------------------------------------------------------------
@@ -147,10 +138,7 @@ def deviation_on_cluster(part, cloud, parts=None, measured=None) -> DeviationRep
 
 
 def _beyond(m, planes: np.ndarray) -> int:
-    z = m[2]
-    plane = np.searchsorted(planes, z, side="right") - 1
-    plane = np.where(z == planes[-1], len(planes) - 2, plane)
-    return int(((plane < 0) | (plane >= len(planes) - 1)).sum())
+    return int(plane_of(m[2], planes)[1].sum())
 
 
 def _outside_planes(c, futures, planes) -> int:

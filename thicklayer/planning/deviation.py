@@ -243,6 +243,29 @@ class DeviationReport:
         return "\n".join(lines)
 
 
+def plane_of(z: np.ndarray, planes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The plane interval of each height (``planes[i] <= z < planes[i + 1]``, the last plane in the last
+    interval) and whether it lies beyond the first or last plane."""
+    plane = np.searchsorted(planes, z, side="right") - 1
+    plane = np.where(z == planes[-1], len(planes) - 2, plane)
+    return plane, (plane < 0) | (plane >= len(planes) - 1)
+
+
+def left_out_counts(d: np.ndarray, slab: np.ndarray, z: np.ndarray, half: np.ndarray, sep: float) -> dict:
+    """What a part leaves out of its cloud (:func:`thicklayer.build.check_part`'s first check): of the
+    points at distances ``d`` in slabs ``slab`` (-1 or past the last: in none) at heights ``z``, those
+    farther than half their slab (``half``, one per slab and a last 0) plus ``sep``, or in no slab and
+    farther than ``sep``: how many, how many in no slab, their heights' and limits' ranges."""
+    s = len(half) - 1
+    nowhere = (slab < 0) | (slab >= s)
+    far_of = half[np.where(nowhere, s, slab)] + sep
+    left = (d > far_of) | (nowhere & (d > sep))
+    far = far_of[left & ~nowhere]
+    return {"left": int(left.sum()), "nowhere": int(nowhere.sum()),
+            "z_lo": float(z[left].min()) if left.any() else np.inf, "z_hi": float(z[left].max()) if left.any() else -np.inf,
+            "far_lo": float(far.min()) if len(far) else np.inf, "far_hi": float(far.max()) if len(far) else -np.inf}
+
+
 def deviation_report(points: np.ndarray, vertices: np.ndarray, triangles: np.ndarray,
                      planes: np.ndarray, names: list[str], volume: float,
                      index: list[int] | None = None) -> DeviationReport:
@@ -257,9 +280,7 @@ def deviation_report(points: np.ndarray, vertices: np.ndarray, triangles: np.nda
     z = np.asarray(points, float)[:, 2]
     planes = np.asarray(planes, float)
     index = list(range(len(names))) if index is None else [int(i) for i in index]
-    plane = np.searchsorted(planes, z, side="right") - 1
-    plane = np.where(z == planes[-1], len(planes) - 2, plane)
-    beyond = (plane < 0) | (plane >= len(planes) - 1)
+    plane, beyond = plane_of(z, planes)
     at = np.full(len(planes) + 1, len(names))  # plane interval (shifted by one) -> slab, or none
     at[0] = -1
     at[np.array(index, int) + 1] = np.arange(len(names))
